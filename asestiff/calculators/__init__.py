@@ -1,0 +1,5 @@
+"""ASE calculators: parameters and Atoms in, kernel calls, results out."""
+
+from .rope import RopeCalculator
+
+__all__ = ["RopeCalculator"]

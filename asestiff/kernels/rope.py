@@ -1,0 +1,255 @@
+"""Rope-model energies: one-sided repulsion and rope-like springs.
+
+Both terms are central pair energies φ(ℓ) over fixed lists of
+``(i, j, offset)``, with ``d = x[j] - x[i] + offset`` (``offset = shift @ cell``,
+precomputed when the cell changes) and ℓ = |d|:
+
+repulsion (paper, H_repulsion), σ = r_i + r_j::
+
+    φ(ℓ) = (μ_p / 2) (1 − ℓ/σ)²        for ℓ < σ, else 0
+
+rope (paper, H_rope), L = λ_c ℓ_0::
+
+    φ(ℓ) = (μ / 2) (ℓ − L)² / L          for ℓ > L, else 0
+
+The kernel arguments are per-term thresholds and stiffnesses so that one code
+path serves both: for repulsion ``thr = σ`` and ``k = μ_p / σ²``
+(φ = k (σ − ℓ)² / 2), for ropes ``thr = L`` and ``k = μ / L``
+(φ = k (ℓ − L)² / 2). A repulsive term is active for ℓ < thr, a rope for
+ℓ > thr; at exactly ℓ = thr both energy and force vanish.
+
+Forces: f_j = −φ'(ℓ) d/ℓ, f_i = −f_j. Virial (V·σ): Σ φ'(ℓ) d_a d_b / ℓ,
+tension positive. Exactly coincident centres (ℓ = 0, only possible for
+repulsion) contribute their energy μ_p/2 but no force: the direction is
+undefined there and zero is the symmetric, deterministic choice.
+"""
+
+import numpy as np
+from numba import njit
+
+__all__ = ["pair_terms", "pair_terms_2d", "pair_terms_3d", "pair_terms_hessian", "filter_ropes"]
+
+_HASH_MULT = np.uint64(0x9E3779B97F4A7C15)
+
+
+@njit(cache=True)
+def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_nc, virial_cc):
+    """Energy (and optionally forces and virial) of one list of central terms, 3D.
+
+    Parameters
+    ----------
+    x_nc : (N, 3) float
+    i_p, j_p : (P,) int64
+    off_pc : (P, 3) float
+        Cartesian image offsets.
+    thr_p : (P,) float
+        Threshold length (σ for repulsion, λ_c ℓ_0 for ropes).
+    k_p : (P,) float
+        Harmonic stiffness of the active branch, φ = k (ℓ − thr)² / 2.
+    repulsive : bool
+        True: active for ℓ < thr. False: active for ℓ > thr.
+    want_forces : bool
+        If False, ``f_nc`` and ``virial_cc`` are not touched.
+    f_nc : (N, 3) float
+        Forces are *added* here.
+    virial_cc : (3, 3) float
+        Σ φ'(ℓ) d ⊗ d / ℓ is *added* here.
+
+    Returns
+    -------
+    energy : float
+    n_active : int
+        Number of terms with nonzero energy.
+    signature : uint64
+        Order-independent hash of the set of active term indices; it changes
+        when a contact opens or closes or a rope turns taut or slack.
+    """
+    energy = 0.0
+    n_active = 0
+    signature = np.uint64(0)
+    vxx = vyy = vzz = vxy = vxz = vyz = 0.0
+    for a in range(i_p.shape[0]):
+        i = i_p[a]
+        j = j_p[a]
+        dx = x_nc[j, 0] - x_nc[i, 0] + off_pc[a, 0]
+        dy = x_nc[j, 1] - x_nc[i, 1] + off_pc[a, 1]
+        dz = x_nc[j, 2] - x_nc[i, 2] + off_pc[a, 2]
+        r2 = dx * dx + dy * dy + dz * dz
+        thr = thr_p[a]
+        if repulsive:
+            if r2 >= thr * thr:
+                continue
+        elif r2 <= thr * thr:
+            continue
+        ell = np.sqrt(r2)
+        stretch = ell - thr
+        energy += 0.5 * k_p[a] * stretch * stretch
+        n_active += 1
+        signature += (np.uint64(a) + np.uint64(1)) * _HASH_MULT
+        if want_forces and ell > 0.0:
+            g = k_p[a] * stretch / ell
+            fx = g * dx
+            fy = g * dy
+            fz = g * dz
+            f_nc[i, 0] += fx
+            f_nc[i, 1] += fy
+            f_nc[i, 2] += fz
+            f_nc[j, 0] -= fx
+            f_nc[j, 1] -= fy
+            f_nc[j, 2] -= fz
+            vxx += fx * dx
+            vyy += fy * dy
+            vzz += fz * dz
+            vxy += fx * dy
+            vxz += fx * dz
+            vyz += fy * dz
+    if want_forces:
+        virial_cc[0, 0] += vxx
+        virial_cc[1, 1] += vyy
+        virial_cc[2, 2] += vzz
+        virial_cc[0, 1] += vxy
+        virial_cc[1, 0] += vxy
+        virial_cc[0, 2] += vxz
+        virial_cc[2, 0] += vxz
+        virial_cc[1, 2] += vyz
+        virial_cc[2, 1] += vyz
+    return energy, n_active, signature
+
+
+@njit(cache=True)
+def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_nc, virial_cc):
+    """As :func:`pair_terms_3d` for (N, 2) positions (2D, no third coordinate)."""
+    energy = 0.0
+    n_active = 0
+    signature = np.uint64(0)
+    vxx = vyy = vxy = 0.0
+    for a in range(i_p.shape[0]):
+        i = i_p[a]
+        j = j_p[a]
+        dx = x_nc[j, 0] - x_nc[i, 0] + off_pc[a, 0]
+        dy = x_nc[j, 1] - x_nc[i, 1] + off_pc[a, 1]
+        r2 = dx * dx + dy * dy
+        thr = thr_p[a]
+        if repulsive:
+            if r2 >= thr * thr:
+                continue
+        elif r2 <= thr * thr:
+            continue
+        ell = np.sqrt(r2)
+        stretch = ell - thr
+        energy += 0.5 * k_p[a] * stretch * stretch
+        n_active += 1
+        signature += (np.uint64(a) + np.uint64(1)) * _HASH_MULT
+        if want_forces and ell > 0.0:
+            g = k_p[a] * stretch / ell
+            fx = g * dx
+            fy = g * dy
+            f_nc[i, 0] += fx
+            f_nc[i, 1] += fy
+            f_nc[j, 0] -= fx
+            f_nc[j, 1] -= fy
+            vxx += fx * dx
+            vyy += fy * dy
+            vxy += fx * dy
+    if want_forces:
+        virial_cc[0, 0] += vxx
+        virial_cc[1, 1] += vyy
+        virial_cc[0, 1] += vxy
+        virial_cc[1, 0] += vxy
+    return energy, n_active, signature
+
+
+def pair_terms(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_nc, virial_cc):
+    """Dispatch to :func:`pair_terms_2d` or :func:`pair_terms_3d` by ``x_nc.shape[1]``."""
+    kernel = pair_terms_3d if x_nc.shape[1] == 3 else pair_terms_2d
+    return kernel(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_nc, virial_cc)
+
+
+@njit(cache=True)
+def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, psd):
+    """COO entries of the exact Hessian of one list of central terms.
+
+    For an active term, with n = d/ℓ, the 2×2 block structure is
+    K = φ'' n nᵀ + (φ'/ℓ)(I − n nᵀ) on (i,i) and (j,j), −K on (i,j), (j,i);
+    inactive terms contribute nothing. Returns ``rows, cols, vals`` for a
+    ``(dim N, dim N)`` matrix (degree of freedom ``dim * n + c``); duplicates
+    are meant to be summed (``scipy.sparse.coo_matrix(...).tocsr()``).
+
+    With ``psd=True`` negative geometric terms φ'/ℓ < 0 (compressed contacts)
+    are dropped, which makes every block positive semidefinite: the
+    preconditioner of the optimizer needs that, the exact Hessian does not.
+    """
+    dim = x_nc.shape[1]
+    npair = i_p.shape[0]
+    nblock = dim * dim
+    rows = np.empty(4 * nblock * npair, np.int64)
+    cols = np.empty(4 * nblock * npair, np.int64)
+    vals = np.empty(4 * nblock * npair)
+    m = 0
+    d = np.empty(dim)
+    blk = np.empty((dim, dim))
+    for a in range(npair):
+        i = i_p[a]
+        j = j_p[a]
+        r2 = 0.0
+        for c in range(dim):
+            dc = x_nc[j, c] - x_nc[i, c] + off_pc[a, c]
+            d[c] = dc
+            r2 += dc * dc
+        thr = thr_p[a]
+        if repulsive:
+            if r2 >= thr * thr:
+                continue
+        else:
+            if r2 <= thr * thr:
+                continue
+        ell = np.sqrt(r2)
+        if ell == 0.0:
+            continue
+        k = k_p[a]
+        tangential = k * (ell - thr) / ell
+        if psd and tangential < 0.0:
+            tangential = 0.0
+        for c in range(dim):
+            for e in range(dim):
+                nn = d[c] * d[e] / r2
+                blk[c, e] = k * nn + tangential * ((1.0 if c == e else 0.0) - nn)
+        for c in range(dim):
+            for e in range(dim):
+                v = blk[c, e]
+                rows[m] = dim * i + c
+                cols[m] = dim * i + e
+                vals[m] = v
+                rows[m + 1] = dim * j + c
+                cols[m + 1] = dim * j + e
+                vals[m + 1] = v
+                rows[m + 2] = dim * i + c
+                cols[m + 2] = dim * j + e
+                vals[m + 2] = -v
+                rows[m + 3] = dim * j + c
+                cols[m + 3] = dim * i + e
+                vals[m + 3] = -v
+                m += 4
+    return rows[:m], cols[:m], vals[:m]
+
+
+@njit(cache=True)
+def filter_ropes(x_nc, i_p, j_p, off_pc, thr_p, skin):
+    """Indices of ropes that may turn taut before the next Verlet rebuild.
+
+    Until a rebuild no particle moves more than ``skin / 2``, so a rope length
+    grows by at most ``skin``; ropes shorter than ``thr - skin`` now stay slack.
+    """
+    dim = x_nc.shape[1]
+    keep = np.empty(i_p.shape[0], np.int64)
+    m = 0
+    for a in range(i_p.shape[0]):
+        r2 = 0.0
+        for c in range(dim):
+            dc = x_nc[j_p[a], c] - x_nc[i_p[a], c] + off_pc[a, c]
+            r2 += dc * dc
+        lim = thr_p[a] - skin
+        if lim <= 0.0 or r2 > lim * lim:
+            keep[m] = a
+            m += 1
+    return keep[:m].copy()

@@ -1,0 +1,531 @@
+"""L-BFGS relaxation built for stiff/soft mixtures at tiny energies.
+
+Two layers, as in ASE: :class:`LBFGSMemory` is the pure algorithm state
+(two-loop recursion over the last m pairs s, y), :class:`LBFGS` is the
+ASE-compatible driver (``run``, ``irun``, ``attach``, logging, trajectory)
+with a line search and the bookkeeping of a result record.
+
+Why not ASE's or SciPy's L-BFGS? Rope-model energies are ~1e-14 in total
+while contacts are 1e5 times stiffer than ropes; ASE's LBFGS assumes
+atomistic units (Hessian guess α = 70, maxstep in Å) and SciPy's L-BFGS-B
+stops on relative energy changes that are pure round-off here.
+"""
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = ["LBFGS", "LBFGSMemory", "OptimizeResult"]
+
+
+@dataclass
+class OptimizeResult:
+    """Outcome of a relaxation.
+
+    Attributes
+    ----------
+    converged : bool
+        True when fmax ≤ the requested tolerance.
+    nit : int
+        Accepted iterations (line searches).
+    nfev : int
+        Energy/force evaluations, the line search included.
+    fmax : float
+        Final largest per-particle force norm.
+    energy : float
+        Final energy.
+    message : str
+        Why the run stopped.
+    n_factorizations : int
+        Preconditioner (sparse Hessian) factorizations.
+    seconds : float
+        Wall time of the run.
+    """
+
+    converged: bool
+    nit: int
+    nfev: int
+    fmax: float
+    energy: float
+    message: str
+    n_factorizations: int = 0
+    seconds: float = 0.0
+
+
+class LBFGSMemory:
+    """Limited-memory inverse-Hessian approximation (Nocedal & Wright, Alg. 7.4).
+
+    Parameters
+    ----------
+    memory : int
+        Number of (s, y) pairs kept.
+    """
+
+    def __init__(self, memory=20):
+        if int(memory) < 1:
+            raise ValueError(f"memory must be >= 1, got {memory}")
+        self.memory = int(memory)
+        self.reset()
+
+    def reset(self):
+        self.s, self.y, self.rho = [], [], []
+
+    def __len__(self):
+        return len(self.s)
+
+    def update(self, s, y):
+        """Add a pair; skipped (returns False) unless the curvature s·y > 0."""
+        sy = float(s @ y)
+        if not (sy > 1e-300 and sy > 1e-14 * np.linalg.norm(s) * np.linalg.norm(y)):
+            return False
+        if len(self.s) == self.memory:
+            del self.s[0], self.y[0], self.rho[0]
+        self.s.append(s)
+        self.y.append(y)
+        self.rho.append(1.0 / sy)
+        return True
+
+    def direction(self, g, apply_h0=None):
+        """Search direction −H g (two-loop recursion).
+
+        ``apply_h0(q)`` applies the initial inverse Hessian (a preconditioner);
+        without it H0 = γ I with γ = s·y / y·y of the newest pair.
+        """
+        q = g.copy()
+        alpha = np.empty(len(self.s))
+        for k in range(len(self.s) - 1, -1, -1):
+            alpha[k] = self.rho[k] * (self.s[k] @ q)
+            q -= alpha[k] * self.y[k]
+        if apply_h0 is not None:
+            r = apply_h0(q)
+        elif self.s:
+            r = q * (self.rho[-1] ** -1 / (self.y[-1] @ self.y[-1]))
+        else:
+            r = q
+        for k in range(len(self.s)):
+            beta = self.rho[k] * (self.y[k] @ r)
+            r += (alpha[k] - beta) * self.s[k]
+        return -r
+
+
+class _ArrayObjective:
+    """Fast path: an asestiff calculator driven on (N, dim) arrays directly.
+
+    Skips ASE's per-call state comparison and atoms copy; results are written
+    back into the calculator (so ``atoms.get_potential_energy()`` afterwards
+    costs nothing) whenever the driver synchronises.
+    """
+
+    has_hessian = True
+
+    def __init__(self, atoms):
+        self.atoms = atoms
+        self.calc = atoms.calc
+        self.dim = self.calc.check_atoms(atoms)
+        self.cell = atoms.cell.array.copy()
+        self.n = len(atoms)
+        self.last = None
+
+    def x0(self):
+        return np.ascontiguousarray(self.atoms.positions[:, : self.dim]).ravel()
+
+    def evaluate(self, x):
+        out = self.calc.evaluate(x.reshape(self.n, self.dim), self.cell, forces=True)
+        self.last = out
+        return out["energy"], -out["forces"].ravel()
+
+    def signature(self):
+        return self.last["signature"]
+
+    def hessian(self, x, psd=True):
+        return self.calc.hessian(x.reshape(self.n, self.dim), self.cell, psd=psd)
+
+    def fmax(self, g):
+        return float(np.sqrt(np.max(np.sum(g.reshape(self.n, self.dim) ** 2, axis=1)))) if self.n else 0.0
+
+    def block_traces(self, diag):
+        return diag.reshape(self.n, self.dim).sum(axis=1)
+
+    def length_scale(self):
+        return (abs(np.linalg.det(self.cell[: self.dim, : self.dim])) / self.n) ** (1.0 / self.dim)
+
+    def max_row_norm(self, p):
+        return float(np.sqrt(np.max(np.sum(p.reshape(self.n, self.dim) ** 2, axis=1))))
+
+    def sync(self, x, out=None):
+        """Write positions (and the results of the last evaluation) to atoms."""
+        atoms = self.atoms
+        atoms.positions[:, : self.dim] = x.reshape(self.n, self.dim)
+        out = self.last if out is None else out
+        if out is not None and "forces" in out:
+            calc = self.calc
+            calc.atoms = atoms.copy()
+            calc.results = {k: out[k] for k in ("energy", "energy_rope", "energy_repulsion")
+                            if k in out}
+            calc.results["free_energy"] = out["energy"]
+            calc.results.update(calc._ase_arrays(out, self.dim, self.cell, self.n))
+
+
+class _ASEObjective:
+    """Generic path: anything with ASE's optimizable interface (Atoms, filters)."""
+
+    has_hessian = False
+
+    def __init__(self, optimizable):
+        self.obj = optimizable
+        self.shape = np.asarray(optimizable.get_positions()).shape
+
+    def x0(self):
+        return np.array(self.obj.get_positions(), dtype=float).ravel()
+
+    def evaluate(self, x):
+        self.obj.set_positions(x.reshape(self.shape))
+        forces = np.asarray(self.obj.get_forces(), dtype=float)
+        energy = float(self.obj.get_potential_energy())
+        return energy, -forces.ravel()
+
+    def signature(self):
+        return None
+
+    def fmax(self, g):
+        return float(np.sqrt(np.max(np.sum(g.reshape(self.shape) ** 2, axis=1)))) if g.size else 0.0
+
+    def length_scale(self):
+        return None
+
+    def max_row_norm(self, p):
+        return float(np.sqrt(np.max(np.sum(p.reshape(self.shape) ** 2, axis=1))))
+
+    def sync(self, x, out=None):
+        self.obj.set_positions(x.reshape(self.shape))
+
+
+class LBFGS:
+    """L-BFGS with a Wolfe line search that stays exact below round-off.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms or ASE filter
+        With an asestiff calculator on plain ``Atoms`` the optimizer runs the
+        fast array path (and may use the analytic Hessian as preconditioner);
+        anything else goes through ``get_positions`` / ``get_forces`` /
+        ``get_potential_energy`` / ``set_positions``.
+    logfile : str, file or None
+        ``'-'`` for stdout. Default None (silent): protocols run thousands of
+        relaxations.
+    trajectory : str or ase.io.Trajectory, optional
+        Written every iteration (the atoms carry energy, forces, stress).
+    memory : int
+        L-BFGS memory m.
+    maxstep : float, optional
+        Largest displacement of any particle in one step (length units).
+        Default: 0.1 × the mean interparticle spacing (V/N)^(1/dim) on the
+        fast path, 0.2 otherwise.
+    precon : {'auto', 'hessian', None}
+        ``'hessian'``: the initial inverse Hessian of every two-loop recursion
+        is (H⁺ + s I)⁻¹, a sparse LU factorisation of the analytic Hessian
+        with negative geometric terms dropped (H⁺ is positive semidefinite)
+        and a shift s = ``precon_shift`` × the smallest positive trace of a
+        particle's diagonal block. It is refactorised when the set of active contacts/taut ropes
+        has changed and at least ``precon_refresh`` iterations have passed.
+        ``'auto'`` (default): plain L-BFGS first, switching to the Hessian
+        preconditioner after ``precon_after`` iterations without
+        convergence (stiff/soft states). Only on the fast path.
+    c1, c2 : float
+        Wolfe constants (sufficient decrease, strong curvature).
+
+    Notes
+    -----
+    Stopping test: ``max_n |F_n| ≤ fmax`` (the per-particle force norm, as in
+    ASE); there is no stopping on energy changes.
+
+    Line search (Nocedal & Wright, Alg. 3.5/3.6) with trial α = 1 (capped so
+    that no particle moves more than ``maxstep``). A step α is a descent step
+    if φ(α) ≤ φ(0) + c1 α φ'(0) (Armijo), or, when the energy change is below
+    round-off, |φ(α) − φ(0)| ≤ 1e-10 |φ(0)|, if the gradient-only condition
+    φ'(α) ≤ (2 c1 − 1) φ'(0) holds (the approximate Wolfe test of Hager &
+    Zhang, exact for a quadratic). In that regime the bracket is refined by
+    secants on φ', not on energies. This is what lets a jammed packing reach
+    fmax = 1e-10 where energy-based searches stall near 1e-8.
+    """
+
+    def __init__(self, atoms, logfile=None, trajectory=None, memory=20, maxstep=None,
+                 precon="auto", precon_shift=1e-3, precon_refresh=10, precon_after=30,
+                 c1=1e-4, c2=0.9, max_linesearch=40):
+        if precon not in ("auto", "hessian", None):
+            raise ValueError(f"precon must be 'auto', 'hessian' or None, got {precon!r}")
+        if not 0 < c1 < 0.5 or not c1 < c2 < 1:
+            raise ValueError(f"need 0 < c1 < 0.5 and c1 < c2 < 1, got c1={c1}, c2={c2}")
+        self.atoms = atoms
+        calc = getattr(atoms, "calc", None)
+        fast = (calc is not None and hasattr(calc, "evaluate") and hasattr(calc, "check_atoms")
+                and not getattr(atoms, "constraints", None) and hasattr(atoms, "get_cell")
+                and hasattr(atoms, "arrays"))
+        self._obj = _ArrayObjective(atoms) if fast else _ASEObjective(atoms)
+        if maxstep is None:
+            scale = self._obj.length_scale()
+            maxstep = 0.1 * scale if scale else 0.2
+        if not maxstep > 0:
+            raise ValueError(f"maxstep must be > 0, got {maxstep}")
+        self.maxstep = float(maxstep)
+        self.memory = LBFGSMemory(memory)
+        if precon == "hessian" and not self._obj.has_hessian:
+            raise ValueError("precon='hessian' needs an asestiff calculator on plain Atoms")
+        self.precon = precon if self._obj.has_hessian else None
+        self.precon_shift = float(precon_shift)
+        self.precon_refresh = int(precon_refresh)
+        self.precon_after = int(precon_after)
+        self.c1, self.c2 = float(c1), float(c2)
+        self.max_linesearch = int(max_linesearch)
+        self.observers = []
+        self.nsteps = 0
+        self.result = None
+        self._logfile = self._open_log(logfile)
+        self._trajectory = None
+        if trajectory is not None:
+            self._trajectory = self._open_trajectory(trajectory)
+            self.attach(self._trajectory.write, 1, self._trajectory_atoms())
+
+    # -- ASE-style driver -----------------------------------------------------------
+
+    def _open_log(self, logfile):
+        if logfile is None:
+            return None
+        if logfile == "-":
+            return sys.stdout
+        if hasattr(logfile, "write"):
+            return logfile
+        return open(logfile, "a")
+
+    def _trajectory_atoms(self):
+        atoms = self.atoms
+        return getattr(atoms, "atoms", atoms)  # a filter writes its Atoms
+
+    def _open_trajectory(self, trajectory):
+        if isinstance(trajectory, str):
+            from ase.io import Trajectory
+
+            return Trajectory(trajectory, "w")
+        return trajectory
+
+    def attach(self, function, interval=1, *args, **kwargs):
+        """Call ``function(*args, **kwargs)`` every ``interval`` iterations."""
+        self.observers.append((function, int(interval), args, kwargs))
+
+    def _call_observers(self, x):
+        if not self.observers:
+            return
+        self._obj.sync(x)
+        for function, interval, args, kwargs in self.observers:
+            if self.nsteps % interval == 0:
+                function(*args, **kwargs)
+
+    def _log(self, energy, fmax):
+        if self._logfile is None:
+            return
+        t = time.strftime("%H:%M:%S")
+        self._logfile.write(f"LBFGS: {self.nsteps:6d} {t} {energy:22.14e} {fmax:12.4e}\n")
+        self._logfile.flush()
+
+    def run(self, fmax=0.05, steps=100_000):
+        """Relax until ``max |F| ≤ fmax`` or ``steps`` iterations; True if converged.
+
+        The record of the run is in :attr:`result` (an :class:`OptimizeResult`);
+        a run that does not converge says why in ``result.message``.
+        """
+        converged = False
+        for converged in self.irun(fmax=fmax, steps=steps):
+            pass
+        return converged
+
+    def irun(self, fmax=0.05, steps=100_000):
+        """Generator form of :meth:`run`; yields the convergence flag each iteration."""
+        if not fmax > 0 and fmax != 0:
+            raise ValueError(f"fmax must be >= 0, got {fmax}")
+        if int(steps) < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        start = time.perf_counter()
+        obj = self._obj
+        x = obj.x0()
+        if not np.all(np.isfinite(x)):
+            raise ValueError("positions contain NaN or inf")
+        e, g = obj.evaluate(x)
+        self._nfev = 1
+        self._nfact = 0
+        self._lu = None
+        self._lu_age = 0
+        self._lu_signature = None
+        use_precon = self.precon == "hessian"
+        fm = obj.fmax(g)
+        converged = fm <= fmax
+        message = "converged" if converged else ""
+        self._log(e, fm)
+        self._call_observers(x)
+        yield converged
+        failures = 0
+        nit = 0
+        while not converged and nit < steps:
+            if self.precon == "auto" and not use_precon and nit >= self.precon_after:
+                use_precon = True
+            h0 = self._preconditioner(x, use_precon)
+            p = self.memory.direction(g, h0)
+            slope = float(g @ p)
+            if not (slope < 0 and np.isfinite(slope)):
+                self.memory.reset()
+                p = -(h0(g) if h0 is not None else g)
+                slope = float(g @ p)
+            amax = self.maxstep / max(obj.max_row_norm(p), 1e-300)
+            if len(self.memory) == 0 and h0 is None:
+                alpha0 = amax  # steepest descent has no natural scale: use maxstep
+            else:
+                alpha0 = min(1.0, amax)
+            ok, x_new, e_new, g_new = self._line_search(x, e, g, p, slope, alpha0, amax)
+            if not ok:
+                failures += 1
+                self.memory.reset()
+                self._lu = None  # refactorise at the current point
+                if failures >= 3 or not np.isfinite(e_new):
+                    message = "line search failed three times in a row" if failures >= 3 \
+                        else "energy became non-finite"
+                    break
+                continue
+            failures = 0
+            self.memory.update(x_new - x, g_new - g)
+            x, e, g = x_new, e_new, g_new
+            nit += 1
+            self.nsteps += 1
+            self._lu_age += 1
+            fm = obj.fmax(g)
+            converged = fm <= fmax
+            self._log(e, fm)
+            self._call_observers(x)
+            yield converged
+        if converged:
+            message = "converged"
+        elif not message:
+            message = f"not converged after {nit} iterations (fmax = {fm:.3e} > {fmax:.3e})"
+        obj.sync(x)
+        self.result = OptimizeResult(converged=bool(converged), nit=nit, nfev=self._nfev,
+                                     fmax=fm, energy=float(e), message=message,
+                                     n_factorizations=self._nfact,
+                                     seconds=time.perf_counter() - start)
+        if not converged:
+            yield False
+
+    # -- preconditioner ------------------------------------------------------------
+
+    def _preconditioner(self, x, use):
+        """Return ``q -> (H⁺ + s I)⁻¹ q`` or None."""
+        if not use:
+            return None
+        obj = self._obj
+        sig = obj.signature()
+        stale = self._lu is None or (sig != self._lu_signature and self._lu_age >= self.precon_refresh)
+        if stale:
+            h = obj.hessian(x, psd=True)
+            # The trace of each particle's block is rotation invariant and at
+            # least the stiffness of its weakest active term: a safe scale.
+            trace = obj.block_traces(h.diagonal())
+            positive = trace[trace > 0]
+            if positive.size == 0:
+                self._lu = None
+                return None  # nothing active: the energy is flat, plain L-BFGS
+            shift = self.precon_shift * positive.min()
+            h = (h + shift * sp.identity(h.shape[0], format="csr")).tocsc()
+            self._lu = spla.splu(h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                 options=dict(SymmetricMode=True))
+            self._nfact += 1
+            self._lu_age = 0
+            self._lu_signature = sig
+        return self._lu.solve
+
+    # -- line search ---------------------------------------------------------------
+
+    def _line_search(self, x, f0, g0, p, df0, alpha, amax):
+        """Strong-Wolfe search along p; returns (ok, x, f, g) of the accepted point."""
+        obj = self._obj
+        c1, c2 = self.c1, self.c2
+        tol_f = 1e-10 * abs(f0)
+
+        def phi(a):
+            xa = x + a * p
+            f, g = obj.evaluate(xa)
+            self._nfev += 1
+            return xa, f, g, float(g @ p)
+
+        def descent(a, f, df):
+            if not np.isfinite(f):
+                return False
+            if f <= f0 + c1 * a * df0:
+                return True
+            return abs(f - f0) <= tol_f and df <= (2 * c1 - 1) * df0
+
+        def roundoff(f):
+            return abs(f - f0) <= tol_f
+
+        a_prev, f_prev, df_prev = 0.0, f0, df0
+        best = None
+        for it in range(self.max_linesearch):
+            xa, f, g, df = phi(alpha)
+            if not descent(alpha, f, df) or (it > 0 and f >= f_prev and not roundoff(f)):
+                return self._zoom(phi, descent, roundoff, (a_prev, f_prev, df_prev, best),
+                                  (alpha, f, df), df0)
+            if abs(df) <= -c2 * df0:
+                return True, xa, f, g
+            if df >= 0:
+                return self._zoom(phi, descent, roundoff, (alpha, f, df, (xa, f, g)),
+                                  (a_prev, f_prev, df_prev), df0)
+            if alpha >= amax * (1 - 1e-12):
+                return True, xa, f, g  # capped by maxstep; sufficient decrease holds
+            a_prev, f_prev, df_prev, best = alpha, f, df, (xa, f, g)
+            alpha = min(4.0 * alpha, amax)
+        if best is not None:
+            return (True,) + best
+        return False, x, f0, g0
+
+    def _zoom(self, phi, descent, roundoff, lo, hi, df0):
+        a_lo, f_lo, df_lo, best = lo
+        a_hi, f_hi, df_hi = hi
+        c2 = self.c2
+        for _ in range(self.max_linesearch):
+            width = a_hi - a_lo
+            if abs(width) <= 1e-14 * max(abs(a_lo), abs(a_hi)):
+                break
+            a = _interpolate(a_lo, f_lo, df_lo, a_hi, f_hi, df_hi,
+                             use_energy=np.isfinite(f_hi) and not (roundoff(f_lo) and roundoff(f_hi)))
+            lo_bound, hi_bound = sorted((a_lo + 0.1 * width, a_hi - 0.1 * width))
+            if not (lo_bound <= a <= hi_bound):
+                a = 0.5 * (a_lo + a_hi)
+            xa, f, g, df = phi(a)
+            if not descent(a, f, df) or (f >= f_lo and not roundoff(f) and a_lo != 0.0):
+                a_hi, f_hi, df_hi = a, f, df
+            else:
+                if abs(df) <= -c2 * df0:
+                    return True, xa, f, g
+                if df * (a_hi - a_lo) >= 0:
+                    a_hi, f_hi, df_hi = a_lo, f_lo, df_lo
+                a_lo, f_lo, df_lo, best = a, f, df, (xa, f, g)
+        if best is not None:
+            # No strong-Wolfe point was isolated, but this one decreases the energy.
+            return (True,) + best
+        return False, None, np.nan if not np.isfinite(f_hi) else f_lo, None
+
+
+def _interpolate(a0, f0, d0, a1, f1, d1, use_energy):
+    """Minimiser of the cubic (energies and slopes) or of the secant model (slopes only)."""
+    if use_energy:
+        d = a1 - a0
+        e1 = d0 + d1 - 3.0 * (f0 - f1) / (a0 - a1)
+        disc = e1 * e1 - d0 * d1
+        if disc >= 0 and d != 0:
+            e2 = np.copysign(np.sqrt(disc), d)
+            denom = d1 - d0 + 2.0 * e2
+            if denom != 0:
+                return a1 - d * (d1 + e2 - e1) / denom
+    if d1 != d0:
+        return a0 - d0 * (a1 - a0) / (d1 - d0)
+    return 0.5 * (a0 + a1)
