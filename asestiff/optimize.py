@@ -225,16 +225,19 @@ class LBFGS:
         Largest displacement of any particle in one step (length units).
         Default: 0.1 × the mean interparticle spacing (V/N)^(1/dim) on the
         fast path, 0.2 otherwise.
-    precon : {'auto', 'hessian', None}
+    precon : {None, 'hessian'}
         ``'hessian'``: the initial inverse Hessian of every two-loop recursion
         is (H⁺ + s I)⁻¹, a sparse LU factorisation of the analytic Hessian
         with negative geometric terms dropped (H⁺ is positive semidefinite)
         and a shift s = ``precon_shift`` × the smallest positive trace of a
-        particle's diagonal block. It is refactorised when the set of active contacts/taut ropes
-        has changed and at least ``precon_refresh`` iterations have passed.
-        ``'auto'`` (default): plain L-BFGS first, switching to the Hessian
-        preconditioner after ``precon_after`` iterations without
-        convergence (stiff/soft states). Only on the fast path.
+        particle's diagonal block. It is refactorised when the set of active
+        contacts/taut ropes has changed and at least ``precon_refresh``
+        iterations have passed. Only on the fast path. Measured
+        (benchmarks/minimizers.py): it cuts iterations near a jammed minimum
+        (154 → 20 on a 2D N = 100 packing) but loses to plain L-BFGS from
+        random starts and in rope-stretched states, whose floppy modes it
+        amplifies by 1/s, so the default is None (plain L-BFGS, H0 = γ I with
+        γ = s·y / y·y).
     c1, c2 : float
         Wolfe constants (sufficient decrease, strong curvature).
 
@@ -254,10 +257,10 @@ class LBFGS:
     """
 
     def __init__(self, atoms, logfile=None, trajectory=None, memory=20, maxstep=None,
-                 precon="auto", precon_shift=1e-3, precon_refresh=10, precon_after=30,
+                 precon=None, precon_shift=1.0, precon_refresh=10,
                  c1=1e-4, c2=0.9, max_linesearch=40):
-        if precon not in ("auto", "hessian", None):
-            raise ValueError(f"precon must be 'auto', 'hessian' or None, got {precon!r}")
+        if precon not in ("hessian", None):
+            raise ValueError(f"precon must be 'hessian' or None, got {precon!r}")
         if not 0 < c1 < 0.5 or not c1 < c2 < 1:
             raise ValueError(f"need 0 < c1 < 0.5 and c1 < c2 < 1, got c1={c1}, c2={c2}")
         self.atoms = atoms
@@ -278,7 +281,6 @@ class LBFGS:
         self.precon = precon if self._obj.has_hessian else None
         self.precon_shift = float(precon_shift)
         self.precon_refresh = int(precon_refresh)
-        self.precon_after = int(precon_after)
         self.c1, self.c2 = float(c1), float(c2)
         self.max_linesearch = int(max_linesearch)
         self.observers = []
@@ -369,8 +371,6 @@ class LBFGS:
         failures = 0
         nit = 0
         while not converged and nit < steps:
-            if self.precon == "auto" and not use_precon and nit >= self.precon_after:
-                use_precon = True
             h0 = self._preconditioner(x, use_precon)
             p = self.memory.direction(g, h0)
             slope = float(g @ p)

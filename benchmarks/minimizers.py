@@ -1,0 +1,254 @@
+"""Minimizer benchmark: asestiff.LBFGS against ASE, SciPy and JAX-MD.
+
+Same random start, same energy, relaxed to fmax = 1e-10 (per-particle force
+norm). Prints one table per case with wall time (median of --repeat runs;
+slow peers run once, stopped after --budget seconds), the ratio to
+asestiff.LBFGS, evaluations, final energy per particle, final fmax and
+convergence, then the cost of one energy+forces evaluation.
+
+Run:  python benchmarks/minimizers.py [--repeat 3] [--budget 120] [--cases ...]
+JAX-MD, vesin and matscipy are not dependencies: the peers live in
+benchmarks/peers.py (see its header for the install line); missing ones are
+reported, not faked.
+"""
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from asestiff import LBFGS, RopeCalculator, apply_strain
+from asestiff.build import delaunay_ropes, random_packing
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+FMAX = 1e-10
+
+
+def packing_case(dim, n, phi, seed=0):
+    atoms = random_packing(dim, n, phi, seed=seed)
+    atoms.calc = RopeCalculator(atoms.arrays["radii"], np.zeros((0, 2), np.int64), np.zeros(0))
+    return atoms
+
+
+def stretched_rope_case(seed=0, n=1000, phi0=0.15, eps=-0.5):
+    """Delaunay ropes on a relaxed no-overlap packing, compressed affinely to eps."""
+    atoms = packing_case(3, n, phi0, seed)
+    LBFGS(atoms).run(fmax=1e-12)
+    assert atoms.get_potential_energy() < 1e-20 * n, "packing not overlap-free"
+    ropes, shifts, rest = delaunay_ropes(atoms.positions, atoms.cell.array, 3)
+    atoms.calc = RopeCalculator(atoms.arrays["radii"], ropes, rest, shifts)
+    apply_strain(atoms, eps)
+    return atoms
+
+
+CASES = {
+    "3d-phi0.6": lambda: packing_case(3, 1000, 0.6),
+    "3d-phi0.7": lambda: packing_case(3, 1000, 0.7),
+    "2d-phi0.8": lambda: packing_case(2, 900, 0.8),
+    "2d-phi0.9": lambda: packing_case(2, 900, 0.9),
+    "rope-3d-phi0.15-eps-0.5": stretched_rope_case,
+}
+
+
+def fresh(atoms):
+    copy = atoms.copy()
+    calc = atoms.calc
+    copy.calc = RopeCalculator(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts,
+                               mu=calc.mu, mu_p=calc.mu_p, lambda_c=calc.lambda_c)
+    return copy
+
+
+def fmax_of(forces):
+    return float(np.sqrt((forces**2).sum(axis=1).max()))
+
+
+class Budget(Exception):
+    pass
+
+
+def run_asestiff(atoms, budget, **kwargs):
+    opt = LBFGS(atoms, **kwargs)
+    opt.run(fmax=FMAX, steps=10**7)
+    r = opt.result
+    return dict(seconds=r.seconds, n_evals=r.nfev, energy=r.energy, fmax=r.fmax,
+                converged=r.converged)
+
+
+def run_ase(atoms, budget, optimizer):
+    """ASE optimizer with its defaults on the asestiff calculator, stopped at the budget."""
+    opt = optimizer(atoms, logfile=None)
+    start = time.perf_counter()
+    nev = [0]
+
+    def count():
+        nev[0] += 1
+        if time.perf_counter() - start > budget:
+            raise Budget
+
+    opt.attach(count, interval=1)
+    converged = False
+    try:
+        converged = opt.run(fmax=FMAX, steps=10**8)
+    except Budget:
+        pass
+    seconds = time.perf_counter() - start
+    forces = atoms.get_forces()
+    return dict(seconds=seconds, n_evals=nev[0], energy=atoms.get_potential_energy(),
+                fmax=fmax_of(forces), converged=bool(converged))
+
+
+def run_scipy(atoms, budget):
+    """scipy L-BFGS-B (ftol = 0, gtol = 0: only fmax decides) on the array path."""
+    from scipy.optimize import minimize
+
+    calc = atoms.calc
+    dim = calc.check_atoms(atoms)
+    n = len(atoms)
+    cell = atoms.cell.array
+    start = time.perf_counter()
+    state = dict(nev=0, best=None)
+
+    class Done(Exception):
+        pass
+
+    def fun(x):
+        state["nev"] += 1
+        out = calc.evaluate(x.reshape(n, dim), cell)
+        forces = out["forces"]
+        state["best"] = (out["energy"], fmax_of(forces), x.copy())
+        if fmax_of(forces) <= FMAX:
+            raise Done
+        if time.perf_counter() - start > budget:
+            raise Budget
+        return out["energy"], -forces.ravel()
+
+    x0 = atoms.positions[:, :dim].ravel().copy()
+    converged = False
+    message = ""
+    try:
+        res = minimize(fun, x0, jac=True, method="L-BFGS-B",
+                       options=dict(ftol=0.0, gtol=0.0, maxiter=10**7, maxfun=10**8, maxcor=20))
+        message = res.message
+    except Done:
+        converged = True
+    except Budget:
+        message = "budget"
+    energy, fm, _ = state["best"]
+    return dict(seconds=time.perf_counter() - start, n_evals=state["nev"], energy=energy,
+                fmax=fm, converged=converged, message=str(message))
+
+
+def run_jaxmd(atoms, budget):
+    import peers
+
+    dim = atoms.calc.check_atoms(atoms)
+    length = atoms.cell.array[0, 0]
+    # The peer compiles and warms up on a first full run, then times a second.
+    return peers.jaxmd_fire(atoms.positions[:, :dim], atoms.calc.radii, length,
+                            fmax=FMAX, max_steps=200_000)
+
+
+def median_run(fn, atoms, repeat, budget, **kwargs):
+    runs = [fn(fresh(atoms), budget, **kwargs) for _ in range(repeat)]
+    best = runs[0]
+    best["seconds"] = statistics.median(r["seconds"] for r in runs)
+    return best
+
+
+def eval_costs(atoms):
+    """Microseconds per energy+forces evaluation along different paths."""
+    dim = atoms.calc.check_atoms(atoms)
+    calc = atoms.calc
+    x = np.ascontiguousarray(atoms.positions[:, :dim])
+    cell = atoms.cell.array
+    calc.evaluate(x, cell)
+    reps = 400
+    t = time.perf_counter()
+    for _ in range(reps):
+        calc.evaluate(x, cell)
+    out = {"asestiff kernel (evaluate)": (time.perf_counter() - t) / reps * 1e6}
+    a = fresh(atoms)
+    a.get_forces()
+    t = time.perf_counter()
+    for k in range(reps // 4):
+        a.positions[0, 0] += 1e-12 * (-1) ** k  # defeat the results cache, keep the lists
+        a.get_forces()
+    out["asestiff via ASE Calculator"] = (time.perf_counter() - t) / (reps // 4) * 1e6
+    try:
+        import peers
+
+        length = cell[0, 0]
+        out["JAX-MD soft_sphere (jit)"] = peers.jaxmd_eval_cost(x, calc.radii, length)
+        out["ASE + vesin + numpy"] = peers.vesin_eval_cost(x, calc.radii, length)
+        if hasattr(peers, "matscipy_eval_cost"):
+            try:
+                out["ASE + matscipy"] = peers.matscipy_eval_cost(x, calc.radii, length)
+            except (ImportError, NotImplementedError) as err:
+                out["ASE + matscipy"] = f"n/a ({err})"
+    except ImportError as err:
+        out["peers"] = f"n/a ({err})"
+    return out
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--budget", type=float, default=120.0,
+                        help="seconds after which a slow peer is stopped")
+    parser.add_argument("--cases", nargs="*", default=list(CASES))
+    parser.add_argument("--peers", nargs="*",
+                        default=["ase-lbfgs", "ase-fire", "scipy", "jaxmd"])
+    args = parser.parse_args(argv)
+    import platform
+
+    print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
+          f"fmax = {FMAX:g}; median of {args.repeat} for asestiff")
+    from ase.optimize import FIRE as AseFIRE
+    from ase.optimize import LBFGS as AseLBFGS
+
+    for name in args.cases:
+        atoms = CASES[name]()
+        n = len(atoms)
+        LBFGS(fresh(atoms)).run(fmax=1e-2, steps=5)  # compile kernels outside timings
+        rows = [("asestiff.LBFGS", median_run(run_asestiff, atoms, args.repeat, args.budget))]
+        rows.append(("asestiff.LBFGS precon=hessian",
+                     median_run(run_asestiff, atoms, 1, args.budget, precon="hessian")))
+        peer_fns = {
+            "ase-lbfgs": ("ase.optimize.LBFGS", lambda a, b: run_ase(a, b, AseLBFGS)),
+            "ase-fire": ("ase.optimize.FIRE", lambda a, b: run_ase(a, b, AseFIRE)),
+            "scipy": ("scipy L-BFGS-B", run_scipy),
+            "jaxmd": ("JAX-MD fire_descent", run_jaxmd),
+        }
+        for key in args.peers:
+            label, fn = peer_fns[key]
+            if key == "jaxmd" and name.startswith("rope"):
+                continue  # JAX-MD has no rope energy; soft spheres only
+            try:
+                rows.append((label, fn(fresh(atoms), args.budget)))
+            except ImportError as err:
+                rows.append((label, dict(error=str(err))))
+        ref = rows[0][1]["seconds"]
+        print(f"\n## {name} (N = {n})")
+        print(f"| method | seconds | ratio to asestiff | evals | E/N | fmax | converged |")
+        print("|---|---:|---:|---:|---:|---:|---|")
+        for label, r in rows:
+            if "error" in r:
+                print(f"| {label} | n/a | | | | | {r['error']} |")
+                continue
+            flag = "yes" if r["converged"] else ("no (budget)" if r["seconds"] >= args.budget
+                                                 else "no")
+            bound = ">" if not r["converged"] and r["seconds"] >= args.budget else ""
+            print(f"| {label} | {r['seconds']:.3f} | {bound}{r['seconds'] / ref:.1f} | "
+                  f"{r['n_evals']} | {r['energy'] / n:.3e} | {r['fmax']:.1e} | {flag} |")
+        print("\nevaluation cost (µs, energy + forces):")
+        for label, cost in eval_costs(atoms).items():
+            print(f"  {label:32s} {cost if isinstance(cost, str) else f'{cost:9.1f}'}")
+        sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,278 @@
+"""Cell geometry (asestiff.cell) and sample builders (asestiff.build)."""
+
+import numpy as np
+import pytest
+from ase import Atoms
+
+from conftest import make_atoms
+
+from asestiff import apply_strain, deformation_gradient
+from asestiff.build import delaunay_ropes, random_packing
+from asestiff.build.packing import box_length, default_radii
+from asestiff.cell import (
+    cell_volume,
+    check_strain,
+    reduced_cell,
+    strained_cell,
+    system_dimension,
+)
+
+#: Products and inverses of O(1) 3x3 matrices: a few ulp.
+LINALG_RTOL = 1e-13
+
+
+# -- deformation gradient ---------------------------------------------------------------
+
+def test_deformation_gradient_3d():
+    lam = deformation_gradient(0.3, -0.2, 3)
+    expected = np.array([[1, 0, 0.3 * 0.8], [0, 1, 0], [0, 0, 0.8]])
+    np.testing.assert_allclose(lam, expected, rtol=LINALG_RTOL, atol=0)
+    # S(γ) · U(ε) by definition.
+    s = np.eye(3)
+    s[0, 2] = 0.3
+    np.testing.assert_allclose(lam, s @ np.diag([1, 1, 0.8]), rtol=LINALG_RTOL, atol=0)
+
+
+def test_deformation_gradient_2d():
+    lam = deformation_gradient(-0.5, 0.1, 2)
+    s = np.array([[1.0, -0.5], [0.0, 1.0]])
+    np.testing.assert_allclose(lam, s @ np.diag([1.0, 1.1]), rtol=LINALG_RTOL, atol=0)
+
+
+def test_strained_cell_is_cell0_lambda_t(dim):
+    cell0 = np.diag([3.0, 4.0, 5.0 if dim == 3 else 1.0])
+    cell = strained_cell(cell0, -0.25, 0.5, dim)
+    lam = deformation_gradient(0.5, -0.25, dim)
+    np.testing.assert_allclose(cell[:dim, :dim], cell0[:dim, :dim] @ lam.T, rtol=LINALG_RTOL)
+    if dim == 2:
+        np.testing.assert_array_equal(cell[2], [0, 0, 1])
+    # Uniaxial axis is the last periodic one; its length shrinks by 1 + ε.
+    assert cell_volume(cell, dim) == pytest.approx(0.75 * cell_volume(cell0, dim), rel=LINALG_RTOL)
+
+
+@pytest.mark.parametrize("eps", [-1.0, -1.5, np.nan, np.inf])
+def test_bad_eps_rejected(eps):
+    with pytest.raises(ValueError, match="eps"):
+        check_strain(eps)
+    with pytest.raises(ValueError, match="eps"):
+        deformation_gradient(0.0, eps)
+    atoms = random_packing(3, 4, 0.3, 0)
+    with pytest.raises(ValueError, match="eps"):
+        apply_strain(atoms, eps)
+
+
+def test_bad_gamma_and_dim_rejected():
+    with pytest.raises(ValueError, match="gamma"):
+        check_strain(0.0, np.nan)
+    with pytest.raises(ValueError, match="dim"):
+        deformation_gradient(0.0, 0.0, 4)
+
+
+# -- apply_strain ---------------------------------------------------------------------------
+
+def test_apply_strain_moves_positions_affinely(dim):
+    atoms = random_packing(dim, 30, 0.5, 1)
+    x0 = atoms.positions.copy()
+    cell0 = atoms.cell.array.copy()
+    apply_strain(atoms, -0.1, 0.2)
+    lam = np.eye(3)
+    lam[:dim, :dim] = deformation_gradient(0.2, -0.1, dim)
+    np.testing.assert_allclose(atoms.cell.array, cell0 @ lam.T, rtol=LINALG_RTOL, atol=1e-14)
+    np.testing.assert_allclose(atoms.positions, x0 @ lam.T, rtol=LINALG_RTOL, atol=1e-12)
+    np.testing.assert_array_equal(atoms.info["reference_cell"], cell0)
+    if dim == 2:
+        assert np.all(atoms.positions[:, 2] == 0)
+
+
+def test_apply_strain_increments_keep_nonaffine_displacements(dim):
+    """Total strains are measured from the reference cell; each call maps the
+    current positions by the increment only."""
+    atoms = random_packing(dim, 20, 0.5, 2)
+    cell0 = atoms.cell.array.copy()
+    apply_strain(atoms, -0.1)
+    kick = np.zeros(3)
+    kick[0] = 0.37
+    atoms.positions[0] += kick  # a "relaxation" step
+    x1 = atoms.positions.copy()
+    apply_strain(atoms, -0.2, 0.1)
+    np.testing.assert_allclose(atoms.cell.array, strained_cell(cell0, -0.2, 0.1, dim),
+                               rtol=LINALG_RTOL, atol=1e-14)
+    # increment = Λ(0.1, -0.2) Λ(0, -0.1)^-1
+    inc = deformation_gradient(0.1, -0.2, dim) @ np.linalg.inv(deformation_gradient(0.0, -0.1, dim))
+    np.testing.assert_allclose(atoms.positions[:, :dim], x1[:, :dim] @ inc.T, rtol=LINALG_RTOL,
+                               atol=1e-12)
+    # Straining back to zero restores the reference cell.
+    apply_strain(atoms, 0.0)
+    np.testing.assert_allclose(atoms.cell.array, cell0, rtol=LINALG_RTOL, atol=1e-14)
+
+
+def test_apply_strain_explicit_reference_cell():
+    atoms = random_packing(3, 10, 0.4, 3)
+    ref = atoms.cell.array * 2.0
+    cell = apply_strain(atoms, -0.5, 0.0, reference_cell=ref)
+    np.testing.assert_allclose(cell, ref @ np.diag([1.0, 1.0, 0.5]), rtol=LINALG_RTOL)
+    assert "reference_cell" not in atoms.info
+
+
+def test_apply_strain_rejects_non_periodic():
+    atoms = Atoms("X2", positions=[[0, 0, 0], [1, 0, 0]], cell=np.eye(3) * 5, pbc=False)
+    with pytest.raises(ValueError, match="pbc"):
+        apply_strain(atoms, -0.1)
+
+
+# -- system_dimension / volume -------------------------------------------------------------
+
+def test_system_dimension():
+    assert system_dimension(np.eye(3), (True, True, True)) == 3
+    assert system_dimension(np.eye(3), (True, True, False)) == 2
+    assert system_dimension(np.eye(3), True) == 3
+    with pytest.raises(ValueError, match="pbc"):
+        system_dimension(np.eye(3), (False, False, False))
+    with pytest.raises(ValueError, match="pbc"):
+        system_dimension(np.eye(3), (True, False, True))
+    bad = np.eye(3)
+    bad[2] = (0, 0, 2)
+    with pytest.raises(ValueError, match="cell"):
+        system_dimension(bad, (True, True, False))
+    bad = np.eye(3)
+    bad[0, 2] = 0.5
+    with pytest.raises(ValueError, match="cell"):
+        system_dimension(bad, (True, True, False))
+    with pytest.raises(ValueError, match="cell"):
+        system_dimension(np.zeros((3, 3)), True)
+    with pytest.raises(ValueError, match="cell"):
+        system_dimension(np.full((3, 3), np.nan), True)
+
+
+def test_cell_volume_is_positive_area_in_2d():
+    cell = np.array([[2.0, 0, 0], [1.0, -3.0, 0], [0, 0, 1]])
+    assert cell_volume(cell, 2) == pytest.approx(6.0, rel=LINALG_RTOL)
+    assert cell_volume(cell, 3) == pytest.approx(6.0, rel=LINALG_RTOL)
+
+
+# -- reduced_cell ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("gamma", [-1.0, -0.7, 0.0, 0.49, 1.0, 3.0])
+def test_reduced_cell_spans_the_same_lattice(dim, gamma):
+    cell = strained_cell(np.diag([4.0, 5.0, 6.0 if dim == 3 else 1.0]), -0.3, gamma, dim)
+    reduced, transform = reduced_cell(cell, dim)
+    h = cell[:dim, :dim]
+    assert transform.dtype.kind == "i"
+    assert abs(round(np.linalg.det(transform))) == 1
+    np.testing.assert_allclose(reduced, transform @ h, rtol=0, atol=1e-12 * np.abs(h).max())
+    # Reduced vectors are never longer than the shortest lattice vector needs:
+    # the perpendicular widths of the reduced cell are at least those of the
+    # original (the pair search relies on this to scan few bins).
+    def widths(m):
+        return 1.0 / np.linalg.norm(np.linalg.inv(m), axis=0)
+
+    assert np.all(np.sort(widths(reduced)) >= np.sort(widths(h)).min() * (1 - 1e-12))
+    assert abs(np.linalg.det(reduced)) == pytest.approx(abs(np.linalg.det(h)), rel=LINALG_RTOL)
+
+
+def test_unit_shear_reduces_to_the_unsheared_box(dim):
+    cell0 = np.diag([5.0, 5.0, 5.0 if dim == 3 else 1.0])
+    for gamma in (1.0, -1.0):
+        reduced, _ = reduced_cell(strained_cell(cell0, 0.0, gamma, dim), dim)
+        # Same lattice as the square/cubic box: rows are ±(axis vectors).
+        np.testing.assert_allclose(np.sort(np.abs(reduced).ravel()),
+                                   np.sort(np.abs(cell0[:dim, :dim]).ravel()), atol=1e-12)
+
+
+# -- build ----------------------------------------------------------------------------------------
+
+def test_random_packing_reproducible_and_correct(dim):
+    a = random_packing(dim, 50, 0.55, seed=4)
+    b = random_packing(dim, 50, 0.55, seed=4)
+    c = random_packing(dim, 50, 0.55, seed=5)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    assert not np.array_equal(a.positions, c.positions)
+    radii = a.arrays["radii"]
+    np.testing.assert_array_equal(radii, default_radii(dim, 50))
+    unit = np.pi if dim == 2 else 4.0 * np.pi / 3.0
+    volume = cell_volume(a.cell.array, dim)
+    assert np.sum(unit * radii**dim) / volume == pytest.approx(0.55, rel=LINALG_RTOL)
+    assert system_dimension(a.cell.array, a.pbc) == dim
+    if dim == 2:
+        assert np.all(a.positions[:, 2] == 0)
+        assert sorted(set(radii)) == [1.0, 1.4] and np.sum(radii == 1.0) == 25
+    else:
+        assert np.all(radii == 1.0)
+    frac = a.get_scaled_positions(wrap=False)[:, :dim]
+    assert np.all((frac >= 0) & (frac < 1))
+
+
+@pytest.mark.parametrize("phi", [0.0, 1.0, -0.1, 1.5])
+def test_random_packing_bad_phi(phi):
+    with pytest.raises(ValueError, match="phi"):
+        random_packing(3, 10, phi, 0)
+    with pytest.raises(ValueError, match="phi"):
+        box_length(np.ones(3), phi, 3)
+
+
+def test_random_packing_bad_n_and_radii():
+    with pytest.raises(ValueError, match="n"):
+        random_packing(3, 0, 0.5, 0)
+    with pytest.raises(ValueError, match="radii"):
+        random_packing(3, 5, 0.5, 0, radii=np.ones(4))
+    with pytest.raises(ValueError, match="dim"):
+        random_packing(4, 5, 0.5, 0)
+
+
+def test_random_packing_single_particle():
+    atoms = random_packing(3, 1, 0.3, 0)
+    assert len(atoms) == 1
+
+
+def _delaunay_checks(atoms, dim, ropes, shifts, rest):
+    n = len(atoms)
+    assert ropes.dtype == np.int64 and shifts.dtype == np.int64
+    assert ropes.shape[1] == 2 and shifts.shape == (len(ropes), 3)
+    assert np.all(shifts[:, dim:] == 0)
+    assert np.all(ropes[:, 0] < ropes[:, 1])
+    keys = {(i, j, *s) for (i, j), s in zip(ropes.tolist(), shifts.tolist())}
+    assert len(keys) == len(ropes), "duplicate ropes"
+    # Rest lengths are the rope lengths in the given (unwrapped) positions.
+    h = atoms.cell.array[:dim, :dim]
+    x = atoms.positions[:, :dim]
+    vec = x[ropes[:, 1]] - x[ropes[:, 0]] + shifts[:, :dim] @ h
+    np.testing.assert_allclose(np.linalg.norm(vec, axis=1), rest, rtol=1e-12)
+    # Every particle is connected, and no edge spans half a box: the periodic
+    # triangulation of a large sample has short, local edges.
+    assert set(ropes.ravel()) == set(range(n))
+    assert rest.max() < 0.5 * np.min(1.0 / np.linalg.norm(np.linalg.inv(h), axis=0))
+    # Mean degree of a Delaunay triangulation: 6 in 2D (Euler), ~15.5 in 3D.
+    degree = 2 * len(ropes) / n
+    if dim == 2:
+        assert degree == pytest.approx(6.0, abs=1e-9)
+    else:
+        assert 14.0 < degree < 17.0
+
+
+def test_delaunay_ropes(dim):
+    atoms = random_packing(dim, 200, 0.5, 8)
+    ropes, shifts, rest = delaunay_ropes(atoms.positions, atoms.cell.array, dim)
+    _delaunay_checks(atoms, dim, ropes, shifts, rest)
+
+
+def test_delaunay_ropes_unwrapped_positions(dim):
+    """Shifts refer to the unwrapped input positions, in a sheared cell."""
+    atoms = random_packing(dim, 200, 0.5, 9)
+    apply_strain(atoms, -0.1, 0.4)
+    ropes0, shifts0, rest0 = delaunay_ropes(atoms.positions, atoms.cell.array, dim)
+    rng = np.random.default_rng(0)
+    m = np.zeros((len(atoms), 3), np.int64)
+    m[:, :dim] = rng.integers(-5, 6, (len(atoms), dim))
+    moved = atoms.copy()
+    moved.positions += m @ atoms.cell.array
+    ropes, shifts, rest = delaunay_ropes(moved.positions, moved.cell.array, dim)
+    _delaunay_checks(moved, dim, ropes, shifts, rest)
+    np.testing.assert_array_equal(ropes, ropes0)
+    np.testing.assert_array_equal(shifts, shifts0 + m[ropes0[:, 0]] - m[ropes0[:, 1]])
+    np.testing.assert_allclose(rest, rest0, rtol=1e-12)
+
+
+def test_delaunay_ropes_tiny_box_is_an_error():
+    atoms = make_atoms(np.array([[0.5, 0.5], [1.5, 1.2]]), 2.0 * np.eye(2))
+    with pytest.raises(ValueError, match="cell"):
+        delaunay_ropes(atoms.positions, atoms.cell.array, 2)
