@@ -51,7 +51,7 @@ def _demo(args):
         eps = step * args.d_eps
         apply_strain(atoms, eps)
         opt = LBFGS(atoms)
-        opt.run(fmax=1e-10, steps=100_000)
+        opt.run(fmax=1e-10, steps=args.max_iter)
         energy = atoms.get_potential_energy()
         e_rope = atoms.calc.get_property("energy_rope", atoms)
         e_rep = atoms.calc.get_property("energy_repulsion", atoms)
@@ -71,13 +71,16 @@ def build_parser():
     demo = sub.add_parser("demo", help="small end-to-end rope-model run",
                           description=_demo.__doc__)
     demo.add_argument("--dim", type=int, choices=(2, 3), default=2)
-    demo.add_argument("--n", type=_positive_int, default=200, help="particles (default 200)")
+    demo.add_argument("--n", type=_positive_int, default=100, help="particles (default 100)")
     demo.add_argument("--phi0", type=_fraction, default=0.6,
                       help="initial volume/area fraction (default 0.6)")
     demo.add_argument("--lambda-c", type=float, default=1.0, help="rope slack extension")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--d-eps", type=float, default=-0.02, help="strain step (default -0.02)")
-    demo.add_argument("--steps", type=_positive_int, default=15, help="strain steps (default 15)")
+    demo.add_argument("--d-eps", type=float, default=-0.03, help="strain step (default -0.03)")
+    demo.add_argument("--steps", type=_positive_int, default=10, help="strain steps (default 10)")
+    demo.add_argument("--max-iter", type=_positive_int, default=20_000,
+                      help="L-BFGS iterations per strain step before giving up (default 20000); "
+                           "a step that did not reach fmax = 1e-10 shows conv = False")
     demo.set_defaults(func=_demo)
     return parser
 

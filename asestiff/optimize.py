@@ -319,12 +319,12 @@ class LBFGS:
         self.observers.append((function, int(interval), args, kwargs))
 
     def _call_observers(self, x):
-        if not self.observers:
+        due = [obs for obs in self.observers if self.nsteps % obs[1] == 0]
+        if not due:
             return
-        self._obj.sync(x)
-        for function, interval, args, kwargs in self.observers:
-            if self.nsteps % interval == 0:
-                function(*args, **kwargs)
+        self._obj.sync(x)  # observers see the current atoms and results
+        for function, _, args, kwargs in due:
+            function(*args, **kwargs)
 
     def _log(self, energy, fmax):
         if self._logfile is None:

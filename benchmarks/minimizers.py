@@ -72,7 +72,19 @@ class Budget(Exception):
 
 def run_asestiff(atoms, budget, **kwargs):
     opt = LBFGS(atoms, **kwargs)
-    opt.run(fmax=FMAX, steps=10**7)
+    start = time.perf_counter()
+
+    def stop_at_budget():
+        if time.perf_counter() - start > budget:
+            raise Budget
+
+    opt.attach(stop_at_budget, interval=100)
+    try:
+        opt.run(fmax=FMAX, steps=10**8)
+    except Budget:
+        last = opt._obj.last
+        return dict(seconds=time.perf_counter() - start, n_evals=opt._nfev,
+                    energy=last["energy"], fmax=fmax_of(last["forces"]), converged=False)
     r = opt.result
     return dict(seconds=r.seconds, n_evals=r.nfev, energy=r.energy, fmax=r.fmax,
                 converged=r.converged)
@@ -214,7 +226,8 @@ def main(argv=None):
         atoms = CASES[name]()
         n = len(atoms)
         LBFGS(fresh(atoms)).run(fmax=1e-2, steps=5)  # compile kernels outside timings
-        rows = [("asestiff.LBFGS", median_run(run_asestiff, atoms, args.repeat, args.budget))]
+        repeat = 1 if name.startswith("rope") else args.repeat  # minutes per run there
+        rows = [("asestiff.LBFGS", median_run(run_asestiff, atoms, repeat, args.budget))]
         rows.append(("asestiff.LBFGS precon=hessian",
                      median_run(run_asestiff, atoms, 1, args.budget, precon="hessian")))
         peer_fns = {
