@@ -19,6 +19,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .kernels.lbfgs import two_loop_first, two_loop_second
+
 __all__ = ["LBFGS", "LBFGSMemory", "OptimizeResult"]
 
 
@@ -59,6 +61,9 @@ class OptimizeResult:
 class LBFGSMemory:
     """Limited-memory inverse-Hessian approximation (Nocedal & Wright, Alg. 7.4).
 
+    The last ``memory`` pairs live in a ring buffer; the two loops run in
+    numba (:mod:`asestiff.kernels.lbfgs`).
+
     Parameters
     ----------
     memory : int
@@ -69,24 +74,39 @@ class LBFGSMemory:
         if int(memory) < 1:
             raise ValueError(f"memory must be >= 1, got {memory}")
         self.memory = int(memory)
+        self._s = self._y = None
         self.reset()
 
     def reset(self):
-        self.s, self.y, self.rho = [], [], []
+        self._count = 0
+        self._next = 0
 
     def __len__(self):
-        return len(self.s)
+        return self._count
+
+    def _order(self):
+        m = self.memory
+        return np.array([(self._next - self._count + k) % m for k in range(self._count)],
+                        dtype=np.int64)
 
     def update(self, s, y):
         """Add a pair; skipped (returns False) unless the curvature s·y > 0."""
         sy = float(s @ y)
         if not (sy > 1e-300 and sy > 1e-14 * np.linalg.norm(s) * np.linalg.norm(y)):
             return False
-        if len(self.s) == self.memory:
-            del self.s[0], self.y[0], self.rho[0]
-        self.s.append(s)
-        self.y.append(y)
-        self.rho.append(1.0 / sy)
+        if self._s is None or self._s.shape[1] != s.size:
+            self._s = np.zeros((self.memory, s.size))
+            self._y = np.zeros((self.memory, s.size))
+            self._rho = np.zeros(self.memory)
+            self._alpha = np.zeros(self.memory)
+            self.reset()
+        k = self._next
+        self._s[k] = s
+        self._y[k] = y
+        self._rho[k] = 1.0 / sy
+        self._next = (k + 1) % self.memory
+        self._count = min(self._count + 1, self.memory)
+        self._newest = k
         return True
 
     def direction(self, g, apply_h0=None):
@@ -95,21 +115,16 @@ class LBFGSMemory:
         ``apply_h0(q)`` applies the initial inverse Hessian (a preconditioner);
         without it H0 = γ I with γ = s·y / y·y of the newest pair.
         """
-        q = g.copy()
-        alpha = np.empty(len(self.s))
-        for k in range(len(self.s) - 1, -1, -1):
-            alpha[k] = self.rho[k] * (self.s[k] @ q)
-            q -= alpha[k] * self.y[k]
+        if self._count == 0:
+            return -(apply_h0(g) if apply_h0 is not None else g)
+        order = self._order()
+        q = two_loop_first(g, self._s, self._y, self._rho, order, self._alpha)
         if apply_h0 is not None:
-            r = apply_h0(q)
-        elif self.s:
-            r = q * (self.rho[-1] ** -1 / (self.y[-1] @ self.y[-1]))
+            r = np.ascontiguousarray(apply_h0(q), dtype=float)
         else:
-            r = q
-        for k in range(len(self.s)):
-            beta = self.rho[k] * (self.y[k] @ r)
-            r += (alpha[k] - beta) * self.s[k]
-        return -r
+            y = self._y[self._newest]
+            r = q * (1.0 / (self._rho[self._newest] * (y @ y)))
+        return two_loop_second(r, self._s, self._y, self._rho, order, self._alpha)
 
 
 class _ArrayObjective:
@@ -257,7 +272,7 @@ class LBFGS:
     """
 
     def __init__(self, atoms, logfile=None, trajectory=None, memory=20, maxstep=None,
-                 precon=None, precon_shift=1.0, precon_refresh=10,
+                 precon=None, precon_shift=1e-3, precon_refresh=10,
                  c1=1e-4, c2=0.9, max_linesearch=40):
         if precon not in ("hessian", None):
             raise ValueError(f"precon must be 'hessian' or None, got {precon!r}")
