@@ -276,3 +276,33 @@ def test_delaunay_ropes_tiny_box_is_an_error():
     atoms = make_atoms(np.array([[0.5, 0.5], [1.5, 1.2]]), 2.0 * np.eye(2))
     with pytest.raises(ValueError, match="cell"):
         delaunay_ropes(atoms.positions, atoms.cell.array, 2)
+
+
+@pytest.mark.parametrize("gamma", [3.0, -5.0])
+def test_delaunay_ropes_strongly_sheared_cell(dim, gamma):
+    """Strongly sheared (thin) cells are triangulated in their reduced basis.
+
+    In 2D the periodic triangulation has exactly 3N edges (Euler on the torus);
+    in both dimensions one layer of images gives the same ropes as two.
+    """
+    atoms = random_packing(dim, 50, 0.5, 1)
+    apply_strain(atoms, 0.0, gamma)
+    ropes, shifts, rest = delaunay_ropes(atoms.positions, atoms.cell.array, dim)
+    ropes2, shifts2, _ = delaunay_ropes(atoms.positions, atoms.cell.array, dim, images=2)
+
+    def keys(r, s):
+        return {(i, j, *t) for (i, j), t in zip(r.tolist(), s.tolist())}
+
+    assert keys(ropes, shifts) == keys(ropes2, shifts2)
+    if dim == 2:
+        assert len(ropes) == 3 * len(atoms)
+    h = atoms.cell.array[:dim, :dim]
+    vec = atoms.positions[ropes[:, 1], :dim] - atoms.positions[ropes[:, 0], :dim] \
+        + shifts[:, :dim] @ h
+    np.testing.assert_allclose(np.linalg.norm(vec, axis=1), rest, rtol=1e-12)
+
+
+def test_delaunay_ropes_bad_images():
+    atoms = random_packing(2, 20, 0.5, 1)
+    with pytest.raises(ValueError, match="images"):
+        delaunay_ropes(atoms.positions, atoms.cell.array, 2, images=0)

@@ -114,7 +114,7 @@ def test_rope_exactly_at_slack_length(dim):
     atoms.calc = RopeCalculator([0.5, 0.5], [[0, 1]], [ell / 2.5], mu=1.0, lambda_c=2.5)
     assert atoms.get_potential_energy() == 0.0
     assert np.all(atoms.get_forces() == 0.0) and np.all(atoms.get_stress() == 0.0)
-    assert atoms.calc.get_hessian(atoms).nnz == 0 or not atoms.calc.get_hessian(atoms).toarray().any()
+    assert not atoms.calc.get_hessian(atoms).toarray().any()
 
 
 def test_delaunay_ropes_at_rest_are_slack(dim):
@@ -317,3 +317,32 @@ def test_deterministic(dim):
     c.calc = RopeCalculator(a.calc.radii, a.calc.ropes, a.calc.rest_lengths, a.calc.shifts,
                             mu=a.calc.mu, lambda_c=a.calc.lambda_c)
     assert _identical(first, _results(c))
+
+
+# -- dilute systems ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("box", [1e3, 1e6])
+def test_dilute_huge_box(dim, box):
+    """A few particles in a box 1e3-1e6 times wider than the cutoff: no bin
+    explosion (memory or time), and the contacts and ropes that exist are found."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0.0, box, (8, dim))
+    x[1] = x[0]
+    x[1, 0] += 0.015  # overlaps particle 0 (σ = 0.02)
+    x[3] = x[2]
+    x[3, -1] -= 0.019  # overlaps particle 2 ...
+    x[2] -= box * np.eye(dim)[0]  # ... through a periodic image
+    x[5] = x[4]
+    x[5, 0] += 0.7  # a taut rope (λ_c ℓ_0 = 0.5 < ℓ)
+    atoms = make_atoms(x, box * np.eye(dim))
+    atoms.calc = RopeCalculator(np.full(8, 0.01), [[4, 5]], [0.5], mu=1.0)
+    ref = reference(atoms)
+    assert ref["energy_repulsion"] > 0 and ref["energy_rope"] > 0
+    # REF_RTOL assumed |x| ≲ 100; the error of a term vector grows with ulp(|x|),
+    # so the tolerance scales with box / 100 (1e-5 at 1e6: ulp(1e6) ~ 1e-10
+    # against overlaps of ~1e-3 is ~1e-7 relative, still 100 times below).
+    rtol = REF_RTOL * box / 1e2
+    for key in ("energy_rope", "energy_repulsion"):
+        atoms.get_potential_energy()
+        assert atoms.calc.results[key] == pytest.approx(ref[key], rel=rtol, abs=0), key
+    assert_close_scaled(atoms.get_forces()[:, :dim], ref["forces"], rtol, "forces")

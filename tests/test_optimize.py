@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from ase.constraints import FixAtoms
 from ase.filters import Filter
-from ase.io import read
+from ase.io import Trajectory, read
 
 from asestiff import LBFGS, OptimizeResult, RopeCalculator
 from asestiff.build import delaunay_ropes, random_packing
@@ -172,22 +172,24 @@ def test_observers_called(dim):
     assert e[-1] == opt.result.energy
 
 
-def test_trajectory_written_and_readable(tmp_path, dim):
+@pytest.mark.parametrize("how", ["path", "object"])
+def test_trajectory_written_and_readable(tmp_path, dim, how):
     atoms = _packing(dim, 50, 0.8, seed=8)
     path = tmp_path / "relax.traj"
-    opt = LBFGS(atoms, trajectory=str(path))
-    assert opt.run(fmax=1e-9, steps=5000)
-    if hasattr(opt, "close"):
-        opt.close()
-    elif opt._trajectory is not None:  # the driver owns the file it opened
-        opt._trajectory.close()
+    if how == "path":
+        opt = LBFGS(atoms, trajectory=str(path))
+        assert opt.run(fmax=1e-9, steps=5000)
+    else:
+        with Trajectory(str(path), "w") as traj:
+            opt = LBFGS(atoms, trajectory=traj)
+            assert opt.run(fmax=1e-9, steps=5000)
     frames = read(str(path), ":")
     assert len(frames) == opt.result.nit + 1
     energies = np.array([f.get_potential_energy() for f in frames])
     assert np.all(np.isfinite(energies))
     assert energies[-1] == pytest.approx(opt.result.energy, rel=1e-14)
     assert np.all(np.diff(energies) <= ROUNDOFF_ACCEPT * np.abs(energies[:-1]))
-    np.testing.assert_allclose(frames[-1].positions, atoms.positions, rtol=0, atol=0)
+    np.testing.assert_array_equal(frames[-1].positions, atoms.positions)
     assert frames[0].get_forces().shape == (len(atoms), 3)
 
 

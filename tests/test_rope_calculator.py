@@ -345,7 +345,8 @@ def test_hessian_matches_finite_differences(dim):
 def test_hessian_of_slack_open_system_is_zero(dim):
     atoms = _pair(dim, 5.0, 8.0, [1.0, 1.0], [[0, 1]], [4.0])
     hess = atoms.calc.get_hessian(atoms)
-    assert hess.shape == (2 * dim, 2 * dim) and hess.nnz == 0 or np.all(hess.toarray() == 0)
+    assert hess.shape == (2 * dim, 2 * dim)
+    assert not hess.toarray().any()
 
 
 # -- 7. bad input ----------------------------------------------------------------------

@@ -198,8 +198,7 @@ class RopeCalculator(Calculator):
         rope_off = shift_offsets(rope_shift, h)
         keep = filter_ropes(x_nc, self.ropes[:, 0], self.ropes[:, 1], rope_off, rope_thr, skin)
         self._lists = dict(
-            cell=cell.copy(),
-            dim=dim,
+            cell_bytes=np.ascontiguousarray(cell, dtype=float).tobytes(),
             x_ref=x_nc.copy(),
             half_skin_sq=(0.5 * skin) ** 2,
             pair=(i_p, j_p, off_pc, sigma_p, self.parameters["mu_p"] / sigma_p**2),
@@ -214,8 +213,8 @@ class RopeCalculator(Calculator):
 
     def _ensure_lists(self, x_nc, cell, dim):
         lists = self._lists
-        if (lists is None or lists["dim"] != dim or lists["x_ref"].shape != x_nc.shape
-                or not np.array_equal(lists["cell"], cell)
+        if (lists is None or lists["x_ref"].shape != x_nc.shape
+                or lists["cell_bytes"] != cell.tobytes()
                 or max_displacement_sq(x_nc, lists["x_ref"]) > lists["half_skin_sq"]):
             self._build_lists(x_nc, cell, dim)
         return self._lists

@@ -52,19 +52,32 @@ def pair_search(x_nc, cell, cutoff_n, skin):
     # Perpendicular widths of the cell: V / |face area| = 1 / |row k of inv.T|.
     nb = np.empty(dim, np.int64)
     reach = np.empty(dim, np.int64)
+    width_k = np.empty(dim)
+    bins_total = 1.0
     for k in range(dim):
         norm = 0.0
         for c in range(dim):
             norm += inv[c, k] * inv[c, k]
         width = 1.0 / np.sqrt(norm)
+        width_k[k] = width
         nbk = int(width / rc)
         if nbk < 1:
             nbk = 1
         if nbk > 1024:
             nbk = 1024
         nb[k] = nbk
+        bins_total *= nbk
+    # Never more bins than ~2 per particle: a dilute system (box >> cutoff) would
+    # otherwise allocate up to 1024^dim bins (GBs in 3D) to hold a few particles.
+    bins_max = 2.0 * n + 1.0
+    if bins_total > bins_max:
+        scale = (bins_max / bins_total) ** (1.0 / dim)
+        for k in range(dim):
+            nbk = int(nb[k] * scale)
+            nb[k] = nbk if nbk > 1 else 1
+    for k in range(dim):
         # Bins to scan on each side so that the whole cutoff sphere is covered.
-        reach[k] = int(np.ceil(rc / (width / nbk)))
+        reach[k] = int(np.ceil(rc / (width_k[k] / nb[k])))
     # Wrapped fractional coordinates and the image each particle came from.
     s_nc = x_nc @ inv
     img_nc = np.empty((n, dim), np.int64)
