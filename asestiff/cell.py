@@ -35,6 +35,8 @@ Stress
     σ_xz = stress[4] (3D) or σ_xy = stress[5] (2D) and equals (1/V) ∂H/∂γ.
 """
 
+import warnings
+
 import numpy as np
 
 __all__ = [
@@ -182,7 +184,12 @@ def reduced_cell(cell, dim):
     else:
         import spglib
 
-        reduced = spglib.delaunay_reduce(h)
+        with warnings.catch_warnings():
+            # spglib >= 2.5 warns on every call that it will raise instead of
+            # returning None; we handle both, so the warning is noise here.
+            warnings.filterwarnings("ignore", message="Set OLD_ERROR_HANDLING",
+                                    category=DeprecationWarning)
+            reduced = spglib.delaunay_reduce(h)
         if reduced is None:
             raise ValueError(f"cell: spglib could not reduce {h.tolist()}")
         reduced = np.asarray(reduced, dtype=float)

@@ -178,11 +178,3 @@ def assert_close_scaled(actual, expected, rtol, what=""):
 @pytest.fixture(params=DIMS, ids=lambda d: f"{d}D")
 def dim(request):
     return request.param
-
-
-def pytest_configure(config):
-    # spglib >= 2.5 deprecates its own legacy error mode inside every
-    # delaunay_reduce call (asestiff.cell.reduced_cell); it is spglib's internal
-    # notice, not a problem of ours, and would bury real warnings.
-    config.addinivalue_line(
-        "filterwarnings", "ignore:Set OLD_ERROR_HANDLING to false:DeprecationWarning")
