@@ -78,8 +78,8 @@ def build_parser():
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--d-eps", type=float, default=-0.03, help="strain step (default -0.03)")
     demo.add_argument("--steps", type=_positive_int, default=10, help="strain steps (default 10)")
-    demo.add_argument("--max-iter", type=_positive_int, default=20_000,
-                      help="L-BFGS iterations per strain step before giving up (default 20000); "
+    demo.add_argument("--max-iter", type=_positive_int, default=100_000,
+                      help="L-BFGS iterations per strain step before giving up (default 100000); "
                            "a step that did not reach fmax = 1e-10 shows conv = False")
     demo.set_defaults(func=_demo)
     return parser
