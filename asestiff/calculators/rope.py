@@ -16,7 +16,7 @@ from ase.calculators.calculator import Calculator, all_changes
 
 from ..cell import cell_volume, reduced_cell, system_dimension
 from ..kernels.neighbors import max_displacement_sq, pair_search, shift_offsets
-from ..kernels.rope import filter_ropes, pair_terms_2d, pair_terms_3d, pair_terms_hessian
+from ..kernels.rope import filter_ropes, pair_terms, pair_terms_hessian
 
 __all__ = ["RopeCalculator"]
 
@@ -165,6 +165,7 @@ class RopeCalculator(Calculator):
 
     def _invalidate(self):
         self._lists = None
+        self.n_list_builds = 0  # Verlet rebuilds since the last parameter change
 
     # -- array-level interface ---------------------------------------------------
 
@@ -205,11 +206,8 @@ class RopeCalculator(Calculator):
             rope=(np.ascontiguousarray(self.ropes[keep, 0]), np.ascontiguousarray(self.ropes[keep, 1]),
                   np.ascontiguousarray(rope_off[keep]), np.ascontiguousarray(rope_thr[keep]),
                   self.parameters["mu"] / rope_thr[keep]),
-            shift_pc=shift_pc,
         )
         self.n_list_builds += 1
-
-    n_list_builds = 0
 
     def _ensure_lists(self, x_nc, cell, dim):
         lists = self._lists
@@ -237,9 +235,8 @@ class RopeCalculator(Calculator):
         f_nc = np.zeros_like(x_nc)
         vir = np.zeros((dim, dim))
         want = bool(forces or stress)
-        kernel = pair_terms_3d if dim == 3 else pair_terms_2d
-        e_rep, n_contacts, sig_p = kernel(x_nc, *lists["pair"], True, want, f_nc, vir)
-        e_rope, n_taut, sig_r = kernel(x_nc, *lists["rope"], False, want, f_nc, vir)
+        e_rep, n_contacts, sig_p = pair_terms(x_nc, *lists["pair"], True, want, f_nc, vir)
+        e_rope, n_taut, sig_r = pair_terms(x_nc, *lists["rope"], False, want, f_nc, vir)
         out = dict(energy_rope=e_rope, energy_repulsion=e_rep, energy=e_rope + e_rep,
                    n_taut=n_taut, n_contacts=n_contacts,
                    signature=(int(sig_p), int(sig_r), n_contacts, n_taut))

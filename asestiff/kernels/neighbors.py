@@ -14,12 +14,6 @@ __all__ = ["pair_search", "max_displacement_sq", "shift_offsets"]
 
 
 @njit(cache=True)
-def _floor_div(a, b):
-    q = a // b
-    return q
-
-
-@njit(cache=True)
 def pair_search(x_nc, cell, cutoff_n, skin):
     """All pairs closer than ``cutoff_n[i] + cutoff_n[j] + skin``, each once.
 
@@ -143,7 +137,7 @@ def pair_search(x_nc, cell, cutoff_n, skin):
             nbin = 0
             for k in range(dim):
                 bb = bidx[k] + off[k]
-                q = _floor_div(bb, nb[k])
+                q = bb // nb[k]  # floor division: negative bins map to shift -1
                 nshift[k] = q
                 nbin = nbin * nb[k] + (bb - q * nb[k])
             for jj in range(count[nbin], count[nbin + 1]):
