@@ -6,13 +6,18 @@ Conventions (units, cells, strain, stress sign) are written once, in
 
 __version__ = "0.1.0"
 
+from .build import rope_packing
 from .calculators import RopeCalculator
 from .cell import apply_strain, deformation_gradient
 from .optimize import LBFGS, OptimizeResult
+from .protocols import PhaseDiagram, UniaxialCompression
 
 __all__ = [
     "RopeCalculator",
     "LBFGS",
+    "rope_packing",
+    "UniaxialCompression",
+    "PhaseDiagram",
     "OptimizeResult",
     "apply_strain",
     "deformation_gradient",

@@ -1,87 +1,214 @@
-"""The ``asestiff`` command line."""
+"""The ``asestiff`` command line: thin wrappers around the protocol classes.
+
+Every output carries the version and the parameters, so that a result can be
+regenerated.
+"""
 
 import argparse
+import os
 import sys
-
-import numpy as np
 
 from . import __version__
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser"]
 
 
 def _positive_int(text):
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
     return value
 
 
-def _fraction(text):
-    value = float(text)
-    if not 0 < value < 1:
-        raise argparse.ArgumentTypeError(f"must lie in (0, 1), got {text}")
-    return value
+def _float(check, what):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not check(value):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
+        return value
+    return parse
+
+
+_fraction = _float(lambda v: 0 < v < 1, "in (0, 1)")
+_positive = _float(lambda v: v > 0, "> 0")
+_step = _float(lambda v: -1 < v < 0, "in (-1, 0) (compression)")
+
+
+def _protocol(args):
+    """UniaxialCompression keyword arguments from the common flags."""
+    return dict(d_eps=args.d_eps, fmax=args.fmax, refine=args.refine, decide=not args.no_decide)
+
+
+def _add_protocol_flags(parser, d_eps=-0.01):
+    parser.add_argument("--d-eps", type=_step, default=d_eps,
+                        help=f"strain step, < 0 (default {d_eps})")
+    parser.add_argument("--fmax", type=_positive, default=1e-9,
+                        help="force tolerance of each relaxation (default 1e-9)")
+    parser.add_argument("--refine", type=int, default=0, choices=range(0, 65), metavar="K",
+                        help="refine eps_c and eps_j with K sub-steps per step (default 0: off)")
+    parser.add_argument("--no-decide", action="store_true",
+                        help="relax every stressed state fully instead of stopping once its "
+                             "classification is decided (slower; the reference)")
+
+
+def _summary_table(rows_summary):
+    lines = [f"{'dim':>3} {'phi0':>6} {'lambda_c':>8} {'n':>3} "
+             f"{'eps_c mean':>10} {'sd':>7} {'eps_j mean':>10} {'sd':>7}"]
+    for g in rows_summary:
+        lines.append(f"{g['dim']:>3} {g['phi0']:6.3f} {g['lambda_c']:8.3f} {g['count']:>3} "
+                     f"{g['eps_c_mean']:10.4f} {g['eps_c_sd']:7.4f} "
+                     f"{g['eps_j_mean']:10.4f} {g['eps_j_sd']:7.4f}")
+    return "\n".join(lines)
+
+
+def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=None):
+    from .protocols import PhaseDiagram
+
+    sweep = PhaseDiagram(args.dim, args.n, phi0, lambda_c=lambda_c, samples=samples,
+                         seed0=args.seed0, db=db, protocol=protocol, workers=workers,
+                         scheduler=scheduler)
+    print(f"asestiff {__version__}: {sweep!r}")
+    sweep.run()
+    print(f"{sweep.n_done} samples computed, {sweep.n_skipped} already in {db}, "
+          f"{sweep.n_failed} failed, {sweep.seconds:.1f} s")
+    print(_summary_table(sweep.summary()))
+    return sweep
+
+
+def _figures(db, outdir, prefix=""):
+    from . import plot
+    from .store import read_rows
+
+    rows = read_rows(db)
+    paths = plot.paper_figures(rows, outdir)
+    for path in paths:
+        print(f"wrote {path}")
+    return paths
 
 
 def _demo(args):
-    """Relax a random packing, tie it with Delaunay ropes, compress it step by step."""
-    from .build import delaunay_ropes, random_packing
-    from .calculators import RopeCalculator
-    from .cell import apply_strain, cell_volume
-    from .optimize import LBFGS
+    """A 2D rope-model phase diagram at reduced size: database and figure (a few minutes)."""
+    args.dim = 2
+    args.seed0 = 0
+    sweep = _run_sweep(args, args.phi0, [args.lambda_c], args.samples, args.db,
+                       _protocol(args), args.workers)
+    _figures(args.db, args.outdir)
+    return 1 if sweep.n_failed else 0
 
-    dim, n = args.dim, args.n
-    atoms = random_packing(dim, n, args.phi0, seed=args.seed)
-    radii = atoms.arrays["radii"]
-    no_ropes = np.zeros((0, 2), np.int64)
-    atoms.calc = RopeCalculator(radii, no_ropes, np.zeros(0))
-    opt = LBFGS(atoms)
-    opt.run(fmax=1e-10, steps=100_000)
-    print(f"asestiff {__version__} demo: {dim}D, N = {n}, phi0 = {args.phi0}, seed = {args.seed}")
-    print(f"packing relaxed: E/N = {opt.result.energy / n:.3e} "
-          f"({opt.result.nit} iterations, {opt.result.message})")
-    ropes, shifts, rest = delaunay_ropes(atoms.positions, atoms.cell.array, dim)
-    atoms.calc = RopeCalculator(radii, ropes, rest, shifts, mu=1e-5, mu_p=1.0,
-                                lambda_c=args.lambda_c)
-    print(f"{len(ropes)} Delaunay ropes (mean degree {2 * len(ropes) / n:.2f}), "
-          f"lambda_c = {args.lambda_c}")
-    print(f"{'eps':>7} {'H/V':>11} {'H_rope/H':>9} {'H_rep/H':>9} {'iter':>6} {'conv':>5}")
-    for step in range(1, args.steps + 1):
-        eps = step * args.d_eps
-        apply_strain(atoms, eps)
-        opt = LBFGS(atoms)
-        opt.run(fmax=1e-10, steps=args.max_iter)
-        energy = atoms.get_potential_energy()
-        e_rope = atoms.calc.get_property("energy_rope", atoms)
-        e_rep = atoms.calc.get_property("energy_repulsion", atoms)
-        volume = cell_volume(atoms.cell.array, dim)
-        share = (lambda part: part / energy if energy > 0 else 0.0)
-        print(f"{eps:7.3f} {energy / volume:11.3e} {share(e_rope):9.3f} {share(e_rep):9.3f} "
-              f"{opt.result.nit:6d} {str(opt.result.converged):>5}")
+
+def _rope(args):
+    """Compress one rope-model sample; print eps_c and eps_j, write a db row / trajectory."""
+    from .protocols.compression import run_sample
+
+    protocol = _protocol(args)
+    print(f"asestiff {__version__} rope: dim={args.dim} n={args.n} phi0={args.phi0} "
+          f"lambda_c={args.lambda_c} seed={args.seed} {protocol}")
+    result = run_sample(args.dim, args.n, args.phi0, args.lambda_c, args.seed,
+                        trajectory=args.trajectory, logfile=sys.stdout, **protocol)
+    kvp = result["key_value_pairs"]
+    phi_j = {2: 0.84, 3: 0.64}[args.dim]
+
+    def show(value):
+        return "not reached" if value is None else f"{value:.4f}"
+    print(f"eps_c = {show(kvp['eps_c'])}  (coarse {show(kvp['eps_c_coarse'])})")
+    print(f"eps_j = {show(kvp['eps_j'])}  (coarse {show(kvp['eps_j_coarse'])}; "
+          f"phi0/phi_j - 1 = {args.phi0 / phi_j - 1:.4f} with phi_j = {phi_j})")
+    print(f"{'all relaxations converged' if kvp['converged'] else 'SOME RELAXATIONS DID NOT CONVERGE'}"
+          f", {kvp['seconds']:.1f} s")
+    if args.trajectory:
+        print(f"trajectory: {args.trajectory} (view with: ase gui {args.trajectory})")
+    if args.db:
+        from . import store
+
+        params = dict(dim=args.dim, n=args.n, phi0=args.phi0, lambda_c=args.lambda_c,
+                      seed=args.seed, protocol=protocol)
+        row = store.write_result(store.open_store(args.db), result, params)
+        print(f"row {row} written to {args.db}")
+    return 0 if kvp["converged"] else 1
+
+
+def _phase_diagram(args):
+    """Sweep phi0 (and lambda_c) over seeds into a results database (resumes)."""
+    sweep = _run_sweep(args, args.phi0, args.lambda_c, args.samples, args.db, _protocol(args),
+                       args.workers, args.scheduler)
+    return 1 if sweep.n_failed else 0
+
+
+def _plot(args):
+    """Figures (phase diagrams, lambda_c diagrams, eps_c families) from a results database."""
+    if not os.path.exists(args.db) and "://" not in args.db:
+        raise ValueError(f"--db: no such database {args.db!r}")
+    paths = _figures(args.db, args.outdir)
+    if not paths:
+        raise ValueError(f"--db: {args.db!r} holds no rows to plot")
     return 0
 
 
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="asestiff",
-        description="Mechanics of stiff particles in fibrous networks (Shivers et al.).")
+        description="Mechanics of stiff particles in fibrous networks (Shivers et al.): "
+                    "rope-model samples, compression protocols, phase diagrams.")
     parser.add_argument("--version", action="version", version=f"asestiff {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    demo = sub.add_parser("demo", help="small end-to-end rope-model run",
+
+    demo = sub.add_parser("demo", help="2D phase diagram at reduced size (db + PNG)",
                           description=_demo.__doc__)
-    demo.add_argument("--dim", type=int, choices=(2, 3), default=2)
-    demo.add_argument("--n", type=_positive_int, default=100, help="particles (default 100)")
-    demo.add_argument("--phi0", type=_fraction, default=0.6,
-                      help="initial volume/area fraction (default 0.6)")
-    demo.add_argument("--lambda-c", type=float, default=1.0, help="rope slack extension")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--d-eps", type=float, default=-0.03, help="strain step (default -0.03)")
-    demo.add_argument("--steps", type=_positive_int, default=10, help="strain steps (default 10)")
-    demo.add_argument("--max-iter", type=_positive_int, default=100_000,
-                      help="L-BFGS iterations per strain step before giving up (default 100000); "
-                           "a step that did not reach fmax = 1e-10 shows conv = False")
+    demo.add_argument("--n", type=_positive_int, default=100, help="disks per sample (default 100)")
+    demo.add_argument("--phi0", type=_fraction, nargs="+", default=[0.55, 0.65, 0.75],
+                      help="initial area fractions (default 0.55 0.65 0.75)")
+    demo.add_argument("--lambda-c", type=_positive, default=1.0, help="rope slack (default 1)")
+    demo.add_argument("--samples", type=_positive_int, default=3, help="seeds per phi0 (default 3)")
+    demo.add_argument("--workers", type=_positive_int, default=None,
+                      help="processes (default: all CPUs)")
+    demo.add_argument("--db", default="asestiff-demo.db", help="results database")
+    demo.add_argument("--outdir", default="asestiff-demo-figures", help="folder for the PNGs")
+    _add_protocol_flags(demo, d_eps=-0.02)
     demo.set_defaults(func=_demo)
+
+    rope = sub.add_parser("rope", help="one sample: eps_c, eps_j, trajectory, db row",
+                          description=_rope.__doc__)
+    rope.add_argument("--dim", type=int, choices=(2, 3), required=True)
+    rope.add_argument("--n", type=_positive_int, default=None,
+                      help="particles (default 1000 in 3D, 900 in 2D)")
+    rope.add_argument("--phi0", type=_fraction, required=True, help="initial volume fraction")
+    rope.add_argument("--lambda-c", type=_positive, default=1.0, help="rope slack (default 1)")
+    rope.add_argument("--seed", type=int, default=0)
+    rope.add_argument("--db", default=None, help="also write the result to this database")
+    rope.add_argument("--trajectory", default=None,
+                      help="one frame per step: .traj (energy, stress) or .xyz/.extxyz "
+                           "(also radii and per-particle rope tension)")
+    _add_protocol_flags(rope)
+    rope.set_defaults(func=_rope)
+
+    pd = sub.add_parser("phase-diagram", help="sweep phi0 / lambda_c over seeds into a db",
+                        description=_phase_diagram.__doc__)
+    pd.add_argument("--dim", type=int, choices=(2, 3), required=True)
+    pd.add_argument("--n", type=_positive_int, default=None,
+                    help="particles (default 1000 in 3D, 900 in 2D)")
+    pd.add_argument("--phi0", type=_fraction, nargs="+", required=True)
+    pd.add_argument("--lambda-c", type=_positive, nargs="+", default=[1.0])
+    pd.add_argument("--samples", type=_positive_int, required=True, help="seeds per point")
+    pd.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
+    pd.add_argument("--db", required=True, help="results database (file or ase.db URL)")
+    pd.add_argument("--workers", type=_positive_int, default=None,
+                    help="local processes (default: all CPUs)")
+    pd.add_argument("--scheduler", default=None,
+                    help="dask.distributed scheduler address (needs asestiff[dask])")
+    _add_protocol_flags(pd)
+    pd.set_defaults(func=_phase_diagram)
+
+    pl = sub.add_parser("plot", help="figures from a results database",
+                        description=_plot.__doc__)
+    pl.add_argument("--db", required=True)
+    pl.add_argument("--outdir", default="figures", help="folder for the PNGs (default figures)")
+    pl.set_defaults(func=_plot)
     return parser
 
 
@@ -91,15 +218,18 @@ def main(argv=None):
     if args.command is None:
         parser.print_help()
         return 2
-    if getattr(args, "d_eps", -1.0) >= 0 or getattr(args, "d_eps", -1.0) * getattr(args, "steps", 1) <= -1:
-        parser.error("--d-eps must be negative and --d-eps * --steps > -1")
-    if getattr(args, "lambda_c", 1.0) <= 0:
-        parser.error("--lambda-c must be > 0")
+    if getattr(args, "n", 0) is None:
+        args.n = 1000 if args.dim == 3 else 900
+    if getattr(args, "workers", None) and getattr(args, "scheduler", None):
+        parser.error("--workers and --scheduler are exclusive")
     try:
         return args.func(args)
-    except ValueError as err:
+    except (ValueError, ImportError, RuntimeError) as err:
         print(f"asestiff: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("asestiff: interrupted (a rerun resumes where this stopped)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

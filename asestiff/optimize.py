@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .kernels import relax as _relax
 from .kernels.lbfgs import two_loop_first, two_loop_second
 
 __all__ = ["LBFGS", "LBFGSMemory", "OptimizeResult"]
@@ -348,23 +349,128 @@ class LBFGS:
         self._logfile.write(f"LBFGS: {self.nsteps:6d} {t} {energy:22.14e} {fmax:12.4e}\n")
         self._logfile.flush()
 
-    def run(self, fmax=0.05, steps=100_000):
+    def run(self, fmax=0.05, steps=100_000, energy_target=None, stop=None):
         """Relax until ``max |F| ≤ fmax`` or ``steps`` iterations; True if converged.
+
+        ``energy_target``: also stop (and count as converged) as soon as the
+        energy is ≤ this value. Every accepted step lowers the energy, so the
+        minimum this run would reach lies below the target too: protocols that
+        only need to know *whether* a relaxed energy exceeds a threshold use it
+        to skip the slow tail of relaxations into floppy, zero-energy states.
+        ``stop``: a callable ``stop(energy, gradient, x) -> str or None``
+        (flat arrays; gradient = −forces, x the positions of the optimised
+        degrees of freedom) called after every accepted step; a
+        non-empty string ends the run as converged with that message. This is
+        how a protocol ends a relaxation once its outcome is decided.
+        ``result.message`` says which test stopped the run.
 
         The record of the run is in :attr:`result` (an :class:`OptimizeResult`);
         a run that does not converge says why in ``result.message``.
         """
+        if self._compiled_path_ok():
+            return self._run_compiled(fmax, steps, energy_target, stop)
         converged = False
-        for converged in self.irun(fmax=fmax, steps=steps):
+        for converged in self.irun(fmax=fmax, steps=steps, energy_target=energy_target,
+                                   stop=stop):
             pass
         return converged
 
-    def irun(self, fmax=0.05, steps=100_000):
+    def _compiled_path_ok(self):
+        """The compiled loop serves plain runs: no observers, log, or preconditioner."""
+        obj = self._obj
+        return (isinstance(obj, _ArrayObjective) and not self.observers
+                and self._logfile is None and self.precon is None
+                and obj.calc.parameters.get("skin", 0.0) > 0)
+
+    def _run_compiled(self, fmax, steps, energy_target, stop, check_every=10):
+        """:meth:`run` through :func:`asestiff.kernels.relax.lbfgs_iterations`.
+
+        The same algorithm as :meth:`irun` (direction, line search, memory
+        update and stopping tests), compiled; Python only rebuilds the Verlet
+        lists when the kernel asks and calls ``stop`` every ``check_every``
+        iterations.
+        """
+        if not fmax > 0 and fmax != 0:
+            raise ValueError(f"fmax must be >= 0, got {fmax}")
+        if int(steps) < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        target = -np.inf if energy_target is None else float(energy_target)
+        if np.isnan(target):
+            raise ValueError("energy_target must be a number or None")
+        start = time.perf_counter()
+        obj = self._obj
+        calc, dim, cell, n = obj.calc, obj.dim, obj.cell, obj.n
+        x = np.ascontiguousarray(obj.x0(), dtype=float).copy()
+        if not np.all(np.isfinite(x)):
+            raise ValueError("positions contain NaN or inf")
+        x_nc = x.reshape(n, dim)
+        lists = calc._ensure_lists(x_nc, cell, dim)
+        g = np.empty_like(x)
+        e = _relax.energy_gradient(x, dim, *lists["pair"][:5], *lists["rope"], g)
+        nfev = 1
+        ndof, m = x.size, self.memory.memory
+        s_kn, y_kn = np.zeros((m, ndof)), np.zeros((m, ndof))
+        rho_k, alpha_k = np.zeros(m), np.zeros(m)
+        ring = np.zeros(2, np.int64)
+        counters = np.zeros(3, np.int64)
+        out = np.array([e, obj.fmax(g)])
+        half_skin = 0.5 * calc.parameters["skin"]
+        message = ""
+        status = None
+        if out[1] <= fmax or e <= target:
+            status = _relax.CONVERGED if out[1] <= fmax else _relax.TARGET
+        while status is None:
+            if counters[0] >= int(steps):
+                status = _relax.MAX_ITER
+                break
+            status = _relax.lbfgs_iterations(
+                x, g, e, dim, *lists["pair"][:5], *lists["rope"], s_kn, y_kn, rho_k, alpha_k,
+                ring, np.ascontiguousarray(lists["x_ref"]).ravel(), half_skin, float(fmax),
+                target, self.maxstep, int(steps), check_every if stop is not None else 0,
+                self.c1, self.c2, self.max_linesearch, out, counters)
+            e = float(out[0])
+            if status == _relax.REBUILD:
+                calc._build_lists(x_nc, cell, dim)
+                lists = calc._lists
+                e = _relax.energy_gradient(x, dim, *lists["pair"][:5], *lists["rope"], g)
+                nfev += 1
+                status = None
+            elif status == _relax.CHECK:
+                message = stop(e, g, x) or ""
+                status = "stop" if message else None
+        nit = int(counters[0])
+        nfev += int(counters[1])
+        fm = float(out[1])
+        converged = status in (_relax.CONVERGED, _relax.TARGET, "stop")
+        if status == _relax.CONVERGED:
+            message = "converged"
+        elif status == _relax.TARGET:
+            message = f"energy {e:.3e} <= target {target:.3e}"
+        elif status == _relax.MAX_ITER:
+            message = f"not converged after {nit} iterations (fmax = {fm:.3e} > {fmax:.3e})"
+        elif status == _relax.LS_FAILED:
+            message = "line search failed three times in a row"
+        elif status == _relax.NONFINITE:
+            message = "energy became non-finite"
+        self.nsteps += nit
+        final = calc.evaluate(x_nc, cell, forces=True)
+        nfev += 1
+        obj.last = final
+        obj.sync(x, final)
+        self.result = OptimizeResult(converged=bool(converged), nit=nit, nfev=nfev, fmax=fm,
+                                     energy=float(e), message=message,
+                                     seconds=time.perf_counter() - start)
+        return bool(converged)
+
+    def irun(self, fmax=0.05, steps=100_000, energy_target=None, stop=None):
         """Generator form of :meth:`run`; yields the convergence flag each iteration."""
         if not fmax > 0 and fmax != 0:
             raise ValueError(f"fmax must be >= 0, got {fmax}")
         if int(steps) < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
+        target = -np.inf if energy_target is None else float(energy_target)
+        if np.isnan(target):
+            raise ValueError("energy_target must be a number or None")
         start = time.perf_counter()
         obj = self._obj
         x = obj.x0()
@@ -378,8 +484,8 @@ class LBFGS:
         self._lu_signature = None
         use_precon = self.precon == "hessian"
         fm = obj.fmax(g)
-        converged = fm <= fmax
-        message = "converged" if converged else ""
+        converged = fm <= fmax or e <= target
+        message = ""
         self._log(e, fm)
         self._call_observers(x)
         yield converged
@@ -415,12 +521,15 @@ class LBFGS:
             self.nsteps += 1
             self._lu_age += 1
             fm = obj.fmax(g)
-            converged = fm <= fmax
+            converged = fm <= fmax or e <= target
+            if not converged and stop is not None:
+                message = stop(e, g, x) or ""
+                converged = bool(message)
             self._log(e, fm)
             self._call_observers(x)
             yield converged
-        if converged:
-            message = "converged"
+        if converged and not message:
+            message = "converged" if fm <= fmax else f"energy {e:.3e} <= target {target:.3e}"
         elif not message:
             message = f"not converged after {nit} iterations (fmax = {fm:.3e} > {fmax:.3e})"
         obj.sync(x)

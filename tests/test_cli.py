@@ -1,42 +1,57 @@
-"""The ``asestiff`` command line."""
+"""The ``asestiff`` command line (small sizes)."""
 
+import ase.db
 import pytest
 
 from asestiff import __version__
 from asestiff.cli import main
 
 
-def test_demo_runs_and_prints_a_table(capsys):
-    assert main(["demo", "--n", "40", "--steps", "2"]) == 0
+def test_rope_prints_critical_strains_and_writes_db_and_trajectory(tmp_path, capsys):
+    db = tmp_path / "one.db"
+    traj = tmp_path / "run.xyz"
+    code = main(["rope", "--dim", "2", "--n", "40", "--phi0", "0.7", "--d-eps", "-0.04",
+                 "--db", str(db), "--trajectory", str(traj)])
     out = capsys.readouterr().out
-    assert __version__ in out and "N = 40" in out
-    lines = out.splitlines()
-    header = next(i for i, line in enumerate(lines) if line.split()[:2] == ["eps", "H/V"])
-    rows = [line.split() for line in lines[header + 1:] if line.strip()]
-    assert len(rows) == 2
-    # Strain steps k · d_eps (whatever the default step, it compresses).
-    d_eps = float(rows[0][0])
-    assert d_eps < 0
-    for k, row in enumerate(rows, start=1):
-        assert float(row[0]) == pytest.approx(k * d_eps, rel=1e-2)  # printed to 3 decimals
-        assert float(row[1]) >= 0
-        assert row[-1] in ("True", "False")
+    assert code == 0, out
+    assert __version__ in out and "eps_c =" in out and "eps_j =" in out
+    rows = list(ase.db.connect(str(db)).select())
+    assert len(rows) == 1 and rows[0].phi0 == 0.7 and rows[0].n == 40
+    assert traj.stat().st_size > 0
 
 
-def test_demo_3d(capsys):
-    assert main(["demo", "--dim", "3", "--n", "30", "--steps", "1", "--lambda-c", "1.1"]) == 0
-    assert "3D" in capsys.readouterr().out
+def test_phase_diagram_then_plot(tmp_path, capsys):
+    db = tmp_path / "pd.db"
+    argv = ["phase-diagram", "--dim", "2", "--n", "30", "--phi0", "0.65", "0.75",
+            "--samples", "2", "--db", str(db), "--workers", "1", "--d-eps", "-0.04"]
+    assert main(argv) == 0
+    assert "4 samples computed" in capsys.readouterr().out
+    assert main(argv) == 0  # resumes: nothing left to do
+    assert "0 samples computed, 4 already" in capsys.readouterr().out
+    assert len(list(ase.db.connect(str(db)).select())) == 4
+    assert main(["plot", "--db", str(db), "--outdir", str(tmp_path / "figs")]) == 0
+    assert list((tmp_path / "figs").glob("*.png"))
+
+
+def test_plot_missing_db_is_a_clear_error(tmp_path, capsys):
+    assert main(["plot", "--db", str(tmp_path / "none.db")]) == 2
+    err = capsys.readouterr().err
+    assert "--db" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize("argv", [
-    ["demo", "--phi0", "2"],
-    ["demo", "--phi0", "0"],
-    ["demo", "--n", "0"],
-    ["demo", "--n", "many"],
-    ["demo", "--dim", "4"],
-    ["demo", "--d-eps", "0.01"],
-    ["demo", "--d-eps", "-0.5", "--steps", "2"],
-    ["demo", "--lambda-c", "0"],
+    ["rope", "--dim", "2", "--phi0", "2"],
+    ["rope", "--dim", "2", "--phi0", "0"],
+    ["rope", "--dim", "4", "--phi0", "0.5"],
+    ["rope", "--dim", "2", "--phi0", "0.5", "--n", "0"],
+    ["rope", "--dim", "2", "--phi0", "0.5", "--n", "many"],
+    ["rope", "--dim", "2", "--phi0", "0.5", "--d-eps", "0.01"],
+    ["rope", "--dim", "2", "--phi0", "0.5", "--lambda-c", "0"],
+    ["rope", "--dim", "2", "--phi0", "0.5", "--fmax", "-1"],
+    ["rope", "--phi0", "0.5"],
+    ["phase-diagram", "--dim", "2", "--phi0", "0.5", "--samples", "1"],
+    ["phase-diagram", "--dim", "2", "--phi0", "0.5", "--db", "x.db", "--samples", "0"],
+    ["demo", "--phi0", "1.5"],
     ["demo", "--nonsense"],
     ["no-such-command"],
 ])
@@ -48,9 +63,23 @@ def test_bad_arguments_exit_nonzero_without_traceback(argv, capsys):
     assert "Traceback" not in err and "error" in err
 
 
+def test_phi0_beyond_growth_limit_is_a_clear_error(capsys):
+    assert main(["rope", "--dim", "2", "--n", "20", "--phi0", "0.9"]) == 2
+    err = capsys.readouterr().err
+    assert "phi0" in err and "Traceback" not in err
+
+
 def test_no_command_prints_help(capsys):
     assert main([]) != 0
     assert "usage" in capsys.readouterr().out.lower()
+
+
+def test_help_lists_every_command(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    for command in ("demo", "rope", "phase-diagram", "plot"):
+        assert command in out
 
 
 def test_version(capsys):

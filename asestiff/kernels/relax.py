@@ -1,0 +1,282 @@
+"""Compiled L-BFGS iterations for the rope-model energy (the optimizer's fast path).
+
+One call runs L-BFGS iterations (two-loop direction, strong-Wolfe line search
+with the round-off-safe acceptance of :class:`asestiff.LBFGS`) on flat
+positions ``x`` (N·dim,) against fixed pair and rope lists, and returns a
+status code when Python has to act:
+
+    CONVERGED (max_n |F_n| ≤ fmax), TARGET (energy ≤ target), MAX_ITER,
+    REBUILD (the Verlet lists must be rebuilt before the next step),
+    CHECK (every ``check_every`` iterations, for a protocol's stop test),
+    LS_FAILED (three line searches in a row failed), NONFINITE.
+
+Verlet safety: a trial point never moves any particle by more than
+``half_skin`` from the positions ``x_ref`` the lists were built at (the step
+is capped by ``half_skin − current displacement``), and REBUILD is returned
+once less than a quarter of ``half_skin`` is left — so every evaluated energy
+is exact, as on the Python path.
+
+The algorithm is the one documented in :class:`asestiff.optimize.LBFGS`;
+this module only removes the per-iteration Python overhead (~300 µs on a
+2D N = 400 system against ~25 µs for the energy itself).
+"""
+
+import numpy as np
+from numba import njit
+
+from .lbfgs import two_loop_first, two_loop_second
+from .rope import pair_terms_2d, pair_terms_3d
+
+__all__ = ["lbfgs_iterations", "energy_gradient", "CONVERGED", "TARGET", "MAX_ITER",
+           "REBUILD", "CHECK", "LS_FAILED", "NONFINITE"]
+
+CONVERGED, TARGET, MAX_ITER, REBUILD, CHECK, LS_FAILED, NONFINITE = range(7)
+
+
+@njit(cache=True)
+def energy_gradient(x, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk, g):
+    """Total energy at flat ``x``; the gradient (= −forces, flat) is written to ``g``."""
+    n = x.shape[0] // dim
+    xn = x.reshape((n, dim))
+    f = np.zeros((n, dim))
+    vir = np.zeros((dim, dim))
+    if dim == 2:
+        e1 = pair_terms_2d(xn, pi, pj, poff, pthr, pk, True, True, f, vir)[0]
+        e2 = pair_terms_2d(xn, ri, rj, roff, rthr, rk, False, True, f, vir)[0]
+    else:
+        e1 = pair_terms_3d(xn, pi, pj, poff, pthr, pk, True, True, f, vir)[0]
+        e2 = pair_terms_3d(xn, ri, rj, roff, rthr, rk, False, True, f, vir)[0]
+    fl = f.reshape(n * dim)
+    for a in range(n * dim):
+        g[a] = -fl[a]
+    return e1 + e2
+
+
+@njit(cache=True)
+def _row_norm_max(v, dim):
+    best = 0.0
+    n = v.shape[0] // dim
+    for i in range(n):
+        acc = 0.0
+        for c in range(dim):
+            acc += v[dim * i + c] ** 2
+        if acc > best:
+            best = acc
+    return np.sqrt(best)
+
+
+@njit(cache=True)
+def _displacement_max(x, x_ref, dim):
+    best = 0.0
+    n = x.shape[0] // dim
+    for i in range(n):
+        acc = 0.0
+        for c in range(dim):
+            acc += (x[dim * i + c] - x_ref[dim * i + c]) ** 2
+        if acc > best:
+            best = acc
+    return np.sqrt(best)
+
+
+@njit(cache=True)
+def _dot(a, b):
+    acc = 0.0
+    for k in range(a.shape[0]):
+        acc += a[k] * b[k]
+    return acc
+
+
+@njit(cache=True)
+def _interpolate(a0, f0, d0, a1, f1, d1, use_energy):
+    if use_energy:
+        d = a1 - a0
+        e1 = d0 + d1 - 3.0 * (f0 - f1) / (a0 - a1)
+        disc = e1 * e1 - d0 * d1
+        if disc >= 0 and d != 0:
+            e2 = np.sqrt(disc) if d > 0 else -np.sqrt(disc)
+            denom = d1 - d0 + 2.0 * e2
+            if denom != 0:
+                return a1 - d * (d1 + e2 - e1) / denom
+    if d1 != d0:
+        return a0 - d0 * (a1 - a0) / (d1 - d0)
+    return 0.5 * (a0 + a1)
+
+
+@njit(cache=True)
+def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk,
+                     s_kn, y_kn, rho_k, alpha_k, ring, x_ref, half_skin, fmax, target,
+                     maxstep, max_iter, check_every, c1, c2, max_ls, out, counters):
+    """Run L-BFGS iterations from (x, g, e0) in place until a status is reached.
+
+    ``ring`` = [count, next] of the (s, y) ring buffer ``s_kn``, ``y_kn``,
+    ``rho_k`` (kept across calls); ``counters`` = [nit, nfev, failures]
+    (accumulated); ``out`` = [energy, fmax] on return. Returns the status.
+    """
+    ndof = x.shape[0]
+    m = s_kn.shape[0]
+    p = np.empty(ndof)
+    xt = np.empty(ndof)
+    gt = np.empty(ndof)
+    xb = np.empty(ndof)
+    gb = np.empty(ndof)
+    e = e0
+    out[0] = e
+    out[1] = _row_norm_max(g, dim)
+    since_check = 0
+    while True:
+        # -- direction: two-loop recursion, H0 = (s·y / y·y) I of the newest pair --
+        count = ring[0]
+        if count == 0:
+            for a in range(ndof):
+                p[a] = -g[a]
+        else:
+            order = np.empty(count, np.int64)
+            for k in range(count):
+                order[k] = (ring[1] - count + k) % m
+            q = two_loop_first(g, s_kn, y_kn, rho_k, order, alpha_k)
+            newest = order[count - 1]
+            yy = _dot(y_kn[newest], y_kn[newest])
+            scale = 1.0 / (rho_k[newest] * yy)
+            for a in range(ndof):
+                q[a] *= scale
+            r = two_loop_second(q, s_kn, y_kn, rho_k, order, alpha_k)
+            for a in range(ndof):
+                p[a] = r[a]
+        slope = _dot(g, p)
+        if not (slope < 0 and np.isfinite(slope)):
+            ring[0] = 0
+            for a in range(ndof):
+                p[a] = -g[a]
+            slope = _dot(g, p)
+        # -- step cap: maxstep and the Verlet skin ---------------------------------
+        allowed = half_skin - _displacement_max(x, x_ref, dim)
+        if allowed < 0.25 * half_skin:
+            return REBUILD
+        pnorm = _row_norm_max(p, dim)
+        amax = min(maxstep, allowed) / max(pnorm, 1e-300)
+        alpha = amax if ring[0] == 0 else min(1.0, amax)
+        # -- strong-Wolfe line search (N&W Alg. 3.5/3.6, round-off safe) -----------
+        f0, df0 = e, slope
+        tol_f = 1e-10 * abs(f0)
+        a_prev, f_prev, df_prev = 0.0, f0, df0
+        have_best = False
+        ok = False
+        zoom = False
+        a_lo = f_lo = df_lo = a_hi = f_hi = df_hi = 0.0
+        f_acc = 0.0
+        f_best = 0.0
+        for it in range(max_ls):
+            for a in range(ndof):
+                xt[a] = x[a] + alpha * p[a]
+            f = energy_gradient(xt, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk, gt)
+            counters[1] += 1
+            df = _dot(gt, p)
+            rnd = abs(f - f0) <= tol_f
+            desc = np.isfinite(f) and (f <= f0 + c1 * alpha * df0
+                                       or (rnd and df <= (2 * c1 - 1) * df0))
+            if not desc or (it > 0 and f >= f_prev and not rnd):
+                a_lo, f_lo, df_lo = a_prev, f_prev, df_prev
+                a_hi, f_hi, df_hi = alpha, f, df
+                zoom = True
+                break
+            if abs(df) <= -c2 * df0 or alpha >= amax * (1 - 1e-12):
+                ok = True
+                f_acc = f
+                break
+            if df >= 0:
+                xb[:] = xt
+                gb[:] = gt
+                f_best = f
+                have_best = True
+                a_lo, f_lo, df_lo = alpha, f, df
+                a_hi, f_hi, df_hi = a_prev, f_prev, df_prev
+                zoom = True
+                break
+            a_prev, f_prev, df_prev = alpha, f, df
+            xb[:] = xt
+            gb[:] = gt
+            f_best = f
+            have_best = True
+            alpha = min(4.0 * alpha, amax)
+        if zoom:
+            for _ in range(max_ls):
+                width = a_hi - a_lo
+                if abs(width) <= 1e-14 * max(abs(a_lo), abs(a_hi)):
+                    break
+                use_energy = np.isfinite(f_hi) and not (abs(f_lo - f0) <= tol_f
+                                                        and abs(f_hi - f0) <= tol_f)
+                a = _interpolate(a_lo, f_lo, df_lo, a_hi, f_hi, df_hi, use_energy)
+                lo_b = min(a_lo + 0.1 * width, a_hi - 0.1 * width)
+                hi_b = max(a_lo + 0.1 * width, a_hi - 0.1 * width)
+                if not (lo_b <= a <= hi_b):
+                    a = 0.5 * (a_lo + a_hi)
+                for k in range(ndof):
+                    xt[k] = x[k] + a * p[k]
+                f = energy_gradient(xt, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk, gt)
+                counters[1] += 1
+                df = _dot(gt, p)
+                rnd = abs(f - f0) <= tol_f
+                desc = np.isfinite(f) and (f <= f0 + c1 * a * df0
+                                           or (rnd and df <= (2 * c1 - 1) * df0))
+                if not desc or (f >= f_lo and not rnd and a_lo != 0.0):
+                    a_hi, f_hi, df_hi = a, f, df
+                else:
+                    if abs(df) <= -c2 * df0:
+                        ok = True
+                        f_acc = f
+                        break
+                    if df * (a_hi - a_lo) >= 0:
+                        a_hi, f_hi, df_hi = a_lo, f_lo, df_lo
+                    a_lo, f_lo, df_lo = a, f, df
+                    xb[:] = xt
+                    gb[:] = gt
+                    f_best = f
+                    have_best = True
+        if not ok and have_best:
+            # No strong-Wolfe point was isolated, but this one decreases the energy.
+            xt[:] = xb
+            gt[:] = gb
+            f_acc = f_best
+            ok = True
+        if not ok:
+            counters[2] += 1
+            ring[0] = 0
+            if counters[2] >= 3:
+                return LS_FAILED
+            if not np.isfinite(f_hi):
+                return NONFINITE
+            continue
+        counters[2] = 0
+        # -- memory update (curvature condition) ----------------------------------
+        k = ring[1]
+        sy = 0.0
+        ss = 0.0
+        yy = 0.0
+        for a in range(ndof):
+            s = xt[a] - x[a]
+            y = gt[a] - g[a]
+            s_kn[k, a] = s
+            y_kn[k, a] = y
+            sy += s * y
+            ss += s * s
+            yy += y * y
+        if sy > 1e-300 and sy > 1e-14 * np.sqrt(ss) * np.sqrt(yy):
+            rho_k[k] = 1.0 / sy
+            ring[1] = (k + 1) % m
+            ring[0] = min(ring[0] + 1, m)
+        x[:] = xt
+        g[:] = gt
+        e = f_acc
+        counters[0] += 1
+        fm = _row_norm_max(g, dim)
+        out[0] = e
+        out[1] = fm
+        if fm <= fmax:
+            return CONVERGED
+        if e <= target:
+            return TARGET
+        if counters[0] >= max_iter:
+            return MAX_ITER
+        since_check += 1
+        if check_every > 0 and since_check >= check_every:
+            return CHECK

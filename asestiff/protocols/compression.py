@@ -1,0 +1,393 @@
+"""Quasistatic uniaxial compression of rope-model samples: ε_c and ε_j.
+
+Protocol (paper, "Rope model"): strain steps dε along the uniaxial axis with
+zero lateral strain (generalized Lees-Edwards cell, :mod:`asestiff.cell`);
+after each step the energy H = H_rope + H_repulsion is minimised with
+:class:`asestiff.LBFGS`. Per step we record
+
+    ε, H/V, H_rope/H, H_rep/H, max ℓ/ℓ_0 over ropes, taut ropes, contacts,
+    and whether the relaxation converged.
+
+Critical strains (DESIGN.md): ε_c is the first strain whose relaxed H/V
+exceeds ``energy_threshold`` (1e-11); ε_j the first strain whose relaxed H/V
+exceeds the threshold *and* whose H_rep/H exceeds ``repulsion_share`` (0.5).
+
+Work the result does not need is skipped:
+
+* A relaxation stops as soon as H/V ≤ ``floppy_fraction`` × threshold: every
+  L-BFGS step lowers H, so the relaxed state is then certainly below the
+  threshold (floppy) and the slow approach to H = 0 adds nothing. The
+  residual is kept small (default 1e-2 × threshold, H/V ≤ 1e-13) so that the
+  next step starts from an essentially relaxed state.
+* The run stops ``steps_after_jamming`` steps after ε_j.
+* ``decide=True`` (default) also ends a relaxation once its classification
+  is decided: H − C·R > threshold·V (stressed even if the energy still fell
+  by C times the estimate R of what is left) and, until ε_j is found,
+  |H_rep/H − 1/2| > C·R/H. R = |F|²/(2 k_min) is the energy a force F
+  leaves on the softest rope, k_min = μ / max(λ_c ℓ_0) (DESIGN.md: a force
+  f left on a taut rope leaves ~f² L/(2μ) of energy); C =
+  ``decide_safety``. This is an estimate, not a bound (geometric soft modes
+  can be softer than a rope): ``benchmarks/rope_sweep.py`` measures what it
+  does to ε_c and ε_j against tight relaxations (``decide=False``).
+
+Refinement (beyond the paper): when a transition is first seen at step k, the
+state of step k−1 is restored and strained again in ``refine`` sub-steps of
+dε/refine up to ε_k; the first sub-step past the criterion is the refined
+value (resolution |dε|/refine at the cost of ≤ refine extra relaxations per
+transition). The coarse run then continues from its own state at step k,
+so the coarse values are exactly those of an unrefined run. Both are reported.
+"""
+
+import time
+
+import numpy as np
+
+from ..cell import apply_strain, cell_volume, system_dimension
+from ..optimize import LBFGS
+
+__all__ = ["UniaxialCompression", "run_sample", "rope_tensions"]
+
+
+def rope_tensions(atoms):
+    """Per-rope stretch ℓ/ℓ_0 and tension, and per-particle summed tension.
+
+    Tension of a taut rope: μ (ℓ − L)/L with L = λ_c ℓ_0 (the force it
+    exerts on each end), 0 when slack.
+
+    Returns
+    -------
+    stretch_m : (M,) float
+    tension_m : (M,) float
+    tension_n : (N,) float
+        Sum of the tensions of the ropes attached to each particle (for
+        colouring trajectories).
+    """
+    calc = atoms.calc
+    dim = system_dimension(atoms.cell.array, atoms.pbc)
+    x = atoms.positions[:, :dim]
+    i, j = calc.ropes[:, 0], calc.ropes[:, 1]
+    d = x[j] - x[i] + calc.shifts[:, :dim] @ atoms.cell.array[:dim, :dim]
+    length = np.linalg.norm(d, axis=1)
+    slack = calc.lambda_c * calc.rest_lengths
+    tension = calc.mu * np.maximum(length - slack, 0.0) / slack
+    per_particle = (np.bincount(i, tension, minlength=len(atoms))
+                    + np.bincount(j, tension, minlength=len(atoms)))
+    return length / calc.rest_lengths, tension, per_particle
+
+
+class UniaxialCompression:
+    """Quasistatic uniaxial compression to beyond jamming.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A rope-model sample with its :class:`~asestiff.RopeCalculator`
+        (e.g. from :func:`asestiff.rope_packing`), at ε = 0. Modified in place.
+    d_eps : float
+        Strain step (< 0).
+    eps_max : float
+        Most compressed strain tried (in (−1, 0)).
+    energy_threshold : float
+        H/V above which a state is stressed (paper: 1e-11).
+    repulsion_share : float
+        H_rep/H above which a stressed state is jammed.
+    fmax : float
+        Force tolerance of each relaxation (DESIGN.md: ≤ 1e-9 for ε_c/ε_j).
+    max_iter : int
+        L-BFGS iterations per relaxation before it is declared unconverged.
+    refine : int
+        Sub-steps per coarse step in the refinement of ε_c and ε_j (0: off).
+    steps_after_jamming : int
+        Coarse steps run after ε_j before stopping.
+    floppy_fraction : float
+        A relaxation stops once H/V ≤ this × ``energy_threshold``.
+    trajectory : str, optional
+        Written once per coarse step. ``*.traj``: ASE trajectory (energy,
+        stress, forces per frame; ``ase gui file.traj``); ``*.xyz`` /
+        ``*.extxyz``: extended XYZ that also keeps the per-atom arrays
+        ``radii`` and ``tension`` (summed rope tension per particle), for
+        ``ase gui`` → View → Colors → "By user-defined key" (or radii via
+        "Atomic radii" after ``atoms.set_array``).
+    logfile : file, optional
+        One line per step (e.g. ``sys.stdout``).
+
+    Attributes (after :meth:`run`)
+    ------------------------------
+    steps : dict of (K,) arrays
+        ``eps``, ``energy_density`` (H/V), ``rope_fraction``,
+        ``repulsion_fraction``, ``max_stretch``, ``n_taut``, ``n_contacts``,
+        ``converged``, ``nit``, ``fmax``, ``seconds``.
+    eps_c, eps_j : float or None
+        Best estimates (refined when ``refine`` > 0); None if not reached.
+    eps_c_coarse, eps_j_coarse : float or None
+        The values on the coarse grid of steps.
+    converged : bool
+        Every relaxation met its stopping test.
+    """
+
+    def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
+                 repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
+                 steps_after_jamming=2, floppy_fraction=1e-2, decide=True, decide_safety=10.0,
+                 trajectory=None, logfile=None):
+        if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
+            raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
+        if not d_eps < 0:
+            raise ValueError(f"d_eps must be < 0 (compression), got {d_eps}")
+        if not -1 < eps_max < 0 or eps_max > d_eps:
+            raise ValueError(f"eps_max must lie in (-1, d_eps], got {eps_max}")
+        for name, value in (("energy_threshold", energy_threshold), ("fmax", fmax),
+                            ("floppy_fraction", floppy_fraction)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if not 0 < repulsion_share < 1:
+            raise ValueError(f"repulsion_share must lie in (0, 1), got {repulsion_share}")
+        if int(refine) < 0 or int(steps_after_jamming) < 0 or int(max_iter) < 1:
+            raise ValueError("refine and steps_after_jamming must be >= 0, max_iter >= 1")
+        self.atoms = atoms
+        self.dim = atoms.calc.check_atoms(atoms)
+        self.d_eps = float(d_eps)
+        self.eps_max = float(eps_max)
+        self.energy_threshold = float(energy_threshold)
+        self.repulsion_share = float(repulsion_share)
+        self.fmax = float(fmax)
+        self.max_iter = int(max_iter)
+        self.refine = int(refine)
+        self.steps_after_jamming = int(steps_after_jamming)
+        self.floppy_fraction = float(floppy_fraction)
+        self.decide = bool(decide)
+        if not decide_safety >= 1:
+            raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
+        self.decide_safety = float(decide_safety)
+        calc = atoms.calc
+        longest = float(np.max(calc.lambda_c * calc.rest_lengths)) if len(calc.rest_lengths) else 1.0
+        self._k_min = calc.mu / longest
+        self.trajectory = trajectory
+        self.logfile = logfile
+        self.reference_cell = atoms.info.get("reference_cell", atoms.cell.array.copy())
+        self.steps = None
+        self.eps_c = self.eps_j = self.eps_c_coarse = self.eps_j_coarse = None
+        self.converged = None
+        self.seconds = None
+
+    def __repr__(self):
+        return (f"UniaxialCompression(N={len(self.atoms)}, dim={self.dim}, d_eps={self.d_eps}, "
+                f"eps_max={self.eps_max}, energy_threshold={self.energy_threshold}, "
+                f"fmax={self.fmax}, refine={self.refine})")
+
+    # -- one state -------------------------------------------------------------------
+
+    def _relax(self, eps):
+        """Strain to ε (from the current state), relax, and measure."""
+        atoms = self.atoms
+        apply_strain(atoms, eps, reference_cell=self.reference_cell)
+        volume = cell_volume(atoms.cell.array, self.dim)
+        start = time.perf_counter()
+        opt = LBFGS(atoms)
+        target = self.floppy_fraction * self.energy_threshold * volume
+        stop = self._decision(volume) if self.decide and self._k_min > 0 else None
+        opt.run(fmax=self.fmax, steps=self.max_iter, energy_target=target, stop=stop)
+        res = opt.result
+        calc = atoms.calc
+        x = np.ascontiguousarray(atoms.positions[:, : self.dim])
+        out = calc.evaluate(x, atoms.cell.array, forces=False)
+        energy = out["energy"]
+        stretch, _, _ = rope_tensions(atoms)
+        share = (lambda part: part / energy if energy > 0 else 0.0)
+        return dict(eps=eps, energy_density=energy / volume,
+                    rope_fraction=share(out["energy_rope"]),
+                    repulsion_fraction=share(out["energy_repulsion"]),
+                    max_stretch=float(stretch.max()) if stretch.size else 1.0,
+                    n_taut=out["n_taut"], n_contacts=out["n_contacts"],
+                    converged=res.converged, nit=res.nit, fmax=res.fmax,
+                    seconds=time.perf_counter() - start)
+
+    def _decision(self, volume, every=10):
+        """The ``stop`` test of :meth:`LBFGS.run` for ``decide=True``."""
+        threshold = self.energy_threshold * volume
+        safety, k_min = self.decide_safety, self._k_min
+        calc, cell, dim = self.atoms.calc, self.atoms.cell.array, self.dim
+        count = [0]
+
+        def stop(energy, gradient, x):
+            count[0] += 1
+            if count[0] % every or energy <= threshold:
+                return None
+            rest = safety * float(gradient @ gradient) / (2.0 * k_min)
+            if energy - rest <= threshold:
+                return None
+            if self.eps_j_coarse is not None:
+                return "decided: stressed"
+            parts = calc.evaluate(x.reshape(-1, dim), cell, forces=False)
+            if abs(parts["energy_repulsion"] / energy - 0.5) > rest / energy:
+                return "decided: stressed, H_rep/H settled"
+            return None
+        return stop
+
+    def _stressed(self, rec):
+        return rec["energy_density"] > self.energy_threshold
+
+    def _jammed(self, rec):
+        return self._stressed(rec) and rec["repulsion_fraction"] > self.repulsion_share
+
+    # -- refinement --------------------------------------------------------------------
+
+    def _refine(self, saved, eps_lo, eps_hi, test):
+        """First sub-step strain in (eps_lo, eps_hi] passing ``test`` from state ``saved``."""
+        atoms = self.atoms
+        here = (atoms.positions.copy(), atoms.cell.array.copy())
+        atoms.set_cell(saved[1], scale_atoms=False)
+        atoms.positions[:] = saved[0]
+        found, records = eps_hi, []
+        for k in range(1, self.refine + 1):
+            eps = eps_lo + (eps_hi - eps_lo) * k / self.refine
+            rec = self._relax(eps)
+            records.append(rec)
+            if test(rec):
+                found = eps
+                break
+        atoms.set_cell(here[1], scale_atoms=False)
+        atoms.positions[:] = here[0]
+        return found, records
+
+    # -- the run -------------------------------------------------------------------------
+
+    def run(self):
+        """Compress step by step; returns self."""
+        start = time.perf_counter()
+        atoms = self.atoms
+        writer = self._open_trajectory()
+        records, self.refinements = [], []
+        prev_state = (atoms.positions.copy(), atoms.cell.array.copy())
+        prev_eps = 0.0
+        after_jam = None
+        k = 0
+        while True:
+            k += 1
+            eps = k * self.d_eps
+            if eps < self.eps_max - 1e-12:
+                break
+            rec = self._relax(eps)
+            records.append(rec)
+            self._log(rec)
+            if writer is not None:
+                writer(rec)
+            if self.eps_c_coarse is None and self._stressed(rec):
+                self.eps_c_coarse = eps
+                self.eps_c = eps
+                if self.refine:
+                    self.eps_c, sub = self._refine(prev_state, prev_eps, eps, self._stressed)
+                    self.refinements.extend(sub)
+            if self.eps_j_coarse is None and self._jammed(rec):
+                self.eps_j_coarse = eps
+                self.eps_j = eps
+                if self.refine:
+                    self.eps_j, sub = self._refine(prev_state, prev_eps, eps, self._jammed)
+                    self.refinements.extend(sub)
+                after_jam = 0
+            elif after_jam is not None:
+                after_jam += 1
+            if after_jam is not None and after_jam >= self.steps_after_jamming:
+                break
+            prev_state = (atoms.positions.copy(), atoms.cell.array.copy())
+            prev_eps = eps
+        keys = records[0].keys() if records else ()
+        self.steps = {key: np.array([r[key] for r in records]) for key in keys}
+        self.converged = bool(all(r["converged"] for r in records + self.refinements))
+        self.seconds = time.perf_counter() - start
+        if self._close is not None:
+            self._close()
+        return self
+
+    def to_dict(self):
+        """Scalars (None where not reached) and per-step arrays, for storage."""
+        if self.steps is None:
+            raise RuntimeError("call run() first")
+        return dict(eps_c=self.eps_c, eps_j=self.eps_j, eps_c_coarse=self.eps_c_coarse,
+                    eps_j_coarse=self.eps_j_coarse, converged=self.converged,
+                    n_unconverged=int(np.sum(~self.steps["converged"]))
+                    + sum(not r["converged"] for r in self.refinements),
+                    seconds=self.seconds, steps=dict(self.steps))
+
+    # -- output ----------------------------------------------------------------------------
+
+    def _log(self, rec):
+        if self.logfile is None:
+            return
+        if rec is None:
+            return
+        self.logfile.write(
+            f"eps {rec['eps']:7.3f}  H/V {rec['energy_density']:10.3e}  "
+            f"rope {rec['rope_fraction']:5.3f}  rep {rec['repulsion_fraction']:5.3f}  "
+            f"taut {rec['n_taut']:5d}  contacts {rec['n_contacts']:5d}  "
+            f"nit {rec['nit']:6d}  {'ok' if rec['converged'] else 'NOT CONVERGED'}\n")
+        self.logfile.flush()
+
+    def _open_trajectory(self):
+        self._close = None
+        path = self.trajectory
+        if path is None:
+            return None
+        path = str(path)
+        atoms = self.atoms
+        if path.endswith(".traj"):
+            from ase.io import Trajectory
+
+            traj = Trajectory(path, "w")
+            self._close = traj.close
+
+            def write(rec):
+                atoms.get_stress()  # so that the frame carries the stress
+                traj.write(atoms)
+            return write
+        if path.endswith((".xyz", ".extxyz")):
+            from ase.io import write as ase_write
+
+            open(path, "w").close()
+
+            def write(rec):
+                _, _, tension_n = rope_tensions(atoms)
+                frame = atoms.copy()
+                frame.arrays["radii"] = atoms.calc.radii.copy()
+                frame.arrays["tension"] = tension_n
+                frame.info.update(eps=rec["eps"], energy_density=rec["energy_density"],
+                                  rope_fraction=rec["rope_fraction"],
+                                  repulsion_fraction=rec["repulsion_fraction"])
+                frame.info.pop("packing", None)
+                frame.info.pop("reference_cell", None)
+                ase_write(path, frame, format="extxyz", append=True)
+            return write
+        raise ValueError(f"trajectory must end in .traj, .xyz or .extxyz, got {path!r}")
+
+
+def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_steps=20,
+               trajectory=None, **protocol):
+    """Build one sample, compress it, and return a record for :mod:`asestiff.store`.
+
+    ``protocol`` goes to :class:`UniaxialCompression`. Returns
+    ``{'atoms': final state (no calculator), 'key_value_pairs': {...},
+    'data': {...}}`` with key-value pairs dim, n, phi0, lambda_c, seed, mu,
+    mu_p, the protocol parameters, eps_c, eps_j, eps_c_coarse, eps_j_coarse
+    (None when not reached), converged, n_unconverged, seconds; data holds
+    the per-step arrays; the final atoms carry ``arrays['radii']``.
+    """
+    from ..build import rope_packing
+
+    start = time.perf_counter()
+    atoms = rope_packing(dim, n, phi0, seed, lambda_c=lambda_c, mu=mu, mu_p=mu_p,
+                         growth_steps=growth_steps)
+    seconds_packing = time.perf_counter() - start
+    comp = UniaxialCompression(atoms, trajectory=trajectory, **protocol).run()
+    result = comp.to_dict()
+    steps = result.pop("steps")
+    kvp = dict(dim=int(dim), n=int(n), phi0=float(phi0), lambda_c=float(lambda_c),
+               seed=int(seed), mu=float(mu), mu_p=float(mu_p), n_ropes=len(atoms.calc.ropes),
+               d_eps=comp.d_eps, force_tol=comp.fmax, refine=comp.refine, decide=comp.decide,
+               energy_threshold=comp.energy_threshold, seconds_packing=seconds_packing)
+    kvp.update(result)
+    kvp["seconds"] = time.perf_counter() - start
+    final = atoms.copy()
+    final.calc = None
+    final.info = {}
+    data = dict(steps)
+    final.arrays["radii"] = atoms.calc.radii.copy()
+    return dict(atoms=final, key_value_pairs=kvp, data=data)
