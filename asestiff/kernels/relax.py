@@ -122,7 +122,6 @@ def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, 
     e = e0
     out[0] = e
     out[1] = _row_norm_max(g, dim)
-    since_check = 0
     while True:
         # -- direction: two-loop recursion, H0 = (s·y / y·y) I of the newest pair --
         count = ring[0]
@@ -277,6 +276,5 @@ def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, 
             return TARGET
         if counters[0] >= max_iter:
             return MAX_ITER
-        since_check += 1
-        if check_every > 0 and since_check >= check_every:
+        if check_every > 0 and counters[0] % check_every == 0:
             return CHECK

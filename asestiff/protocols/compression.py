@@ -16,9 +16,10 @@ Work the result does not need is skipped:
 
 * A relaxation stops as soon as H/V ≤ ``floppy_fraction`` × threshold: every
   L-BFGS step lowers H, so the relaxed state is then certainly below the
-  threshold (floppy) and the slow approach to H = 0 adds nothing. The
-  residual is kept small (default 1e-2 × threshold, H/V ≤ 1e-13) so that the
-  next step starts from an essentially relaxed state.
+  threshold (floppy) and the slow approach to H = 0 adds nothing. Default
+  0.5: near ε_c most of a relaxation is the slow approach to H = 0; the
+  residual left (H/V ≤ 5e-12) is relaxed by the next step anyway, and
+  ``benchmarks/rope_sweep.py`` compares it with 1e-2.
 * The run stops ``steps_after_jamming`` steps after ε_j.
 * ``decide=True`` (default) also ends a relaxation once its classification
   is decided: H − C·R > threshold·V (stressed even if the energy still fell
@@ -34,8 +35,9 @@ Refinement (beyond the paper): when a transition is first seen at step k, the
 state of step k−1 is restored and strained again in ``refine`` sub-steps of
 dε/refine up to ε_k; the first sub-step past the criterion is the refined
 value (resolution |dε|/refine at the cost of ≤ refine extra relaxations per
-transition). The coarse run then continues from its own state at step k,
-so the coarse values are exactly those of an unrefined run. Both are reported.
+transition). The sub-steps run on a copy with its own calculator, and the
+coarse run continues from its own state at step k, so the coarse values are
+those of an unrefined run. Both are reported.
 """
 
 import time
@@ -127,7 +129,7 @@ class UniaxialCompression:
 
     def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
-                 steps_after_jamming=2, floppy_fraction=1e-2, decide=True, decide_safety=10.0,
+                 steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=10.0,
                  trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
@@ -232,21 +234,30 @@ class UniaxialCompression:
     # -- refinement --------------------------------------------------------------------
 
     def _refine(self, saved, eps_lo, eps_hi, test):
-        """First sub-step strain in (eps_lo, eps_hi] passing ``test`` from state ``saved``."""
-        atoms = self.atoms
-        here = (atoms.positions.copy(), atoms.cell.array.copy())
-        atoms.set_cell(saved[1], scale_atoms=False)
-        atoms.positions[:] = saved[0]
+        """First sub-step strain in (eps_lo, eps_hi] passing ``test`` from state ``saved``.
+
+        Runs on a copy of the atoms with its own calculator, so the coarse
+        run (positions, Verlet lists) is untouched by the refinement.
+        """
+        main = self.atoms
+        sub = main.copy()
+        sub.set_cell(saved[1], scale_atoms=False)
+        sub.positions[:] = saved[0]
+        calc = main.calc
+        sub.calc = type(calc)(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts,
+                              **{k: calc.parameters[k] for k in calc._scalar_names})
         found, records = eps_hi, []
-        for k in range(1, self.refine + 1):
-            eps = eps_lo + (eps_hi - eps_lo) * k / self.refine
-            rec = self._relax(eps)
-            records.append(rec)
-            if test(rec):
-                found = eps
-                break
-        atoms.set_cell(here[1], scale_atoms=False)
-        atoms.positions[:] = here[0]
+        self.atoms = sub
+        try:
+            for k in range(1, self.refine + 1):
+                eps = eps_lo + (eps_hi - eps_lo) * k / self.refine
+                rec = self._relax(eps)
+                records.append(rec)
+                if test(rec):
+                    found = eps
+                    break
+        finally:
+            self.atoms = main
         return found, records
 
     # -- the run -------------------------------------------------------------------------
@@ -278,11 +289,11 @@ class UniaxialCompression:
                     self.eps_c, sub = self._refine(prev_state, prev_eps, eps, self._stressed)
                     self.refinements.extend(sub)
             if self.eps_j_coarse is None and self._jammed(rec):
-                self.eps_j_coarse = eps
                 self.eps_j = eps
-                if self.refine:
+                if self.refine:  # before eps_j_coarse is set: sub-steps settle H_rep/H
                     self.eps_j, sub = self._refine(prev_state, prev_eps, eps, self._jammed)
                     self.refinements.extend(sub)
+                self.eps_j_coarse = eps
                 after_jam = 0
             elif after_jam is not None:
                 after_jam += 1

@@ -1,0 +1,214 @@
+"""The rope model end to end at small sizes: samples, compression, critical strains.
+
+Physics checked here (paper, "Rope model"): ε_j follows φ0/φ_j − 1; a dilute
+3D sample is still floppy at ε = −0.3 while φ0 = 0.3 carries tension before
+it jams; a larger slack λ_c delays ε_c but not ε_j.
+"""
+
+import ase.io
+import numpy as np
+import pytest
+
+from asestiff import LBFGS, UniaxialCompression, rope_packing
+from asestiff.build.rope_packing import GROWTH_ENERGY_TOL, PHI_MAX
+from asestiff.calculators import RopeCalculator
+from asestiff.cell import cell_volume
+
+PHI_J = {2: 0.84, 3: 0.64}
+#: ε_j tolerance of the issue for 2D N ≈ 400 against φ0/φ_j − 1.
+EPS_J_TOL = 0.04
+
+
+@pytest.mark.parametrize("dim, n, phi0", [(2, 200, 0.75), (3, 200, 0.5)])
+def test_growth_reaches_phi0_without_overlap(dim, n, phi0):
+    atoms = rope_packing(dim, n, phi0, seed=3)
+    radii = atoms.arrays["radii"]
+    vol = np.sum(np.pi * radii**2) if dim == 2 else np.sum(4 / 3 * np.pi * radii**3)
+    assert vol / cell_volume(atoms.cell.array, dim) == pytest.approx(phi0, rel=1e-12)
+    record = atoms.info["packing"]
+    assert record["energy_per_particle"] <= GROWTH_ENERGY_TOL
+    assert record["max_overlap"] < 1e-10
+    # Fresh calculator, fresh lists: the energy is zero up to the documented tolerance.
+    calc = atoms.calc
+    assert atoms.get_potential_energy() <= n * GROWTH_ENERGY_TOL
+    assert calc.get_property("energy_rope", atoms) == 0.0  # ropes start at rest length
+
+
+def test_delaunay_topology_counts():
+    atoms2 = rope_packing(2, 300, 0.7, seed=1)
+    assert len(atoms2.calc.ropes) == 3 * 300  # periodic triangulation: exactly 3N edges
+    atoms3 = rope_packing(3, 300, 0.2, seed=1)
+    degree = 2 * len(atoms3.calc.ropes) / 300
+    assert 14.5 < degree < 16.5  # random points: ≈ 15.5
+
+
+def test_reproducible_by_seed():
+    a = rope_packing(2, 60, 0.6, seed=7)
+    b = rope_packing(2, 60, 0.6, seed=7)
+    c = rope_packing(2, 60, 0.6, seed=8)
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.calc.ropes, b.calc.ropes)
+    assert not np.allclose(a.positions, c.positions)
+
+
+@pytest.mark.parametrize("dim, phi0", [(2, 0.0), (2, -0.1), (2, PHI_MAX[2] + 0.01),
+                                       (3, PHI_MAX[3] + 0.01), (3, 1.2)])
+def test_invalid_phi0_is_rejected(dim, phi0):
+    with pytest.raises(ValueError, match="phi0"):
+        rope_packing(dim, 50, phi0, seed=0)
+
+
+@pytest.mark.parametrize("kwargs, name", [(dict(dim=4), "dim"), (dict(n=2), "n"),
+                                          (dict(lambda_c=0.0), "lambda_c")])
+def test_bad_sample_arguments(kwargs, name):
+    args = dict(dim=2, n=50, phi0=0.5, seed=0)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=name):
+        rope_packing(**args)
+
+
+@pytest.mark.parametrize("kwargs, name", [(dict(d_eps=0.01), "d_eps"), (dict(eps_max=-1.0), "eps_max"),
+                                          (dict(fmax=0), "fmax"),
+                                          (dict(repulsion_share=1.5), "repulsion_share"),
+                                          (dict(trajectory="x.pdb"), "trajectory")])
+def test_bad_protocol_arguments(kwargs, name, tmp_path):
+    atoms = rope_packing(2, 30, 0.6, seed=0)
+    if "trajectory" in kwargs:
+        kwargs = dict(trajectory=str(tmp_path / kwargs["trajectory"]))
+        with pytest.raises(ValueError, match=name):
+            UniaxialCompression(atoms, **kwargs).run()
+        return
+    with pytest.raises(ValueError, match=name):
+        UniaxialCompression(atoms, **kwargs)
+
+
+@pytest.mark.parametrize("phi0", [0.6, 0.7])
+def test_eps_j_follows_the_jamming_law_2d(phi0):
+    atoms = rope_packing(2, 400, phi0, seed=0)
+    comp = UniaxialCompression(atoms, d_eps=-0.02, refine=4).run()
+    assert comp.converged
+    assert comp.eps_j is not None
+    assert abs(comp.eps_j - (phi0 / PHI_J[2] - 1)) < EPS_J_TOL
+    # Refinement lies within the coarse step that first showed jamming.
+    assert comp.eps_j_coarse - 1e-12 <= comp.eps_j < comp.eps_j_coarse + 0.02
+    # Stretching comes first: tension propagates before the sample jams.
+    assert comp.eps_c is not None and comp.eps_c > comp.eps_j
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_dilute_3d_sample_is_floppy_at_eps_minus_0_3(seed):
+    atoms = rope_packing(3, 300, 0.15, seed=seed)
+    comp = UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.3).run()
+    assert comp.converged
+    assert comp.steps["eps"][-1] == pytest.approx(-0.3)
+    assert np.all(comp.steps["energy_density"] <= comp.energy_threshold)
+    assert comp.eps_c is None and comp.eps_j is None
+
+
+def test_3d_tension_propagates_before_jamming_at_phi0_0_3():
+    atoms = rope_packing(3, 300, 0.3, seed=0)
+    comp = UniaxialCompression(atoms, d_eps=-0.02).run()
+    assert comp.converged
+    assert comp.eps_c is not None and comp.eps_j is not None
+    assert abs(comp.eps_c) < abs(comp.eps_j)
+    first = int(np.argmax(comp.steps["energy_density"] > comp.energy_threshold))
+    assert comp.steps["rope_fraction"][first] > 0.9  # onset is stretching dominated
+
+
+def test_larger_slack_delays_eps_c_but_not_eps_j():
+    results = {}
+    for lambda_c in (1.0, 1.15):
+        atoms = rope_packing(2, 150, 0.7, seed=2, lambda_c=lambda_c)
+        results[lambda_c] = UniaxialCompression(atoms, d_eps=-0.01).run()
+    lo, hi = results[1.0], results[1.15]
+    assert lo.eps_c is not None and hi.eps_c is not None
+    assert hi.eps_c < lo.eps_c  # more compression needed
+    assert abs(hi.eps_j - lo.eps_j) <= 0.01 + 1e-12  # "unchanged": within one step
+
+
+def test_refinement_leaves_the_coarse_run_unchanged():
+    atoms_a = rope_packing(2, 80, 0.7, seed=4)
+    atoms_b = atoms_a.copy()
+    atoms_b.calc = RopeCalculator(atoms_a.calc.radii, atoms_a.calc.ropes,
+                                  atoms_a.calc.rest_lengths, atoms_a.calc.shifts)
+    plain = UniaxialCompression(atoms_a, d_eps=-0.03).run()
+    refined = UniaxialCompression(atoms_b, d_eps=-0.03, refine=3).run()
+    assert np.array_equal(plain.steps["energy_density"], refined.steps["energy_density"])
+    assert plain.eps_j_coarse == refined.eps_j_coarse and plain.eps_c_coarse == refined.eps_c_coarse
+    assert refined.eps_j_coarse - 1e-12 <= refined.eps_j < refined.eps_j_coarse + 0.03
+    assert len(refined.refinements) >= 1
+
+
+def test_unconverged_relaxations_are_reported():
+    atoms = rope_packing(2, 80, 0.75, seed=1)
+    comp = UniaxialCompression(atoms, d_eps=-0.05, max_iter=3, decide=False).run()
+    assert not comp.converged
+    assert comp.to_dict()["n_unconverged"] > 0
+    assert not np.all(comp.steps["converged"])
+
+
+def test_trajectories_for_ase_gui(tmp_path):
+    atoms = rope_packing(2, 40, 0.7, seed=0)
+    traj, xyz = tmp_path / "c.traj", tmp_path / "c.extxyz"
+    comp = UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.15, trajectory=str(traj)).run()
+    frames = ase.io.read(str(traj), ":")
+    assert len(frames) == len(comp.steps["eps"])
+    assert frames[-1].get_potential_energy() == pytest.approx(
+        comp.steps["energy_density"][-1] * cell_volume(frames[-1].cell.array, 2), rel=1e-9, abs=1e-300)
+    assert frames[-1].get_stress().shape == (6,)
+    atoms = rope_packing(2, 40, 0.7, seed=0)
+    UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.15, trajectory=str(xyz)).run()
+    frames = ase.io.read(str(xyz), ":")
+    assert len(frames) == 3
+    assert np.array_equal(frames[0].arrays["radii"], atoms.calc.radii)
+    assert "tension" in frames[-1].arrays and np.all(frames[-1].arrays["tension"] >= 0)
+
+
+def test_compiled_and_python_paths_agree():
+    """The compiled loop is the same algorithm: same minimum from a nearly relaxed state."""
+    atoms = rope_packing(2, 100, 0.8, seed=5)
+    from asestiff.cell import apply_strain
+    apply_strain(atoms, -0.1)
+    LBFGS(atoms).run(fmax=1e-6)
+    twin = atoms.copy()
+    calc = atoms.calc
+    twin.calc = RopeCalculator(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts)
+    fast = LBFGS(atoms)
+    assert fast._compiled_path_ok()
+    slow = LBFGS(twin)
+    slow.attach(lambda: None)  # an observer forces the Python loop
+    assert not slow._compiled_path_ok()
+    assert fast.run(fmax=1e-11) and slow.run(fmax=1e-11)
+    e_fast, e_slow = atoms.get_potential_energy(), twin.get_potential_energy()
+    assert e_fast == pytest.approx(e_slow, rel=1e-8)
+    assert np.abs(atoms.positions - twin.positions).max() < 1e-5
+
+
+def test_compiled_path_rebuilds_lists_and_reports_true_energy():
+    """Particles move many skins from a random start; the final energy is exact."""
+    from asestiff.build import random_packing
+    atoms = random_packing(2, 200, 0.7, seed=2)
+    radii = atoms.arrays["radii"]
+    atoms.calc = RopeCalculator(radii, np.zeros((0, 2), np.int64), np.zeros(0))
+    start = atoms.positions.copy()
+    opt = LBFGS(atoms)
+    opt.run(fmax=1e-10, steps=20000)
+    assert np.abs(atoms.positions - start).max() > 0.3  # beyond the skin
+    assert atoms.calc.n_list_builds > 1
+    fresh = RopeCalculator(radii, np.zeros((0, 2), np.int64), np.zeros(0))
+    assert fresh.get_potential_energy(atoms) == pytest.approx(opt.result.energy, rel=1e-12, abs=1e-300)
+
+
+def test_stop_callback_on_the_compiled_path():
+    atoms = rope_packing(2, 100, 0.8, seed=5)
+    from asestiff.cell import apply_strain
+    apply_strain(atoms, -0.15)
+    calls = []
+
+    def stop(energy, gradient, x):
+        calls.append(energy)
+        return "enough" if len(calls) == 3 else None
+    opt = LBFGS(atoms)
+    assert opt.run(fmax=1e-14, stop=stop)
+    assert opt.result.message == "enough" and len(calls) == 3
+    assert opt.result.nit == 30  # checked every 10 iterations
