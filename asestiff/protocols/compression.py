@@ -103,6 +103,14 @@ class UniaxialCompression:
         Coarse steps run after ε_j before stopping.
     floppy_fraction : float
         A relaxation stops once H/V ≤ this × ``energy_threshold``.
+    decide, decide_safety : bool, float
+        End relaxations whose classification is decided (module docstring).
+    memory : int
+        L-BFGS memory. Default 5: in these piecewise-quadratic landscapes old
+        curvature pairs go stale as contacts open and ropes turn taut, so 5 pairs
+        take as many iterations as 20 (3D N = 1000, φ0 = 0.3, ε to −0.15:
+        107k vs 102k) at half the cost per iteration (the two-loop recursion
+        over 20 pairs costs as much as the energy).
     trajectory : str, optional
         Written once per coarse step. ``*.traj``: ASE trajectory (energy,
         stress, forces per frame; ``ase gui file.traj``); ``*.xyz`` /
@@ -130,7 +138,7 @@ class UniaxialCompression:
     def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=10.0,
-                 trajectory=None, logfile=None):
+                 memory=5, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         if not d_eps < 0:
@@ -157,6 +165,9 @@ class UniaxialCompression:
         self.steps_after_jamming = int(steps_after_jamming)
         self.floppy_fraction = float(floppy_fraction)
         self.decide = bool(decide)
+        if int(memory) < 1:
+            raise ValueError(f"memory must be >= 1, got {memory}")
+        self.memory = int(memory)
         if not decide_safety >= 1:
             raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
         self.decide_safety = float(decide_safety)
@@ -184,7 +195,7 @@ class UniaxialCompression:
         apply_strain(atoms, eps, reference_cell=self.reference_cell)
         volume = cell_volume(atoms.cell.array, self.dim)
         start = time.perf_counter()
-        opt = LBFGS(atoms)
+        opt = LBFGS(atoms, memory=self.memory)
         target = self.floppy_fraction * self.energy_threshold * volume
         stop = self._decision(volume) if self.decide and self._k_min > 0 else None
         opt.run(fmax=self.fmax, steps=self.max_iter, energy_target=target, stop=stop)
