@@ -42,7 +42,13 @@ _step = _float(lambda v: -1 < v < 0, "in (-1, 0) (compression)")
 
 def _protocol(args):
     """UniaxialCompression keyword arguments from the common flags."""
-    return dict(d_eps=args.d_eps, fmax=args.fmax, refine=args.refine, decide=not args.no_decide)
+    protocol = dict(d_eps=args.d_eps, fmax=args.fmax, refine=args.refine,
+                    decide=not args.no_decide)
+    if args.coarsen != 1:
+        protocol["coarsen"] = args.coarsen
+    if args.decide_safety is not None:
+        protocol["decide_safety"] = args.decide_safety
+    return protocol
 
 
 def _add_protocol_flags(parser, d_eps=-0.01):
@@ -52,6 +58,12 @@ def _add_protocol_flags(parser, d_eps=-0.01):
                         help="force tolerance of each relaxation (default 1e-9)")
     parser.add_argument("--refine", type=int, default=0, choices=range(0, 65), metavar="K",
                         help="refine eps_c and eps_j with K sub-steps per step (default 0: off)")
+    parser.add_argument("--coarsen", type=_positive_int, default=1, metavar="K",
+                        help="steps of K * d-eps between eps_c and eps_j, the jamming step "
+                             "refined back to d-eps (default 1)")
+    parser.add_argument("--decide-safety", type=_float(lambda v: v >= 1, ">= 1"), default=None,
+                        metavar="C", help="safety factor of the decided-state stop "
+                                          "(default: the protocol's)")
     parser.add_argument("--no-decide", action="store_true",
                         help="relax every stressed state fully instead of stopping once its "
                              "classification is decided (slower; the reference)")

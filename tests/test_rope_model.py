@@ -212,3 +212,21 @@ def test_stop_callback_on_the_compiled_path():
     assert opt.run(fmax=1e-14, stop=stop)
     assert opt.result.message == "enough" and len(calls) == 3
     assert opt.result.nit == 30  # checked every 10 iterations
+
+
+def test_coarsened_steps_between_eps_c_and_eps_j_keep_the_resolution():
+    atoms = rope_packing(2, 120, 0.7, seed=3)
+    twin = atoms.copy()
+    calc = atoms.calc
+    twin.calc = RopeCalculator(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts)
+    fine = UniaxialCompression(atoms, d_eps=-0.01).run()
+    coarse = UniaxialCompression(twin, d_eps=-0.01, coarsen=3).run()
+    eps = coarse.steps["eps"]
+    assert coarse.eps_c == fine.eps_c  # identical path up to eps_c
+    stretched = (eps < coarse.eps_c) & (eps >= coarse.eps_j_coarse)
+    assert np.allclose(np.diff(eps[(eps <= coarse.eps_c) & (eps >= coarse.eps_j_coarse)]), -0.03)
+    assert stretched.any()
+    # eps_j refined back to d_eps within the coarse step that first jammed.
+    assert coarse.eps_j_coarse - 1e-12 <= coarse.eps_j < coarse.eps_j_coarse + 0.03
+    assert np.isclose(coarse.eps_j / 0.01, round(coarse.eps_j / 0.01))
+    assert abs(coarse.eps_j - fine.eps_j) <= 0.02

@@ -105,6 +105,12 @@ class UniaxialCompression:
         A relaxation stops once H/V ≤ this × ``energy_threshold``.
     decide, decide_safety : bool, float
         End relaxations whose classification is decided (module docstring).
+    coarsen : int
+        Between ε_c and ε_j (rope-stretched states, the expensive ones) take
+        steps of ``coarsen × d_eps``; the step that first shows jamming is
+        then refined with ``coarsen × max(refine, 1)`` sub-steps, so ε_j keeps
+        the resolution |d_eps| (or |d_eps|/refine). ``eps_j_coarse`` is on the
+        coarsened grid.
     memory : int
         L-BFGS memory. Default 5: in these piecewise-quadratic landscapes old
         curvature pairs go stale as contacts open and ropes turn taut, so 5 pairs
@@ -138,7 +144,7 @@ class UniaxialCompression:
     def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=10.0,
-                 memory=5, trajectory=None, logfile=None):
+                 memory=5, coarsen=1, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         if not d_eps < 0:
@@ -168,6 +174,9 @@ class UniaxialCompression:
         if int(memory) < 1:
             raise ValueError(f"memory must be >= 1, got {memory}")
         self.memory = int(memory)
+        if int(coarsen) < 1:
+            raise ValueError(f"coarsen must be >= 1, got {coarsen}")
+        self.coarsen = int(coarsen)
         if not decide_safety >= 1:
             raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
         self.decide_safety = float(decide_safety)
@@ -244,7 +253,7 @@ class UniaxialCompression:
 
     # -- refinement --------------------------------------------------------------------
 
-    def _refine(self, saved, eps_lo, eps_hi, test):
+    def _refine(self, saved, eps_lo, eps_hi, test, n_sub):
         """First sub-step strain in (eps_lo, eps_hi] passing ``test`` from state ``saved``.
 
         Runs on a copy of the atoms with its own calculator, so the coarse
@@ -260,8 +269,8 @@ class UniaxialCompression:
         found, records = eps_hi, []
         self.atoms = sub
         try:
-            for k in range(1, self.refine + 1):
-                eps = eps_lo + (eps_hi - eps_lo) * k / self.refine
+            for k in range(1, n_sub + 1):
+                eps = eps_lo + (eps_hi - eps_lo) * k / n_sub
                 rec = self._relax(eps)
                 records.append(rec)
                 if test(rec):
@@ -282,12 +291,15 @@ class UniaxialCompression:
         prev_state = (atoms.positions.copy(), atoms.cell.array.copy())
         prev_eps = 0.0
         after_jam = None
-        k = 0
+        k = 0  # strain in units of d_eps
+        k_max = int(np.floor(self.eps_max / self.d_eps + 1e-9))
         while True:
-            k += 1
-            eps = k * self.d_eps
-            if eps < self.eps_max - 1e-12:
+            stretching = self.eps_c_coarse is not None and self.eps_j_coarse is None
+            k_new = min(k + (self.coarsen if stretching else 1), k_max)
+            if k_new <= k:
                 break
+            factor, k = k_new - k, k_new
+            eps = k * self.d_eps
             rec = self._relax(eps)
             records.append(rec)
             self._log(rec)
@@ -297,12 +309,14 @@ class UniaxialCompression:
                 self.eps_c_coarse = eps
                 self.eps_c = eps
                 if self.refine:
-                    self.eps_c, sub = self._refine(prev_state, prev_eps, eps, self._stressed)
+                    self.eps_c, sub = self._refine(prev_state, prev_eps, eps, self._stressed,
+                                                   self.refine)
                     self.refinements.extend(sub)
             if self.eps_j_coarse is None and self._jammed(rec):
                 self.eps_j = eps
-                if self.refine:  # before eps_j_coarse is set: sub-steps settle H_rep/H
-                    self.eps_j, sub = self._refine(prev_state, prev_eps, eps, self._jammed)
+                n_sub = max(self.refine, 1) * factor
+                if n_sub > 1:  # before eps_j_coarse is set: sub-steps settle H_rep/H
+                    self.eps_j, sub = self._refine(prev_state, prev_eps, eps, self._jammed, n_sub)
                     self.refinements.extend(sub)
                 self.eps_j_coarse = eps
                 after_jam = 0

@@ -1,0 +1,29 @@
+"""The tutorials run end to end in their quick modes."""
+
+import importlib.util
+import os
+
+import pytest
+
+TUTORIALS = os.path.join(os.path.dirname(__file__), os.pardir, "tutorials")
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(TUTORIALS, f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_rope_model_tutorial_quick(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    tutorial = _load("01_rope_model")
+    assert tutorial.main(["--quick", "--outdir", str(tmp_path), "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "2D sweep: 6 computed" in out and "3D sweep: 4 computed" in out
+    for name in ("snapshot_2d.png", "phase_diagram_2d_n60.png", "phase_diagram_3d_n60.png",
+                 "rope2d.db", "rope3d.db", "compression.extxyz"):
+        assert (tmp_path / name).stat().st_size > 0
+    # Rerun resumes: nothing is recomputed.
+    assert tutorial.main(["--quick", "--outdir", str(tmp_path), "--workers", "1"]) == 0
+    assert "2D sweep: 0 computed, 6 resumed" in capsys.readouterr().out

@@ -1,0 +1,94 @@
+"""Tutorial 1 — the rope model, from a fresh install to the phase diagrams.
+
+Reproduces the rope-model results of Shivers et al. (Fig. 2a–b and the 2D
+Fig. S1): repulsive particles tied to their Delaunay neighbours by rope-like
+springs, compressed quasistatically; ε_c (tension propagates) and ε_j
+(jamming) against the initial volume fraction φ0.
+
+    python tutorials/01_rope_model.py --quick     # ~1 min: small systems, 2 seeds
+    python tutorials/01_rope_model.py             # paper sizes, 15 seeds (hours)
+
+The full mode writes its databases to ``results/`` and resumes when rerun:
+finished samples are skipped, so it can be stopped and restarted at will,
+or spread over a dask cluster (``--scheduler tcp://host:8786``).
+"""
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+import asestiff
+from asestiff import UniaxialCompression, rope_packing
+from asestiff.protocols import PhaseDiagram
+
+# The sweeps of the paper: φ0 grids for 3D (Fig. 2b) and 2D (Fig. S1).
+PHI0_3D = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
+PHI0_2D = (0.1, 0.2, 0.3, 0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8)
+# The protocol of the production runs (same dict → same task keys → resume).
+PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=4, decide=True)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small systems, a minute")
+    parser.add_argument("--outdir", default=None, help="figures and databases")
+    parser.add_argument("--workers", type=int, default=None, help="local processes")
+    parser.add_argument("--scheduler", default=None, help="dask scheduler address")
+    parser.add_argument("--samples", type=int, default=None, help="seeds per phi0")
+    args = parser.parse_args(argv)
+    quick = args.quick
+    outdir = args.outdir or ("tutorial-quick" if quick else "results")
+    os.makedirs(outdir, exist_ok=True)
+    print(f"asestiff {asestiff.__version__}, tutorial 1 ({'quick' if quick else 'full'}) → {outdir}/")
+
+    # 1. One sample: build it, compress it, look at it (Fig. 2a).
+    dim, n, phi0 = (2, 60, 0.7) if quick else (3, 1000, 0.3)
+    atoms = rope_packing(dim, n, phi0, seed=0)
+    print(f"sample: {dim}D, N = {n}, phi0 = {phi0}, {len(atoms.calc.ropes)} ropes, "
+          f"grown in {atoms.info['packing']['iterations']} L-BFGS iterations")
+    comp = UniaxialCompression(atoms, d_eps=-0.02 if quick else -0.01, refine=4,
+                               trajectory=os.path.join(outdir, "compression.extxyz")).run()
+    print(f"eps_c = {comp.eps_c}, eps_j = {comp.eps_j} "
+          f"(phi0/phi_j - 1 = {phi0 / {2: 0.84, 3: 0.64}[dim] - 1:.3f}), "
+          f"{comp.seconds:.1f} s; view: ase gui {outdir}/compression.extxyz")
+
+    from asestiff import plot
+
+    ax = plot.snapshot_atoms(atoms)
+    ax.set_title(f"{dim}D, $\\phi_0$ = {phi0}, $\\varepsilon$ = {comp.steps['eps'][-1]:.2f}")
+    plot.save_figure(ax, os.path.join(outdir, f"snapshot_{dim}d.png"), close=True)
+
+    # 2. Phase diagrams: sweeps over phi0 and seeds into ase.db databases.
+    sweeps = []
+    if quick:
+        samples = args.samples or 2
+        protocol = dict(PROTOCOL, d_eps=-0.02)
+        sweeps.append((2, 60, (0.6, 0.7, 0.8), os.path.join(outdir, "rope2d.db"), protocol))
+        sweeps.append((3, 60, (0.3, 0.5), os.path.join(outdir, "rope3d.db"), protocol))
+    else:
+        samples = args.samples or 15
+        sweeps.append((3, 1000, PHI0_3D, os.path.join(outdir, "rope3d_fig2b.db"), PROTOCOL))
+        sweeps.append((2, 900, PHI0_2D, os.path.join(outdir, "rope2d_figS1.db"), PROTOCOL))
+    for dim, n, phi0s, db, protocol in sweeps:
+        sweep = PhaseDiagram(dim, n, phi0s, samples=samples, db=db, protocol=protocol,
+                             workers=args.workers, scheduler=args.scheduler,
+                             progress=not quick)
+        sweep.run()
+        print(f"{dim}D sweep: {sweep.n_done} computed, {sweep.n_skipped} resumed, "
+              f"{sweep.n_failed} failed, {sweep.seconds:.0f} s")
+        for group in sweep.summary(by=("phi0",)):
+            print(f"  phi0 = {group['phi0']:.2f}: eps_c = {group['eps_c_mean']:+.3f} "
+                  f"± {group['eps_c_sd']:.3f} ({group['eps_c_reached']}/{group['count']}), "
+                  f"eps_j = {group['eps_j_mean']:+.3f} ± {group['eps_j_sd']:.3f} "
+                  f"(law {group['phi0'] / {2: 0.84, 3: 0.64}[dim] - 1:+.3f})")
+        if sweep.n_failed:
+            print(f"{sweep.n_failed} tasks failed; rerun to retry them", file=sys.stderr)
+        for path in plot.paper_figures(sweep.rows(), outdir):
+            print(f"  wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
