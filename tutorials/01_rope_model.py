@@ -43,22 +43,26 @@ def main(argv=None):
     os.makedirs(outdir, exist_ok=True)
     print(f"asestiff {asestiff.__version__}, tutorial 1 ({'quick' if quick else 'full'}) → {outdir}/")
 
-    # 1. One sample: build it, compress it, look at it (Fig. 2a).
-    dim, n, phi0 = (2, 60, 0.7) if quick else (3, 1000, 0.3)
-    atoms = rope_packing(dim, n, phi0, seed=0)
-    print(f"sample: {dim}D, N = {n}, phi0 = {phi0}, {len(atoms.calc.ropes)} ropes, "
-          f"grown in {atoms.info['packing']['iterations']} L-BFGS iterations")
-    comp = UniaxialCompression(atoms, d_eps=-0.02 if quick else -0.01, refine=4,
-                               trajectory=os.path.join(outdir, "compression.extxyz")).run()
-    print(f"eps_c = {comp.eps_c}, eps_j = {comp.eps_j} "
-          f"(phi0/phi_j - 1 = {phi0 / {2: 0.84, 3: 0.64}[dim] - 1:.3f}), "
-          f"{comp.seconds:.1f} s; view: ase gui {outdir}/compression.extxyz")
-
+    # 1. Fig. 2a: samples compressed to ε = −0.3 — floppy at φ0 = 0.15, rope-stretched
+    #    (tension propagates, not yet jammed) at φ0 = 0.3. Taut ropes are drawn blue.
     from asestiff import plot
 
-    ax = plot.snapshot_atoms(atoms)
-    ax.set_title(f"{dim}D, $\\phi_0$ = {phi0}, $\\varepsilon$ = {comp.steps['eps'][-1]:.2f}")
-    plot.save_figure(ax, os.path.join(outdir, f"snapshot_{dim}d.png"), close=True)
+    cases = [(2, 60, 0.7, -0.1)] if quick else [(3, 1000, 0.15, -0.3), (3, 1000, 0.3, -0.3),
+                                                (2, 900, 0.6, -0.15)]
+    for dim, n, phi0, eps_max in cases:
+        atoms = rope_packing(dim, n, phi0, seed=0)
+        print(f"sample: {dim}D, N = {n}, phi0 = {phi0}, {len(atoms.calc.ropes)} ropes, "
+              f"grown in {atoms.info['packing']['iterations']} L-BFGS iterations")
+        traj = os.path.join(outdir, f"compression_{dim}d_phi{phi0}.extxyz")
+        comp = UniaxialCompression(atoms, d_eps=-0.01, eps_max=eps_max, refine=4,
+                                   trajectory=traj).run()
+        h = comp.steps["energy_density"][-1]
+        print(f"  at eps = {eps_max}: H/V = {h:.2e} ({'stressed' if h > 1e-11 else 'floppy'}), "
+              f"eps_c = {comp.eps_c}, {comp.seconds:.1f} s; view: ase gui {traj}")
+        ax = plot.snapshot_atoms(atoms)
+        ax.set_title(f"{dim}D, $\\phi_0$ = {phi0}, $\\varepsilon$ = {eps_max}, "
+                     f"H/V = {h:.1e}")
+        plot.save_figure(ax, os.path.join(outdir, f"snapshot_{dim}d_phi{phi0}.png"), close=True)
 
     # 2. Phase diagrams: sweeps over phi0 and seeds into ase.db databases.
     sweeps = []
