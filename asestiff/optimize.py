@@ -414,7 +414,14 @@ class LBFGS:
         ring = np.zeros(2, np.int64)
         counters = np.zeros(3, np.int64)
         out = np.array([e, obj.fmax(g)])
-        half_skin = 0.5 * calc.parameters["skin"]
+        # Adaptive skin: every trial point stays within half a skin of the list's
+        # reference, so steps are capped by it. While lists expire within a few
+        # iterations (large moves, e.g. from a random start) they are rebuilt
+        # with a skin of 2 maxstep, so that maxstep, not the skin, limits steps;
+        # once they last, with the calculator's (cheaper lists).
+        skin0 = calc.parameters["skin"]
+        wide = max(skin0, 2.0 * self.maxstep)
+        last_build = 0
         message = ""
         status = None
         if out[1] <= fmax or e <= target:
@@ -425,15 +432,18 @@ class LBFGS:
                 break
             status = _relax.lbfgs_iterations(
                 x, g, e, dim, *lists["pair"][:5], *lists["rope"], s_kn, y_kn, rho_k, alpha_k,
-                ring, np.ascontiguousarray(lists["x_ref"]).ravel(), half_skin, float(fmax),
+                ring, np.ascontiguousarray(lists["x_ref"]).ravel(), 0.5 * lists["skin"],
+                float(fmax),
                 target, self.maxstep, int(steps), check_every if stop is not None else 0,
                 self.c1, self.c2, self.max_linesearch, out, counters)
             e = float(out[0])
             if status == _relax.REBUILD:
-                calc._build_lists(x_nc, cell, dim)
+                short = counters[0] - last_build < 5
+                calc._build_lists(x_nc, cell, dim, skin=wide if short else skin0)
+                last_build = counters[0]
                 lists = calc._lists
-                e = _relax.energy_gradient(x, dim, *lists["pair"][:5], *lists["rope"], g)
-                nfev += 1
+                # No re-evaluation: the old lists were still exact at x (every
+                # point evaluated lies within half a skin of their reference).
                 status = None
             elif status == _relax.CHECK:
                 message = stop(e, g, x) or ""

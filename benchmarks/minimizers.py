@@ -70,24 +70,20 @@ class Budget(Exception):
     pass
 
 
-def run_asestiff(atoms, budget, **kwargs):
+def run_asestiff(atoms, budget, python_loop=False, **kwargs):
+    """asestiff.LBFGS (compiled loop unless ``python_loop``), stopped at the budget."""
     opt = LBFGS(atoms, **kwargs)
+    if python_loop:
+        opt.attach(lambda: None)  # an observer forces the Python loop
     start = time.perf_counter()
 
-    def stop_at_budget():
-        if time.perf_counter() - start > budget:
-            raise Budget
+    def stop(energy, gradient, x):
+        return "budget" if time.perf_counter() - start > budget else None
 
-    opt.attach(stop_at_budget, interval=100)
-    try:
-        opt.run(fmax=FMAX, steps=10**8)
-    except Budget:
-        last = opt._obj.last
-        return dict(seconds=time.perf_counter() - start, n_evals=opt._nfev,
-                    energy=last["energy"], fmax=fmax_of(last["forces"]), converged=False)
+    opt.run(fmax=FMAX, steps=10**8, stop=stop)
     r = opt.result
     return dict(seconds=r.seconds, n_evals=r.nfev, energy=r.energy, fmax=r.fmax,
-                converged=r.converged)
+                converged=r.converged and r.message != "budget")
 
 
 def run_ase(atoms, budget, optimizer):
@@ -183,6 +179,15 @@ def eval_costs(atoms):
     for _ in range(reps):
         calc.evaluate(x, cell)
     out = {"asestiff kernel (evaluate)": (time.perf_counter() - t) / reps * 1e6}
+    from asestiff.kernels.relax import energy_gradient
+
+    lists = calc._ensure_lists(x, cell, dim)
+    flat, grad = np.ascontiguousarray(x).ravel(), np.empty(x.size)
+    energy_gradient(flat, dim, *lists["pair"][:5], *lists["rope"], grad)
+    t = time.perf_counter()
+    for _ in range(reps):
+        energy_gradient(flat, dim, *lists["pair"][:5], *lists["rope"], grad)
+    out["asestiff compiled loop's evaluation"] = (time.perf_counter() - t) / reps * 1e6
     a = fresh(atoms)
     a.get_forces()
     t = time.perf_counter()
@@ -228,6 +233,10 @@ def main(argv=None):
         LBFGS(fresh(atoms)).run(fmax=1e-2, steps=5)  # compile kernels outside timings
         repeat = 1 if name.startswith("rope") else args.repeat  # minutes per run there
         rows = [("asestiff.LBFGS", median_run(run_asestiff, atoms, repeat, args.budget))]
+        rows.append(("asestiff.LBFGS memory=5",
+                     median_run(run_asestiff, atoms, repeat, args.budget, memory=5)))
+        rows.append(("asestiff.LBFGS Python loop",
+                     median_run(run_asestiff, atoms, 1, args.budget, python_loop=True)))
         rows.append(("asestiff.LBFGS precon=hessian",
                      median_run(run_asestiff, atoms, 1, args.budget, precon="hessian")))
         peer_fns = {

@@ -22,14 +22,15 @@ PHI_MAX = {3: 0.62, 2: 0.82}
 GROWTH_ENERGY_TOL = 1e-24
 
 
-def grow_packing(atoms, radii, steps=20, fmax=1e-10, max_iter=100_000):
+def grow_packing(atoms, radii, steps=20, fmax=1e-13, max_iter=100_000):
     """Grow radii from 0 to ``radii`` in ``steps`` steps, relaxing after each.
 
     The radii scale as s_k = (k/steps)^(1/dim) (equal steps in volume
     fraction); each intermediate relaxation stops as soon as E/N ≤ 1e-16
     (its overlaps are then below 1e-8 of a contact distance, and the next
     growth step dominates them), the last one at E/N ≤
-    :data:`GROWTH_ENERGY_TOL` or ``fmax``.
+    :data:`GROWTH_ENERGY_TOL` or ``fmax`` (a contact with force f holds
+    f²σ²/(2μ_p) of energy, so fmax = 1e-13 is what E/N ≤ 1e-24 needs).
 
     Parameters
     ----------

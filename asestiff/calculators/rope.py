@@ -185,9 +185,13 @@ class RopeCalculator(Calculator):
                 raise ValueError("shifts: 2D ropes must have zero z shift")
         return dim
 
-    def _build_lists(self, x_nc, cell, dim):
-        """Verlet lists of pairs and near-taut ropes for this cell and positions."""
-        skin = self.parameters["skin"]
+    def _build_lists(self, x_nc, cell, dim, skin=None):
+        """Verlet lists of pairs and near-taut ropes for this cell and positions.
+
+        ``skin`` overrides the calculator's for this build (the optimizer's
+        compiled loop widens it while particles make large moves).
+        """
+        skin = self.parameters["skin"] if skin is None else float(skin)
         reduced, transform = reduced_cell(cell, dim)
         i_p, j_p, shift_red = pair_search(x_nc, reduced, self.radii, skin)
         shift_pc = shift_red @ transform
@@ -202,6 +206,7 @@ class RopeCalculator(Calculator):
             cell_bytes=np.ascontiguousarray(cell, dtype=float).tobytes(),
             x_ref=x_nc.copy(),
             half_skin_sq=(0.5 * skin) ** 2,
+            skin=skin,
             pair=(i_p, j_p, off_pc, sigma_p, self.parameters["mu_p"] / sigma_p**2),
             rope=(np.ascontiguousarray(self.ropes[keep, 0]), np.ascontiguousarray(self.ropes[keep, 1]),
                   np.ascontiguousarray(rope_off[keep]), np.ascontiguousarray(rope_thr[keep]),
