@@ -390,13 +390,7 @@ class LBFGS:
         lists when the kernel asks and calls ``stop`` every ``check_every``
         iterations.
         """
-        if not fmax > 0 and fmax != 0:
-            raise ValueError(f"fmax must be >= 0, got {fmax}")
-        if int(steps) < 0:
-            raise ValueError(f"steps must be >= 0, got {steps}")
-        target = -np.inf if energy_target is None else float(energy_target)
-        if np.isnan(target):
-            raise ValueError("energy_target must be a number or None")
+        target = _check_run_arguments(fmax, steps, energy_target)
         start = time.perf_counter()
         obj = self._obj
         calc, dim, cell, n = obj.calc, obj.dim, obj.cell, obj.n
@@ -474,13 +468,7 @@ class LBFGS:
 
     def irun(self, fmax=0.05, steps=100_000, energy_target=None, stop=None):
         """Generator form of :meth:`run`; yields the convergence flag each iteration."""
-        if not fmax > 0 and fmax != 0:
-            raise ValueError(f"fmax must be >= 0, got {fmax}")
-        if int(steps) < 0:
-            raise ValueError(f"steps must be >= 0, got {steps}")
-        target = -np.inf if energy_target is None else float(energy_target)
-        if np.isnan(target):
-            raise ValueError("energy_target must be a number or None")
+        target = _check_run_arguments(fmax, steps, energy_target)
         start = time.perf_counter()
         obj = self._obj
         x = obj.x0()
@@ -629,8 +617,9 @@ class LBFGS:
             width = a_hi - a_lo
             if abs(width) <= 1e-14 * max(abs(a_lo), abs(a_hi)):
                 break
-            a = _interpolate(a_lo, f_lo, df_lo, a_hi, f_hi, df_hi,
-                             use_energy=np.isfinite(f_hi) and not (roundoff(f_lo) and roundoff(f_hi)))
+            use_energy = bool(np.isfinite(f_hi) and not (roundoff(f_lo) and roundoff(f_hi)))
+            a = _interpolate(float(a_lo), float(f_lo), float(df_lo), float(a_hi), float(f_hi),
+                             float(df_hi), use_energy)
             lo_bound, hi_bound = sorted((a_lo + 0.1 * width, a_hi - 0.1 * width))
             if not (lo_bound <= a <= hi_bound):
                 a = 0.5 * (a_lo + a_hi)
@@ -649,17 +638,18 @@ class LBFGS:
         return False, None, np.nan if not np.isfinite(f_hi) else f_lo, None
 
 
-def _interpolate(a0, f0, d0, a1, f1, d1, use_energy):
-    """Minimiser of the cubic (energies and slopes) or of the secant model (slopes only)."""
-    if use_energy:
-        d = a1 - a0
-        e1 = d0 + d1 - 3.0 * (f0 - f1) / (a0 - a1)
-        disc = e1 * e1 - d0 * d1
-        if disc >= 0 and d != 0:
-            e2 = np.copysign(np.sqrt(disc), d)
-            denom = d1 - d0 + 2.0 * e2
-            if denom != 0:
-                return a1 - d * (d1 + e2 - e1) / denom
-    if d1 != d0:
-        return a0 - d0 * (a1 - a0) / (d1 - d0)
-    return 0.5 * (a0 + a1)
+def _check_run_arguments(fmax, steps, energy_target):
+    """Validate :meth:`LBFGS.run` arguments; returns the energy target (−inf if None)."""
+    if not fmax > 0 and fmax != 0:
+        raise ValueError(f"fmax must be >= 0, got {fmax}")
+    if int(steps) < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    target = -np.inf if energy_target is None else float(energy_target)
+    if np.isnan(target):
+        raise ValueError("energy_target must be a number or None")
+    return target
+
+
+# Minimiser of the cubic (energies and slopes) or of the secant model (slopes
+# only): one implementation, compiled, for both loops.
+_interpolate = _relax._interpolate

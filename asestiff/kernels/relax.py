@@ -103,6 +103,19 @@ def _interpolate(a0, f0, d0, a1, f1, d1, use_energy):
 
 
 @njit(cache=True)
+def _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pi, pj, poff, pthr, pk, ri, rj, roff,
+           rthr, rk):
+    """Energy f, slope df at x + α p (into xt, gt); round-off flag; descent test."""
+    for a in range(x.shape[0]):
+        xt[a] = x[a] + alpha * p[a]
+    f = energy_gradient(xt, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk, gt)
+    df = _dot(gt, p)
+    rnd = abs(f - f0) <= tol_f
+    desc = np.isfinite(f) and (f <= f0 + c1 * alpha * df0 or (rnd and df <= (2 * c1 - 1) * df0))
+    return f, df, rnd, desc
+
+
+@njit(cache=True)
 def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk,
                      s_kn, y_kn, rho_k, alpha_k, ring, x_ref, half_skin, fmax, target,
                      maxstep, max_iter, check_every, c1, c2, max_ls, out, counters):
@@ -165,14 +178,9 @@ def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, 
         f_acc = 0.0
         f_best = 0.0
         for it in range(max_ls):
-            for a in range(ndof):
-                xt[a] = x[a] + alpha * p[a]
-            f = energy_gradient(xt, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk, gt)
+            f, df, rnd, desc = _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pi, pj, poff,
+                                      pthr, pk, ri, rj, roff, rthr, rk)
             counters[1] += 1
-            df = _dot(gt, p)
-            rnd = abs(f - f0) <= tol_f
-            desc = np.isfinite(f) and (f <= f0 + c1 * alpha * df0
-                                       or (rnd and df <= (2 * c1 - 1) * df0))
             if not desc or (it > 0 and f >= f_prev and not rnd):
                 a_lo, f_lo, df_lo = a_prev, f_prev, df_prev
                 a_hi, f_hi, df_hi = alpha, f, df
@@ -209,14 +217,9 @@ def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, 
                 hi_b = max(a_lo + 0.1 * width, a_hi - 0.1 * width)
                 if not (lo_b <= a <= hi_b):
                     a = 0.5 * (a_lo + a_hi)
-                for k in range(ndof):
-                    xt[k] = x[k] + a * p[k]
-                f = energy_gradient(xt, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk, gt)
+                f, df, rnd, desc = _trial(x, p, a, xt, gt, f0, df0, tol_f, c1, dim, pi, pj, poff,
+                                          pthr, pk, ri, rj, roff, rthr, rk)
                 counters[1] += 1
-                df = _dot(gt, p)
-                rnd = abs(f - f0) <= tol_f
-                desc = np.isfinite(f) and (f <= f0 + c1 * a * df0
-                                           or (rnd and df <= (2 * c1 - 1) * df0))
                 if not desc or (f >= f_lo and not rnd and a_lo != 0.0):
                     a_hi, f_hi, df_hi = a, f, df
                 else:
