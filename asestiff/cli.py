@@ -51,13 +51,14 @@ def _protocol(args):
     return protocol
 
 
-def _add_protocol_flags(parser, d_eps=-0.01):
+def _add_protocol_flags(parser, d_eps=-0.01, refine=0):
     parser.add_argument("--d-eps", type=_step, default=d_eps,
                         help=f"strain step, < 0 (default {d_eps})")
     parser.add_argument("--fmax", type=_positive, default=1e-9,
                         help="force tolerance of each relaxation (default 1e-9)")
-    parser.add_argument("--refine", type=int, default=0, choices=range(0, 65), metavar="K",
-                        help="refine eps_c and eps_j with K sub-steps per step (default 0: off)")
+    parser.add_argument("--refine", type=int, default=refine, choices=range(0, 65), metavar="K",
+                        help=f"refine eps_c and eps_j with K sub-steps per step (default {refine}"
+                             f"{': off' if not refine else ''})")
     parser.add_argument("--coarsen", type=_positive_int, default=1, metavar="K",
                         help="steps of K * d-eps between eps_c and eps_j, the jamming step "
                              "refined back to d-eps (default 1)")
@@ -172,16 +173,16 @@ def build_parser():
 
     demo = sub.add_parser("demo", help="2D phase diagram at reduced size (db + PNG)",
                           description=_demo.__doc__)
-    demo.add_argument("--n", type=_positive_int, default=100, help="disks per sample (default 100)")
-    demo.add_argument("--phi0", type=_fraction, nargs="+", default=[0.55, 0.65, 0.75],
-                      help="initial area fractions (default 0.55 0.65 0.75)")
+    demo.add_argument("--n", type=_positive_int, default=200, help="disks per sample (default 200)")
+    demo.add_argument("--phi0", type=_fraction, nargs="+", default=[0.5, 0.6, 0.7, 0.8],
+                      help="initial area fractions (default 0.5 0.6 0.7 0.8)")
     demo.add_argument("--lambda-c", type=_positive, default=1.0, help="rope slack (default 1)")
-    demo.add_argument("--samples", type=_positive_int, default=3, help="seeds per phi0 (default 3)")
+    demo.add_argument("--samples", type=_positive_int, default=4, help="seeds per phi0 (default 4)")
     demo.add_argument("--workers", type=_positive_int, default=None,
                       help="processes (default: all CPUs)")
     demo.add_argument("--db", default="asestiff-demo.db", help="results database")
     demo.add_argument("--outdir", default="asestiff-demo-figures", help="folder for the PNGs")
-    _add_protocol_flags(demo, d_eps=-0.02)
+    _add_protocol_flags(demo, d_eps=-0.02, refine=4)
     demo.set_defaults(func=_demo)
 
     rope = sub.add_parser("rope", help="one sample: eps_c, eps_j, trajectory, db row",

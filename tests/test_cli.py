@@ -87,3 +87,12 @@ def test_version(capsys):
         main(["--version"])
     assert info.value.code == 0
     assert __version__ in capsys.readouterr().out
+
+
+def test_demo_small(tmp_path, capsys):
+    argv = ["demo", "--n", "30", "--phi0", "0.7", "0.8", "--samples", "1", "--workers", "1",
+            "--db", str(tmp_path / "demo.db"), "--outdir", str(tmp_path / "figs")]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert __version__ in out and "2 samples computed" in out
+    assert (tmp_path / "figs" / "phase_diagram_2d_n30.png").stat().st_size > 0
