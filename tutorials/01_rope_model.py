@@ -27,7 +27,9 @@ from asestiff.protocols import PhaseDiagram
 PHI0_3D = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
 PHI0_2D = (0.1, 0.2, 0.3, 0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8)
 # The protocol of the production runs (same dict → same task keys → resume).
-PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=4, decide=True)
+# Chosen with benchmarks/rope_sweep.py: paper resolution dε = 0.01 for both ε_c and
+# ε_j, steps of 4 dε between them (ε_j refined back to dε), decided-state stops (C = 1).
+PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide_safety=1.0)
 
 
 def main(argv=None):
@@ -68,7 +70,7 @@ def main(argv=None):
     sweeps = []
     if quick:
         samples = args.samples or 2
-        protocol = dict(PROTOCOL, d_eps=-0.02)
+        protocol = dict(PROTOCOL, d_eps=-0.02, refine=4, coarsen=1)
         sweeps.append((2, 60, (0.6, 0.7, 0.8), os.path.join(outdir, "rope2d.db"), protocol))
         sweeps.append((3, 60, (0.3, 0.5), os.path.join(outdir, "rope3d.db"), protocol))
     else:
