@@ -139,6 +139,22 @@ def test_refinement_leaves_the_coarse_run_unchanged():
     assert len(refined.refinements) >= 1
 
 
+def test_protocol_plot_and_record():
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    atoms = rope_packing(2, 40, 0.75, seed=1)
+    comp = UniaxialCompression(atoms, d_eps=-0.05).run()
+    ax = comp.plot()
+    curves = [line for line in ax.lines if line.get_gid() == "curve"]
+    assert len(curves) == 1
+    assert len(curves[0].get_xdata()) == np.sum(comp.steps["energy_density"] > 0)
+    record = comp.to_dict()
+    assert record["eps_j"] == comp.eps_j and len(record["steps"]["eps"]) == len(comp.steps["eps"])
+    assert "UniaxialCompression(" in repr(comp)
+    plt.close("all")
+
+
 def test_unconverged_relaxations_are_reported():
     atoms = rope_packing(2, 80, 0.75, seed=1)
     comp = UniaxialCompression(atoms, d_eps=-0.05, max_iter=3, decide=False).run()

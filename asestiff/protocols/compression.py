@@ -344,6 +344,18 @@ class UniaxialCompression:
                     + sum(not r["converged"] for r in self.refinements),
                     seconds=self.seconds, steps=dict(self.steps))
 
+    def plot(self, ax=None, quantity="energy_density"):
+        """Per-step ``quantity`` against ε with ε_c and ε_j marked; returns the Axes."""
+        from .. import plot
+
+        result = self.to_dict()
+        steps = result.pop("steps")
+        row = dict(result, dim=self.dim, n=len(self.atoms), data=steps,
+                   phi0=self.atoms.info.get("phi0", float("nan")),
+                   lambda_c=self.atoms.calc.lambda_c)
+        return plot.compression_curves([row], ax=ax, quantity=quantity,
+                                       threshold=self.energy_threshold)
+
     # -- output ----------------------------------------------------------------------------
 
     def _log(self, rec):
