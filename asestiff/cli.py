@@ -41,17 +41,16 @@ _step = _float(lambda v: -1 < v < 0, "in (-1, 0) (compression)")
 
 
 def _protocol(args):
-    """UniaxialCompression keyword arguments from the common flags."""
-    protocol = dict(d_eps=args.d_eps, fmax=args.fmax, refine=args.refine,
-                    decide=not args.no_decide)
-    if args.coarsen != 1:
-        protocol["coarsen"] = args.coarsen
-    if args.decide_safety is not None:
-        protocol["decide_safety"] = args.decide_safety
-    return protocol
+    """UniaxialCompression keyword arguments from the common flags.
+
+    Every protocol parameter is passed explicitly, so a database row (and the
+    task key a sweep resumes on) records it even if a default changes later.
+    """
+    return dict(d_eps=args.d_eps, fmax=args.fmax, refine=args.refine, decide=not args.no_decide,
+                coarsen=args.coarsen, decide_safety=args.decide_safety)
 
 
-def _add_protocol_flags(parser, d_eps=-0.01, refine=0):
+def _add_protocol_flags(parser, d_eps=-0.01, refine=0, coarsen=4):
     parser.add_argument("--d-eps", type=_step, default=d_eps,
                         help=f"strain step, < 0 (default {d_eps})")
     parser.add_argument("--fmax", type=_positive, default=1e-9,
@@ -59,12 +58,11 @@ def _add_protocol_flags(parser, d_eps=-0.01, refine=0):
     parser.add_argument("--refine", type=int, default=refine, choices=range(0, 65), metavar="K",
                         help=f"refine eps_c and eps_j with K sub-steps per step (default {refine}"
                              f"{': off' if not refine else ''})")
-    parser.add_argument("--coarsen", type=_positive_int, default=1, metavar="K",
-                        help="steps of K * d-eps between eps_c and eps_j, the jamming step "
-                             "refined back to d-eps (default 1)")
-    parser.add_argument("--decide-safety", type=_float(lambda v: v >= 1, ">= 1"), default=None,
-                        metavar="C", help="safety factor of the decided-state stop "
-                                          "(default: the protocol's)")
+    parser.add_argument("--coarsen", type=_positive_int, default=coarsen, metavar="K",
+                        help=f"steps of K * d-eps between eps_c and eps_j, the jamming step "
+                             f"refined back to d-eps (default {coarsen})")
+    parser.add_argument("--decide-safety", type=_float(lambda v: v >= 1, ">= 1"), default=1.0,
+                        metavar="C", help="safety factor of the decided-state stop (default 1)")
     parser.add_argument("--no-decide", action="store_true",
                         help="relax every stressed state fully instead of stopping once its "
                              "classification is decided (slower; the reference)")
@@ -182,7 +180,7 @@ def build_parser():
                       help="processes (default: all CPUs)")
     demo.add_argument("--db", default="asestiff-demo.db", help="results database")
     demo.add_argument("--outdir", default="asestiff-demo-figures", help="folder for the PNGs")
-    _add_protocol_flags(demo, d_eps=-0.02, refine=4)
+    _add_protocol_flags(demo, d_eps=-0.02, refine=4, coarsen=2)
     demo.set_defaults(func=_demo)
 
     rope = sub.add_parser("rope", help="one sample: eps_c, eps_j, trajectory, db row",

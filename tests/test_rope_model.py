@@ -85,7 +85,7 @@ def test_bad_protocol_arguments(kwargs, name, tmp_path):
 @pytest.mark.parametrize("phi0", [0.6, 0.7])
 def test_eps_j_follows_the_jamming_law_2d(phi0):
     atoms = rope_packing(2, 400, phi0, seed=0)
-    comp = UniaxialCompression(atoms, d_eps=-0.02, refine=4).run()
+    comp = UniaxialCompression(atoms, d_eps=-0.02, refine=4, coarsen=1).run()
     assert comp.converged
     assert comp.eps_j is not None
     assert abs(comp.eps_j - (phi0 / PHI_J[2] - 1)) < EPS_J_TOL
@@ -131,8 +131,8 @@ def test_refinement_leaves_the_coarse_run_unchanged():
     atoms_b = atoms_a.copy()
     atoms_b.calc = RopeCalculator(atoms_a.calc.radii, atoms_a.calc.ropes,
                                   atoms_a.calc.rest_lengths, atoms_a.calc.shifts)
-    plain = UniaxialCompression(atoms_a, d_eps=-0.03).run()
-    refined = UniaxialCompression(atoms_b, d_eps=-0.03, refine=3).run()
+    plain = UniaxialCompression(atoms_a, d_eps=-0.03, coarsen=1).run()
+    refined = UniaxialCompression(atoms_b, d_eps=-0.03, refine=3, coarsen=1).run()
     assert np.array_equal(plain.steps["energy_density"], refined.steps["energy_density"])
     assert plain.eps_j_coarse == refined.eps_j_coarse and plain.eps_c_coarse == refined.eps_c_coarse
     assert refined.eps_j_coarse - 1e-12 <= refined.eps_j < refined.eps_j_coarse + 0.03
@@ -166,14 +166,15 @@ def test_unconverged_relaxations_are_reported():
 def test_trajectories_for_ase_gui(tmp_path):
     atoms = rope_packing(2, 40, 0.7, seed=0)
     traj, xyz = tmp_path / "c.traj", tmp_path / "c.extxyz"
-    comp = UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.15, trajectory=str(traj)).run()
+    comp = UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.15, coarsen=1,
+                               trajectory=str(traj)).run()
     frames = ase.io.read(str(traj), ":")
     assert len(frames) == len(comp.steps["eps"])
     assert frames[-1].get_potential_energy() == pytest.approx(
         comp.steps["energy_density"][-1] * cell_volume(frames[-1].cell.array, 2), rel=1e-9, abs=1e-300)
     assert frames[-1].get_stress().shape == (6,)
     atoms = rope_packing(2, 40, 0.7, seed=0)
-    UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.15, trajectory=str(xyz)).run()
+    UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.15, coarsen=1, trajectory=str(xyz)).run()
     frames = ase.io.read(str(xyz), ":")
     assert len(frames) == 3
     assert np.array_equal(frames[0].arrays["radii"], atoms.calc.radii)
@@ -235,7 +236,7 @@ def test_coarsened_steps_between_eps_c_and_eps_j_keep_the_resolution():
     twin = atoms.copy()
     calc = atoms.calc
     twin.calc = RopeCalculator(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts)
-    fine = UniaxialCompression(atoms, d_eps=-0.01).run()
+    fine = UniaxialCompression(atoms, d_eps=-0.01, coarsen=1).run()
     coarse = UniaxialCompression(twin, d_eps=-0.01, coarsen=3).run()
     eps = coarse.steps["eps"]
     assert coarse.eps_c == fine.eps_c  # identical path up to eps_c

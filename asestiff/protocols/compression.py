@@ -38,6 +38,23 @@ value (resolution |dε|/refine at the cost of ≤ refine extra relaxations per
 transition). The sub-steps run on a copy with its own calculator, and the
 coarse run continues from its own state at step k, so the coarse values are
 those of an unrefined run. Both are reported.
+
+Defaults, from ``benchmarks/rope_sweep.py`` (3D N = 1000, φ0 = 0.2 and 0.4,
+seed 0, against a reference with dε = 0.005 and every state fully relaxed;
+2-core Xeon, three jobs sharing it)::
+
+    configuration                        s/sample  mean|Δε_c|  mean|Δε_j|
+    reference (dε 0.005, full relax)         968      0           0
+    paper (dε 0.01, full relax)              771      0.0025      0
+    dε 0.01, decide C = 10                   120      0.0025      0
+    dε 0.01, decide C = 1                     62      0.0025      0
+    dε 0.01, C = 1, coarsen 4   (default)     42      0.0025      0
+    dε 0.02, C = 1, coarsen 2, refine 4       44      0           0
+
+The default keeps the paper's resolution |dε| = 0.01 at 1/18 of the cost of
+relaxing every state fully; ``d_eps=-0.02, coarsen=2, refine=4`` resolves
+0.005 at the same cost. Two samples only: a marginal state within a few
+per cent of the threshold can still move ε_c by one step.
 """
 
 import time
@@ -143,8 +160,8 @@ class UniaxialCompression:
 
     def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
-                 steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=10.0,
-                 memory=5, coarsen=1, trajectory=None, logfile=None):
+                 steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
+                 memory=5, coarsen=4, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         if not d_eps < 0:
