@@ -217,6 +217,8 @@ def main(argv=None):
     parser.add_argument("--budget", type=float, default=120.0,
                         help="seconds after which a slow peer is stopped")
     parser.add_argument("--cases", nargs="*", default=list(CASES))
+    parser.add_argument("--no-precon", action="store_true",
+                        help="skip the precon='hessian' rows (slow; see RESULTS.md)")
     parser.add_argument("--peers", nargs="*",
                         default=["ase-lbfgs", "ase-fire", "scipy", "jaxmd"])
     args = parser.parse_args(argv)
@@ -237,8 +239,9 @@ def main(argv=None):
                      median_run(run_asestiff, atoms, repeat, args.budget, memory=5)))
         rows.append(("asestiff.LBFGS Python loop",
                      median_run(run_asestiff, atoms, 1, args.budget, python_loop=True)))
-        rows.append(("asestiff.LBFGS precon=hessian",
-                     median_run(run_asestiff, atoms, 1, args.budget, precon="hessian")))
+        if not args.no_precon:
+            rows.append(("asestiff.LBFGS precon=hessian",
+                         median_run(run_asestiff, atoms, 1, args.budget, precon="hessian")))
         peer_fns = {
             "ase-lbfgs": ("ase.optimize.LBFGS", lambda a, b: run_ase(a, b, AseLBFGS)),
             "ase-fire": ("ase.optimize.FIRE", lambda a, b: run_ase(a, b, AseFIRE)),

@@ -39,6 +39,8 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=None, help="local processes")
     parser.add_argument("--scheduler", default=None, help="dask scheduler address")
     parser.add_argument("--samples", type=int, default=None, help="seeds per phi0")
+    parser.add_argument("--snapshots-only", action="store_true",
+                        help="only part 1 (Fig. 2a-style snapshots), no sweeps")
     args = parser.parse_args(argv)
     quick = args.quick
     outdir = args.outdir or ("tutorial-quick" if quick else "results")
@@ -65,6 +67,9 @@ def main(argv=None):
         ax.set_title(f"{dim}D, $\\phi_0$ = {phi0}, $\\varepsilon$ = {eps_max}, "
                      f"H/V = {h:.1e}")
         plot.save_figure(ax, os.path.join(outdir, f"snapshot_{dim}d_phi{phi0}.png"), close=True)
+
+    if args.snapshots_only:
+        return 0
 
     # 2. Phase diagrams: sweeps over phi0 and seeds into ase.db databases.
     sweeps = []
