@@ -195,10 +195,17 @@ def task_key(params):
         The first 16 hex digits of the SHA-1 of :func:`canonical_json` of the
         typed parameters (ints as ints, floats rounded to 12 significant digits).
         Independent of dict order, of int-versus-float for ``phi0`` and
-        ``lambda_c``, and of numpy-versus-Python scalars.
+        ``lambda_c``, and of numpy-versus-Python scalars. A digest that reads
+        as a number (all decimal digits, or like ``81167963491e1222``) gets the
+        prefix ``'t'``: ase.db refuses to store such strings as text.
     """
     text = canonical_json(_task_parameters(params))
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
+    key = hashlib.sha1(text.encode()).hexdigest()[:16]
+    try:
+        float(key)
+    except ValueError:
+        return key
+    return "t" + key
 
 
 def done_keys(db):

@@ -297,3 +297,28 @@ def test_bad_arguments(db_path, kwargs, name):
     dim, n, phi0 = options.pop("dim"), options.pop("n"), options.pop("phi0")
     with pytest.raises(ValueError, match=name):
         PhaseDiagram(dim, n, phi0, **options)
+
+
+def test_task_keys_that_read_as_numbers_are_stored(tmp_path, monkeypatch):
+    """A digest like '81167963491e1222' parses as a float; ase.db rejects it as text."""
+    import hashlib
+
+    import ase
+    from asestiff import store
+
+    class FakeDigest:
+        def __init__(self, digest):
+            self.digest = digest
+
+        def hexdigest(self):
+            return self.digest
+
+    for digest in ("81167963491e1222" + "0" * 24, "1234567890123456" + "0" * 24):
+        monkeypatch.setattr(hashlib, "sha1", lambda data, d=digest: FakeDigest(d))
+        params = dict(dim=2, n=4, phi0=0.5, lambda_c=1.0, seed=0)
+        key = store.task_key(params)
+        assert key == "t" + digest[:16]
+        db = store.open_store(str(tmp_path / f"k{digest[:3]}.db"))
+        atoms = ase.Atoms("X", cell=[1, 1, 1], pbc=True)
+        store.write_result(db, dict(atoms=atoms, key_value_pairs={}, data={}), params)
+        assert store.done_keys(db) == {key}
