@@ -211,7 +211,8 @@ class UniaxialCompression:
     def __repr__(self):
         return (f"UniaxialCompression(N={len(self.atoms)}, dim={self.dim}, d_eps={self.d_eps}, "
                 f"eps_max={self.eps_max}, energy_threshold={self.energy_threshold}, "
-                f"fmax={self.fmax}, refine={self.refine})")
+                f"fmax={self.fmax}, refine={self.refine}, coarsen={self.coarsen}, "
+                f"decide={self.decide}, decide_safety={self.decide_safety})")
 
     # -- one state -------------------------------------------------------------------
 
