@@ -124,8 +124,12 @@ def pair_search(x_nc, cell, cutoff_n, skin):
     for k in range(dim):
         span[k] = 2 * reach[k] + 1
         total *= span[k]
-    for i in range(n):
-        b = bin_n[i]
+    # Neighbour bins and their lattice shifts, tabulated once per bin: the
+    # integer divisions of the bin arithmetic then leave the particle loop.
+    table_bin = np.empty((nbins, total), np.int64)
+    table_shift = np.empty((nbins, total, dim), np.int64)
+    for b0 in range(nbins):
+        b = b0
         for k in range(dim - 1, -1, -1):
             bidx[k] = b % nb[k]
             b //= nb[k]
@@ -138,8 +142,15 @@ def pair_search(x_nc, cell, cutoff_n, skin):
             for k in range(dim):
                 bb = bidx[k] + off[k]
                 q = bb // nb[k]  # floor division: negative bins map to shift -1
-                nshift[k] = q
+                table_shift[b0, t, k] = q
                 nbin = nbin * nb[k] + (bb - q * nb[k])
+            table_bin[b0, t] = nbin
+    for i in range(n):
+        b = bin_n[i]
+        for t in range(total):
+            nbin = table_bin[b, t]
+            for k in range(dim):
+                nshift[k] = table_shift[b, t, k]
             for jj in range(count[nbin], count[nbin + 1]):
                 j = order[jj]
                 if j < i:
