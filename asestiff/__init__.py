@@ -4,7 +4,7 @@ Conventions (units, cells, strain, stress sign) are written once, in
 :mod:`asestiff.cell`.
 """
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 from .build import rope_packing
 from .calculators import RopeCalculator

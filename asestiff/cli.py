@@ -47,7 +47,8 @@ def _protocol(args):
     task key a sweep resumes on) records it even if a default changes later.
     """
     return dict(d_eps=args.d_eps, fmax=args.fmax, refine=args.refine, decide=not args.no_decide,
-                coarsen=args.coarsen, decide_safety=args.decide_safety)
+                coarsen=args.coarsen, decide_safety=args.decide_safety,
+                floppy_fraction=args.floppy_fraction, refine_search=args.refine_search)
 
 
 def _add_protocol_flags(parser, d_eps=-0.01, refine=0, coarsen=4):
@@ -63,6 +64,13 @@ def _add_protocol_flags(parser, d_eps=-0.01, refine=0, coarsen=4):
                              f"refined back to d-eps (default {coarsen})")
     parser.add_argument("--decide-safety", type=_float(lambda v: v >= 1, ">= 1"), default=1.0,
                         metavar="C", help="safety factor of the decided-state stop (default 1)")
+    parser.add_argument("--floppy-fraction", type=_float(lambda v: 0 < v <= 1, "in (0, 1]"),
+                        default=0.5, metavar="F",
+                        help="end a relaxation once H/V <= F * threshold: the state is then "
+                             "floppy (default 0.5)")
+    parser.add_argument("--refine-search", choices=("bisect", "scan"), default="bisect",
+                        help="find the first refined sub-step past a transition by bisection "
+                             "(default) or by a scan from the step before")
     parser.add_argument("--no-decide", action="store_true",
                         help="relax every stressed state fully instead of stopping once its "
                              "classification is decided (slower; the reference)")

@@ -11,6 +11,7 @@ atomistic units (Hessian guess α = 70, maxstep in Å) and SciPy's L-BFGS-B
 stops on relative energy changes that are pure round-off here.
 """
 
+import numbers
 import sys
 import time
 from dataclasses import dataclass
@@ -349,7 +350,7 @@ class LBFGS:
         self._logfile.write(f"LBFGS: {self.nsteps:6d} {t} {energy:22.14e} {fmax:12.4e}\n")
         self._logfile.flush()
 
-    def run(self, fmax=0.05, steps=100_000, energy_target=None, stop=None):
+    def run(self, fmax=0.05, steps=100_000, energy_target=None, stop=None, stop_every=10):
         """Relax until ``max |F| ≤ fmax`` or ``steps`` iterations; True if converged.
 
         ``energy_target``: also stop (and count as converged) as soon as the
@@ -359,7 +360,9 @@ class LBFGS:
         to skip the slow tail of relaxations into floppy, zero-energy states.
         ``stop``: a callable ``stop(energy, gradient, x) -> str or None``
         (flat arrays; gradient = −forces, x the positions of the optimised
-        degrees of freedom) called after every accepted step; a
+        degrees of freedom) called after every ``stop_every``-th accepted step
+        (default 10, on the compiled and the Python path alike: a test that
+        costs an energy evaluation should not run every iteration); a
         non-empty string ends the run as converged with that message. This is
         how a protocol ends a relaxation once its outcome is decided.
         ``result.message`` says which test stopped the run.
@@ -367,11 +370,13 @@ class LBFGS:
         The record of the run is in :attr:`result` (an :class:`OptimizeResult`);
         a run that does not converge says why in ``result.message``.
         """
+        if stop is not None and not (isinstance(stop_every, numbers.Integral) and stop_every >= 1):
+            raise ValueError(f"stop_every must be a positive integer, got {stop_every!r}")
         if self._compiled_path_ok():
-            return self._run_compiled(fmax, steps, energy_target, stop)
+            return self._run_compiled(fmax, steps, energy_target, stop, check_every=stop_every)
         converged = False
         for converged in self.irun(fmax=fmax, steps=steps, energy_target=energy_target,
-                                   stop=stop):
+                                   stop=stop, stop_every=stop_every):
             pass
         return converged
 
@@ -388,7 +393,7 @@ class LBFGS:
         The same algorithm as :meth:`irun` (direction, line search, memory
         update and stopping tests), compiled; Python only rebuilds the Verlet
         lists when the kernel asks and calls ``stop`` every ``check_every``
-        iterations.
+        iterations (:meth:`run`'s ``stop_every``).
         """
         target = _check_run_arguments(fmax, steps, energy_target)
         start = time.perf_counter()
@@ -466,7 +471,7 @@ class LBFGS:
                                      seconds=time.perf_counter() - start)
         return bool(converged)
 
-    def irun(self, fmax=0.05, steps=100_000, energy_target=None, stop=None):
+    def irun(self, fmax=0.05, steps=100_000, energy_target=None, stop=None, stop_every=10):
         """Generator form of :meth:`run`; yields the convergence flag each iteration."""
         target = _check_run_arguments(fmax, steps, energy_target)
         start = time.perf_counter()
@@ -520,7 +525,7 @@ class LBFGS:
             self._lu_age += 1
             fm = obj.fmax(g)
             converged = fm <= fmax or e <= target
-            if not converged and stop is not None:
+            if not converged and stop is not None and nit % stop_every == 0:
                 message = stop(e, g, x) or ""
                 converged = bool(message)
             self._log(e, fm)

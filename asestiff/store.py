@@ -18,8 +18,10 @@ key-value pairs (str, int, float or bool only; ase.db rejects anything else)
         keys, floats written with ``repr``), e.g. ``'{"d_eps":-0.01}'``; ``'{}'``
         for none. Select on it by equality with :func:`canonical_json`.
     ``task``
-        :func:`task_key` of the parameters above: a 16-hex-digit hash that
-        identifies the task across runs (resume skips rows whose key exists).
+        :func:`task_key` of the parameters above and of the code's major.minor
+        version: a 16-hex-digit hash that identifies the task across runs
+        (resume skips rows whose key exists; rows of another minor version are
+        kept, and not reused).
     ``version``
         ``asestiff.__version__`` of the code that wrote the row.
     everything else the task function returned in ``key_value_pairs``
@@ -59,10 +61,12 @@ __all__ = [
     "PARAMETER_KEYS",
     "RESERVED_KEYS",
     "canonical_json",
+    "code_version",
     "done_keys",
     "open_store",
     "read_atoms",
     "read_rows",
+    "stored_versions",
     "summary",
     "task_key",
     "write_result",
@@ -179,7 +183,22 @@ def _task_parameters(params):
     return out
 
 
-def task_key(params):
+def code_version():
+    """The code part of a task key: asestiff's major.minor version, e.g. ``'0.3'``.
+
+    Minor versions are where defaults or algorithms change results (see the
+    changelog in README.md); patch versions do not. A sweep therefore reuses
+    rows written by the same major.minor and recomputes the others.
+    """
+    from . import __version__
+
+    return ".".join(str(__version__).split(".")[:2])
+
+
+_CURRENT = object()
+
+
+def task_key(params, code=_CURRENT):
     """Stable short identifier of one task.
 
     Parameters
@@ -188,18 +207,31 @@ def task_key(params):
         ``dim, n, phi0, lambda_c, seed`` and optionally ``protocol`` (a dict of
         the protocol's keyword arguments; missing or None means ``{}``). Other
         keys are an error, so that results never leak into the key.
+    code : str or None, optional
+        The code version the result depends on; default :func:`code_version`
+        (what a sweep of this installation uses). ``None`` gives the key
+        without it, as written by asestiff ≤ 0.2 (those rows are kept but not
+        resumed by later versions: their algorithms differ).
 
     Returns
     -------
     str
         The first 16 hex digits of the SHA-1 of :func:`canonical_json` of the
-        typed parameters (ints as ints, floats rounded to 12 significant digits).
-        Independent of dict order, of int-versus-float for ``phi0`` and
-        ``lambda_c``, and of numpy-versus-Python scalars. A digest that reads
-        as a number (all decimal digits, or like ``81167963491e1222``) gets the
-        prefix ``'t'``: ase.db refuses to store such strings as text.
+        typed parameters (ints as ints, floats rounded to 12 significant digits)
+        and the code version. Independent of dict order, of int-versus-float
+        for ``phi0`` and ``lambda_c``, and of numpy-versus-Python scalars. A
+        digest that reads as a number (all decimal digits, or like
+        ``81167963491e1222``) gets the prefix ``'t'``: ase.db refuses to store
+        such strings as text.
     """
-    text = canonical_json(_task_parameters(params))
+    typed = _task_parameters(params)
+    if code is _CURRENT:
+        code = code_version()
+    if code is not None:
+        if not isinstance(code, str) or not code:
+            raise ValueError(f"code must be a version string or None, got {code!r}")
+        typed["code"] = code
+    text = canonical_json(typed)
     key = hashlib.sha1(text.encode()).hexdigest()[:16]
     try:
         float(key)
@@ -217,6 +249,14 @@ def done_keys(db):
     db = _store(db)
     with _session(db):
         return {row.key_value_pairs["task"]
+                for row in db.select("task", columns=["key_value_pairs"], include_data=False)}
+
+
+def stored_versions(db):
+    """Set of the asestiff versions that wrote rows of ``db``."""
+    db = _store(db)
+    with _session(db):
+        return {row.key_value_pairs.get("version", "0.0")
                 for row in db.select("task", columns=["key_value_pairs"], include_data=False)}
 
 

@@ -14,6 +14,7 @@ the table is computed from the database.
     python benchmarks/rope_sweep.py [--db results/rope_sweep.db] [--workers 1]
                                     [--cases 3d 2d] [--seeds 0] [--only-table]
     python benchmarks/rope_sweep.py --fig2b-estimate     # time of the whole Fig. 2b
+    python benchmarks/rope_sweep.py --compare A.db B.db  # two sweeps, same samples
 """
 
 import argparse
@@ -22,30 +23,72 @@ import json
 import numpy as np
 
 from asestiff.protocols import PhaseDiagram
-from asestiff.store import read_rows
+from asestiff.store import code_version, read_rows
 
-REFERENCE = dict(d_eps=-0.005, fmax=1e-9, decide=False, floppy_fraction=1e-2, refine=0)
+REFERENCE = dict(d_eps=-0.005, fmax=1e-9, decide=False, floppy_fraction=1e-2, refine=0,
+                 coarsen=1, refine_search="scan")
+
+
+def _v03(**changes):
+    """A 0.3 protocol: the CLI defaults (every parameter named) with ``changes``."""
+    protocol = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4,
+                    decide_safety=1.0, floppy_fraction=0.5, refine_search="bisect")
+    protocol.update(changes)
+    return protocol
+
+
+# name -> (code version, protocol). Results depend on the code's minor version
+# (asestiff.store.task_key); rows of 0.2 (written by 0.1.0, whose algorithms
+# 0.2.0 kept) are shown from the database but can no longer be run. What changed in 0.3: decided-state stops only after ε_c (in 0.2
+# also before, tested every 100 iterations), refinement by bisection (0.2: a
+# scan). Rows of 0.2 name the parameters whose defaults changed (floppy_fraction
+# 0.5, refine_search "scan", coarsen 1 before coarsening existed), so their
+# task keys keep meaning what was run. The reference relaxes every state fully
+# and refines nothing. Errors are against the reference of the same version on
+# the same sample (the ``sample`` digest: 0.2's packing code grew other samples
+# from the same seeds than 0.1.0, which wrote the 0.2 rows here).
+_SCAN = dict(refine_search="scan")
+_FF05 = dict(floppy_fraction=0.5, **_SCAN)
 CONFIGS = {
-    "ref": REFERENCE,
-    "paper (d 0.01, full relax)": dict(d_eps=-0.01, fmax=1e-9, decide=False,
-                                       floppy_fraction=1e-2, refine=0),
-    "d 0.01 decide C=10": dict(d_eps=-0.01, refine=0, decide_safety=10.0),
-    "d 0.01 decide C=1": dict(d_eps=-0.01, refine=0, decide_safety=1.0),
-    "d 0.01 C=1 coarsen 4": dict(d_eps=-0.01, refine=0, decide_safety=1.0, coarsen=4),
-    "d 0.01 C=1 coarsen 4 refine 4": dict(d_eps=-0.01, refine=4, decide_safety=1.0, coarsen=4),
-    "d 0.02 C=1 coarsen 2 refine 4": dict(d_eps=-0.02, refine=4, decide_safety=1.0, coarsen=2),
-    "d 0.005 C=1 coarsen 4": dict(d_eps=-0.005, refine=0, decide_safety=1.0, coarsen=4),
-    "d 0.01 C=1 fmax 1e-8": dict(d_eps=-0.01, refine=0, decide_safety=1.0, fmax=1e-8),
+    "ref": ("0.3", REFERENCE),
+    "0.2 ref": ("0.2", REFERENCE),
+    "0.2 paper (d 0.01, full relax)": ("0.2", dict(d_eps=-0.01, fmax=1e-9, decide=False,
+                                                   floppy_fraction=1e-2, refine=0, coarsen=1,
+                                                   **_SCAN)),
+    "0.2 d 0.01 decide C=10": ("0.2", dict(d_eps=-0.01, refine=0, decide_safety=10.0,
+                                           coarsen=1, **_FF05)),
+    "0.2 d 0.01 decide C=1": ("0.2", dict(d_eps=-0.01, refine=0, decide_safety=1.0, coarsen=1,
+                                          **_FF05)),
+    "0.2 d 0.01 C=1 coarsen 4": ("0.2", dict(d_eps=-0.01, refine=0, decide_safety=1.0,
+                                             coarsen=4, **_FF05)),
+    "0.2 d 0.01 C=1 coarsen 4 refine 4": ("0.2", dict(d_eps=-0.01, refine=4,
+                                                      decide_safety=1.0, coarsen=4, **_FF05)),
+    "0.2 d 0.02 C=1 coarsen 2 refine 4": ("0.2", dict(d_eps=-0.02, refine=4,
+                                                      decide_safety=1.0, coarsen=2, **_FF05)),
+    "0.2 d 0.005 C=1 coarsen 4": ("0.2", dict(d_eps=-0.005, refine=0, decide_safety=1.0,
+                                              coarsen=4, **_FF05)),
+    "0.2 d 0.01 C=1 fmax 1e-8": ("0.2", dict(d_eps=-0.01, refine=0, decide_safety=1.0,
+                                             fmax=1e-8, coarsen=1, **_FF05)),
+    "d 0.01 coarsen 4 (default)": ("0.3", _v03()),
+    "d 0.01 coarsen 8": ("0.3", _v03(coarsen=8)),
+    "d 0.01 coarsen 4 ff 1": ("0.3", _v03(floppy_fraction=1.0)),
+    "d 0.01 coarsen 4 C=10": ("0.3", _v03(decide_safety=10.0)),
+    "d 0.02 coarsen 2 refine 4": ("0.3", _v03(d_eps=-0.02, coarsen=2, refine=4)),
+    "d 0.01 coarsen 4 refine 4": ("0.3", _v03(refine=4)),
 }
 CASES = {"3d": (3, 1000, (0.2, 0.4)), "2d": (2, 900, (0.4, 0.7))}
 
 
 def run(db, cases, seeds, workers, configs):
+    current = code_version()
     for case in cases:
         dim, n, phi0s = CASES[case]
         for name in configs:
+            code, protocol = CONFIGS[name]
+            if code != current:
+                continue  # shown from the database only
             sweep = PhaseDiagram(dim, n, phi0s, samples=len(seeds), seed0=min(seeds), db=db,
-                                 protocol=CONFIGS[name], workers=workers, progress=False)
+                                 protocol=protocol, workers=workers, progress=False)
             sweep.run()
             print(f"  {case} {name}: {sweep.n_done} run, {sweep.n_skipped} resumed "
                   f"({sweep.seconds:.0f} s)", flush=True)
@@ -55,28 +98,68 @@ def table(db, cases):
     rows = read_rows(db)
     by = {}
     for r in rows:
-        by.setdefault((r["protocol"], r["dim"], r["phi0"], r["seed"]), r)
-    print(f"\n{'case':4} {'configuration':32} {'s/sample':>9} {'mean|dεc|':>10} "
+        code = ".".join(str(r["version"]).split(".")[:2])
+        if code in ("0.1", "0.2"):
+            code = "0.2"  # the benchmark's 0.1.0 rows: the same algorithms as 0.2.0
+        by.setdefault((code, r["protocol"], r["dim"], r["phi0"], r["seed"]), r)
+    print(f"\n{'case':4} {'configuration':38} {'s/sample':>9} {'mean|dεc|':>10} "
           f"{'max|dεc|':>9} {'mean|dεj|':>10} {'max|dεj|':>9} {'samples':>7}")
     for case in cases:
         dim, n, _ = CASES[case]
-        ref_key = _protocol_json(REFERENCE)
-        for name, protocol in CONFIGS.items():
-            key = _protocol_json(protocol)
+        for name, (code, protocol) in CONFIGS.items():
+            key = (code, _protocol_json(protocol))
             secs, dc, dj = [], [], []
-            for (p, d, phi0, seed), r in by.items():
-                if p != key or d != dim:
+            for (c, p, d, phi0, seed), r in by.items():
+                if (c, p) != key or d != dim:
                     continue
-                ref = by.get((ref_key, d, phi0, seed))
+                # the reference of the same code version, on the same sample
+                ref = by.get((code, _protocol_json(REFERENCE), d, phi0, seed))
                 secs.append(r["seconds"])
-                if ref is None:
+                if ref is None or r.get("sample") != ref.get("sample"):
                     continue
                 dc.append(_diff(r.get("eps_c"), ref.get("eps_c")))
                 dj.append(_diff(r.get("eps_j"), ref.get("eps_j")))
             if not secs:
                 continue
-            print(f"{case:4} {name:32} {np.mean(secs):9.1f} {_mean(dc):10.4f} {_max(dc):9.4f} "
+            print(f"{case:4} {name:38} {np.mean(secs):9.1f} {_mean(dc):10.4f} {_max(dc):9.4f} "
                   f"{_mean(dj):10.4f} {_max(dj):9.4f} {len(secs):7d}")
+
+
+def compare(db_a, db_b):
+    """Paired comparison of two sweeps on the same samples (dim, phi0, lambda_c, seed).
+
+    Prints, per (dim, φ0), the number of common samples, the mean CPU seconds of
+    each and their ratio, and the mean and largest |Δε_c|, |Δε_j| of b against a.
+    """
+    def index(db):
+        return {(r["dim"], r["phi0"], r["lambda_c"], r["seed"]): r for r in read_rows(db)}
+    a, b = index(db_a), index(db_b)
+    common = sorted(set(a) & set(b))
+    if not common:
+        raise SystemExit(f"no common samples in {db_a} and {db_b}")
+    groups = {}
+    for key in common:
+        groups.setdefault(key[:3], []).append(key)
+    print(f"\n{db_b} against {db_a} (same samples)")
+    print(f"{'dim':>3} {'phi0':>5} {'lambda':>6} {'n':>3} {'s/sample a':>10} {'s/sample b':>10} "
+          f"{'a/b':>5} {'mean|dεc|':>10} {'max|dεc|':>9} {'mean|dεj|':>10} {'max|dεj|':>9}")
+    tot_a = tot_b = 0.0
+    all_c, all_j = [], []
+    for group, keys in sorted(groups.items()):
+        sa = [a[k]["seconds"] for k in keys]
+        sb = [b[k]["seconds"] for k in keys]
+        dc = [_diff(b[k].get("eps_c"), a[k].get("eps_c")) for k in keys]
+        dj = [_diff(b[k].get("eps_j"), a[k].get("eps_j")) for k in keys]
+        tot_a, tot_b = tot_a + sum(sa), tot_b + sum(sb)
+        all_c += dc
+        all_j += dj
+        print(f"{group[0]:3d} {group[1]:5.2f} {group[2]:6.2f} {len(keys):3d} {np.mean(sa):10.1f} "
+              f"{np.mean(sb):10.1f} {np.mean(sa) / np.mean(sb):5.1f} {_mean(dc):10.4f} "
+              f"{_max(dc):9.4f} {_mean(dj):10.4f} {_max(dj):9.4f}")
+    print(f"all {len(common)} samples: {tot_a / 60:.1f} vs {tot_b / 60:.1f} CPU-minutes "
+          f"(ratio {tot_a / tot_b:.2f}); mean|dεc| {_mean(all_c):.4f} (max {_max(all_c):.4f}), "
+          f"mean|dεj| {_mean(all_j):.4f} (max {_max(all_j):.4f}); "
+          f"ε_c identical in {sum(d < 1e-9 for d in all_c)}, ε_j in {sum(d < 1e-9 for d in all_j)}")
 
 
 def _protocol_json(protocol):
@@ -120,9 +203,15 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     parser.add_argument("--only-table", action="store_true")
+    parser.add_argument("--compare", nargs=2, metavar=("DB_A", "DB_B"),
+                        help="paired comparison of two sweeps on the same samples "
+                             "(e.g. a Fig. 2b database made by two versions)")
     parser.add_argument("--fig2b-estimate", default=None, metavar="PROTOCOL_JSON",
                         help='e.g. \'{"d_eps": -0.01, "refine": 4, "coarsen": 4}\'')
     args = parser.parse_args(argv)
+    if args.compare:
+        compare(*args.compare)
+        return 0
     if args.fig2b_estimate:
         fig2b_estimate(args.db, json.loads(args.fig2b_estimate), args.workers)
         return 0

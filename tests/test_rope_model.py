@@ -70,6 +70,8 @@ def test_bad_sample_arguments(kwargs, name):
 @pytest.mark.parametrize("kwargs, name", [(dict(d_eps=0.01), "d_eps"), (dict(eps_max=-1.0), "eps_max"),
                                           (dict(fmax=0), "fmax"),
                                           (dict(repulsion_share=1.5), "repulsion_share"),
+                                          (dict(floppy_fraction=1.5), "floppy_fraction"),
+                                          (dict(floppy_fraction=0.0), "floppy_fraction"),
                                           (dict(trajectory="x.pdb"), "trajectory")])
 def test_bad_protocol_arguments(kwargs, name, tmp_path):
     atoms = rope_packing(2, 30, 0.6, seed=0)
@@ -231,6 +233,33 @@ def test_stop_callback_on_the_compiled_path():
     assert opt.result.nit == 30  # checked every 10 iterations
 
 
+@pytest.mark.parametrize("stop_every", [1, 7])
+def test_stop_every_is_the_same_on_both_paths(stop_every):
+    """``stop`` sees the same iterations on the compiled and the Python loop."""
+    from asestiff.cell import apply_strain
+    seen = {}
+    for path in ("compiled", "python"):
+        atoms = rope_packing(2, 100, 0.8, seed=5)
+        apply_strain(atoms, -0.15)
+        opt = LBFGS(atoms)
+        if path == "python":
+            opt.attach(lambda: None)
+        calls = []
+
+        def stop(energy, gradient, x, calls=calls, opt=opt):
+            calls.append(energy)
+            return "enough" if len(calls) == 4 else None
+        assert opt.run(fmax=1e-14, stop=stop, stop_every=stop_every)
+        seen[path] = (opt.result.nit, len(calls))
+    assert seen["compiled"] == seen["python"] == (4 * stop_every, 4)
+
+
+def test_stop_every_must_be_a_positive_integer():
+    atoms = rope_packing(2, 60, 0.8, seed=1)
+    with pytest.raises(ValueError, match="stop_every"):
+        LBFGS(atoms).run(fmax=1e-6, stop=lambda e, g, x: None, stop_every=0)
+
+
 def test_coarsened_steps_between_eps_c_and_eps_j_keep_the_resolution():
     atoms = rope_packing(2, 120, 0.7, seed=3)
     twin = atoms.copy()
@@ -247,3 +276,22 @@ def test_coarsened_steps_between_eps_c_and_eps_j_keep_the_resolution():
     assert coarse.eps_j_coarse - 1e-12 <= coarse.eps_j < coarse.eps_j_coarse + 0.03
     assert np.isclose(coarse.eps_j / 0.01, round(coarse.eps_j / 0.01))
     assert abs(coarse.eps_j - fine.eps_j) <= 0.02
+
+
+def test_no_decided_stops_before_eps_c():
+    """Up to and including the ε_c step, decide=True relaxes exactly as decide=False.
+
+    The decided-state estimate fails near the rigidity transition (module
+    docstring), so it must not shorten any relaxation that can set ε_c.
+    """
+    atoms = rope_packing(2, 150, 0.5, seed=4)
+    twin = atoms.copy()
+    calc = atoms.calc
+    twin.calc = RopeCalculator(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts)
+    fast = UniaxialCompression(atoms, d_eps=-0.02, decide=True).run()
+    tight = UniaxialCompression(twin, d_eps=-0.02, decide=False).run()
+    assert fast.eps_c is not None and fast.eps_c == tight.eps_c
+    k = int(np.argmax(fast.steps["eps"] <= fast.eps_c + 1e-12)) + 1
+    for key in ("energy_density", "nit", "n_taut"):
+        assert np.array_equal(fast.steps[key][:k], tight.steps[key][:k]), key
+    assert fast.steps["nit"][k:].sum() <= tight.steps["nit"][k:].sum()

@@ -20,7 +20,7 @@ from ase import Atoms
 from asestiff import __version__
 from asestiff.protocols.sweep import PhaseDiagram
 from asestiff.store import (canonical_json, done_keys, open_store, read_atoms, read_rows,
-                            summary, task_key, write_result)
+                            summary, task_key, write_result, code_version)
 
 #: Seeds for which fake_task raises, when run in this process (workers=1):
 #: simulates samples that crash the first time and succeed on a rerun.
@@ -146,8 +146,12 @@ def test_task_key_is_canonical():
     keys = {task_key(params(seed=0)), task_key(params(seed=1)), task_key(params(phi0=0.6)),
             task_key(params(lambda_c=1.1)), task_key(params(protocol={"d_eps": -0.01}))}
     assert len(keys) == 5
-    # Pinned: a key must not change between versions, or resume would redo everything.
-    assert task_key(params()) == "d55d05b7788423ee"
+    # Pinned: a key must not change within a minor version, or resume would redo
+    # everything; code=None is the key of asestiff <= 0.2.
+    assert task_key(params(), code=None) == "d55d05b7788423ee"
+    assert task_key(params(), code="0.3") == "6927006cbd46845e"
+    assert task_key(params()) == task_key(params(), code=code_version())
+    assert task_key(params(), code="0.4") != task_key(params(), code="0.3")
     with pytest.raises(ValueError, match="unknown keys"):
         task_key(dict(params(), eps_c=-0.1))
     with pytest.raises(ValueError, match="lacks"):
@@ -221,6 +225,22 @@ def test_resume_after_interruption_of_a_larger_sweep(db_path):
     other = sweep(db_path, samples=2, protocol={"d_eps": -0.01}).run()
     assert (other.n_done, other.n_skipped) == (8, 0)
     assert len(read_rows(db_path)) == 24 and len(other.rows()) == 8
+
+
+def test_rows_of_another_minor_version_are_kept_not_reused(db_path, capsys, monkeypatch):
+    import asestiff
+    monkeypatch.setattr(asestiff, "__version__", "0.2.0")     # rows as 0.2 wrote them
+    assert code_version() == "0.2"
+    sweep(db_path, samples=2).run()
+    monkeypatch.setattr(asestiff, "__version__", "0.3.1")
+    assert code_version() == "0.3"
+    again = sweep(db_path, samples=2, progress=True).run()
+    assert (again.n_done, again.n_skipped) == (8, 0)
+    assert "8 of the tasks to run have rows written by asestiff 0.2.0" in capsys.readouterr().err
+    assert len(read_rows(db_path)) == 16
+    assert {r["version"] for r in read_rows(db_path)} == {"0.2.0", "0.3.1"}
+    monkeypatch.setattr(asestiff, "__version__", "0.3.2")      # a patch release reuses them
+    assert sweep(db_path, samples=2).run().n_skipped == 8
 
 
 def test_duplicate_parameters_are_one_task(db_path):

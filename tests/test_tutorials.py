@@ -27,3 +27,11 @@ def test_rope_model_tutorial_quick(tmp_path, capsys):
     # Rerun resumes: nothing is recomputed.
     assert tutorial.main(["--quick", "--outdir", str(tmp_path), "--workers", "1"]) == 0
     assert "2D sweep: 0 computed, 6 resumed" in capsys.readouterr().out
+
+
+def test_tutorial_protocol_is_the_cli_default():
+    """Same protocol dict → same task keys: the CLI resumes the tutorial's sweeps."""
+    from asestiff.cli import _protocol, build_parser
+    args = build_parser().parse_args(["phase-diagram", "--dim", "3", "--phi0", "0.3",
+                                      "--samples", "1", "--db", "x.db"])
+    assert _protocol(args) == _load("01_rope_model").PROTOCOL

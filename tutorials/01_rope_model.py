@@ -26,10 +26,13 @@ from asestiff.protocols import PhaseDiagram
 # The sweeps of the paper: φ0 grids for 3D (Fig. 2b) and 2D (Fig. S1).
 PHI0_3D = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
 PHI0_2D = (0.1, 0.2, 0.3, 0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8)
-# The protocol of the production runs (same dict → same task keys → resume).
+# The protocol of the production runs: every parameter named, the same dict as the
+# CLI's defaults (same dict → same task keys → `asestiff phase-diagram` resumes it).
 # Chosen with benchmarks/rope_sweep.py: paper resolution dε = 0.01 for both ε_c and
-# ε_j, steps of 4 dε between them (ε_j refined back to dε), decided-state stops (C = 1).
-PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide_safety=1.0)
+# ε_j, steps of 4 dε between them (ε_j refined back to dε by bisection), decided-state
+# stops (C = 1) once ε_c is known, floppy relaxations ended at H/V ≤ 0.5 × 1e-11.
+PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide_safety=1.0,
+                floppy_fraction=0.5, refine_search="bisect")
 
 
 def main(argv=None):

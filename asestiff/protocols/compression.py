@@ -30,14 +30,23 @@ Work the result does not need is skipped:
   ``decide_safety``. This is an estimate, not a bound (geometric soft modes
   can be softer than a rope): ``benchmarks/rope_sweep.py`` measures what it
   does to ε_c and ε_j against tight relaxations (``decide=False``).
+  It is used only once ε_c has been found. Near ε_c the estimate fails:
+  3D N = 1000, φ0 = 0.2, ε = −0.22 was declared stressed at H/V = 1.5e-11
+  with C = 1 while its relaxed H/V is 8.5e-13 (the soft modes of a network at
+  the brink of rigidity are far softer than one rope), which moved ε_c by
+  0.03. So until ε_c is found every state that the floppy stop does not end
+  is relaxed to ``fmax``, as in the paper.
 
 Refinement (beyond the paper): when a transition is first seen at step k, the
-state of step k−1 is restored and strained again in ``refine`` sub-steps of
-dε/refine up to ε_k; the first sub-step past the criterion is the refined
-value (resolution |dε|/refine at the cost of ≤ refine extra relaxations per
-transition). The sub-steps run on a copy with its own calculator, and the
-coarse run continues from its own state at step k, so the coarse values are
-those of an unrefined run. Both are reported.
+state of step k−1 is restored and the first point past the criterion on the
+grid of ``refine`` sub-steps of dε/refine up to ε_k is found by bisection: each
+trial strains from the most compressed state known to be before the transition
+(so every relaxation starts from a state on the quasistatic path, and strains
+by at most half the coarse step): ⌈log2 K⌉ relaxations per transition instead
+of up to K for a scan of the K sub-steps. ε_k itself is taken to pass (it did on the coarse path).
+The sub-steps run on a copy with its own calculator, and the coarse run
+continues from its own state at step k, so the coarse values are those of an
+unrefined run. Both are reported.
 
 Defaults, from ``benchmarks/rope_sweep.py`` (3D N = 1000, φ0 = 0.2 and 0.4,
 seed 0, against a reference with dε = 0.005 and every state fully relaxed;
@@ -64,7 +73,7 @@ import numpy as np
 from ..cell import apply_strain, cell_volume, system_dimension
 from ..optimize import LBFGS
 
-__all__ = ["UniaxialCompression", "run_sample", "rope_tensions"]
+__all__ = ["UniaxialCompression", "run_sample", "rope_tensions", "sample_digest"]
 
 
 def rope_tensions(atoms):
@@ -119,7 +128,8 @@ class UniaxialCompression:
     steps_after_jamming : int
         Coarse steps run after ε_j before stopping.
     floppy_fraction : float
-        A relaxation stops once H/V ≤ this × ``energy_threshold``.
+        A relaxation stops once H/V ≤ this × ``energy_threshold`` (in (0, 1];
+        default 0.5; module docstring).
     decide, decide_safety : bool, float
         End relaxations whose classification is decided (module docstring).
     coarsen : int
@@ -128,6 +138,10 @@ class UniaxialCompression:
         then refined with ``coarsen × max(refine, 1)`` sub-steps, so ε_j keeps
         the resolution |d_eps| (or |d_eps|/refine). ``eps_j_coarse`` is on the
         coarsened grid.
+    refine_search : {'bisect', 'scan'}
+        How a refinement finds the first sub-step past a transition: bisection
+        (default, ⌈log2 K⌉ relaxations) or a scan of the K sub-steps from the
+        start (asestiff ≤ 0.2; up to K relaxations).
     memory : int
         L-BFGS memory. Default 5: in these piecewise-quadratic landscapes old
         curvature pairs go stale as contacts open and ropes turn taut, so 5 pairs
@@ -161,17 +175,18 @@ class UniaxialCompression:
     def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
-                 memory=5, coarsen=4, trajectory=None, logfile=None):
+                 memory=5, coarsen=4, refine_search="bisect", trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         if not d_eps < 0:
             raise ValueError(f"d_eps must be < 0 (compression), got {d_eps}")
         if not -1 < eps_max < 0 or eps_max > d_eps:
             raise ValueError(f"eps_max must lie in (-1, d_eps], got {eps_max}")
-        for name, value in (("energy_threshold", energy_threshold), ("fmax", fmax),
-                            ("floppy_fraction", floppy_fraction)):
+        for name, value in (("energy_threshold", energy_threshold), ("fmax", fmax)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
+        if not 0 < floppy_fraction <= 1:  # above 1 a stressed state could pass as floppy
+            raise ValueError(f"floppy_fraction must lie in (0, 1], got {floppy_fraction}")
         if not 0 < repulsion_share < 1:
             raise ValueError(f"repulsion_share must lie in (0, 1), got {repulsion_share}")
         if int(refine) < 0 or int(steps_after_jamming) < 0 or int(max_iter) < 1:
@@ -191,6 +206,9 @@ class UniaxialCompression:
         if int(memory) < 1:
             raise ValueError(f"memory must be >= 1, got {memory}")
         self.memory = int(memory)
+        if refine_search not in ("bisect", "scan"):
+            raise ValueError(f"refine_search must be 'bisect' or 'scan', got {refine_search!r}")
+        self.refine_search = refine_search
         if int(coarsen) < 1:
             raise ValueError(f"coarsen must be >= 1, got {coarsen}")
         self.coarsen = int(coarsen)
@@ -206,13 +224,15 @@ class UniaxialCompression:
         self.steps = None
         self.eps_c = self.eps_j = self.eps_c_coarse = self.eps_j_coarse = None
         self.converged = None
+        self._seeking_eps_c = True
         self.seconds = None
 
     def __repr__(self):
         return (f"UniaxialCompression(N={len(self.atoms)}, dim={self.dim}, d_eps={self.d_eps}, "
                 f"eps_max={self.eps_max}, energy_threshold={self.energy_threshold}, "
                 f"fmax={self.fmax}, refine={self.refine}, coarsen={self.coarsen}, "
-                f"decide={self.decide}, decide_safety={self.decide_safety})")
+                f"decide={self.decide}, decide_safety={self.decide_safety}, "
+                f"floppy_fraction={self.floppy_fraction}, refine_search={self.refine_search!r})")
 
     # -- one state -------------------------------------------------------------------
 
@@ -224,7 +244,8 @@ class UniaxialCompression:
         start = time.perf_counter()
         opt = LBFGS(atoms, memory=self.memory)
         target = self.floppy_fraction * self.energy_threshold * volume
-        stop = self._decision(volume) if self.decide and self._k_min > 0 else None
+        decide = self.decide and self._k_min > 0 and not self._seeking_eps_c
+        stop = self._decision(volume) if decide else None
         opt.run(fmax=self.fmax, steps=self.max_iter, energy_target=target, stop=stop)
         res = opt.result
         calc = atoms.calc
@@ -241,16 +262,19 @@ class UniaxialCompression:
                     converged=res.converged, nit=res.nit, fmax=res.fmax,
                     seconds=time.perf_counter() - start)
 
-    def _decision(self, volume, every=10):
-        """The ``stop`` test of :meth:`LBFGS.run` for ``decide=True``."""
+    def _decision(self, volume):
+        """The ``stop`` test of :meth:`LBFGS.run` for ``decide=True``.
+
+        LBFGS calls it every ``stop_every`` (10) iterations; it must not
+        throttle itself again (it did: every 100 iterations on the compiled
+        path).
+        """
         threshold = self.energy_threshold * volume
         safety, k_min = self.decide_safety, self._k_min
         calc, cell, dim = self.atoms.calc, self.atoms.cell.array, self.dim
-        count = [0]
 
         def stop(energy, gradient, x):
-            count[0] += 1
-            if count[0] % every or energy <= threshold:
+            if energy <= threshold:
                 return None
             rest = safety * float(gradient @ gradient) / (2.0 * k_min)
             if energy - rest <= threshold:
@@ -272,31 +296,39 @@ class UniaxialCompression:
     # -- refinement --------------------------------------------------------------------
 
     def _refine(self, saved, eps_lo, eps_hi, test, n_sub):
-        """First sub-step strain in (eps_lo, eps_hi] passing ``test`` from state ``saved``.
+        """First point of the grid ε_lo + (ε_hi − ε_lo) k/n_sub, k = 1..n_sub, passing ``test``.
 
-        Runs on a copy of the atoms with its own calculator, so the coarse
-        run (positions, Verlet lists) is untouched by the refinement.
+        From ``saved`` (the state at ε_lo, which does not pass); ε_hi is taken
+        to pass. ``refine_search='bisect'``: bisection, every trial strained
+        from the most compressed state known not to pass; ``'scan'``: sub-steps
+        k = 1, 2, ... from ε_lo. Runs on a copy of the atoms with its own
+        calculator, so the coarse run (positions, Verlet lists) is untouched.
         """
         main = self.atoms
         sub = main.copy()
-        sub.set_cell(saved[1], scale_atoms=False)
-        sub.positions[:] = saved[0]
         calc = main.calc
         sub.calc = type(calc)(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts,
                               **{k: calc.parameters[k] for k in calc._scalar_names})
-        found, records = eps_hi, []
+        sub.set_cell(saved[1], scale_atoms=False)
+        sub.positions[:] = saved[0]
+        records = []
+        lo, hi = 0, n_sub
         self.atoms = sub
         try:
-            for k in range(1, n_sub + 1):
-                eps = eps_lo + (eps_hi - eps_lo) * k / n_sub
-                rec = self._relax(eps)
+            while hi - lo > 1:
+                k = (lo + hi) // 2 if self.refine_search == "bisect" else lo + 1
+                before = (sub.positions.copy(), sub.cell.array.copy())
+                rec = self._relax(eps_lo + (eps_hi - eps_lo) * k / n_sub)
                 records.append(rec)
                 if test(rec):
-                    found = eps
-                    break
+                    hi = k
+                    sub.set_cell(before[1], scale_atoms=False)  # back to the state at lo
+                    sub.positions[:] = before[0]
+                else:
+                    lo = k
         finally:
             self.atoms = main
-        return found, records
+        return eps_lo + (eps_hi - eps_lo) * hi / n_sub, records
 
     # -- the run -------------------------------------------------------------------------
 
@@ -306,6 +338,7 @@ class UniaxialCompression:
         atoms = self.atoms
         writer = self._open_trajectory()
         records, self.refinements = [], []
+        self._seeking_eps_c = True  # no decided-state stops until ε_c is known
         prev_state = (atoms.positions.copy(), atoms.cell.array.copy())
         prev_eps = 0.0
         after_jam = None
@@ -330,6 +363,7 @@ class UniaxialCompression:
                     self.eps_c, sub = self._refine(prev_state, prev_eps, eps, self._stressed,
                                                    self.refine)
                     self.refinements.extend(sub)
+                self._seeking_eps_c = False
             if self.eps_j_coarse is None and self._jammed(rec):
                 self.eps_j = eps
                 n_sub = max(self.refine, 1) * factor
@@ -425,6 +459,23 @@ class UniaxialCompression:
         raise ValueError(f"trajectory must end in .traj, .xyz or .extxyz, got {path!r}")
 
 
+def sample_digest(atoms):
+    """16 hex digits identifying a rope-model sample: its positions, cell, radii and ropes.
+
+    Two rows describe the same sample only if their digests agree: a change of
+    the packing code gives other samples for the same seed (asestiff 0.1 and
+    0.2 did), and comparisons between protocols must be made on one sample.
+    """
+    import hashlib
+
+    calc = atoms.calc
+    h = hashlib.sha1()
+    for array in (atoms.positions, atoms.cell.array, calc.radii, calc.ropes, calc.shifts,
+                  calc.rest_lengths):
+        h.update(np.ascontiguousarray(array).tobytes())
+    return "s" + h.hexdigest()[:15]
+
+
 def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_steps=20,
                trajectory=None, **protocol):
     """Build one sample, compress it, and return a record for :mod:`asestiff.store`.
@@ -432,7 +483,8 @@ def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_ste
     ``protocol`` goes to :class:`UniaxialCompression`. Returns
     ``{'atoms': final state (no calculator), 'key_value_pairs': {...},
     'data': {...}}`` with key-value pairs dim, n, phi0, lambda_c, seed, mu,
-    mu_p, the protocol parameters, eps_c, eps_j, eps_c_coarse, eps_j_coarse
+    mu_p, the protocol parameters, ``sample`` (:func:`sample_digest` of the
+    packing), eps_c, eps_j, eps_c_coarse, eps_j_coarse
     (None when not reached), converged, n_unconverged, seconds; data holds
     the per-step arrays; the final atoms carry ``arrays['radii']``.
     """
@@ -442,13 +494,15 @@ def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_ste
     atoms = rope_packing(dim, n, phi0, seed, lambda_c=lambda_c, mu=mu, mu_p=mu_p,
                          growth_steps=growth_steps)
     seconds_packing = time.perf_counter() - start
+    digest = sample_digest(atoms)
     comp = UniaxialCompression(atoms, trajectory=trajectory, **protocol).run()
     result = comp.to_dict()
     steps = result.pop("steps")
     kvp = dict(dim=int(dim), n=int(n), phi0=float(phi0), lambda_c=float(lambda_c),
                seed=int(seed), mu=float(mu), mu_p=float(mu_p), n_ropes=len(atoms.calc.ropes),
                d_eps=comp.d_eps, force_tol=comp.fmax, refine=comp.refine, decide=comp.decide,
-               energy_threshold=comp.energy_threshold, seconds_packing=seconds_packing)
+               energy_threshold=comp.energy_threshold, seconds_packing=seconds_packing,
+               sample=digest)
     kvp.update(result)
     kvp["seconds"] = time.perf_counter() - start
     final = atoms.copy()

@@ -347,6 +347,8 @@ class PhaseDiagram:
         results = dict(n_done=0, n_skipped=len(tasks) - len(todo), n_failed=0,
                        seconds=0.0, failures=[])
         progress = _Progress(len(todo), results["n_skipped"], self.progress)
+        if todo and self.progress:
+            self._log_other_versions(db, todo, progress)
         try:
             if not todo:
                 pass
@@ -363,6 +365,23 @@ class PhaseDiagram:
                          f"{results['n_skipped']} skipped, {results['n_failed']} failed "
                          f"in {_format_seconds(results['seconds'])} ({self._where()})")
         return self
+
+    @staticmethod
+    def _log_other_versions(db, todo, progress):
+        """Say when tasks to run have rows from other minor versions (kept, not reused)."""
+        done = store.done_keys(db)
+        current = store.code_version()
+        for version in sorted(store.stored_versions(db)):
+            code = ".".join(version.split(".")[:2])
+            if code == current:
+                continue
+            # asestiff <= 0.2 wrote keys without the code version (code=None)
+            n = sum(store.task_key(params, code=code) in done
+                    or store.task_key(params, code=None) in done for _, params in todo)
+            if n:
+                progress.log(f"PhaseDiagram: {n} of the tasks to run have rows written by "
+                             f"asestiff {version}; they are kept but not reused (results "
+                             f"depend on the minor version, see asestiff.store.task_key)")
 
     def _where(self):
         if self.scheduler is not None:
