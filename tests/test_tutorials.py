@@ -21,7 +21,9 @@ def test_rope_model_tutorial_quick(tmp_path, capsys):
     assert tutorial.main(["--quick", "--outdir", str(tmp_path), "--workers", "1"]) == 0
     out = capsys.readouterr().out
     assert "2D sweep: 6 computed" in out and "3D sweep: 4 computed" in out
+    assert "2D sweep: 4 computed" in out                       # the lambda_c sweep
     for name in ("snapshot_2d_phi0.7.png", "phase_diagram_2d_n60.png", "phase_diagram_3d_n60.png",
+                 "lambda_diagram_2d_n60_phi0.7.png",
                  "rope2d.db", "rope3d.db", "compression_2d_phi0.7.extxyz"):
         assert (tmp_path / name).stat().st_size > 0
     # Rerun resumes: nothing is recomputed.

@@ -1,9 +1,10 @@
 """Tutorial 1 — the rope model, from a fresh install to the phase diagrams.
 
-Reproduces the rope-model results of Shivers et al. (Fig. 2a–b and the 2D
-Fig. S1): repulsive particles tied to their Delaunay neighbours by rope-like
-springs, compressed quasistatically; ε_c (tension propagates) and ε_j
-(jamming) against the initial volume fraction φ0.
+Reproduces the rope-model results of Shivers et al. (Fig. 2a–c, the 2D
+Fig. S1 and the ε_c(φ0, λ_c) family of Fig. S3): repulsive particles tied to
+their Delaunay neighbours by rope-like springs, compressed quasistatically;
+ε_c (tension propagates) and ε_j (jamming) against the initial volume
+fraction φ0 and the slack extension λ_c.
 
     python tutorials/01_rope_model.py --quick     # ~1 min: small systems, 2 seeds
     python tutorials/01_rope_model.py             # paper sizes, 15 seeds (hours)
@@ -26,6 +27,10 @@ from asestiff.protocols import PhaseDiagram
 # The sweeps of the paper: φ0 grids for 3D (Fig. 2b) and 2D (Fig. S1).
 PHI0_3D = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
 PHI0_2D = (0.1, 0.2, 0.3, 0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8)
+# The lambda_c sweeps: Fig. 2c is the 3D phi0 = 0.5 slice; Fig. S3 the families.
+LAMBDA_C = (1.0, 1.05, 1.1, 1.15, 1.2, 1.25, 1.3, 1.4, 1.5)
+PHI0_LAMBDA_3D = (0.5, 0.4, 0.3)
+PHI0_LAMBDA_2D = (0.8, 0.7, 0.6)
 # The protocol of the production runs: every parameter named, the same dict as the
 # CLI's defaults (same dict → same task keys → `asestiff phase-diagram` resumes it).
 # Chosen with benchmarks/rope_sweep.py: paper resolution dε = 0.01 for both ε_c and
@@ -76,24 +81,34 @@ def main(argv=None):
 
     # 2. Phase diagrams: sweeps over phi0 and seeds into ase.db databases.
     sweeps = []
+    # 3. lambda_c sweeps (Fig. 2c, Fig. S3): the same, over the slack extension.
     if quick:
         samples = args.samples or 2
         protocol = dict(PROTOCOL, d_eps=-0.02, refine=4, coarsen=1)
-        sweeps.append((2, 60, (0.6, 0.7, 0.8), os.path.join(outdir, "rope2d.db"), protocol))
-        sweeps.append((3, 60, (0.3, 0.5), os.path.join(outdir, "rope3d.db"), protocol))
+        sweeps.append((2, 60, (0.6, 0.7, 0.8), (1.0,), os.path.join(outdir, "rope2d.db"),
+                       protocol))
+        sweeps.append((3, 60, (0.3, 0.5), (1.0,), os.path.join(outdir, "rope3d.db"), protocol))
+        sweeps.append((2, 60, (0.7,), (1.0, 1.2), os.path.join(outdir, "rope2d_lambda.db"),
+                       protocol))
     else:
         samples = args.samples or 15
-        sweeps.append((3, 1000, PHI0_3D, os.path.join(outdir, "rope3d_fig2b.db"), PROTOCOL))
-        sweeps.append((2, 900, PHI0_2D, os.path.join(outdir, "rope2d_figS1.db"), PROTOCOL))
-    for dim, n, phi0s, db, protocol in sweeps:
-        sweep = PhaseDiagram(dim, n, phi0s, samples=samples, db=db, protocol=protocol,
-                             workers=args.workers, scheduler=args.scheduler,
-                             progress=not quick)
+        sweeps.append((3, 1000, PHI0_3D, (1.0,), os.path.join(outdir, "rope3d_fig2b.db"),
+                       PROTOCOL))
+        sweeps.append((2, 900, PHI0_2D, (1.0,), os.path.join(outdir, "rope2d_figS1.db"),
+                       PROTOCOL))
+        sweeps.append((3, 1000, PHI0_LAMBDA_3D, LAMBDA_C,
+                       os.path.join(outdir, "rope3d_lambda.db"), PROTOCOL))
+        sweeps.append((2, 900, PHI0_LAMBDA_2D, LAMBDA_C,
+                       os.path.join(outdir, "rope2d_lambda.db"), PROTOCOL))
+    for dim, n, phi0s, lambdas, db, protocol in sweeps:
+        sweep = PhaseDiagram(dim, n, phi0s, lambda_c=lambdas, samples=samples, db=db,
+                             protocol=protocol, workers=args.workers,
+                             scheduler=args.scheduler, progress=not quick)
         sweep.run()
         print(f"{dim}D sweep: {sweep.n_done} computed, {sweep.n_skipped} resumed, "
               f"{sweep.n_failed} failed, {sweep.seconds:.0f} s")
-        for group in sweep.summary(by=("phi0",)):
-            print(f"  phi0 = {group['phi0']:.2f}: eps_c = {group['eps_c_mean']:+.3f} "
+        for group in sweep.summary(by=("phi0", "lambda_c")):
+            print(f"  phi0 = {group['phi0']:.2f}, lambda_c = {group['lambda_c']:.2f}: eps_c = {group['eps_c_mean']:+.3f} "
                   f"± {group['eps_c_sd']:.3f} ({group['eps_c_reached']}/{group['count']}), "
                   f"eps_j = {group['eps_j_mean']:+.3f} ± {group['eps_j_sd']:.3f} "
                   f"(law {group['phi0'] / {2: 0.84, 3: 0.64}[dim] - 1:+.3f})")
