@@ -105,6 +105,21 @@ def _figures(db, outdir, prefix=""):
     from .store import read_rows
 
     rows = read_rows(db)
+    # One figure, one code version and one protocol: rows of older minor
+    # versions (other algorithms) are left out, mixed protocols are named.
+    def minor(row):
+        return tuple(int(p) for p in str(row.get("version", "0.0")).split(".")[:2])
+    if rows:
+        newest = max(minor(r) for r in rows)
+        old = [r for r in rows if minor(r) != newest]
+        if old:
+            print(f"note: {len(old)} rows of asestiff < {newest[0]}.{newest[1]} left out "
+                  f"(plotting the {len(rows) - len(old)} rows of {newest[0]}.{newest[1]})")
+            rows = [r for r in rows if minor(r) == newest]
+        protocols = sorted({r.get("protocol", "{}") for r in rows})
+        if len(protocols) > 1:
+            print(f"note: the rows come from {len(protocols)} protocols, plotted together: "
+                  + "; ".join(protocols))
     paths = plot.paper_figures(rows, outdir)
     for path in paths:
         print(f"wrote {path}")
