@@ -72,6 +72,7 @@ CONFIGS = {
     "d 0.01 coarsen 4 (default)": ("0.3", _v03()),
     "d 0.01 coarsen 8": ("0.3", _v03(coarsen=8)),
     "d 0.01 coarsen 4 ff 1": ("0.3", _v03(floppy_fraction=1.0)),
+    "d 0.01 coarsen 8 ff 1": ("0.3", _v03(floppy_fraction=1.0, coarsen=8)),
     "d 0.01 coarsen 4 C=10": ("0.3", _v03(decide_safety=10.0)),
     "d 0.02 coarsen 2 refine 4": ("0.3", _v03(d_eps=-0.02, coarsen=2, refine=4)),
     "d 0.01 coarsen 4 refine 4": ("0.3", _v03(refine=4)),

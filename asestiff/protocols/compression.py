@@ -18,8 +18,11 @@ Work the result does not need is skipped:
   L-BFGS step lowers H, so the relaxed state is then certainly below the
   threshold (floppy) and the slow approach to H = 0 adds nothing. Default
   0.5: near ε_c most of a relaxation is the slow approach to H = 0; the
-  residual left (H/V ≤ 5e-12) is relaxed by the next step anyway, and
-  ``benchmarks/rope_sweep.py`` compares it with 1e-2.
+  residual left (H/V ≤ 5e-12) is relaxed by the next step anyway. The
+  residual is a lag behind the quasistatic path, so the fraction is a
+  protocol parameter, not only a classification test: ``benchmarks/
+  rope_sweep.py`` compares 0.5 with 1 (the threshold itself: as accurate on
+  its samples, 20 % faster in 3D, 10 % slower in 2D) and 1e-2 (reference).
 * The run stops ``steps_after_jamming`` steps after ε_j.
 * ``decide=True`` (default) also ends a relaxation once its classification
   is decided: H − C·R > threshold·V (stressed even if the energy still fell
@@ -43,27 +46,28 @@ grid of ``refine`` sub-steps of dε/refine up to ε_k is found by bisection: eac
 trial strains from the most compressed state known to be before the transition
 (so every relaxation starts from a state on the quasistatic path, and strains
 by at most half the coarse step): ⌈log2 K⌉ relaxations per transition instead
-of up to K for a scan of the K sub-steps. ε_k itself is taken to pass (it did on the coarse path).
-The sub-steps run on a copy with its own calculator, and the coarse run
+of up to K for a scan of the K sub-steps. ε_k itself is taken to pass (it did
+on the coarse path). The sub-steps run on a copy with its own calculator, and the coarse run
 continues from its own state at step k, so the coarse values are those of an
 unrefined run. Both are reported.
 
-Defaults, from ``benchmarks/rope_sweep.py`` (3D N = 1000, φ0 = 0.2 and 0.4,
-seed 0, against a reference with dε = 0.005 and every state fully relaxed;
-2-core Xeon, three jobs sharing it)::
+Defaults, from ``benchmarks/rope_sweep.py`` (asestiff 0.3; 3D N = 1000 at
+φ0 = 0.2, 0.4 and 2D N = 900 at φ0 = 0.4, 0.7, seed 0, against a reference
+with dε = 0.005, every state fully relaxed, on the same samples; s/sample on
+the 2-core Xeon with two samples running at once)::
 
-    configuration                        s/sample  mean|Δε_c|  mean|Δε_j|
-    reference (dε 0.005, full relax)         968      0           0
-    paper (dε 0.01, full relax)              771      0.0025      0
-    dε 0.01, decide C = 10                   120      0.0025      0
-    dε 0.01, decide C = 1                     62      0.0025      0
-    dε 0.01, C = 1, coarsen 4   (default)     42      0.0025      0
-    dε 0.02, C = 1, coarsen 2, refine 4       44      0           0
+                                          s/sample     max|Δε_c|     max|Δε_j|
+    configuration                          3D     2D     3D     2D     3D     2D
+    reference (dε 0.005, full relax)       682    239    0      0      0      0
+    dε 0.01, coarsen 4, C = 1 (default)     28     16    0.005  0      0      0
+    dε 0.01, coarsen 8                      24     15    0.005  0      0      0.01
+    dε 0.01, coarsen 4, floppy_fraction 1   22     18    0.005  0      0      0
+    dε 0.01, coarsen 4, C = 10              38     22    0.005  0      0      0.01
+    dε 0.02, coarsen 2, refine 4            33     34    0      0      0.005  0
 
-The default keeps the paper's resolution |dε| = 0.01 at 1/18 of the cost of
-relaxing every state fully; ``d_eps=-0.02, coarsen=2, refine=4`` resolves
-0.005 at the same cost. Two samples only: a marginal state within a few
-per cent of the threshold can still move ε_c by one step.
+The default keeps the paper's resolution |dε| = 0.01 (0.005 is the rounding
+to the reference's finer grid) at 1/24 (3D) and 1/15 (2D) of the reference's
+cost. Two samples per case only.
 """
 
 import time
