@@ -348,7 +348,7 @@ class PhaseDiagram:
                        seconds=0.0, failures=[])
         progress = _Progress(len(todo), results["n_skipped"], self.progress)
         if todo and self.progress:
-            self._log_other_versions(db, todo, progress)
+            self._log_other_versions(db, done, todo, progress)
         try:
             if not todo:
                 pass
@@ -367,9 +367,8 @@ class PhaseDiagram:
         return self
 
     @staticmethod
-    def _log_other_versions(db, todo, progress):
+    def _log_other_versions(db, done, todo, progress):
         """Say when tasks to run have rows from other minor versions (kept, not reused)."""
-        done = store.done_keys(db)
         current = store.code_version()
         for version in sorted(store.stored_versions(db)):
             code = ".".join(version.split(".")[:2])
