@@ -141,6 +141,28 @@ def test_refinement_leaves_the_coarse_run_unchanged():
     assert len(refined.refinements) >= 1
 
 
+def test_bisection_and_scan_refine_within_the_coarse_step():
+    """Bisection needs ⌈log2 K⌉ relaxations per transition, a scan up to K − 1."""
+    runs = {}
+    for search in ("bisect", "scan"):
+        atoms = rope_packing(2, 80, 0.7, seed=4)
+        runs[search] = UniaxialCompression(atoms, d_eps=-0.04, refine=8, coarsen=1,
+                                           refine_search=search).run()
+    bisect, scan = runs["bisect"], runs["scan"]
+    assert bisect.eps_c_coarse == scan.eps_c_coarse and bisect.eps_j_coarse == scan.eps_j_coarse
+    assert len(bisect.refinements) == 2 * 3                     # two transitions, log2(8)
+    assert 2 <= len(scan.refinements) <= 2 * 7
+    for run in runs.values():
+        for fine, coarse in ((run.eps_c, run.eps_c_coarse), (run.eps_j, run.eps_j_coarse)):
+            assert coarse - 1e-12 <= fine < coarse + 0.04
+            assert abs(round((fine - coarse) / 0.005) - (fine - coarse) / 0.005) < 1e-6
+    # The two searches agree within one sub-step (their relaxations start from
+    # different states, so they need not find the same one).
+    assert abs(bisect.eps_c - scan.eps_c) <= 0.005 + 1e-12
+    with pytest.raises(ValueError, match="refine_search"):
+        UniaxialCompression(rope_packing(2, 30, 0.6, seed=0), refine_search="golden")
+
+
 def test_protocol_plot_and_record():
     pytest.importorskip("matplotlib")
     import matplotlib.pyplot as plt
