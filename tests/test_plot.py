@@ -417,6 +417,14 @@ def test_paper_figures(tmp_path, rows):
     assert plt.get_fignums() == []  # paper_figures closes what it opened
 
 
+def test_paper_figures_lambda_sweep_at_one_phi0_draws_no_phase_diagram(tmp_path):
+    rows = make_rows(dims=(2,), phis=PHIS[-1:])
+    paths = plot.paper_figures(rows, tmp_path, dpi=40)
+    names = {p.name for p in paths}
+    assert not any(name.startswith("phase_diagram") for name in names)
+    assert any(name.startswith("lambda_diagram") for name in names)
+
+
 def test_paper_figures_single_lambda(tmp_path):
     """One λ_c: only the phase diagram, for the one dimension present."""
     paths = plot.paper_figures(make_rows(dims=(3,), lambdas=(1.3,)), tmp_path, dpi=40)
