@@ -36,7 +36,7 @@ def test_phase_diagram_then_plot(tmp_path, capsys):
 def test_plot_leaves_out_rows_of_older_versions(tmp_path, capsys, monkeypatch):
     import asestiff
     db = tmp_path / "mixed.db"
-    argv = ["phase-diagram", "--dim", "2", "--n", "30", "--phi0", "0.75",
+    argv = ["phase-diagram", "--dim", "2", "--n", "30", "--phi0", "0.7", "0.75",
             "--samples", "1", "--db", str(db), "--workers", "1", "--d-eps", "-0.04"]
     monkeypatch.setattr(asestiff, "__version__", "0.2.0")
     assert main(argv) == 0
@@ -45,7 +45,7 @@ def test_plot_leaves_out_rows_of_older_versions(tmp_path, capsys, monkeypatch):
     capsys.readouterr()
     assert main(["plot", "--db", str(db), "--outdir", str(tmp_path / "figs")]) == 0
     out = capsys.readouterr().out
-    assert "1 rows of asestiff < " in out and "protocols" not in out
+    assert "2 rows of asestiff < " in out and "protocols" not in out
 
 
 def test_plot_missing_db_is_a_clear_error(tmp_path, capsys):
