@@ -7,13 +7,14 @@ Conventions (units, cells, strain, stress sign) are written once, in
 __version__ = "0.3.0"
 
 from .build import rope_packing
-from .calculators import RopeCalculator
+from .calculators import FiberCalculator, RopeCalculator
 from .cell import apply_strain, deformation_gradient
 from .optimize import LBFGS, OptimizeResult
 from .protocols import PhaseDiagram, UniaxialCompression
 
 __all__ = [
     "RopeCalculator",
+    "FiberCalculator",
     "LBFGS",
     "rope_packing",
     "UniaxialCompression",

@@ -19,6 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from ase import Atoms
+
+from .calculators.base import StiffCalculator
 
 from .kernels import relax as _relax
 from .kernels.lbfgs import two_loop_first, two_loop_second
@@ -132,9 +135,12 @@ class LBFGSMemory:
 class _ArrayObjective:
     """Fast path: an asestiff calculator driven on (N, dim) arrays directly.
 
-    Skips ASE's per-call state comparison and atoms copy; results are written
-    back into the calculator (so ``atoms.get_potential_energy()`` afterwards
-    costs nothing) whenever the driver synchronises.
+    The contract it relies on (:class:`asestiff.calculators.base.StiffCalculator`):
+    ``check_atoms``, ``evaluate``, ``hessian``, ``store_results`` and the
+    Verlet list object ``verlet`` (``ensure``, ``rebuild``, ``terms``,
+    ``x_ref``, ``skin``) whose term lists the compiled loop takes. It skips
+    ASE's per-call state comparison and atoms copy; results are written back
+    into the calculator whenever the driver synchronises.
     """
 
     has_hessian = True
@@ -179,12 +185,7 @@ class _ArrayObjective:
         atoms.positions[:, : self.dim] = x.reshape(self.n, self.dim)
         out = self.last if out is None else out
         if out is not None and "forces" in out:
-            calc = self.calc
-            calc.atoms = atoms.copy()
-            calc.results = {k: out[k] for k in ("energy", "energy_rope", "energy_repulsion")
-                            if k in out}
-            calc.results["free_energy"] = out["energy"]
-            calc.results.update(calc._ase_arrays(out, self.dim, self.cell, self.n))
+            self.calc.store_results(atoms, out)
 
 
 class _ASEObjective:
@@ -282,9 +283,8 @@ class LBFGS:
             raise ValueError(f"need 0 < c1 < 0.5 and c1 < c2 < 1, got c1={c1}, c2={c2}")
         self.atoms = atoms
         calc = getattr(atoms, "calc", None)
-        fast = (calc is not None and hasattr(calc, "evaluate") and hasattr(calc, "check_atoms")
-                and not getattr(atoms, "constraints", None) and hasattr(atoms, "get_cell")
-                and hasattr(atoms, "arrays"))
+        fast = (isinstance(calc, StiffCalculator) and isinstance(atoms, Atoms)
+                and not atoms.constraints)
         self._obj = _ArrayObjective(atoms) if fast else _ASEObjective(atoms)
         if maxstep is None:
             scale = self._obj.length_scale()
@@ -385,7 +385,7 @@ class LBFGS:
         obj = self._obj
         return (isinstance(obj, _ArrayObjective) and not self.observers
                 and self._logfile is None and self.precon is None
-                and obj.calc.parameters.get("skin", 0.0) > 0)
+                and obj.calc.verlet.default_skin > 0)
 
     def _run_compiled(self, fmax, steps, energy_target, stop, check_every=10):
         """:meth:`run` through :func:`asestiff.kernels.relax.lbfgs_iterations`.
@@ -403,9 +403,10 @@ class LBFGS:
         if not np.all(np.isfinite(x)):
             raise ValueError("positions contain NaN or inf")
         x_nc = x.reshape(n, dim)
-        lists = calc._ensure_lists(x_nc, cell, dim)
+        verlet = calc.verlet
+        terms = verlet.ensure(x_nc, cell)
         g = np.empty_like(x)
-        e = _relax.energy_gradient(x, dim, *lists["pair"][:5], *lists["rope"], g)
+        e = _relax.energy_gradient(x, dim, *terms, g)
         nfev = 1
         ndof, m = x.size, self.memory.memory
         s_kn, y_kn = np.zeros((m, ndof)), np.zeros((m, ndof))
@@ -418,7 +419,7 @@ class LBFGS:
         # iterations (large moves, e.g. from a random start) they are rebuilt
         # with a skin of 2 maxstep, so that maxstep, not the skin, limits steps;
         # once they last, with the calculator's (cheaper lists).
-        skin0 = calc.parameters["skin"]
+        skin0 = verlet.default_skin
         wide = max(skin0, 2.0 * self.maxstep)
         last_build = 0
         message = ""
@@ -430,17 +431,16 @@ class LBFGS:
                 status = _relax.MAX_ITER
                 break
             status = _relax.lbfgs_iterations(
-                x, g, e, dim, *lists["pair"][:5], *lists["rope"], s_kn, y_kn, rho_k, alpha_k,
-                ring, np.ascontiguousarray(lists["x_ref"]).ravel(), 0.5 * lists["skin"],
+                x, g, e, dim, *terms, s_kn, y_kn, rho_k, alpha_k,
+                ring, verlet.x_ref.ravel(), 0.5 * verlet.skin,
                 float(fmax),
                 target, self.maxstep, int(steps), check_every if stop is not None else 0,
                 self.c1, self.c2, self.max_linesearch, out, counters)
             e = float(out[0])
             if status == _relax.REBUILD:
                 short = counters[0] - last_build < 5
-                calc._build_lists(x_nc, cell, dim, skin=wide if short else skin0)
+                terms = verlet.rebuild(x_nc, cell, skin=wide if short else skin0)
                 last_build = counters[0]
-                lists = calc._lists
                 # No re-evaluation: the old lists were still exact at x (every
                 # point evaluated lies within half a skin of their reference).
                 status = None

@@ -10,7 +10,7 @@ All kernels are dimension-generic: ``dim = x_nc.shape[1]`` is 2 or 3.
 import numpy as np
 from numba import njit
 
-__all__ = ["pair_search", "max_displacement_sq", "shift_offsets"]
+__all__ = ["pair_search", "centre_pairs", "max_displacement_sq", "shift_offsets"]
 
 
 @njit(cache=True)
@@ -230,3 +230,98 @@ def shift_offsets(shift_pc, cell):
                 acc += shift_pc[a, k] * cell[k, c]
             out[a, c] = acc
     return out
+
+
+@njit(cache=True)
+def centre_pairs(x_nc, centres_k, radii_k, body_n, cell, skin, all_images):
+    """Pairs of an inclusion centre with every other atom that it may repel.
+
+    Inclusions are few (tens) and large, network nodes many and point-like,
+    so a cell list sized for the inclusions would scan every node anyway:
+    this loops over (centre, atom) pairs directly, O(K N).
+
+    Parameters
+    ----------
+    x_nc : (N, dim) float
+        Positions (unwrapped is fine).
+    centres_k : (K,) int64
+        Atom index of the centre of inclusion k.
+    radii_k : (K,) float
+        Inclusion radii.
+    body_n : (N,) int64
+        −1 for a free node, k for the centre and anchors of inclusion k.
+    cell : (dim, dim) float
+        Lattice vectors as rows (reduced).
+    skin : float
+    all_images : bool
+        Also test the images next to the nearest one (needed when a cutoff
+        exceeds half the narrowest width of the cell).
+
+    Returns
+    -------
+    i_p, j_p : (P,) int64
+        Centre atom and partner.
+    shift_pc : (P, dim) int64
+        Shifts for the unwrapped positions: d = x_j − x_i + shift @ cell.
+    thr_p : (P,) float
+        Contact distance: r_m + r_n for two centres, r_m for a centre and any
+        other atom (H_R,a and H_R,b of the paper). A centre never repels the
+        anchors of its own inclusion.
+    """
+    n, dim = x_nc.shape
+    nk = centres_k.shape[0]
+    inv = np.linalg.inv(cell)
+    s_nc = x_nc @ inv
+    cap = 64 * nk + 16
+    i_p = np.empty(cap, np.int64)
+    j_p = np.empty(cap, np.int64)
+    shift_pc = np.empty((cap, dim), np.int64)
+    thr_p = np.empty(cap)
+    npairs = 0
+    base = np.empty(dim, np.int64)
+    shift = np.empty(dim, np.int64)
+    span = 3 if all_images else 1
+    total = span ** dim
+    for k in range(nk):
+        i = centres_k[k]
+        for j in range(n):
+            if j == i:
+                continue
+            bj = body_n[j]
+            if bj == k:
+                continue
+            thr = radii_k[k]
+            if bj >= 0 and centres_k[bj] == j:
+                if bj < k:
+                    continue  # centre pairs once
+                thr += radii_k[bj]
+            rc = thr + skin
+            for c in range(dim):
+                base[c] = -int(np.floor(s_nc[j, c] - s_nc[i, c] + 0.5))
+            for t in range(total):
+                tt = t
+                for c in range(dim):
+                    shift[c] = base[c] + (tt % span) - (span // 2)
+                    tt //= span
+                r2 = 0.0
+                for c in range(dim):
+                    acc = 0.0
+                    for e in range(dim):
+                        acc += (s_nc[j, e] - s_nc[i, e] + shift[e]) * cell[e, c]
+                    r2 += acc * acc
+                if r2 < rc * rc:
+                    if npairs == cap:
+                        cap *= 2
+                        i_p = _grow1(i_p, cap)
+                        j_p = _grow1(j_p, cap)
+                        shift_pc = _grow2(shift_pc, cap)
+                        thr_new = np.empty(cap)
+                        thr_new[:npairs] = thr_p[:npairs]
+                        thr_p = thr_new
+                    i_p[npairs] = i
+                    j_p[npairs] = j
+                    for c in range(dim):
+                        shift_pc[npairs, c] = shift[c]
+                    thr_p[npairs] = thr
+                    npairs += 1
+    return i_p[:npairs].copy(), j_p[:npairs].copy(), shift_pc[:npairs].copy(), thr_p[:npairs].copy()

@@ -1,8 +1,9 @@
-"""Compiled L-BFGS iterations for the rope-model energy (the optimizer's fast path).
+"""Compiled L-BFGS iterations on the term lists of any asestiff model (the optimizer's fast path).
 
 One call runs L-BFGS iterations (two-loop direction, strong-Wolfe line search
 with the round-off-safe acceptance of :class:`asestiff.LBFGS`) on flat
-positions ``x`` (N·dim,) against fixed pair and rope lists, and returns a
+positions ``x`` (N·dim,) against fixed term lists ``(pairs, bonds, bends)``
+(:mod:`asestiff.calculators.base`), and returns a
 status code when Python has to act:
 
     CONVERGED (max_n |F_n| ≤ fmax), TARGET (energy ≤ target), MAX_ITER,
@@ -25,7 +26,8 @@ import numpy as np
 from numba import njit
 
 from .lbfgs import two_loop_first, two_loop_second
-from .rope import pair_terms_2d, pair_terms_3d
+from .bend import bend_terms_2d, bend_terms_3d
+from .central import pair_terms_2d, pair_terms_3d
 
 __all__ = ["lbfgs_iterations", "energy_gradient", "CONVERGED", "TARGET", "MAX_ITER",
            "REBUILD", "CHECK", "LS_FAILED", "NONFINITE"]
@@ -34,22 +36,32 @@ CONVERGED, TARGET, MAX_ITER, REBUILD, CHECK, LS_FAILED, NONFINITE = range(7)
 
 
 @njit(cache=True)
-def energy_gradient(x, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk, g):
+def energy_gradient(x, dim, pairs, bonds, bends, g):
     """Total energy at flat ``x``; the gradient (= −forces, flat) is written to ``g``."""
     n = x.shape[0] // dim
     xn = x.reshape((n, dim))
     f = np.zeros((n, dim))
     vir = np.zeros((dim, dim))
     if dim == 2:
-        e1 = pair_terms_2d(xn, pi, pj, poff, pthr, pk, True, True, f, vir)[0]
-        e2 = pair_terms_2d(xn, ri, rj, roff, rthr, rk, False, True, f, vir)[0]
+        e = pair_terms_2d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
+                          f, vir)[0]
+        e += pair_terms_2d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
+                           f, vir)[0]
+        if bends[0].shape[0] > 0:
+            e += bend_terms_2d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
+                               bends[6], True, f, vir)
     else:
-        e1 = pair_terms_3d(xn, pi, pj, poff, pthr, pk, True, True, f, vir)[0]
-        e2 = pair_terms_3d(xn, ri, rj, roff, rthr, rk, False, True, f, vir)[0]
+        e = pair_terms_3d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
+                          f, vir)[0]
+        e += pair_terms_3d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
+                           f, vir)[0]
+        if bends[0].shape[0] > 0:
+            e += bend_terms_3d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
+                               bends[6], True, f, vir)
     fl = f.reshape(n * dim)
     for a in range(n * dim):
         g[a] = -fl[a]
-    return e1 + e2
+    return e
 
 
 @njit(cache=True)
@@ -103,12 +115,11 @@ def _interpolate(a0, f0, d0, a1, f1, d1, use_energy):
 
 
 @njit(cache=True)
-def _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pi, pj, poff, pthr, pk, ri, rj, roff,
-           rthr, rk):
+def _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pairs, bonds, bends):
     """Energy f, slope df at x + α p (into xt, gt); round-off flag; descent test."""
     for a in range(x.shape[0]):
         xt[a] = x[a] + alpha * p[a]
-    f = energy_gradient(xt, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk, gt)
+    f = energy_gradient(xt, dim, pairs, bonds, bends, gt)
     df = _dot(gt, p)
     rnd = abs(f - f0) <= tol_f
     desc = np.isfinite(f) and (f <= f0 + c1 * alpha * df0 or (rnd and df <= (2 * c1 - 1) * df0))
@@ -116,8 +127,7 @@ def _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pi, pj, poff, pthr, pk,
 
 
 @njit(cache=True)
-def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, rk,
-                     s_kn, y_kn, rho_k, alpha_k, ring, x_ref, half_skin, fmax, target,
+def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alpha_k, ring, x_ref, half_skin, fmax, target,
                      maxstep, max_iter, check_every, c1, c2, max_ls, out, counters):
     """Run L-BFGS iterations from (x, g, e0) in place until a status is reached.
 
@@ -178,8 +188,8 @@ def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, 
         f_acc = 0.0
         f_best = 0.0
         for it in range(max_ls):
-            f, df, rnd, desc = _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pi, pj, poff,
-                                      pthr, pk, ri, rj, roff, rthr, rk)
+            f, df, rnd, desc = _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pairs, bonds,
+                                      bends)
             counters[1] += 1
             if not desc or (it > 0 and f >= f_prev and not rnd):
                 a_lo, f_lo, df_lo = a_prev, f_prev, df_prev
@@ -217,8 +227,8 @@ def lbfgs_iterations(x, g, e0, dim, pi, pj, poff, pthr, pk, ri, rj, roff, rthr, 
                 hi_b = max(a_lo + 0.1 * width, a_hi - 0.1 * width)
                 if not (lo_b <= a <= hi_b):
                     a = 0.5 * (a_lo + a_hi)
-                f, df, rnd, desc = _trial(x, p, a, xt, gt, f0, df0, tol_f, c1, dim, pi, pj, poff,
-                                          pthr, pk, ri, rj, roff, rthr, rk)
+                f, df, rnd, desc = _trial(x, p, a, xt, gt, f0, df0, tol_f, c1, dim, pairs, bonds,
+                                          bends)
                 counters[1] += 1
                 if not desc or (f >= f_lo and not rnd and a_lo != 0.0):
                     a_hi, f_hi, df_hi = a, f, df

@@ -310,9 +310,7 @@ class UniaxialCompression:
         """
         main = self.atoms
         sub = main.copy()
-        calc = main.calc
-        sub.calc = type(calc)(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts,
-                              **{k: calc.parameters[k] for k in calc._scalar_names})
+        sub.calc = main.calc.copy()
         sub.set_cell(saved[1], scale_atoms=False)
         sub.positions[:] = saved[0]
         records = []

@@ -1,6 +1,6 @@
-"""Rope-model energies: one-sided repulsion and rope-like springs.
+"""Central pair terms: one-sided repulsion, rope-like springs, Hookean bonds.
 
-Both terms are central pair energies φ(ℓ) over fixed lists of
+Every term is a central pair energy φ(ℓ) over a fixed list of
 ``(i, j, offset)``, with ``d = x[j] - x[i] + offset`` (``offset = shift @ cell``,
 precomputed when the cell changes) and ℓ = |d|:
 
@@ -12,11 +12,16 @@ rope (paper, H_rope), L = λ_c ℓ_0::
 
     φ(ℓ) = (μ / 2) (ℓ − L)² / L          for ℓ > L, else 0
 
+bond (fiber network, H_S), rest length ℓ_0::
+
+    φ(ℓ) = (μ / 2) (ℓ − ℓ_0)² / ℓ_0      always active
+
 The kernel arguments are per-term thresholds and stiffnesses so that one code
-path serves both: for repulsion ``thr = σ`` and ``k = μ_p / σ²``
-(φ = k (σ − ℓ)² / 2), for ropes ``thr = L`` and ``k = μ / L``
-(φ = k (ℓ − L)² / 2). A repulsive term is active for ℓ < thr, a rope for
-ℓ > thr; at exactly ℓ = thr both energy and force vanish.
+path serves all three: φ = k (ℓ − thr)² / 2 on the active branch, with
+``thr = σ, k = μ_p / σ²`` for repulsion, ``thr = L, k = μ / L`` for ropes and
+``thr = ℓ_0, k = μ / ℓ_0`` for bonds. The branch is the list's ``mode``:
+:data:`REPULSIVE` (active for ℓ < thr), :data:`ROPE` (active for ℓ > thr) or
+:data:`SPRING` (always active); at exactly ℓ = thr energy and force vanish.
 
 Forces: f_j = −φ'(ℓ) d/ℓ, f_i = −f_j. Virial (V·σ): Σ φ'(ℓ) d_a d_b / ℓ,
 tension positive. Exactly coincident centres (ℓ = 0, only possible for
@@ -27,13 +32,17 @@ undefined there and zero is the symmetric, deterministic choice.
 import numpy as np
 from numba import njit
 
-__all__ = ["pair_terms", "pair_terms_2d", "pair_terms_3d", "pair_terms_hessian", "filter_ropes"]
+__all__ = ["pair_terms", "pair_terms_2d", "pair_terms_3d", "pair_terms_hessian", "pair_terms_affine",
+           "filter_ropes", "SPRING", "REPULSIVE", "ROPE"]
+
+#: List modes: which branch of φ is active.
+SPRING, REPULSIVE, ROPE = 0, 1, 2
 
 _HASH_MULT = np.uint64(0x9E3779B97F4A7C15)
 
 
 @njit(cache=True)
-def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_nc, virial_cc):
+def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc):
     """Energy (and optionally forces and virial) of one list of central terms, 3D.
 
     Parameters
@@ -46,8 +55,9 @@ def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_
         Threshold length (σ for repulsion, λ_c ℓ_0 for ropes).
     k_p : (P,) float
         Harmonic stiffness of the active branch, φ = k (ℓ − thr)² / 2.
-    repulsive : bool
-        True: active for ℓ < thr. False: active for ℓ > thr.
+    mode : int
+        :data:`REPULSIVE`: active for ℓ < thr; :data:`ROPE`: active for
+        ℓ > thr; :data:`SPRING`: always active.
     want_forces : bool
         If False, ``f_nc`` and ``virial_cc`` are not touched.
     f_nc : (N, 3) float
@@ -76,10 +86,10 @@ def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_
         dz = x_nc[j, 2] - x_nc[i, 2] + off_pc[a, 2]
         r2 = dx * dx + dy * dy + dz * dz
         thr = thr_p[a]
-        if repulsive:
+        if mode == REPULSIVE:
             if r2 >= thr * thr:
                 continue
-        elif r2 <= thr * thr:
+        elif mode == ROPE and r2 <= thr * thr:
             continue
         ell = np.sqrt(r2)
         stretch = ell - thr
@@ -117,7 +127,7 @@ def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_
 
 
 @njit(cache=True)
-def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_nc, virial_cc):
+def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc):
     """As :func:`pair_terms_3d` for (N, 2) positions (2D, no third coordinate)."""
     energy = 0.0
     n_active = 0
@@ -130,10 +140,10 @@ def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_
         dy = x_nc[j, 1] - x_nc[i, 1] + off_pc[a, 1]
         r2 = dx * dx + dy * dy
         thr = thr_p[a]
-        if repulsive:
+        if mode == REPULSIVE:
             if r2 >= thr * thr:
                 continue
-        elif r2 <= thr * thr:
+        elif mode == ROPE and r2 <= thr * thr:
             continue
         ell = np.sqrt(r2)
         stretch = ell - thr
@@ -159,14 +169,14 @@ def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_
     return energy, n_active, signature
 
 
-def pair_terms(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_nc, virial_cc):
+def pair_terms(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc):
     """Dispatch to :func:`pair_terms_2d` or :func:`pair_terms_3d` by ``x_nc.shape[1]``."""
     kernel = pair_terms_3d if x_nc.shape[1] == 3 else pair_terms_2d
-    return kernel(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, want_forces, f_nc, virial_cc)
+    return kernel(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc)
 
 
 @njit(cache=True)
-def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, psd):
+def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd):
     """COO entries of the exact Hessian of one list of central terms.
 
     For an active term, with n = d/ℓ, the 2×2 block structure is
@@ -197,12 +207,11 @@ def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, repulsive, psd):
             d[c] = dc
             r2 += dc * dc
         thr = thr_p[a]
-        if repulsive:
+        if mode == REPULSIVE:
             if r2 >= thr * thr:
                 continue
-        else:
-            if r2 <= thr * thr:
-                continue
+        elif mode == ROPE and r2 <= thr * thr:
+            continue
         ell = np.sqrt(r2)
         if ell == 0.0:
             continue
@@ -253,3 +262,51 @@ def filter_ropes(x_nc, i_p, j_p, off_pc, thr_p, skin):
             keep[m] = a
             m += 1
     return keep[:m].copy()
+
+
+@njit(cache=True)
+def pair_terms_affine(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, axis, xi_nc):
+    """Nonaffine force Ξ = ∂²H/∂x∂γ (added to ``xi_nc``) and the affine term ∂²H/∂γ².
+
+    Simple shear γ of x along ``axis`` maps every term vector as
+    ∂d/∂γ = G d with (G d)_x = d_axis (G² = 0, so d is linear in γ). With the
+    term's Hessian K = ∂²φ/∂d∂d (see :func:`pair_terms_hessian`),
+    Ξ_j += K G d, Ξ_i −= K G d, and ∂²H/∂γ² = Σ (G d)ᵀ K (G d).
+
+    Returns
+    -------
+    born : float
+        ∂²H/∂γ² at fixed (affinely moved) positions.
+    """
+    dim = x_nc.shape[1]
+    born = 0.0
+    d = np.empty(dim)
+    for a in range(i_p.shape[0]):
+        i = i_p[a]
+        j = j_p[a]
+        r2 = 0.0
+        for c in range(dim):
+            dc = x_nc[j, c] - x_nc[i, c] + off_pc[a, c]
+            d[c] = dc
+            r2 += dc * dc
+        thr = thr_p[a]
+        if mode == REPULSIVE:
+            if r2 >= thr * thr:
+                continue
+        elif mode == ROPE and r2 <= thr * thr:
+            continue
+        ell = np.sqrt(r2)
+        if ell == 0.0:
+            continue
+        k = k_p[a]
+        tangential = k * (ell - thr) / ell
+        gd = d[axis]  # (G d) = gd e_x
+        # K (G d) = gd K[:, 0]
+        for c in range(dim):
+            nn = d[c] * d[0] / r2
+            kc0 = k * nn + tangential * ((1.0 if c == 0 else 0.0) - nn)
+            xi_nc[j, c] += gd * kc0
+            xi_nc[i, c] -= gd * kc0
+            if c == 0:
+                born += gd * gd * kc0
+    return born

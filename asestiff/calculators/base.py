@@ -1,0 +1,385 @@
+"""What every asestiff calculator shares: term lists, validation, ASE plumbing.
+
+A model is three lists of terms (the accumulation contract of
+:mod:`asestiff.kernels`):
+
+``pairs``
+    central terms found by a cutoff search (repulsion), rebuilt by the Verlet
+    list;
+``bonds``
+    central terms of a fixed topology (ropes, network bonds);
+``bends``
+    angle terms of a fixed topology (network bending).
+
+Each list is a tuple of contiguous arrays that the numba kernels take as
+they are: central lists ``(i_p, j_p, off_pc, thr_p, k_p, mode)``, bend lists
+``(c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t)`` (see
+:mod:`asestiff.kernels.central` and :mod:`asestiff.kernels.bend`). A model
+subclass only says how its lists are built (:meth:`StiffCalculator.build_terms`)
+and which energy part each list is; energies, forces, stress, the Hessian,
+the nonaffine force Ξ and the optimizer's compiled loop
+(:mod:`asestiff.kernels.relax`) are the same code for every model.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+from ase.calculators.calculator import Calculator, all_changes
+from ase.stress import full_3x3_to_voigt_6_stress
+
+from ..cell import cell_volume, system_dimension
+from ..kernels.bend import bend_terms, bend_terms_affine, bend_terms_hessian
+from ..kernels.central import pair_terms, pair_terms_affine, pair_terms_hessian
+from ..kernels.neighbors import max_displacement_sq
+
+__all__ = ["StiffCalculator", "VerletList", "empty_central", "empty_bends", "as_float_array",
+           "positive_scalar", "as_index_array", "as_shift_array"]
+
+
+def as_float_array(value, name, shape=None):
+    """Contiguous finite float64 array, or ``ValueError`` naming ``name``."""
+    try:
+        arr = np.ascontiguousarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of numbers: {exc}") from None
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def positive_scalar(value, name, allow_zero=True):
+    """A finite float ≥ 0 (or > 0), or ``ValueError`` naming ``name``."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be finite and {bound}, got {value}")
+    return value
+
+
+def as_index_array(value, name, columns, n_max, what="particles"):
+    """(M, columns) int64 indices in ``0..n_max-1``, or ``ValueError`` naming ``name``."""
+    arr = np.asarray(value)
+    if arr.size == 0:
+        arr = arr.reshape(0, columns)
+    if arr.ndim != 2 or arr.shape[1] != columns:
+        raise ValueError(f"{name} must have shape (M, {columns}), got {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"{name} must be integer indices")
+    arr = np.ascontiguousarray(arr, dtype=np.int64)
+    if len(arr) and (arr.min() < 0 or arr.max() >= n_max):
+        raise ValueError(f"{name} index {what} outside 0..{n_max - 1}")
+    return arr
+
+
+def as_shift_array(value, name, m):
+    """(M, 3) int64 lattice shifts (zeros if None), or ``ValueError`` naming ``name``."""
+    if value is None:
+        return np.zeros((m, 3), np.int64)
+    arr = np.asarray(value)
+    if arr.size == 0:
+        arr = arr.reshape(0, 3)
+    if arr.shape != (m, 3):
+        raise ValueError(f"{name} must have shape ({m}, 3), got {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.integer)
+            or (np.all(np.isfinite(arr)) and np.array_equal(arr, np.rint(arr)))):
+        raise ValueError(f"{name} must be integers")
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
+def empty_central(dim, mode):
+    """A central term list with no terms."""
+    return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, dim)), np.zeros(0),
+            np.zeros(0), int(mode))
+
+
+def empty_bends(dim):
+    """A bend list with no terms."""
+    return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+            np.zeros((0, dim)), np.zeros((0, dim)), np.zeros(0), np.zeros(0))
+
+
+class VerletList:
+    """Term lists valid near the positions and in the cell they were built for.
+
+    Pair lists include every pair within cutoff + ``skin``; they stay exact
+    while no particle has moved more than ``skin / 2`` from :attr:`x_ref` and
+    the cell is unchanged. The optimizer's compiled loop relies on exactly
+    this contract: it caps its steps by ``skin / 2 − max displacement`` and
+    calls :meth:`rebuild` when the margin runs out.
+
+    Parameters
+    ----------
+    build : callable
+        ``build(x_nc, cell, skin) -> (pairs, bonds, bends)``.
+    skin : float
+        Default skin (length).
+
+    Attributes
+    ----------
+    terms : tuple or None
+        ``(pairs, bonds, bends)`` of the last build.
+    x_ref : (N, dim) float
+        Positions of the last build.
+    skin : float
+        Skin of the last build (a build may widen it, see :meth:`rebuild`).
+    n_builds : int
+        Builds since the list was created or invalidated.
+    """
+
+    def __init__(self, build, skin):
+        self._build = build
+        self.default_skin = float(skin)
+        self.invalidate()
+
+    def invalidate(self):
+        """Forget the lists (after a topology or parameter change)."""
+        self.terms = None
+        self.x_ref = None
+        self.cell = None
+        self.skin = self.default_skin
+        self.n_builds = 0
+
+    def valid(self, x_nc, cell):
+        """True if the lists are exact for ``x_nc`` in ``cell``."""
+        return (self.terms is not None and self.x_ref.shape == x_nc.shape
+                and np.array_equal(self.cell, cell)
+                and max_displacement_sq(x_nc, self.x_ref) <= (0.5 * self.skin) ** 2)
+
+    def ensure(self, x_nc, cell):
+        """The lists for ``x_nc`` in ``cell``, rebuilt only if needed."""
+        if not self.valid(x_nc, cell):
+            self.rebuild(x_nc, cell)
+        return self.terms
+
+    def rebuild(self, x_nc, cell, skin=None):
+        """Build the lists at ``x_nc`` (with ``skin``, default the list's own)."""
+        skin = self.default_skin if skin is None else float(skin)
+        cell = np.array(cell, dtype=float)
+        self.terms = self._build(x_nc, cell, skin)
+        self.x_ref = np.array(x_nc, dtype=float)
+        self.cell = cell
+        self.skin = skin
+        self.n_builds += 1
+        return self.terms
+
+
+class StiffCalculator(Calculator):
+    """Base of the asestiff calculators (see the module docstring).
+
+    Subclasses define :attr:`parameter_names` (scalar parameters, validated
+    by :meth:`set`), :attr:`part_names` (the result name of the energy of each
+    list: pairs, bonds, bends; None for a list the model does not have),
+    :meth:`build_terms`, :meth:`copy` and :attr:`n_atoms`.
+
+    Properties: ``energy``, ``free_energy`` (equal: no entropy), ``forces``,
+    ``stress`` (ASE Voigt, σ = (1/V) ∂E/∂ε) and the energy parts. Only what
+    is requested is computed: an energy-only request skips forces and virial.
+    """
+
+    parameter_names = ("skin",)
+    part_names = (None, None, None)
+    #: What fixes the number of particles (for error messages).
+    size_name = "the topology"
+    #: Parameters that may be zero (the others must be > 0).
+    zero_allowed = ("skin",)
+
+    def _init_base(self, kwargs):
+        unknown = set(kwargs) - {"label", "atoms", "directory"}
+        if unknown:
+            raise TypeError(f"{type(self).__name__} got unknown arguments {sorted(unknown)}")
+        # Before Calculator.__init__, which may call set().
+        self.verlet = VerletList(self._build_terms_checked, 0.3)
+        Calculator.__init__(self, **kwargs)
+
+    @property
+    def implemented_properties(self):
+        return ["energy", "free_energy", "forces", "stress"] + [p for p in self.part_names if p]
+
+    # -- parameters ------------------------------------------------------------------
+
+    def set(self, **kwargs):
+        """Set scalar parameters (:attr:`parameter_names`).
+
+        Unknown names raise ``TypeError``; values are validated (finite,
+        ≥ 0 or > 0, the name in the message); any change resets the results
+        and the term lists (ASE's base class does not reset on its own).
+        """
+        unknown = set(kwargs) - set(self.parameter_names)
+        if unknown:
+            raise TypeError(f"unknown {type(self).__name__} parameters {sorted(unknown)}; "
+                            f"known: {list(self.parameter_names)}")
+        checked = {name: positive_scalar(value, name, allow_zero=name in self.zero_allowed)
+                   for name, value in kwargs.items()}
+        changed = Calculator.set(self, **checked)
+        self.reset()
+        if "skin" in checked:
+            self.verlet.default_skin = checked["skin"]
+        self.verlet.invalidate()
+        return changed
+
+    def scalar_parameters(self):
+        """The scalar parameters as a dict (what :meth:`copy` passes on)."""
+        return {name: self.parameters[name] for name in self.parameter_names}
+
+    # -- arrays --------------------------------------------------------------------
+
+    def _build_terms_checked(self, x_nc, cell, skin):
+        return self.build_terms(x_nc, cell, x_nc.shape[1], skin)
+
+    def check_atoms(self, atoms):
+        """Validate ``atoms`` against the topology; return its dimension (2 or 3)."""
+        dim = system_dimension(atoms.cell.array, atoms.pbc)
+        n = len(atoms)
+        if n != self.n_atoms:
+            raise ValueError(f"atoms has {n} particles but {self.size_name} has {self.n_atoms}")
+        pos = atoms.positions
+        if not np.all(np.isfinite(pos)):
+            raise ValueError("atoms.positions contain NaN or inf")
+        if dim == 2:
+            if np.any(pos[:, 2] != 0.0):
+                raise ValueError("atoms.positions: a 2D system must lie in z = 0")
+            for name, shifts in self.topology_shifts():
+                if np.any(shifts[:, 2] != 0):
+                    raise ValueError(f"{name}: a 2D topology must have zero z shifts")
+        return dim
+
+    def topology_shifts(self):
+        """``(name, (M, 3) shifts)`` of each fixed-topology list (for validation)."""
+        return ()
+
+    def _check_arrays(self, x_nc, cell):
+        """Shape and dtype checks of the array-level entry points (before any kernel)."""
+        if not isinstance(x_nc, np.ndarray) or x_nc.dtype != np.float64 or x_nc.ndim != 2:
+            raise ValueError("x_nc must be a float64 array of shape (N, dim)")
+        if x_nc.shape[0] != self.n_atoms or x_nc.shape[1] not in (2, 3):
+            raise ValueError(f"x_nc must have shape ({self.n_atoms}, dim) with dim 2 or 3, "
+                             f"got {x_nc.shape}")
+        cell = np.asarray(cell, dtype=float)
+        if cell.shape != (3, 3) or not np.all(np.isfinite(cell)):
+            raise ValueError(f"cell must be a finite (3, 3) array, got shape {cell.shape}")
+        if x_nc.shape[1] == 2 and not (np.allclose(cell[2], (0.0, 0.0, 1.0))
+                                       and np.allclose(cell[:2, 2], 0.0)):
+            raise ValueError("cell: (N, 2) positions need a 2D cell (cell[2] = (0, 0, 1))")
+        if not x_nc.flags.c_contiguous:
+            x_nc = np.ascontiguousarray(x_nc)
+        return x_nc, cell
+
+    def evaluate(self, x_nc, cell, forces=True, stress=False):
+        """Energy parts, forces and virial for positions ``x_nc`` (N, dim).
+
+        The array-level fast path (no ASE state machinery); shapes are
+        checked, contents are assumed valid (see :meth:`check_atoms`).
+
+        Returns
+        -------
+        dict with ``energy``, the energy parts (:attr:`part_names`),
+        ``n_active`` (active terms per list), ``signature`` (changes with the
+        set of active terms) and, if requested, ``forces`` (N, dim) and
+        ``virial`` (dim, dim) = V σ.
+        """
+        x_nc, cell = self._check_arrays(x_nc, cell)
+        dim = x_nc.shape[1]
+        pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
+        f_nc = np.zeros_like(x_nc)
+        vir = np.zeros((dim, dim))
+        want = bool(forces or stress)
+        e_pair, n_pair, sig_p = pair_terms(x_nc, *pairs[:5], pairs[5], want, f_nc, vir)
+        e_bond, n_bond, sig_b = pair_terms(x_nc, *bonds[:5], bonds[5], want, f_nc, vir)
+        e_bend = bend_terms(x_nc, *bends, want, f_nc, vir) if len(bends[0]) else 0.0
+        out = {"energy": e_pair + e_bond + e_bend,
+               "n_active": (n_pair, n_bond, len(bends[0])),
+               "signature": (int(sig_p), int(sig_b), n_pair, n_bond)}
+        for name, value in zip(self.part_names, (e_pair, e_bond, e_bend)):
+            if name:
+                out[name] = value
+        if want:
+            out["forces"] = f_nc
+            out["virial"] = vir
+        return out
+
+    def hessian(self, x_nc, cell, psd=False):
+        """Exact sparse Hessian (CSR, ``(dim N, dim N)``) at ``x_nc``.
+
+        Degree of freedom ``dim * n + c``. Inactive one-sided terms contribute
+        exactly zero. ``psd=True`` drops the negative geometric terms of
+        compressed central terms (a preconditioner for the optimizer; it
+        leaves bends exact).
+        """
+        x_nc, cell = self._check_arrays(x_nc, cell)
+        dim = x_nc.shape[1]
+        pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
+        parts = [pair_terms_hessian(x_nc, *lst[:5], lst[5], psd) for lst in (pairs, bonds)]
+        if len(bends[0]):
+            parts.append(bend_terms_hessian(x_nc, *bends))
+        ndof = dim * len(x_nc)
+        return sp.coo_matrix(
+            (np.concatenate([p[2] for p in parts]),
+             (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))),
+            shape=(ndof, ndof)).tocsr()
+
+    def affine_response(self, x_nc, cell):
+        """Ξ = ∂²H/∂x∂γ, shape (N, dim), and ∂²H/∂γ² for the protocol's shear.
+
+        γ is the simple shear of :mod:`asestiff.cell` (x along the uniaxial
+        axis, the last periodic one); derivatives at fixed positions moved
+        affinely (the Born term). The linear-response shear modulus is
+        G = (∂²H/∂γ² − Ξᵀ H⁺ Ξ) / V.
+        """
+        x_nc, cell = self._check_arrays(x_nc, cell)
+        dim = x_nc.shape[1]
+        pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
+        xi = np.zeros_like(x_nc)
+        axis = dim - 1
+        born = sum(pair_terms_affine(x_nc, *lst[:5], lst[5], axis, xi) for lst in (pairs, bonds))
+        if len(bends[0]):
+            born += bend_terms_affine(x_nc, *bends, axis, xi)
+        return xi, float(born)
+
+    # -- ASE interface -------------------------------------------------------------
+
+    def _positions(self, atoms):
+        dim = self.check_atoms(atoms)
+        return np.ascontiguousarray(atoms.positions[:, :dim]), atoms.cell.array
+
+    def get_hessian(self, atoms=None):
+        """Exact sparse Hessian of ``atoms`` (``(dim N, dim N)``, CSR)."""
+        return self.hessian(*self._positions(atoms if atoms is not None else self.atoms))
+
+    def nonaffine_force(self, atoms=None):
+        """``(Ξ, ∂²H/∂γ²)`` of ``atoms``: Ξ (N, dim) = ∂²H/∂x∂γ (see :meth:`affine_response`)."""
+        return self.affine_response(*self._positions(atoms if atoms is not None else self.atoms))
+
+    def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
+        Calculator.calculate(self, atoms, properties, system_changes)
+        x_nc, cell = self._positions(self.atoms)
+        out = self.evaluate(x_nc, cell, forces="forces" in properties,
+                            stress="stress" in properties)
+        self.results = self.ase_results(out, cell)
+
+    def ase_results(self, out, cell):
+        """ASE ``results`` (energies, (N, 3) forces, Voigt stress) from :meth:`evaluate`'s dict."""
+        res = {"energy": out["energy"], "free_energy": out["energy"]}
+        res.update({name: out[name] for name in self.part_names if name})
+        if "forces" in out:
+            f = out["forces"]
+            n, dim = f.shape
+            forces = np.zeros((n, 3))
+            forces[:, :dim] = f
+            res["forces"] = forces
+            full = np.zeros((3, 3))
+            full[:dim, :dim] = out["virial"] / cell_volume(cell, dim)
+            res["stress"] = full_3x3_to_voigt_6_stress(full)
+        return res
+
+    def store_results(self, atoms, out):
+        """Make ``out`` (from :meth:`evaluate` at ``atoms``' positions) the current results.
+
+        Used by the optimizer after a relaxation, so that
+        ``atoms.get_potential_energy()`` afterwards costs nothing.
+        """
+        self.atoms = atoms.copy()
+        self.results = self.ase_results(out, atoms.cell.array)

@@ -1,0 +1,272 @@
+"""ASE calculator for fiber networks with rigid inclusions (Shivers et al., Methods).
+
+Energy (paper, H = H_S + H_B + H_R)::
+
+    H_S   = (μ/2)   Σ_bonds (ℓ_ij − ℓ_ij,0)² / ℓ_ij,0
+    H_B   = (κ/2)   Σ_bends (θ_ijk − θ_ijk,0)² / ℓ_ijk,0,   ℓ_ijk,0 = (ℓ_ij,0 + ℓ_jk,0) / 2
+    H_R,a = (μ_R/2) Σ_{m<n} (1 − u_mn / (r_m + r_n))² Θ(·)       inclusion centres
+    H_R,b = (μ_R/2) Σ_m Σ_i (1 − u_mi / r_m)² Θ(·)              centre m and any other atom i
+
+with θ = atan2(|a × b|, a · b) the unsigned angle between the two segments at
+their shared node (:mod:`asestiff.kernels.bend`). A centre does not repel the
+anchors of its own inclusion. The calculator knows nothing of rigidity:
+anchors and centres are ordinary atoms here, and
+:class:`asestiff.RigidBodyFilter` makes the inclusions rigid.
+"""
+
+import numpy as np
+
+from ..cell import reduced_cell
+from ..kernels.bend import bend_angles
+from ..kernels.central import REPULSIVE, SPRING
+from ..kernels.neighbors import centre_pairs, shift_offsets
+from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_array,
+                   empty_bends, empty_central)
+
+__all__ = ["FiberCalculator", "rest_geometry", "bend_triples"]
+
+
+def bend_triples(bonds, shifts, bend_pairs):
+    """Shared node and the two segments of each bend.
+
+    Parameters
+    ----------
+    bonds : (M, 2) int
+    shifts : (M, 3) int
+    bend_pairs : (K, 2) int
+        Indices into ``bonds`` of two bonds that share exactly one atom.
+
+    Returns
+    -------
+    c, a, b : (K,) int64
+        Shared atom and far ends.
+    shift_a, shift_b : (K, 3) int64
+        Lattice shifts of the segments c→a and c→b: ``u = x_a − x_c + shift_a @ cell``.
+    """
+    bonds = np.asarray(bonds, dtype=np.int64)
+    shifts = np.asarray(shifts, dtype=np.int64)
+    k1, k2 = bend_pairs[:, 0], bend_pairs[:, 1]
+    (i1, j1), (i2, j2) = bonds[k1].T, bonds[k2].T
+    s1, s2 = shifts[k1], shifts[k2]
+    cases = [(i1 == i2), (i1 == j2), (j1 == i2), (j1 == j2)]
+    count = np.sum(cases, axis=0)
+    if np.any(count != 1) or np.any(k1 == k2):
+        bad = int(np.flatnonzero((count != 1) | (k1 == k2))[0])
+        raise ValueError(f"bend_pairs: row {bad} (bonds {k1[bad]}, {k2[bad]}) must name two "
+                         "bonds that share exactly one atom")
+    first_at_i = cases[0] | cases[1]   # the shared atom is bond 1's first atom
+    second_at_i = cases[0] | cases[2]  # ... and bond 2's first atom
+    c = np.where(first_at_i, i1, j1)
+    a = np.where(first_at_i, j1, i1)
+    b = np.where(second_at_i, j2, i2)
+    shift_a = np.where(first_at_i[:, None], s1, -s1)
+    shift_b = np.where(second_at_i[:, None], s2, -s2)
+    return c, a, b, np.ascontiguousarray(shift_a), np.ascontiguousarray(shift_b)
+
+
+def rest_geometry(positions, cell, bonds, shifts, bend_pairs):
+    """Bond lengths and bend angles of a configuration: its stress-free rest state.
+
+    Parameters
+    ----------
+    positions : (N, 3) float
+    cell : (3, 3) float
+    bonds : (M, 2) int
+    shifts : (M, 3) int
+    bend_pairs : (K, 2) int
+
+    Returns
+    -------
+    rest_lengths : (M,) float
+    rest_angles : (K,) float
+        θ = atan2(|u × v|, u · v) ∈ [0, π].
+    """
+    x = np.ascontiguousarray(positions, dtype=float)
+    cell = np.asarray(cell, dtype=float)
+    bonds = np.asarray(bonds, dtype=np.int64).reshape(-1, 2)
+    shifts = np.asarray(shifts, dtype=np.int64).reshape(-1, 3)
+    d = x[bonds[:, 1]] - x[bonds[:, 0]] + shifts @ cell
+    lengths = np.linalg.norm(d, axis=1)
+    bend_pairs = np.asarray(bend_pairs, dtype=np.int64).reshape(-1, 2)
+    c, a, b, sa, sb = bend_triples(bonds, shifts, bend_pairs)
+    angles = bend_angles(x, c, a, b, np.ascontiguousarray(sa @ cell, dtype=float),
+                         np.ascontiguousarray(sb @ cell, dtype=float))
+    return lengths, angles
+
+
+class FiberCalculator(StiffCalculator):
+    """Fiber network with bending and repulsive rigid inclusions (module docstring).
+
+    Parameters
+    ----------
+    bonds : (M, 2) int
+        Atom indices (i, j) of each bond (network segment).
+    rest_lengths : (M,) float
+        ℓ_0 > 0.
+    shifts : (M, 3) int, optional
+        Lattice shifts: a bond's vector is ``x[j] − x[i] + shift @ cell``.
+    bend_pairs : (K, 2) int, optional
+        Indices into ``bonds`` of two bonds that share one atom.
+    rest_angles : (K,) float, optional
+        θ_0 ∈ [0, π] of each bend (required with ``bend_pairs``).
+    mu, kappa, mu_R : float
+        Stretching, bending and repulsive moduli (≥ 0).
+    inclusions : dict, optional
+        ``centres`` (I,) atom indices of the inclusion centres, ``radii`` (I,)
+        their radii (> 0), ``body`` (N,) int per atom: −1 for a network node,
+        k for the centre and the anchors of inclusion k.
+    skin : float
+        Verlet skin of the inclusion pair list.
+    n_atoms : int, optional
+        Number of atoms; default ``len(body)`` or 1 + the largest bond index.
+
+    Notes
+    -----
+    Properties: ``energy``, ``free_energy``, ``forces``, ``stress`` (ASE
+    Voigt), ``energy_stretch``, ``energy_bend``, ``energy_repulsion``.
+    :meth:`get_hessian` (exact, sparse) and :meth:`nonaffine_force`
+    (Ξ = ∂²H/∂x∂γ and ∂²H/∂γ²) serve the linear-response shear modulus.
+    """
+
+    default_parameters = {"mu": 1.0, "kappa": 1e-4, "mu_R": 100.0, "skin": 0.3}
+    parameter_names = ("mu", "kappa", "mu_R", "skin")
+    zero_allowed = ("mu", "kappa", "mu_R", "skin")
+    part_names = ("energy_repulsion", "energy_stretch", "energy_bend")
+
+    def __init__(self, bonds, rest_lengths, shifts=None, bend_pairs=None, rest_angles=None,
+                 mu=1.0, kappa=1e-4, mu_R=100.0, inclusions=None, skin=0.3, *, n_atoms=None,
+                 **kwargs):
+        self._init_base(kwargs)
+        self.set_topology(bonds, rest_lengths, shifts, bend_pairs, rest_angles, inclusions,
+                          n_atoms=n_atoms)
+        self.set(mu=mu, kappa=kappa, mu_R=mu_R, skin=skin)
+
+    # -- topology ----------------------------------------------------------------
+
+    def set_topology(self, bonds, rest_lengths, shifts=None, bend_pairs=None, rest_angles=None,
+                     inclusions=None, *, n_atoms=None):
+        """Replace the topology (validated); resets results and lists."""
+        body = None
+        if inclusions is not None:
+            body = np.asarray(inclusions.get("body"))
+            if body.ndim != 1 or not np.issubdtype(body.dtype, np.integer):
+                raise ValueError("inclusions['body'] must be a 1D integer array")
+        if n_atoms is None:
+            if body is not None:
+                n_atoms = len(body)
+            else:
+                flat = np.asarray(bonds).ravel()
+                n_atoms = int(flat.max()) + 1 if flat.size else 0
+        n_atoms = int(n_atoms)
+        if n_atoms < 1:
+            raise ValueError(f"n_atoms must be >= 1, got {n_atoms}")
+        bonds = as_index_array(bonds, "bonds", 2, n_atoms, "atoms")
+        m = len(bonds)
+        shifts = as_shift_array(shifts, "shifts", m)
+        self_bond = (bonds[:, 0] == bonds[:, 1]) & np.all(shifts == 0, axis=1)
+        if np.any(self_bond):
+            raise ValueError(f"bonds: bond {int(np.flatnonzero(self_bond)[0])} joins an atom "
+                             "to itself with zero shift")
+        rest_lengths = as_float_array(rest_lengths, "rest_lengths", (m,))
+        if np.any(rest_lengths < 1e-300):
+            raise ValueError("rest_lengths must be >= 1e-300 (mu / rest_length must be finite)")
+        if (bend_pairs is None) != (rest_angles is None):
+            raise ValueError("bend_pairs and rest_angles go together: give both or neither")
+        if bend_pairs is None:
+            bend_pairs = np.zeros((0, 2), np.int64)
+        bend_pairs = as_index_array(bend_pairs, "bend_pairs", 2, max(m, 1), "bonds")
+        if m == 0 and len(bend_pairs):
+            raise ValueError("bend_pairs given without bonds")
+        k = len(bend_pairs)
+        rest_angles = as_float_array(np.zeros(0) if rest_angles is None else rest_angles,
+                                     "rest_angles", (k,))
+        if np.any(rest_angles < 0) or np.any(rest_angles > np.pi):
+            raise ValueError("rest_angles must lie in [0, pi]")
+        triples = bend_triples(bonds, shifts, bend_pairs)
+        self.bonds, self.rest_lengths, self.shifts = bonds, rest_lengths, shifts
+        self.bend_pairs, self.rest_angles = bend_pairs, rest_angles
+        self._triples = triples
+        self._ell_bend = 0.5 * (rest_lengths[bend_pairs[:, 0]] + rest_lengths[bend_pairs[:, 1]]) \
+            if k else np.zeros(0)
+        self.inclusions = self._check_inclusions(inclusions, n_atoms)
+        self._n_atoms = n_atoms
+        self.reset()
+        self.verlet.invalidate()
+
+    @staticmethod
+    def _check_inclusions(inclusions, n_atoms):
+        if inclusions is None:
+            return None
+        missing = {"centres", "radii", "body"} - set(inclusions)
+        if missing:
+            raise ValueError(f"inclusions needs keys centres, radii, body; missing {sorted(missing)}")
+        body = np.ascontiguousarray(inclusions["body"], dtype=np.int64)
+        if body.shape != (n_atoms,):
+            raise ValueError(f"inclusions['body'] must have shape ({n_atoms},), got {body.shape}")
+        centres = np.ascontiguousarray(inclusions["centres"], dtype=np.int64).reshape(-1)
+        count = len(centres)
+        radii = as_float_array(inclusions["radii"], "inclusions['radii']", (count,))
+        if np.any(radii <= 0):
+            raise ValueError("inclusions['radii'] must be > 0")
+        if count and (centres.min() < 0 or centres.max() >= n_atoms):
+            raise ValueError(f"inclusions['centres'] index atoms outside 0..{n_atoms - 1}")
+        if np.any(body < -1) or np.any(body >= count):
+            raise ValueError(f"inclusions['body'] must lie in -1..{count - 1}")
+        if count and np.any(body[centres] != np.arange(count)):
+            raise ValueError("inclusions['body'] must be k at the centre of inclusion k")
+        return {"centres": centres, "radii": radii, "body": body}
+
+    @property
+    def n_atoms(self):
+        return self._n_atoms
+
+    def topology_shifts(self):
+        return (("shifts", self.shifts),)
+
+    def copy(self):
+        """A new calculator with the same topology and parameters (no lists, no results)."""
+        return FiberCalculator(self.bonds, self.rest_lengths, self.shifts, self.bend_pairs,
+                               self.rest_angles, inclusions=self.inclusions, n_atoms=self.n_atoms,
+                               **self.scalar_parameters())
+
+    # -- term lists --------------------------------------------------------------
+
+    def build_terms(self, x_nc, cell, dim, skin):
+        """Bonds and bends (all active) and the inclusion pairs within contact + skin."""
+        h = np.ascontiguousarray(cell[:dim, :dim])
+        params = self.parameters
+        bonds = (np.ascontiguousarray(self.bonds[:, 0]), np.ascontiguousarray(self.bonds[:, 1]),
+                 shift_offsets(np.ascontiguousarray(self.shifts[:, :dim]), h),
+                 self.rest_lengths, params["mu"] / self.rest_lengths, SPRING)
+        if len(self.bend_pairs):
+            c, a, b, sa, sb = self._triples
+            bends = (c, a, b, shift_offsets(np.ascontiguousarray(sa[:, :dim]), h),
+                     shift_offsets(np.ascontiguousarray(sb[:, :dim]), h), self.rest_angles,
+                     params["kappa"] / self._ell_bend)
+        else:
+            bends = empty_bends(dim)
+        inc = self.inclusions
+        if inc is None or len(inc["centres"]) == 0:
+            return empty_central(dim, REPULSIVE), bonds, bends
+        reduced, _ = reduced_cell(cell, dim)
+        widths = 1.0 / np.linalg.norm(np.linalg.inv(reduced), axis=0)
+        reach = 2.0 * float(inc["radii"].max()) + skin
+        if reach >= widths.min():
+            raise ValueError(f"cell: its narrowest width {widths.min():.4g} is below the "
+                             f"inclusion contact range {reach:.4g} (2 r + skin): an inclusion "
+                             "would meet its own image")
+        i_p, j_p, shift_red, thr_p = centre_pairs(x_nc, inc["centres"], inc["radii"], inc["body"],
+                                                  reduced, skin, reach > 0.5 * widths.min())
+        off_pc = shift_offsets(np.ascontiguousarray(shift_red), reduced)
+        pairs = (i_p, j_p, off_pc, thr_p, params["mu_R"] / thr_p**2, REPULSIVE)
+        return pairs, bonds, bends
+
+    # -- derived quantities ------------------------------------------------------
+
+    def bond_tensions(self, atoms):
+        """Per-bond length ℓ and tension μ (ℓ − ℓ_0)/ℓ_0 (> 0 stretched), both (M,)."""
+        dim = self.check_atoms(atoms)
+        x = atoms.positions[:, :dim]
+        d = x[self.bonds[:, 1]] - x[self.bonds[:, 0]] + self.shifts[:, :dim] @ atoms.cell.array[:dim, :dim]
+        length = np.linalg.norm(d, axis=1)
+        return length, self.parameters["mu"] * (length - self.rest_lengths) / self.rest_lengths
