@@ -1,18 +1,42 @@
-"""Results store: one ``ase.db`` row per sample, and resume of interrupted sweeps.
+"""Results store: one ``ase.db`` row per task, unique under concurrent writers, and resume.
 
 Any ``ase.db`` URL works (:func:`open_store` is ``ase.db.connect``): a plain path
 is an SQLite file (``rope.db``), ``postgresql://user@host/name`` goes through the
 ``ase-db-backends`` package, and so on.
 
-Schema
-------
-One row per finished sample (a *task*). The row's atoms are the sample's final
-state; the rest is:
+Task schemas
+------------
+A *task* is one sample of one model at one parameter point, run with one set of
+protocol keyword arguments. Which parameters define a task, and their types, is
+the model's :class:`TaskSchema`; the store and the sweep runner
+(:class:`asestiff.protocols.sweep.SweepRunner`) know nothing else about a model.
+The rope model's schema is :data:`ROPE_SCHEMA`::
+
+    TaskSchema("rope", [("dim", int), ("n", int), ("phi0", float),
+                        ("lambda_c", float), ("seed", int)], key_includes_model=False)
+
+and a second model declares its own, e.g. the fiber composite's
+``TaskSchema("fiber", [("dim", int), ("L", int), ("z", float), ("phi0", float),
+("kappa", float), ("seed", int)])``. Every function below that needs the
+parameters takes ``schema=`` (default :data:`ROPE_SCHEMA`). A task's ``params``
+dict holds exactly the schema's parameters plus, optionally, ``protocol`` (a dict
+of the task function's further keyword arguments; missing or None means ``{}``).
+The task key hashes the typed parameters, the protocol, the code's minor version
+and the model name; the rope schema leaves the model name out
+(``key_includes_model=False``), so its keys are those that asestiff ≤ 0.3 wrote
+and old databases still resume. One database may hold rows of several models.
+
+Schema of a row
+---------------
+One row per finished task. The row's atoms are the task's final state; the rest is:
 
 key-value pairs (str, int, float or bool only; ase.db rejects anything else)
-    ``dim, n, phi0, lambda_c, seed``
-        the task's parameters (int, int, float, float, int); these override a
-        value of the same name returned by the task function.
+    the schema's parameters (for the rope model ``dim, n, phi0, lambda_c, seed``:
+    int, int, float, float, int); these override a value of the same name
+    returned by the task function.
+    ``model``
+        the schema's model name (``'rope'``); rows of asestiff ≤ 0.3 lack it and
+        are rope rows.
     ``protocol``
         the protocol keyword arguments of the task as canonical JSON (sorted
         keys, floats written with ``repr``), e.g. ``'{"d_eps":-0.01}'``; ``'{}'``
@@ -42,6 +66,27 @@ formula, positions, ...`` and the chemical symbols), nor chemical formulas such
 as ``'H'`` or ``'HV'`` (a selection on them would search the formula).
 :func:`write_result` raises ``ValueError`` naming the key.
 
+One row per task
+----------------
+:func:`write_result` writes a task's row only if no row with its task key is
+stored (it returns None otherwise), so two sweeps writing into one database at
+once store each task once. With SQLite the check and the insert are one
+``BEGIN IMMEDIATE`` transaction (SQLite's own lock, released by the OS if the
+process dies); other backends check just before writing, which leaves a narrow
+race. Databases written before this rule may hold duplicates:
+:func:`unique_rows` and :func:`summary` count each task once and report the
+extra rows. SQLite stores are opened without ase.db's ``.lock`` file (SQLite
+locks by itself; a lock file left behind by a killed process would block every
+later write, and it needs a writable directory).
+
+Failures
+--------
+:func:`check_store` opens a database up front and raises :class:`StoreError`
+for what can be known before any work (no such directory, not writable, not an
+ase.db file). A write that fails later (disk full, permissions changed) raises
+the backend's ``OSError`` / ``sqlite3.Error``; the sweep runner then keeps the
+result in :func:`write_fallback`'s JSON database next to the original.
+
 Summary statistics of critical strains over samples: :func:`summary`.
 """
 
@@ -49,6 +94,10 @@ import hashlib
 import json
 import math
 import numbers
+import os
+import sqlite3
+import tempfile
+import warnings
 from collections import defaultdict
 from contextlib import nullcontext
 
@@ -60,26 +109,34 @@ from ase.formula import Formula
 __all__ = [
     "PARAMETER_KEYS",
     "RESERVED_KEYS",
+    "ROPE_SCHEMA",
+    "StoreError",
+    "TaskSchema",
     "canonical_json",
+    "check_store",
     "code_version",
     "done_keys",
+    "fallback_path",
+    "is_stored",
     "open_store",
     "read_atoms",
     "read_rows",
     "stored_versions",
     "summary",
     "task_key",
+    "unique_rows",
+    "write_fallback",
     "write_result",
 ]
-
-#: The parameters that, with the protocol dict, define one task.
-PARAMETER_KEYS = ("dim", "n", "phi0", "lambda_c", "seed")
 
 #: Keys a result may not use: ase.db's reserved names, plus the names that a
 #: selection maps to system columns (``db.select(volume=...)`` compares the
 #: cell volume, not a key-value pair), plus the ones this module writes itself
-#: (``task``, ``protocol``, ``version`` are set by :func:`write_result`).
+#: (``task``, ``protocol``, ``version``, ``model`` are set by :func:`write_result`).
 RESERVED_KEYS = frozenset(_ase_reserved_keys) | {"volume", "mass", "charge"}
+
+#: Key-value pairs that the store writes itself.
+_OWN_KEYS = frozenset({"task", "protocol", "version", "model"})
 
 #: Per-atom arrays that an ase.db row keeps by itself; any other entry of
 #: ``atoms.arrays`` goes to ``data['atoms_arrays']``.
@@ -91,34 +148,14 @@ _ROW_ARRAYS = {"numbers", "positions", "momenta", "masses", "tags", "initial_mag
 _KEY_DIGITS = 12
 
 
-def open_store(url):
-    """Open (or create) a results database: ``ase.db.connect(url)``.
-
-    Parameters
-    ----------
-    url : str or path-like
-        Any ``ase.db`` name: a path (``.db`` → SQLite, ``.json`` → JSON) or a
-        server URL (``postgresql://...``, needs ``ase-db-backends``).
-    """
-    return ase.db.connect(url)
+_CURRENT = object()
 
 
-def _store(db):
-    """An open database from a URL/path or an already-open database."""
-    if isinstance(db, ase.db.core.Database):
-        return db
-    return open_store(db)
+class StoreError(ValueError):
+    """A results database that cannot be used: missing folder, not writable, not ase.db."""
 
 
-def _session(db):
-    """``with db:`` (one connection for many reads, ~4x faster for SQLite),
-    unless the caller already holds one (ase's SQLite backend cannot nest them)."""
-    if getattr(db, "connection", None) is not None:
-        return nullcontext()
-    return db
-
-
-# -- task keys ------------------------------------------------------------------
+# -- key and value rules ------------------------------------------------------------
 
 def _canonical(value, name):
     """JSON-ready canonical form: Python scalars, rounded floats, lists, sorted dicts."""
@@ -143,124 +180,6 @@ def _canonical(value, name):
     raise ValueError(f"{name} must be a number, string, bool, None, list or dict "
                      f"(JSON-able), got {type(value).__name__}")
 
-
-def canonical_json(value):
-    """Canonical JSON text of ``value``: sorted keys, no spaces, floats by ``repr``.
-
-    Floats are first rounded to 12 significant digits; numpy scalars count as
-    the Python scalars of the same value, tuples as lists.
-    """
-    return json.dumps(_canonical(value, "value"), sort_keys=True, separators=(",", ":"),
-                      allow_nan=False)
-
-
-def _task_parameters(params):
-    """Validated, typed copy of a task's parameters (see :func:`task_key`)."""
-    if not isinstance(params, dict):
-        raise ValueError(f"params must be a dict, got {type(params).__name__}")
-    missing = [k for k in PARAMETER_KEYS if k not in params]
-    if missing:
-        raise ValueError(f"params lacks {missing}")
-    unknown = sorted(set(params) - set(PARAMETER_KEYS) - {"protocol"})
-    if unknown:
-        raise ValueError(f"params has unknown keys {unknown}; protocol parameters go in "
-                         "params['protocol']")
-    out = {}
-    for key in ("dim", "n", "seed"):
-        value = params[key]
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-            raise ValueError(f"{key} must be an integer, got {value!r}")
-        out[key] = int(value)
-    for key in ("phi0", "lambda_c"):
-        value = params[key]
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-            raise ValueError(f"{key} must be a number, got {value!r}")
-        out[key] = _canonical(float(value), key)
-    protocol = params.get("protocol") or {}
-    if not isinstance(protocol, dict):
-        raise ValueError(f"protocol must be a dict, got {type(protocol).__name__}")
-    out["protocol"] = _canonical(protocol, "protocol")
-    return out
-
-
-def code_version():
-    """The code part of a task key: asestiff's major.minor version, e.g. ``'0.3'``.
-
-    Minor versions are where defaults or algorithms change results (see the
-    changelog in README.md); patch versions do not. A sweep therefore reuses
-    rows written by the same major.minor and recomputes the others.
-    """
-    from . import __version__
-
-    return ".".join(str(__version__).split(".")[:2])
-
-
-_CURRENT = object()
-
-
-def task_key(params, code=_CURRENT):
-    """Stable short identifier of one task.
-
-    Parameters
-    ----------
-    params : dict
-        ``dim, n, phi0, lambda_c, seed`` and optionally ``protocol`` (a dict of
-        the protocol's keyword arguments; missing or None means ``{}``). Other
-        keys are an error, so that results never leak into the key.
-    code : str or None, optional
-        The code version the result depends on; default :func:`code_version`
-        (what a sweep of this installation uses). ``None`` gives the key
-        without it, as written by asestiff ≤ 0.2 (those rows are kept but not
-        resumed by later versions: their algorithms differ).
-
-    Returns
-    -------
-    str
-        The first 16 hex digits of the SHA-1 of :func:`canonical_json` of the
-        typed parameters (ints as ints, floats rounded to 12 significant digits)
-        and the code version. Independent of dict order, of int-versus-float
-        for ``phi0`` and ``lambda_c``, and of numpy-versus-Python scalars. A
-        digest that reads as a number (all decimal digits, or like
-        ``81167963491e1222``) gets the prefix ``'t'``: ase.db refuses to store
-        such strings as text.
-    """
-    typed = _task_parameters(params)
-    if code is _CURRENT:
-        code = code_version()
-    if code is not None:
-        if not isinstance(code, str) or not code:
-            raise ValueError(f"code must be a version string or None, got {code!r}")
-        typed["code"] = code
-    text = canonical_json(typed)
-    key = hashlib.sha1(text.encode()).hexdigest()[:16]
-    try:
-        float(key)
-    except ValueError:
-        return key
-    return "t" + key
-
-
-def done_keys(db):
-    """Set of the task keys stored in ``db`` (an open database or a URL).
-
-    Reads only the key-value pairs (no atoms, no data), in one connection:
-    about 0.1 s per 1000 rows with SQLite (measured on a busy 2-core machine).
-    """
-    db = _store(db)
-    with _session(db):
-        return {row.key_value_pairs["task"]
-                for row in db.select("task", columns=["key_value_pairs"], include_data=False)}
-
-
-def stored_versions(db):
-    """Set of the asestiff versions that wrote rows of ``db``."""
-    db = _store(db)
-    with _session(db):
-        return {row.key_value_pairs.get("version", "0.0")
-                for row in db.select("task", columns=["key_value_pairs"], include_data=False)}
-
-
-# -- writing ----------------------------------------------------------------------
 
 def _check_key(key):
     if not isinstance(key, str) or not key.isidentifier():
@@ -299,7 +218,347 @@ def _scalar(value, key):
                      f"to omit it), got {type(value).__name__}; put arrays in data")
 
 
-def _row_content(result, params):
+# -- task schemas -------------------------------------------------------------------
+
+_TYPES = {int: "an integer", float: "a number", str: "a string", bool: "True or False"}
+
+
+class TaskSchema:
+    """The parameters that define one task of a model, and their types.
+
+    Parameters
+    ----------
+    model : str
+        Model name (an identifier), written to every row as ``model``.
+    parameters : sequence of (str, type)
+        Parameter names in order, each with ``int``, ``float``, ``str`` or
+        ``bool``. Names follow the key rules of the module docstring and may not
+        be ``protocol``, ``task``, ``version``, ``model`` or ``code``.
+    key_includes_model : bool
+        Hash the model name into the task key (default). False only for the rope
+        model, whose keys predate schemas and must not change.
+
+    Examples
+    --------
+    >>> schema = TaskSchema("toy", [("L", int), ("z", float), ("seed", int)])
+    >>> schema.names
+    ('L', 'z', 'seed')
+    >>> schema.key(dict(L=4, z=3.5, seed=0)) == schema.key(dict(seed=0, z=3.5, L=4))
+    True
+    """
+
+    def __init__(self, model, parameters, *, key_includes_model=True):
+        if not isinstance(model, str) or not model.isidentifier():
+            raise ValueError(f"model must be an identifier, got {model!r}")
+        params = tuple(parameters)
+        if not params:
+            raise ValueError("parameters must name at least one parameter")
+        names = []
+        for item in params:
+            if not (isinstance(item, tuple) and len(item) == 2):
+                raise ValueError(f"parameters must be (name, type) pairs, got {item!r}")
+            name, kind = item
+            _check_key(name)
+            if name in _OWN_KEYS | {"code"}:
+                raise ValueError(f"parameter name {name!r} is used by the store itself")
+            if kind not in _TYPES:
+                raise ValueError(f"parameter {name!r}: type must be int, float, str or "
+                                 f"bool, got {kind!r}")
+            if name in names:
+                raise ValueError(f"parameter {name!r} is named twice")
+            names.append(name)
+        self.model = model
+        self.parameters = params
+        self.names = tuple(names)
+        self.key_includes_model = bool(key_includes_model)
+
+    def __repr__(self):
+        params = ", ".join(f"({n!r}, {k.__name__})" for n, k in self.parameters)
+        extra = "" if self.key_includes_model else ", key_includes_model=False"
+        return f"TaskSchema({self.model!r}, [{params}]{extra})"
+
+    def __eq__(self, other):
+        return (isinstance(other, TaskSchema) and self.model == other.model
+                and self.parameters == other.parameters
+                and self.key_includes_model == other.key_includes_model)
+
+    def __hash__(self):
+        return hash((self.model, self.parameters, self.key_includes_model))
+
+    def typed(self, params):
+        """Validated, typed copy of a task's ``params`` (parameters and ``protocol``)."""
+        if not isinstance(params, dict):
+            raise ValueError(f"params must be a dict, got {type(params).__name__}")
+        missing = [k for k in self.names if k not in params]
+        if missing:
+            raise ValueError(f"params lacks {missing} (the {self.model} schema: "
+                             f"{list(self.names)})")
+        unknown = sorted(set(params) - set(self.names) - {"protocol"})
+        if unknown:
+            raise ValueError(f"params has unknown keys {unknown}; protocol parameters go in "
+                             "params['protocol']")
+        out = {}
+        for name, kind in self.parameters:
+            value = params[name]
+            if isinstance(value, np.generic):
+                value = value.item()
+            if kind is bool:
+                ok = isinstance(value, bool)
+            elif kind is str:
+                ok = isinstance(value, str)
+            elif isinstance(value, bool):
+                ok = False
+            elif kind is int:
+                ok = isinstance(value, numbers.Integral)
+            else:
+                ok = isinstance(value, numbers.Real)
+            if not ok:
+                raise ValueError(f"{name} must be {_TYPES[kind]}, got {value!r}")
+            if kind is float:
+                value = _canonical(float(value), name)
+            elif kind is str:
+                value = _scalar(value, name)
+            else:
+                value = kind(value)
+            out[name] = value
+        protocol = params.get("protocol") or {}
+        if not isinstance(protocol, dict):
+            raise ValueError(f"protocol must be a dict, got {type(protocol).__name__}")
+        clash = sorted(set(protocol) & set(self.names))
+        if clash:
+            raise ValueError(f"protocol must not set the task parameters {clash}")
+        out["protocol"] = _canonical(protocol, "protocol")
+        return out
+
+    def key(self, params, code=_CURRENT):
+        """:func:`task_key` of ``params`` under this schema (``code`` as there)."""
+        return task_key(params, code=code, schema=self)
+
+    def kwargs(self, params):
+        """The task function's keyword arguments: the parameters, then the protocol."""
+        out = {name: params[name] for name in self.names}
+        out.update(params.get("protocol") or {})
+        return out
+
+    def describe(self, params):
+        """``'dim=2, n=30, ..., d_eps=-0.01'`` for messages."""
+        text = ", ".join(f"{name}={params[name]}" for name in self.names)
+        protocol = params.get("protocol") or {}
+        if protocol:
+            text += ", " + ", ".join(f"{k}={v!r}" for k, v in protocol.items())
+        return text
+
+
+#: The rope model's task: a packing of ``n`` particles in ``dim`` dimensions at
+#: initial fraction ``phi0`` with rope slack ``lambda_c``, seed ``seed``.
+ROPE_SCHEMA = TaskSchema("rope", [("dim", int), ("n", int), ("phi0", float),
+                                  ("lambda_c", float), ("seed", int)],
+                         key_includes_model=False)
+
+#: The parameters that, with the protocol dict, define one rope-model task.
+PARAMETER_KEYS = ROPE_SCHEMA.names
+
+
+# -- opening ------------------------------------------------------------------------
+
+def open_store(url):
+    """Open (or create) a results database: ``ase.db.connect(url)``.
+
+    Parameters
+    ----------
+    url : str or path-like
+        Any ``ase.db`` name: a path (``.db`` → SQLite, ``.json`` → JSON) or a
+        server URL (``postgresql://...``, needs ``ase-db-backends``).
+
+    SQLite databases are used without ase.db's ``.lock`` file (module docstring).
+    """
+    db = ase.db.connect(os.fspath(url) if isinstance(url, os.PathLike) else url)
+    if _is_sqlite(db):
+        db.lock = None
+    return db
+
+
+def _is_sqlite(db):
+    from ase.db.sqlite import SQLite3Database
+
+    return isinstance(db, SQLite3Database)
+
+
+def _store(db):
+    """An open database from a URL/path or an already-open database."""
+    if isinstance(db, ase.db.core.Database):
+        return db
+    return open_store(db)
+
+
+def _session(db):
+    """``with db:`` (one connection for many reads, ~4x faster for SQLite),
+    unless the caller already holds one (ase's SQLite backend cannot nest them)."""
+    if getattr(db, "connection", None) is not None:
+        return nullcontext()
+    return db
+
+
+def _local_path(url):
+    """The file of a local database URL, or None for a server URL."""
+    url = os.fspath(url)
+    return None if "://" in url else url
+
+
+#: What ase.db and the drivers raise for a file that is not a database of theirs.
+_READ_ERRORS = (sqlite3.DatabaseError, OSError, ValueError, KeyError, IndexError,
+                json.JSONDecodeError)
+
+
+def check_store(url, *, write=True):
+    """Open a results database now, or raise :class:`StoreError` saying why not.
+
+    What can be known before any work is checked: the folder exists (and, with
+    ``write``, is writable: SQLite needs to create a journal next to the file),
+    the file is readable as an ``ase.db`` database of its type (not a truncated
+    or foreign file), and, without ``write``, that it exists.
+
+    Parameters
+    ----------
+    url : str or path-like
+        As for :func:`open_store`.
+    write : bool
+        Rows will be written (a sweep) rather than only read (plotting).
+
+    Returns
+    -------
+    ase.db Database
+        The open database.
+    """
+    if isinstance(url, ase.db.core.Database):
+        return url
+    if not isinstance(url, (str, os.PathLike)) or not os.fspath(url):
+        raise StoreError(f"{url!r} is not a database path or URL")
+    path = _local_path(url)
+    if path is not None:
+        folder = os.path.dirname(os.path.abspath(path))
+        if os.path.isdir(path):
+            raise StoreError(f"{path!r} is a directory, not a database file")
+        if not os.path.isdir(folder):
+            raise StoreError(f"{path!r}: the directory {folder!r} does not exist")
+        exists = os.path.exists(path)
+        if not write and not exists:
+            raise StoreError(f"no such database {path!r}")
+        if write and not os.access(folder, os.W_OK | os.X_OK):
+            raise StoreError(f"{path!r}: the directory {folder!r} is not writable (the "
+                             "database and its journal are written there)")
+        if write and exists and not os.access(path, os.W_OK):
+            raise StoreError(f"{path!r} is not writable")
+    try:
+        db = open_store(url)
+        db.count()                       # reads the schema: fails for a non-ase.db file
+    except _READ_ERRORS as exc:
+        raise StoreError(f"{os.fspath(url)!r} cannot be read as an ase.db database "
+                         f"({type(exc).__name__}: {exc})") from exc
+    return db
+
+
+# -- task keys ------------------------------------------------------------------
+
+def canonical_json(value):
+    """Canonical JSON text of ``value``: sorted keys, no spaces, floats by ``repr``.
+
+    Floats are first rounded to 12 significant digits; numpy scalars count as
+    the Python scalars of the same value, tuples as lists.
+    """
+    return json.dumps(_canonical(value, "value"), sort_keys=True, separators=(",", ":"),
+                      allow_nan=False)
+
+
+def code_version():
+    """The code part of a task key: asestiff's major.minor version, e.g. ``'0.3'``.
+
+    Minor versions are where defaults or algorithms change results (see the
+    changelog in README.md); patch versions do not. A sweep therefore reuses
+    rows written by the same major.minor and recomputes the others.
+    """
+    from . import __version__
+
+    return ".".join(str(__version__).split(".")[:2])
+
+
+def task_key(params, code=_CURRENT, *, schema=None):
+    """Stable short identifier of one task.
+
+    Parameters
+    ----------
+    params : dict
+        The schema's parameters (rope model: ``dim, n, phi0, lambda_c, seed``)
+        and optionally ``protocol`` (a dict of the protocol's keyword
+        arguments; missing or None means ``{}``). Other keys are an error, so
+        that results never leak into the key.
+    code : str or None, optional
+        The code version the result depends on; default :func:`code_version`
+        (what a sweep of this installation uses). ``None`` gives the key
+        without it, as written by asestiff ≤ 0.2 (those rows are kept but not
+        resumed by later versions: their algorithms differ).
+    schema : TaskSchema, optional
+        The model's task schema; default :data:`ROPE_SCHEMA`.
+
+    Returns
+    -------
+    str
+        The first 16 hex digits of the SHA-1 of :func:`canonical_json` of the
+        typed parameters (ints as ints, floats rounded to 12 significant digits),
+        the code version and (unless the schema says otherwise, as the rope
+        schema does) the model name. Independent of dict order, of
+        int-versus-float for float parameters, and of numpy-versus-Python
+        scalars. A digest that reads as a number (all decimal digits, or like
+        ``81167963491e1222``) gets the prefix ``'t'``: ase.db refuses to store
+        such strings as text.
+    """
+    schema = ROPE_SCHEMA if schema is None else schema
+    typed = schema.typed(params)
+    if code is _CURRENT:
+        code = code_version()
+    if code is not None:
+        if not isinstance(code, str) or not code:
+            raise ValueError(f"code must be a version string or None, got {code!r}")
+        typed["code"] = code
+    if schema.key_includes_model:
+        typed["model"] = schema.model
+    text = canonical_json(typed)
+    key = hashlib.sha1(text.encode()).hexdigest()[:16]
+    try:
+        float(key)
+    except ValueError:
+        return key
+    return "t" + key
+
+
+def done_keys(db):
+    """Set of the task keys stored in ``db`` (an open database or a URL).
+
+    Reads only the key-value pairs (no atoms, no data), in one connection:
+    about 0.1 s per 1000 rows with SQLite (measured on a busy 2-core machine).
+    """
+    db = _store(db)
+    with _session(db):
+        return {row.key_value_pairs["task"]
+                for row in db.select("task", columns=["key_value_pairs"], include_data=False)}
+
+
+def is_stored(db, key):
+    """Whether a row with task key ``key`` is stored in ``db`` now (one query)."""
+    return _store(db).count(task=key) > 0
+
+
+def stored_versions(db):
+    """Set of the asestiff versions that wrote rows of ``db``."""
+    db = _store(db)
+    with _session(db):
+        return {row.key_value_pairs.get("version", "0.0")
+                for row in db.select("task", columns=["key_value_pairs"], include_data=False)}
+
+
+# -- writing ----------------------------------------------------------------------
+
+def _row_content(result, params, schema):
     """(atoms, key_value_pairs, data) to write for ``result`` of task ``params``."""
     from . import __version__
 
@@ -316,20 +575,21 @@ def _row_content(result, params):
     data_in = result.get("data") or {}
     if not isinstance(kvp_in, dict) or not isinstance(data_in, dict):
         raise ValueError("result['key_value_pairs'] and result['data'] must be dicts")
-    own = {"task", "protocol", "version"} & set(kvp_in)
+    own = _OWN_KEYS & set(kvp_in)
     if own:
         raise ValueError(f"result key-value pairs {sorted(own)} are written by the store")
 
-    typed = _task_parameters(params)
+    typed = schema.typed(params)
     kvp = {}
     for key, value in kvp_in.items():
         _check_key(key)
         value = _scalar(value, key)
         if value is not None:
             kvp[key] = value
-    kvp.update({key: typed[key] for key in PARAMETER_KEYS})
+    kvp.update({key: typed[key] for key in schema.names})
+    kvp["model"] = schema.model
     kvp["protocol"] = canonical_json(typed["protocol"])
-    kvp["task"] = task_key(params)
+    kvp["task"] = task_key(params, schema=schema)
     kvp["version"] = str(__version__)
 
     data = dict(data_in)
@@ -342,7 +602,26 @@ def _row_content(result, params):
     return atoms, kvp, data
 
 
-def write_result(db, result, params):
+def _write_unique(db, atoms, kvp, data):
+    """Insert the row unless its task key is stored; the row id or None."""
+    key = kvp["task"]
+    if db.count(task=key):              # also creates the tables of a new SQLite file
+        return None
+    if not _is_sqlite(db):
+        return db.write(atoms, key_value_pairs=kvp, data=data)
+    own = db.connection is None
+    with (db if own else nullcontext()):
+        con = db.connection
+        if not con.in_transaction:
+            # Takes SQLite's write lock now (waiting up to ase's 20 s busy
+            # timeout): between here and the commit no other writer can insert.
+            con.execute("BEGIN IMMEDIATE")
+        if db.count(task=key):
+            return None
+        return db.write(atoms, key_value_pairs=kvp, data=data)
+
+
+def write_result(db, result, params, *, schema=None, unique=True):
     """Write one finished task as one row; return the row id.
 
     Parameters
@@ -356,16 +635,66 @@ def write_result(db, result, params):
         the module docstring).
     params : dict
         The task's parameters, as for :func:`task_key`; written as key-value
-        pairs with ``protocol``, ``task`` and ``version``.
+        pairs with ``model``, ``protocol``, ``task`` and ``version``.
+    schema : TaskSchema, optional
+        The model's task schema; default :data:`ROPE_SCHEMA`.
+    unique : bool
+        Write only if no row of the same task key is stored (atomically with
+        SQLite, see the module docstring); False writes regardless.
+
+    Returns
+    -------
+    int or None
+        The new row's id; None if ``unique`` and the task was already stored
+        (e.g. by another sweep writing into the same database).
 
     Raises
     ------
     ValueError
         A key name that ase.db rejects or would misread, a value that is not a
         scalar, or a malformed ``result`` / ``params``; nothing is written then.
+    OSError, sqlite3.Error
+        The database cannot be written (nothing is written then either).
     """
-    atoms, kvp, data = _row_content(result, params)
-    return _store(db).write(atoms, key_value_pairs=kvp, data=data)
+    schema = ROPE_SCHEMA if schema is None else schema
+    atoms, kvp, data = _row_content(result, params, schema)
+    db = _store(db)
+    if not unique:
+        return db.write(atoms, key_value_pairs=kvp, data=data)
+    return _write_unique(db, atoms, kvp, data)
+
+
+def fallback_path(url):
+    """Where :func:`write_fallback` keeps results that ``url`` could not take.
+
+    ``<db>.unsaved.json`` next to a local database when its folder is
+    writable, else ``<name>.unsaved.json`` in the current folder, else in the
+    temporary folder; ``asestiff-unsaved.json`` there for a server URL.
+    """
+    path = None if isinstance(url, ase.db.core.Database) else _local_path(url)
+    if path is None:
+        name = "asestiff-unsaved.json"
+        folders = [os.getcwd(), tempfile.gettempdir()]
+    else:
+        name = os.path.basename(path) + ".unsaved.json"
+        folders = [os.path.dirname(os.path.abspath(path)), os.getcwd(),
+                   tempfile.gettempdir()]
+    for folder in folders:
+        if os.path.isdir(folder) and os.access(folder, os.W_OK | os.X_OK):
+            return os.path.join(folder, name)
+    return os.path.join(folders[-1], name)
+
+
+def write_fallback(path, result, params, *, schema=None):
+    """Write one result into the ``ase.db`` JSON file ``path``; return the row id.
+
+    For results whose database write failed: the rows are those
+    :func:`write_result` writes (not checked for uniqueness), and ``ase db PATH
+    --insert-into DB`` merges them into the database once it can be written.
+    """
+    schema = ROPE_SCHEMA if schema is None else schema
+    atoms, kvp, data = _row_content(result, params, schema)
+    return ase.db.connect(path, type="json").write(atoms, key_value_pairs=kvp, data=data)
 
 
 # -- reading ------------------------------------------------------------------------
@@ -393,7 +722,8 @@ def read_rows(db, **selection):
     list of dict
         Per row: its key-value pairs, ``'id'`` (the row id) and ``'data'`` (a
         dict of numpy arrays), in row order. A key that the task returned as None
-        is absent (use ``row.get('eps_c')``).
+        is absent (use ``row.get('eps_c')``). Duplicate rows of one task (see
+        :func:`unique_rows`) are all returned.
     """
     db = _store(db)
     out = []
@@ -424,6 +754,34 @@ def read_atoms(db, **selection):
     return out
 
 
+def unique_rows(rows):
+    """Each task once: the first row (lowest id, else first in order) per task key.
+
+    Parameters
+    ----------
+    rows : iterable of dict
+        As returned by :func:`read_rows`; rows without a ``task`` key are kept.
+
+    Returns
+    -------
+    (list of dict, int)
+        The rows in their order with later duplicates left out, and the number
+        left out.
+    """
+    rows = list(rows)
+    first = {}
+    for i, row in enumerate(rows):
+        key = row.get("task")
+        if key is None:
+            continue
+        rank = (row.get("id", math.inf), i)
+        if key not in first or rank < first[key][0]:
+            first[key] = (rank, i)
+    keep = {i for _, i in first.values()}
+    out = [row for i, row in enumerate(rows) if row.get("task") is None or i in keep]
+    return out, len(rows) - len(out)
+
+
 # -- statistics -----------------------------------------------------------------------
 
 def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j")):
@@ -433,6 +791,9 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
     ----------
     rows : list of dict
         As returned by :func:`read_rows` (or any dicts of key-value pairs).
+        Several rows of one task (same ``task`` key, e.g. written by two sweeps
+        at once by asestiff ≤ 0.3.0) count once, the first; a
+        ``RuntimeWarning`` says how many were left out.
     by : sequence of str
         Keys that define a group (rows lacking one of them are grouped under None).
     quantities : sequence of str
@@ -443,15 +804,27 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
     -------
     list of dict
         One dict per group, sorted by the group values, with the ``by`` keys,
-        ``count`` (samples in the group) and, per quantity ``q``: ``q_reached``
+        ``count`` (samples in the group), ``duplicates`` (extra rows of the
+        group's tasks left out) and, per quantity ``q``: ``q_reached``
         (samples where it was reached), ``q_mean`` and ``q_sd`` (sample standard
         deviation, ddof = 1) over those; NaN where fewer samples than needed
         (mean: 1, sd: 2).
     """
     by = tuple(by)
+    rows = list(rows)
+    unique, n_duplicates = unique_rows(rows)
+    if n_duplicates:
+        warnings.warn(f"summary: {n_duplicates} duplicate rows (a task stored more than "
+                      "once) left out; each task counts once", RuntimeWarning, stacklevel=2)
+    kept = {id(row) for row in unique}
     groups = defaultdict(list)
+    dropped = defaultdict(int)
     for row in rows:
-        groups[tuple(row.get(k) for k in by)].append(row)
+        group = tuple(row.get(k) for k in by)
+        if id(row) in kept:
+            groups[group].append(row)
+        else:
+            dropped[group] += 1
 
     def order(item):  # None-safe sort on mixed groups
         return tuple((v is None, v if v is not None else 0) for v in item[0])
@@ -460,6 +833,7 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
     for values, members in sorted(groups.items(), key=order):
         record = dict(zip(by, values, strict=True))
         record["count"] = len(members)
+        record["duplicates"] = dropped.get(values, 0)
         for q in quantities:
             x = np.array([m[q] for m in members if m.get(q) is not None], float)
             record[f"{q}_reached"] = len(x)

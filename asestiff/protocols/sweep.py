@@ -1,6 +1,11 @@
-"""Phase-diagram sweeps: many rope-model samples, one ``ase.db`` row each, resumable.
+"""Parameter sweeps: many tasks of one model, one ``ase.db`` row each, resumable.
 
-A sweep is the Cartesian product
+:class:`SweepRunner` runs any model's tasks: a task function, the tasks'
+parameter dicts, a results database and the model's
+:class:`~asestiff.store.TaskSchema` (which parameters define a task). It owns
+the execution (serial, process pool, dask), the progress display, resume and
+the one-row-per-task writes. :class:`PhaseDiagram` is the rope model's sweep
+on it: the Cartesian product
 
     seeds (seed0 .. seed0 + samples − 1) × φ0 values × λ_c values
 
@@ -18,35 +23,73 @@ Execution
 ``workers=None`` or ``W > 1``
     ``concurrent.futures.ProcessPoolExecutor`` with ``W`` (default all CPUs)
     processes; the task function must be picklable (a module-level function).
+    The workers exit when this process dies, even by SIGKILL (Linux:
+    ``prctl(PR_SET_PDEATHSIG)``; elsewhere a thread that polls the parent).
+    A worker that dies (killed, out of memory) fails the tasks it and the others
+    had in flight; the pool is rebuilt and the sweep goes on.
 ``scheduler='tcp://host:8786'``
     a running dask.distributed scheduler, through
     ``dask.distributed.Client(scheduler).get_executor()`` (``pip install
-    asestiff[dask]``).
+    asestiff[dask]``). dask reruns a task whose worker died; one that keeps
+    killing workers fails with ``KilledWorker`` and is retried by the next run.
 
-Only this (parent) process writes to the database, one row per finished task,
-as soon as it finishes, so an interruption loses only the tasks in flight.
+At most about two tasks per worker are submitted at a time; before a task is
+submitted, and again when its result is written, the database is asked whether
+the task is stored already (another sweep on the same database may have written
+it). Only this (parent) process writes to the database, one row per finished
+task, as soon as it finishes, so an interruption loses only the tasks in flight.
 Rerunning the same sweep skips tasks whose key is stored (resume); no task is
-written twice. A task that raises is logged to stderr with its parameters and
-counted in ``n_failed``; it gets no row, so the next run retries it. A result
-that cannot be stored (a key name ase.db rejects, a non-scalar value: a bug in
-the task function, the same for every task) stops the sweep with a
-``ValueError``.
+written twice, also with two sweeps writing into one database at once (see
+:func:`asestiff.store.write_result`).
+
+A task that raises is logged to stderr with its parameters and counted in
+``n_failed``; it gets no row, so the next run retries it. A result that cannot
+be stored (a key name ase.db rejects, a non-scalar value: a bug in the task
+function, the same for every task) stops the sweep with a ``ValueError``. A
+database that cannot be written any more (``OSError``, ``sqlite3.Error``) loses
+nothing: each result then goes to :func:`asestiff.store.fallback_path`, a JSON
+``ase.db`` file (``n_unsaved``, ``fallback``), to be merged with ``ase db
+FALLBACK --insert-into DB``.
+
+Interruptions: Ctrl-C (``KeyboardInterrupt``) and, while :meth:`SweepRunner.run`
+runs in the main thread with SIGTERM's default action, SIGTERM
+(:class:`SweepTerminated`, a ``KeyboardInterrupt``) stop the sweep: queued tasks
+are dropped, the workers are terminated, the rows written so far stay, and the
+next run resumes.
 """
 
+import collections
+import ctypes
 import math
 import numbers
 import os
 import pickle
+import signal
+import sqlite3
 import sys
+import threading
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 
 import numpy as np
 
 from .. import store
 
-__all__ = ["PhaseDiagram"]
+__all__ = ["PhaseDiagram", "SweepRunner", "SweepTerminated", "sigterm_as_interrupt"]
+
+#: Errors of a database that cannot be written (as opposed to a result that
+#: cannot be stored, a ValueError).
+_WRITE_ERRORS = (OSError, sqlite3.Error)
+
+#: Rebuilds of a process pool after a worker died, per run; beyond, the
+#: remaining tasks are left for the next run.
+_POOL_REBUILDS = 3
+
+#: Seconds between checks of the parent by a worker's fallback watchdog thread.
+_WATCH_INTERVAL = 1.0
 
 
 def _default_task():
@@ -103,8 +146,8 @@ def _format_seconds(seconds):
 class _Progress:
     """tqdm bar on stderr when tqdm is importable, else one line per finished task."""
 
-    def __init__(self, total, skipped, enabled):
-        self.total, self.skipped, self.enabled = total, skipped, enabled
+    def __init__(self, total, skipped, enabled, name="sweep"):
+        self.total, self.skipped, self.enabled, self.name = total, skipped, enabled, name
         self.done = self.failed = 0
         self.start = time.perf_counter()
         self.bar = None
@@ -114,7 +157,7 @@ class _Progress:
             except ImportError:
                 tqdm = None
             if tqdm is not None:
-                self.bar = tqdm(total=total, file=sys.stderr, unit="task", desc="PhaseDiagram",
+                self.bar = tqdm(total=total, file=sys.stderr, unit="task", desc=name,
                                 dynamic_ncols=True)
                 self.bar.set_postfix(skipped=skipped, failed=0)
 
@@ -124,6 +167,14 @@ class _Progress:
             self.bar.write(message, file=sys.stderr)
         else:
             print(message, file=sys.stderr, flush=True)
+
+    def skip(self):
+        """A task found stored by another writer before it was submitted."""
+        self.skipped += 1
+        self.total -= 1
+        if self.bar is not None:
+            self.bar.total = self.total
+            self.bar.set_postfix(skipped=self.skipped, failed=self.failed, refresh=True)
 
     def update(self, ok):
         if ok:
@@ -139,7 +190,7 @@ class _Progress:
         finished = self.done + self.failed
         elapsed = time.perf_counter() - self.start
         eta = elapsed / finished * (self.total - finished)
-        self.log(f"PhaseDiagram: {finished}/{self.total} done, {self.skipped} skipped, "
+        self.log(f"{self.name}: {finished}/{self.total} done, {self.skipped} skipped, "
                  f"{self.failed} failed, elapsed {_format_seconds(elapsed)}, "
                  f"ETA {_format_seconds(eta)}")
 
@@ -148,8 +199,474 @@ class _Progress:
             self.bar.close()
 
 
+
+
+# -- interruptions and worker lifetime ------------------------------------------------
+
+class SweepTerminated(KeyboardInterrupt):
+    """SIGTERM arrived during a sweep; raised in the main thread like Ctrl-C's
+    ``KeyboardInterrupt`` (of which it is a subclass, so that the same clean-up
+    runs and no ``except Exception`` swallows it). ``exit_code`` is 128 + 15."""
+
+    exit_code = 128 + signal.SIGTERM
+
+
+@contextmanager
+def sigterm_as_interrupt():
+    """Within the block, SIGTERM raises :class:`SweepTerminated` in the main thread.
+
+    Does nothing outside the main thread, or where SIGTERM already has a
+    handler other than the default (someone else decided what it does).
+    """
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL):
+        yield
+        return
+
+    def handler(signum, frame):
+        raise SweepTerminated("terminated by SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _parent_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else (pid reused): gone for us
+        return False
+    return True
+
+
+def _die_with_parent_linux():
+    """Ask the kernel for SIGKILL when the parent dies; True if it accepted."""
+    if not sys.platform.startswith("linux"):
+        return False
+    pr_set_pdeathsig = 1
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(sweep_pid, parent_pid):
+    """Fallback where prctl is missing: exit once the parent is gone.
+
+    A thread, so it runs only while the task releases the GIL (pure Python,
+    sleeping, I/O); compiled kernels that hold it delay the exit to their return.
+    """
+    while True:
+        time.sleep(_WATCH_INTERVAL)
+        if os.getppid() != parent_pid or not _parent_alive(sweep_pid):
+            os._exit(1)
+
+
+def _worker_init(sweep_pid):
+    """Initializer of every pool worker: exit with the parent, leave signals to it."""
+    # A forked worker inherits the parent's Python-level SIGTERM handler, which
+    # would only run between bytecodes (never inside a compiled kernel).
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # Ctrl-C reaches the whole process group; the parent stops the workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent_pid = os.getppid()   # the sweep, or a fork server that exits with it
+    watched = _die_with_parent_linux()
+    if not _parent_alive(sweep_pid) or os.getppid() != parent_pid:
+        os._exit(1)             # the parent died before the kernel was asked
+    if not watched:
+        threading.Thread(target=_watch_parent, args=(sweep_pid, parent_pid), daemon=True,
+                         name="asestiff-parent-watch").start()
+
+
+def _terminate_pool(executor, processes):
+    """Shut a process pool down now: drop queued tasks, kill the running ones."""
+    executor.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    deadline = time.monotonic() + 5.0
+    for process in processes:
+        process.join(max(0.0, deadline - time.monotonic()))
+        if process.is_alive():
+            process.kill()
+
+
+# -- the runner -------------------------------------------------------------------------
+
+class SweepRunner:
+    """Run the tasks of one model into a results database, each task stored once.
+
+    Parameters
+    ----------
+    task : callable
+        ``task(**parameters, **protocol)`` → ``{'atoms': Atoms, 'key_value_pairs':
+        dict, 'data': dict}`` (see :func:`asestiff.store.write_result`). Must be
+        picklable (a module-level function) for a process pool or dask.
+    tasks : iterable of dict
+        One dict per task: the schema's parameters and optionally ``protocol``
+        (a dict of further keyword arguments of ``task``). Tasks of equal key
+        are run once, in first-seen order.
+    db : str, path-like or ase.db Database
+        Results database (any ``ase.db`` URL); see :mod:`asestiff.store`.
+    schema : asestiff.store.TaskSchema
+        The model's task schema; default the rope model's.
+    workers : int, optional
+        1: serially in this process. None (all CPUs) or more: a process pool.
+        Not allowed together with ``scheduler``.
+    scheduler : str, optional
+        Address of a dask.distributed scheduler (``'tcp://host:8786'``).
+    progress : bool
+        Progress bar (tqdm, if installed) or one line per task on stderr.
+        Failures and problems are logged to stderr either way.
+    name : str
+        Label of the progress display and log lines.
+
+    Attributes (after :meth:`run`)
+    ------------------------------
+    n_done, n_skipped, n_failed : int
+        Tasks written in this run, already stored (skipped), failed (no row).
+    n_duplicates : int
+        Tasks computed here but stored meanwhile by another writer (discarded).
+    n_unsaved : int
+        Results the database could not take, written to ``fallback`` instead.
+    fallback : str or None
+        The JSON ``ase.db`` file of those results.
+    seconds : float
+        Wall time of the run.
+    failures : list of dict
+        Per failed task: ``params``, ``key``, ``error`` (repr of the exception)
+        and ``traceback`` (text).
+
+    Examples
+    --------
+    >>> schema = store.TaskSchema("toy", [("L", int), ("z", float), ("seed", int)])
+    >>> tasks = [dict(L=4, z=z, seed=s) for s in range(3) for z in (3.0, 3.5)]
+    >>> SweepRunner(toy_task, tasks, "toy.db", schema).run().n_done  # doctest: +SKIP
+    6
+    """
+
+    def __init__(self, task, tasks, db, schema=None, *, workers=None, scheduler=None,
+                 progress=True, name="sweep"):
+        self.schema = store.ROPE_SCHEMA if schema is None else schema
+        if not isinstance(self.schema, store.TaskSchema):
+            raise ValueError(f"schema must be an asestiff.store.TaskSchema, got {schema!r}")
+        if not callable(task):
+            raise ValueError(f"task must be callable, got {task!r}")
+        self.task = task
+        self.db = _check_db(db)
+        if workers is not None:
+            workers = _int(workers, "workers", 1)
+        if scheduler is not None:
+            if workers is not None:
+                raise ValueError("workers and scheduler are exclusive: a dask scheduler "
+                                 "has its own workers")
+            if not isinstance(scheduler, str) or not scheduler:
+                raise ValueError(f"scheduler must be an address string such as "
+                                 f"'tcp://host:8786', got {scheduler!r}")
+            _import_dask()  # fail now, not after setting up
+        self.workers = workers
+        self.scheduler = scheduler
+        if self.scheduler is not None or self.workers != 1:
+            _check_picklable(task)
+        if not isinstance(progress, bool):
+            raise ValueError(f"progress must be True or False, got {progress!r}")
+        self.progress = progress
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"name must be a non-empty string, got {name!r}")
+        self.name = name
+        self._tasks = []
+        seen = set()
+        for params in tasks:
+            key = store.task_key(params, schema=self.schema)
+            if key not in seen:
+                seen.add(key)
+                self._tasks.append((key, params))
+        self._results = None
+        self._fallback = None
+
+    def __repr__(self):
+        task = getattr(self.task, "__qualname__", repr(self.task))
+        return (f"SweepRunner(task={task}, tasks={len(self._tasks)}, db={self.db!r}, "
+                f"schema={self.schema!r}, workers={self.workers}, "
+                f"scheduler={self.scheduler!r}, progress={self.progress})")
+
+    @property
+    def tasks(self):
+        """The distinct tasks in order: list of ``(key, params)``."""
+        return list(self._tasks)
+
+    # -- results ------------------------------------------------------------------------
+
+    def _result(self, name):
+        if self._results is None:
+            raise RuntimeError(f"{self.name}.{name} is known after run(); call run() first")
+        return self._results[name]
+
+    n_done = property(lambda self: self._result("n_done"),
+                      doc="Tasks run and written by the last :meth:`run`.")
+    n_skipped = property(lambda self: self._result("n_skipped"),
+                         doc="Tasks found stored (at the start, or before submitting).")
+    n_failed = property(lambda self: self._result("n_failed"),
+                        doc="Tasks that raised in the last :meth:`run` (no row written).")
+    n_duplicates = property(lambda self: self._result("n_duplicates"),
+                            doc="Tasks computed but stored meanwhile by another writer.")
+    n_unsaved = property(lambda self: self._result("n_unsaved"),
+                         doc="Results written to :attr:`fallback`, not to the database.")
+    fallback = property(lambda self: self._result("fallback"),
+                        doc="The JSON ase.db file of results the database refused, or None.")
+    seconds = property(lambda self: self._result("seconds"),
+                       doc="Wall time of the last :meth:`run` in seconds.")
+    failures = property(lambda self: self._result("failures"),
+                        doc="Per failed task: params, key, error, traceback.")
+
+    def counts(self):
+        """The counts and wall time of the last :meth:`run` as a dict."""
+        self._result("n_done")
+        return {k: v for k, v in self._results.items() if k != "failures"}
+
+    # -- running ------------------------------------------------------------------------
+
+    def run(self):
+        """Run every task not yet stored; write each result as it finishes. Returns self."""
+        start = time.perf_counter()
+        results = dict(n_done=0, n_skipped=0, n_failed=0, n_duplicates=0, n_unsaved=0,
+                       fallback=None, seconds=0.0, failures=[])
+        self._fallback = None
+        progress = None
+        with sigterm_as_interrupt():
+            try:
+                db = store.open_store(self.db) if isinstance(self.db, str) else self.db
+                done = store.done_keys(db)
+                todo = [(key, params) for key, params in self._tasks if key not in done]
+                results["n_skipped"] = len(self._tasks) - len(todo)
+                progress = _Progress(len(todo), results["n_skipped"], self.progress, self.name)
+                if todo and self.progress:
+                    self._log_other_versions(db, done, todo, progress)
+                if not todo:
+                    pass
+                elif self.scheduler is None and self.workers == 1:
+                    self._run_serial(todo, db, results, progress)
+                else:
+                    self._run_executor(todo, db, results, progress)
+            finally:
+                if progress is not None:
+                    progress.close()
+                results["seconds"] = time.perf_counter() - start
+                results["fallback"] = self._fallback
+                self._results = results
+        if progress is not None and (self.progress or results["n_failed"]
+                                     or results["n_unsaved"]):
+            text = (f"{self.name}: {results['n_done']} written, {results['n_skipped']} "
+                    f"skipped, {results['n_failed']} failed")
+            if results["n_duplicates"]:
+                text += f", {results['n_duplicates']} discarded (stored by another writer)"
+            if results["n_unsaved"]:
+                text += f", {results['n_unsaved']} unsaved in {self._fallback}"
+            progress.log(f"{text} in {_format_seconds(results['seconds'])} ({self._where()})")
+        return self
+
+    def _log_other_versions(self, db, done, todo, progress):
+        """Say when tasks to run have rows from other minor versions (kept, not reused)."""
+        current = store.code_version()
+        for version in sorted(store.stored_versions(db)):
+            code = ".".join(version.split(".")[:2])
+            if code == current:
+                continue
+            # asestiff <= 0.2 wrote keys without the code version (code=None)
+            n = sum(store.task_key(params, code=code, schema=self.schema) in done
+                    or store.task_key(params, code=None, schema=self.schema) in done
+                    for _, params in todo)
+            if n:
+                progress.log(f"{self.name}: {n} of the tasks to run have rows written by "
+                             f"asestiff {version}; they are kept but not reused (results "
+                             f"depend on the minor version, see asestiff.store.task_key)")
+
+    def _where(self):
+        if self.scheduler is not None:
+            return f"dask scheduler {self.scheduler}"
+        if self.workers == 1:
+            return "serial"
+        return f"{self.workers or _cpu_count()} processes"
+
+    def _stored_now(self, db, key):
+        """Whether another writer stored the task since the run began."""
+        try:
+            return store.is_stored(db, key)
+        except _WRITE_ERRORS:  # unreadable now: compute it; the write will tell
+            return False
+
+    def _finished(self, db, key, params, result, exc, results, progress):
+        """Store one finished task, or record its failure."""
+        if exc is None:
+            try:
+                row = store.write_result(db, result, params, schema=self.schema)
+            except ValueError as err:
+                raise ValueError(f"the result of task {self.schema.describe(params)} cannot "
+                                 f"be stored: {err}") from err
+            except _WRITE_ERRORS as err:
+                self._write_fallback(db, key, params, result, err, results, progress)
+                progress.update(True)
+                return
+            if row is None:
+                results["n_duplicates"] += 1
+                progress.log(f"{self.name}: task {self.schema.describe(params)} (key {key}) "
+                             "was stored meanwhile by another writer; this result is "
+                             "discarded")
+            else:
+                results["n_done"] += 1
+            progress.update(True)
+            return
+        results["n_failed"] += 1
+        text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+        results["failures"].append(dict(params=params, key=key, error=repr(exc),
+                                        traceback=text))
+        progress.log(f"{self.name}: task {self.schema.describe(params)} (key {key}) failed: "
+                     f"{type(exc).__name__}: {exc}")
+        progress.update(False)
+
+    def _write_fallback(self, db, key, params, result, err, results, progress):
+        path = self._fallback or store.fallback_path(self.db)
+        try:
+            store.write_fallback(path, result, params, schema=self.schema)
+        except (*_WRITE_ERRORS, ValueError) as err2:
+            raise store.StoreError(
+                f"the result of task {self.schema.describe(params)} could be written "
+                f"neither to {self._db_name()} ({type(err).__name__}: {err}) nor to "
+                f"{path} ({type(err2).__name__}: {err2})") from err
+        if self._fallback is None:
+            progress.log(f"{self.name}: cannot write to {self._db_name()} "
+                         f"({type(err).__name__}: {err}); results go to {path} instead "
+                         f"(merge them later: ase db {path} --insert-into {self._db_name()})")
+        self._fallback = path
+        results["n_unsaved"] += 1
+
+    def _db_name(self):
+        return self.db if isinstance(self.db, str) else repr(self.db)
+
+    def _run_serial(self, todo, db, results, progress):
+        for key, params in todo:
+            if self._stored_now(db, key):
+                results["n_skipped"] += 1
+                progress.skip()
+                continue
+            try:
+                result = self.task(**self.schema.kwargs(params))
+            # A failing sample must not stop the sweep: record it and go on (the
+            # next run retries it). KeyboardInterrupt and SystemExit still stop it.
+            except Exception as exc:  # noqa: BLE001
+                self._finished(db, key, params, None, exc, results, progress)
+            else:
+                self._finished(db, key, params, result, None, results, progress)
+
+    def _pool_size(self, n_tasks):
+        return max(1, min(self.workers or _cpu_count(), n_tasks))
+
+    def _new_pool(self, n_tasks):
+        return ProcessPoolExecutor(max_workers=self._pool_size(n_tasks),
+                                   initializer=_worker_init, initargs=(os.getpid(),))
+
+    def _run_executor(self, todo, db, results, progress):
+        client = None
+        if self.scheduler is not None:
+            client = _import_dask().Client(self.scheduler)
+            executor = client.get_executor()
+
+            def capacity():
+                return 2 * max(1, sum(client.nthreads().values()))
+        else:
+            executor = self._new_pool(len(todo))
+            slots = 2 * self._pool_size(len(todo))
+
+            def capacity():
+                return slots
+        queue = collections.deque(todo)
+        pending = {}
+        rebuilds = 0
+        clean = False
+        try:
+            while queue or pending:
+                broken = False
+                limit = capacity()
+                while queue and len(pending) < limit:
+                    key, params = queue[0]
+                    if self._stored_now(db, key):
+                        queue.popleft()
+                        results["n_skipped"] += 1
+                        progress.skip()
+                        continue
+                    try:
+                        future = executor.submit(self.task, **self.schema.kwargs(params))
+                    except BrokenProcessPool:
+                        broken = True
+                        break
+                    queue.popleft()
+                    pending[future] = (key, params)
+                if pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        key, params = pending.pop(future)
+                        exc = future.exception()
+                        if isinstance(exc, BrokenProcessPool):
+                            broken = True
+                            exc = BrokenProcessPool(
+                                "a worker process died (killed, out of memory or crashed) "
+                                "while this task was in flight")
+                        result = None if exc is not None else future.result()
+                        self._finished(db, key, params, result, exc, results, progress)
+                if broken and client is None and not pending:
+                    executor.shutdown(wait=True)
+                    rebuilds += 1
+                    if rebuilds > _POOL_REBUILDS:
+                        progress.log(f"{self.name}: the process pool broke {rebuilds} times; "
+                                     f"{len(queue)} tasks are left for the next run")
+                        queue.clear()
+                        break
+                    progress.log(f"{self.name}: a worker process died; starting a new pool")
+                    executor = self._new_pool(len(queue) or 1)
+            clean = True
+        finally:
+            # On an interruption, drop the queued tasks and stop those in flight:
+            # their rows are lost, the next run redoes them.
+            if client is None:
+                if clean:
+                    executor.shutdown(wait=True)
+                else:
+                    # ProcessPoolExecutor has no public way to stop running tasks
+                    # before Python 3.14 (terminate_workers); its process table is
+                    # the only handle on them.
+                    processes = getattr(executor, "_processes", None) or {}
+                    _terminate_pool(executor, list(processes.values()))
+            else:  # dask's executor cancels everything on wait=False
+                executor.shutdown(wait=clean)
+                client.close()
+
+
+def _check_db(db):
+    if isinstance(db, store.ase.db.core.Database):
+        return db
+    if isinstance(db, (str, os.PathLike)) and os.fspath(db):
+        return os.fspath(db)
+    raise ValueError(f"db must be a path, an ase.db URL or an open database, got {db!r}")
+
+
+def _check_picklable(task):
+    try:
+        pickle.dumps(task)
+    except (pickle.PicklingError, AttributeError, TypeError) as exc:
+        raise ValueError(f"task {task!r} cannot be pickled for a process pool "
+                         f"(use a module-level function, or workers=1): {exc}") from None
+
+
 class PhaseDiagram:
     """Critical strains over (φ0, λ_c) and seeds, stored in an ``ase.db`` database.
+
+    The rope model's sweep: its tasks (:data:`asestiff.store.ROPE_SCHEMA`) run
+    on a :class:`SweepRunner`, which does the execution, resume and writing.
 
     Parameters
     ----------
@@ -190,6 +707,10 @@ class PhaseDiagram:
     ------------------------------
     n_done, n_skipped, n_failed : int
         Tasks written in this run, already stored (skipped), failed (no row).
+    n_duplicates, n_unsaved : int; fallback : str or None
+        As for :class:`SweepRunner`: results discarded because another writer
+        stored the task first; results written to the ``fallback`` JSON file
+        because the database could not take them.
     seconds : float
         Wall time of the run.
     failures : list of dict
@@ -213,12 +734,7 @@ class PhaseDiagram:
         self.lambda_c = _as_tuple(lambda_c, "lambda_c", lambda v: v > 0.0)
         self.samples = _int(samples, "samples", 1)
         self.seed0 = _int(seed0, "seed0", 0)
-        if isinstance(db, store.ase.db.core.Database):
-            self.db = db
-        elif isinstance(db, (str, os.PathLike)) and os.fspath(db):
-            self.db = os.fspath(db)
-        else:
-            raise ValueError(f"db must be a path, an ase.db URL or an open database, got {db!r}")
+        self.db = _check_db(db)
         protocol = {} if protocol is None else protocol
         if not isinstance(protocol, dict):
             raise ValueError(f"protocol must be a dict of keyword arguments, got "
@@ -247,12 +763,7 @@ class PhaseDiagram:
             if not callable(task):
                 raise ValueError(f"task must be callable, got {task!r}")
             if scheduler is None and workers != 1:
-                try:
-                    pickle.dumps(task)
-                except (pickle.PicklingError, AttributeError, TypeError) as exc:
-                    raise ValueError(f"task {task!r} cannot be pickled for a process pool "
-                                     f"(use a module-level function, or workers=1): "
-                                     f"{exc}") from None
+                _check_picklable(task)
         self.task = task
         if not isinstance(progress, bool):
             raise ValueError(f"progress must be True or False, got {progress!r}")
@@ -323,6 +834,12 @@ class PhaseDiagram:
                        doc="Wall time of the last :meth:`run` in seconds.")
     failures = property(lambda self: self._result("failures"),
                         doc="Per failed task: params, key, error, traceback.")
+    n_duplicates = property(lambda self: self._result("n_duplicates"),
+                            doc="Tasks computed but stored meanwhile by another writer.")
+    n_unsaved = property(lambda self: self._result("n_unsaved"),
+                         doc="Results written to :attr:`fallback`, not to the database.")
+    fallback = property(lambda self: self._result("fallback"),
+                        doc="The JSON ase.db file of results the database refused, or None.")
 
     def rows(self):
         """This sweep's stored rows (:func:`asestiff.store.read_rows`), in row order."""
@@ -336,128 +853,22 @@ class PhaseDiagram:
 
     # -- running ------------------------------------------------------------------------
 
+    def runner(self):
+        """The :class:`SweepRunner` of this sweep's tasks."""
+        return SweepRunner(self._task_function(), [params for _, params in self.tasks()],
+                           self.db, store.ROPE_SCHEMA, workers=self.workers,
+                           scheduler=self.scheduler, progress=self.progress,
+                           name="PhaseDiagram")
+
     def run(self):
         """Run every task not yet stored; write each result as it finishes. Returns self."""
-        start = time.perf_counter()
-        task = self._task_function()
-        db = store.open_store(self.db) if isinstance(self.db, str) else self.db
-        done = store.done_keys(db)
-        tasks = self.tasks()
-        todo = [(key, params) for key, params in tasks if key not in done]
-        results = dict(n_done=0, n_skipped=len(tasks) - len(todo), n_failed=0,
-                       seconds=0.0, failures=[])
-        progress = _Progress(len(todo), results["n_skipped"], self.progress)
-        if todo and self.progress:
-            self._log_other_versions(db, done, todo, progress)
+        runner = self.runner()
         try:
-            if not todo:
-                pass
-            elif self.scheduler is None and self.workers == 1:
-                self._run_serial(task, todo, db, results, progress)
-            else:
-                self._run_executor(task, todo, db, results, progress)
+            runner.run()
         finally:
-            progress.close()
-            results["seconds"] = time.perf_counter() - start
-            self._results = results
-        if self.progress or results["n_failed"]:
-            progress.log(f"PhaseDiagram: {results['n_done']} written, "
-                         f"{results['n_skipped']} skipped, {results['n_failed']} failed "
-                         f"in {_format_seconds(results['seconds'])} ({self._where()})")
+            if runner._results is not None:
+                self._results = dict(runner._results)
         return self
-
-    @staticmethod
-    def _log_other_versions(db, done, todo, progress):
-        """Say when tasks to run have rows from other minor versions (kept, not reused)."""
-        current = store.code_version()
-        for version in sorted(store.stored_versions(db)):
-            code = ".".join(version.split(".")[:2])
-            if code == current:
-                continue
-            # asestiff <= 0.2 wrote keys without the code version (code=None)
-            n = sum(store.task_key(params, code=code) in done
-                    or store.task_key(params, code=None) in done for _, params in todo)
-            if n:
-                progress.log(f"PhaseDiagram: {n} of the tasks to run have rows written by "
-                             f"asestiff {version}; they are kept but not reused (results "
-                             f"depend on the minor version, see asestiff.store.task_key)")
-
-    def _where(self):
-        if self.scheduler is not None:
-            return f"dask scheduler {self.scheduler}"
-        if self.workers == 1:
-            return "serial"
-        return f"{self.workers or _cpu_count()} processes"
-
-    @staticmethod
-    def _kwargs(params):
-        kwargs = {k: params[k] for k in store.PARAMETER_KEYS}
-        kwargs.update(params["protocol"])
-        return kwargs
-
-    def _finished(self, db, key, params, result, exc, results, progress):
-        """Store one finished task, or record its failure."""
-        if exc is None:
-            try:
-                store.write_result(db, result, params)
-            except ValueError as err:
-                raise ValueError(f"the result of task {self._describe(params)} cannot be "
-                                 f"stored: {err}") from err
-            results["n_done"] += 1
-            progress.update(True)
-            return
-        results["n_failed"] += 1
-        text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
-        results["failures"].append(dict(params=params, key=key, error=repr(exc),
-                                        traceback=text))
-        progress.log(f"PhaseDiagram: task {self._describe(params)} (key {key}) failed: "
-                     f"{type(exc).__name__}: {exc}")
-        progress.update(False)
-
-    @staticmethod
-    def _describe(params):
-        text = ", ".join(f"{k}={params[k]}" for k in store.PARAMETER_KEYS)
-        if params["protocol"]:
-            text += ", " + ", ".join(f"{k}={v!r}" for k, v in params["protocol"].items())
-        return text
-
-    def _run_serial(self, task, todo, db, results, progress):
-        for key, params in todo:
-            try:
-                result = task(**self._kwargs(params))
-            # A failing sample must not stop the sweep: record it and go on (the
-            # next run retries it). KeyboardInterrupt and SystemExit still stop it.
-            except Exception as exc:  # noqa: BLE001
-                self._finished(db, key, params, None, exc, results, progress)
-            else:
-                self._finished(db, key, params, result, None, results, progress)
-
-    def _run_executor(self, task, todo, db, results, progress):
-        if self.scheduler is not None:
-            client = _import_dask().Client(self.scheduler)
-            executor = client.get_executor()
-        else:
-            client = None
-            executor = ProcessPoolExecutor(max_workers=min(self.workers or _cpu_count(),
-                                                           len(todo)))
-        clean = False
-        try:
-            futures = {executor.submit(task, **self._kwargs(params)): (key, params)
-                       for key, params in todo}
-            for future in as_completed(futures):
-                key, params = futures.pop(future)
-                exc = future.exception()
-                result = None if exc is not None else future.result()
-                self._finished(db, key, params, result, exc, results, progress)
-            clean = True
-        finally:
-            # On an interruption, drop the queued tasks and do not wait for those in
-            # flight: their rows are lost, the next run redoes them.
-            if client is None:
-                executor.shutdown(wait=clean, cancel_futures=True)
-            else:  # dask's executor cancels everything on wait=False
-                executor.shutdown(wait=clean)
-                client.close()
 
 
 def _cpu_count():
