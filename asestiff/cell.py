@@ -33,6 +33,19 @@ Stress
     xx, yy, zz, yz, xz, xy, tension positive. For a central pair energy
     φ(ℓ), σ_ab = (1/V) Σ φ'(ℓ) d_a d_b / ℓ. The protocol's shear stress is
     σ_xz = stress[4] (3D) or σ_xy = stress[5] (2D) and equals (1/V) ∂H/∂γ.
+Energies
+    The paper's equations exactly; their parts are calculator results next to
+    ``energy`` (rope model ``energy_rope``, ``energy_repulsion``; fiber model
+    ``energy_stretch``, ``energy_bend``, ``energy_repulsion``) and sum to it.
+    A bending angle θ ∈ [0, π] is the unsigned angle between the two segments
+    at their shared node, θ = atan2(|a × b|, a · b) (a straight fiber has θ = π).
+Critical strains (rope model)
+    ε_c is the first strain whose relaxed H/V exceeds the threshold (1e-11);
+    ε_j the first whose relaxed H/V exceeds it *and* whose H_rep/H exceeds 0.5
+    (in floppy states, H/V ~ 1e-22, the share is noise). Relaxations for
+    them go to fmax ≤ 1e-9: a force f left on a taut rope leaves ~f² ℓ_0/(2μ)
+    of energy, so fmax = 1e-8 puts floppy states at H/V ~ 1e-12, next to the
+    threshold.
 """
 
 import warnings

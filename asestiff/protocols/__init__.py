@@ -1,6 +1,7 @@
 """Protocols: quasistatic compression (ε_c, ε_j) and parameter sweeps."""
 
+from .quasistatic import QuasistaticPath, has_rigid_bodies
 from .compression import UniaxialCompression, rope_tensions, run_sample
 from .sweep import PhaseDiagram
 
-__all__ = ["UniaxialCompression", "PhaseDiagram", "run_sample", "rope_tensions"]
+__all__ = ["QuasistaticPath", "has_rigid_bodies", "UniaxialCompression", "PhaseDiagram", "run_sample", "rope_tensions"]

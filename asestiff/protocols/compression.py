@@ -8,7 +8,7 @@ after each step the energy H = H_rope + H_repulsion is minimised with
     ε, H/V, H_rope/H, H_rep/H, max ℓ/ℓ_0 over ropes, taut ropes, contacts,
     and whether the relaxation converged.
 
-Critical strains (DESIGN.md): ε_c is the first strain whose relaxed H/V
+Critical strains (:mod:`asestiff.cell`): ε_c is the first strain whose relaxed H/V
 exceeds ``energy_threshold`` (1e-11); ε_j the first strain whose relaxed H/V
 exceeds the threshold *and* whose H_rep/H exceeds ``repulsion_share`` (0.5).
 
@@ -28,7 +28,7 @@ Work the result does not need is skipped:
   is decided: H − C·R > threshold·V (stressed even if the energy still fell
   by C times the estimate R of what is left) and, until ε_j is found,
   |H_rep/H − 1/2| > C·R/H. R = |F|²/(2 k_min) is the energy a force F
-  leaves on the softest rope, k_min = μ / max(λ_c ℓ_0) (DESIGN.md: a force
+  leaves on the softest rope, k_min = μ / max(λ_c ℓ_0) (:mod:`asestiff.cell`: a force
   f left on a taut rope leaves ~f² L/(2μ) of energy); C =
   ``decide_safety``. This is an estimate, not a bound (geometric soft modes
   can be softer than a rope): ``benchmarks/rope_sweep.py`` measures what it
@@ -74,8 +74,8 @@ import time
 
 import numpy as np
 
-from ..cell import apply_strain, cell_volume, system_dimension
-from ..optimize import LBFGS
+from ..cell import system_dimension
+from .quasistatic import QuasistaticPath
 
 __all__ = ["UniaxialCompression", "run_sample", "rope_tensions", "sample_digest"]
 
@@ -124,7 +124,7 @@ class UniaxialCompression:
     repulsion_share : float
         H_rep/H above which a stressed state is jammed.
     fmax : float
-        Force tolerance of each relaxation (DESIGN.md: ≤ 1e-9 for ε_c/ε_j).
+        Force tolerance of each relaxation (:mod:`asestiff.cell`: ≤ 1e-9 for ε_c/ε_j).
     max_iter : int
         L-BFGS iterations per relaxation before it is declared unconverged.
     refine : int
@@ -225,6 +225,7 @@ class UniaxialCompression:
         self.trajectory = trajectory
         self.logfile = logfile
         self.reference_cell = atoms.info.get("reference_cell", atoms.cell.array.copy())
+        self.path = QuasistaticPath(atoms, self.reference_cell, memory=self.memory)
         self.steps = None
         self.eps_c = self.eps_j = self.eps_c_coarse = self.eps_j_coarse = None
         self.converged = None
@@ -242,21 +243,17 @@ class UniaxialCompression:
 
     def _relax(self, eps):
         """Strain to ε (from the current state), relax, and measure."""
-        atoms = self.atoms
-        apply_strain(atoms, eps, reference_cell=self.reference_cell)
-        volume = cell_volume(atoms.cell.array, self.dim)
+        path = self.path
+        path.strain(eps)
+        volume = path.volume
         start = time.perf_counter()
-        opt = LBFGS(atoms, memory=self.memory)
         target = self.floppy_fraction * self.energy_threshold * volume
         decide = self.decide and self._k_min > 0 and not self._seeking_eps_c
         stop = self._decision(volume) if decide else None
-        opt.run(fmax=self.fmax, steps=self.max_iter, energy_target=target, stop=stop)
-        res = opt.result
-        calc = atoms.calc
-        x = np.ascontiguousarray(atoms.positions[:, : self.dim])
-        out = calc.evaluate(x, atoms.cell.array, forces=False)
+        res = path.relax(self.fmax, self.max_iter, energy_target=target, stop=stop)
+        out = path.evaluate()
         energy = out["energy"]
-        stretch, _, _ = rope_tensions(atoms)
+        stretch, _, _ = rope_tensions(path.atoms)
         share = (lambda part: part / energy if energy > 0 else 0.0)
         return dict(eps=eps, energy_density=energy / volume,
                     rope_fraction=share(out["energy_rope"]),
@@ -275,7 +272,7 @@ class UniaxialCompression:
         """
         threshold = self.energy_threshold * volume
         safety, k_min = self.decide_safety, self._k_min
-        calc, cell, dim = self.atoms.calc, self.atoms.cell.array, self.dim
+        calc, cell, dim = self.path.atoms.calc, self.path.atoms.cell.array, self.dim
 
         def stop(energy, gradient, x):
             if energy <= threshold:
@@ -308,28 +305,25 @@ class UniaxialCompression:
         k = 1, 2, ... from ε_lo. Runs on a copy of the atoms with its own
         calculator, so the coarse run (positions, Verlet lists) is untouched.
         """
-        main = self.atoms
+        main = self.path
         sub = main.copy()
-        sub.calc = main.calc.copy()
-        sub.set_cell(saved[1], scale_atoms=False)
-        sub.positions[:] = saved[0]
+        sub.restore(saved)
         records = []
         lo, hi = 0, n_sub
-        self.atoms = sub
+        self.path = sub
         try:
             while hi - lo > 1:
                 k = (lo + hi) // 2 if self.refine_search == "bisect" else lo + 1
-                before = (sub.positions.copy(), sub.cell.array.copy())
+                before = sub.save()
                 rec = self._relax(eps_lo + (eps_hi - eps_lo) * k / n_sub)
                 records.append(rec)
                 if test(rec):
                     hi = k
-                    sub.set_cell(before[1], scale_atoms=False)  # back to the state at lo
-                    sub.positions[:] = before[0]
+                    sub.restore(before)  # back to the state at lo
                 else:
                     lo = k
         finally:
-            self.atoms = main
+            self.path = main
         return eps_lo + (eps_hi - eps_lo) * hi / n_sub, records
 
     # -- the run -------------------------------------------------------------------------
@@ -341,7 +335,7 @@ class UniaxialCompression:
         writer = self._open_trajectory()
         records, self.refinements = [], []
         self._seeking_eps_c = True  # no decided-state stops until ε_c is known
-        prev_state = (atoms.positions.copy(), atoms.cell.array.copy())
+        prev_state = self.path.save()
         prev_eps = 0.0
         after_jam = None
         k = 0  # strain in units of d_eps
@@ -378,7 +372,7 @@ class UniaxialCompression:
                 after_jam += 1
             if after_jam is not None and after_jam >= self.steps_after_jamming:
                 break
-            prev_state = (atoms.positions.copy(), atoms.cell.array.copy())
+            prev_state = self.path.save()
             prev_eps = eps
         keys = records[0].keys() if records else ()
         self.steps = {key: np.array([r[key] for r in records]) for key in keys}

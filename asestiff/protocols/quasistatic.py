@@ -1,0 +1,129 @@
+"""Quasistatic strain paths: strain an increment, relax, measure, repeat.
+
+The mechanism every strain protocol shares (uniaxial compression of the rope
+model, the composite's rheology, the shear modulus by finite differences):
+the strain (ε, γ) is always measured from one reference cell and applied as
+an increment to the *current* relaxed state (:func:`asestiff.apply_strain`,
+conventions in :mod:`asestiff.cell`); systems with rigid bodies (a per-atom
+``body`` array with an inclusion in it) are strained and relaxed through
+:class:`asestiff.RigidBodyFilter`, so that inclusion centres move affinely
+and their anchors rigidly. States can be saved and restored, and a path can
+be copied (with its own calculator) to explore side branches, such as the
+±dγ states of a modulus or the sub-steps of a refinement, without touching
+the main path.
+"""
+
+import numpy as np
+
+from ..cell import apply_strain, cell_volume, system_dimension
+from ..optimize import LBFGS
+
+__all__ = ["QuasistaticPath", "has_rigid_bodies"]
+
+
+def has_rigid_bodies(atoms):
+    """True if ``atoms.arrays['body']`` names at least one rigid body."""
+    body = atoms.arrays.get("body")
+    return body is not None and bool(np.any(np.asarray(body) >= 0))
+
+
+class QuasistaticPath:
+    """A system on a quasistatic strain path.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A periodic asestiff system with its calculator; modified in place.
+    reference_cell : (3, 3) float, optional
+        The cell of zero strain. Default ``atoms.info['reference_cell']`` or
+        the current cell.
+    memory : int
+        L-BFGS memory of the relaxations.
+
+    Attributes
+    ----------
+    atoms : ase.Atoms
+    dim : int
+    reference_cell : (3, 3) float
+    rigid : RigidBodyFilter or None
+        The filter the relaxations run through, if the system has rigid bodies.
+    eps, gamma : float
+        The strain of the current state.
+    """
+
+    def __init__(self, atoms, reference_cell=None, memory=5):
+        self.atoms = atoms
+        self.dim = system_dimension(atoms.cell.array, atoms.pbc)
+        if reference_cell is None:
+            reference_cell = atoms.info.get("reference_cell", atoms.cell.array)
+        self.reference_cell = np.array(reference_cell, dtype=float)
+        system_dimension(self.reference_cell, atoms.pbc)
+        self.memory = int(memory)
+        if self.memory < 1:
+            raise ValueError(f"memory must be >= 1, got {memory}")
+        self.eps = self.gamma = 0.0
+        self.rigid = self._new_filter()
+
+    def _new_filter(self):
+        if not has_rigid_bodies(self.atoms):
+            return None
+        from ..rigid import RigidBodyFilter
+
+        return RigidBodyFilter(self.atoms)
+
+    @property
+    def volume(self):
+        """Volume (area in 2D) of the current cell."""
+        return cell_volume(self.atoms.cell.array, self.dim)
+
+    def strain(self, eps, gamma=0.0):
+        """Set the strain to (ε, γ) from the reference cell, moving the current state affinely
+        (inclusion centres affinely and anchors rigidly)."""
+        if self.rigid is not None:
+            self.rigid.apply_strain(eps, gamma, reference_cell=self.reference_cell)
+        else:
+            apply_strain(self.atoms, eps, gamma, reference_cell=self.reference_cell)
+        self.eps, self.gamma = float(eps), float(gamma)
+
+    def optimizer(self):
+        """A fresh :class:`asestiff.LBFGS` over the path's degrees of freedom."""
+        if self.rigid is not None:
+            self.rigid.rebase()
+            return LBFGS(self.rigid, memory=self.memory)
+        return LBFGS(self.atoms, memory=self.memory)
+
+    def relax(self, fmax, steps, energy_target=None, stop=None, stop_every=10):
+        """Relax the current state; returns the :class:`asestiff.OptimizeResult`."""
+        opt = self.optimizer()
+        opt.run(fmax=fmax, steps=steps, energy_target=energy_target, stop=stop,
+                stop_every=stop_every)
+        return opt.result
+
+    def positions(self):
+        """Contiguous (N, dim) positions of the current state."""
+        return np.ascontiguousarray(self.atoms.positions[:, : self.dim])
+
+    def evaluate(self, forces=False):
+        """The calculator's :meth:`evaluate` dict at the current state (energy parts, counts)."""
+        return self.atoms.calc.evaluate(self.positions(), self.atoms.cell.array, forces=forces)
+
+    # -- states and branches ------------------------------------------------------
+
+    def save(self):
+        """The current state (positions, cell, strain), for :meth:`restore`."""
+        return (self.atoms.positions.copy(), self.atoms.cell.array.copy(), self.eps, self.gamma)
+
+    def restore(self, state):
+        """Return to a state from :meth:`save` (of this path or of a copy of it)."""
+        positions, cell, self.eps, self.gamma = state
+        self.atoms.set_cell(cell, scale_atoms=False)
+        self.atoms.positions[:] = positions
+        self.rigid = self._new_filter()
+
+    def copy(self):
+        """An independent path at the same state, with its own calculator (``calc.copy()``)."""
+        atoms = self.atoms.copy()
+        atoms.calc = self.atoms.calc.copy()
+        new = QuasistaticPath(atoms, self.reference_cell, self.memory)
+        new.eps, new.gamma = self.eps, self.gamma
+        return new
