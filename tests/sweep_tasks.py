@@ -42,12 +42,15 @@ def slow_task(dim, n, phi0, lambda_c, seed, delay=0.2):
     return rope_result(dim, n, phi0, lambda_c, seed)
 
 
-def sleepy_task(dim, n, phi0, lambda_c, seed, piddir="", quick_seeds=(0,), nap=120.0):
-    """Records its pid in ``piddir``; seeds not in ``quick_seeds`` sleep ``nap`` s.
+def sleepy_task(dim, n, phi0, lambda_c, seed, piddir="", quick_seeds=(0,)):
+    """Records its pid in ``piddir``; seeds not in ``quick_seeds`` sleep a long time.
 
     Stands in for a long sample: a worker that outlives its parent shows up as
-    a pid file whose process still runs.
+    a pid file whose process still runs. The nap (seconds) is the environment
+    variable ``SLEEPY_NAP`` (default 120), outside the task's key, so that a
+    rerun of the same tasks can be quick.
     """
+    nap = float(os.environ.get("SLEEPY_NAP", "120"))
     if piddir:
         with open(os.path.join(piddir, f"{seed}.{os.getpid()}.pid"), "w") as fh:
             fh.write(str(os.getpid()))

@@ -53,11 +53,11 @@ def alive(pid):
         return False
 
 
-def python(script, **kwargs):
-    """Popen of ``python -c script`` with tests/ on its path."""
+def python(script, env=None):
+    """Popen of ``python -c script`` with tests/ on its path (and ``env`` added)."""
     code = f"import sys; sys.path.insert(0, {TESTS!r})\n" + textwrap.dedent(script)
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kwargs)
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})
 
 
 def task_counts(db):
@@ -199,3 +199,248 @@ def test_summary_counts_a_duplicated_task_once(db_path):
         warnings.simplefilter("error")
         (clean,) = store.summary(unique)
     assert clean["duplicates"] == 0 and clean["eps_c_sd"] == group["eps_c_sd"]
+
+
+# -- a database that fails late (issue 11, item 8) -------------------------------------------
+
+def test_results_survive_a_database_that_stops_taking_writes(db_path, monkeypatch, capsys):
+    """Every finished result lands in the fallback JSON database; nothing is lost."""
+    real_write = store.ase.db.sqlite.SQLite3Database.write
+    calls = []
+
+    def failing_write(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) > 1:                 # the first row goes in, then the disk is full
+            raise OSError(28, "No space left on device")
+        return real_write(self, *args, **kwargs)
+
+    monkeypatch.setattr(store.ase.db.sqlite.SQLite3Database, "write", failing_write)
+    run = PhaseDiagram(2, 4, (0.5, 0.6), samples=2, db=db_path, task=sweep_tasks.rope_result,
+                       workers=1, progress=False).run()
+    assert (run.n_done, run.n_unsaved, run.n_failed) == (1, 3, 0)
+    assert run.fallback == db_path + ".unsaved.json"
+    err = capsys.readouterr().err
+    assert err.count("No space left on device") == 1 and "--insert-into" in err
+    monkeypatch.undo()
+    saved = store.read_rows(run.fallback)
+    assert len(saved) == 3 and len(store.read_rows(db_path)) == 1
+    keys = {key for key, _ in run.tasks()}
+    assert {r["task"] for r in saved} | store.done_keys(db_path) == keys
+    np.testing.assert_array_equal(saved[0]["data"]["eps"], -0.01 * np.arange(1, 4))
+
+
+@pytest.mark.parametrize("content, match", [
+    (b"", None),                                              # an empty file is a new db
+    (b"SQLite format 3\x00" + b"\x00" * 84, "cannot be read"),  # truncated
+    (bytes(range(256)) * 8, "cannot be read"),                # not SQLite at all
+])
+def test_check_store_reads_the_file_up_front(tmp_path, content, match):
+    path = tmp_path / "x.db"
+    path.write_bytes(content)
+    if match is None:
+        assert store.check_store(path).count() == 0
+    else:
+        with pytest.raises(store.StoreError, match=match):
+            store.check_store(path)
+        with pytest.raises(store.StoreError, match=match):
+            PhaseDiagram(2, 4, 0.5, samples=1, db=str(path), task=sweep_tasks.rope_result,
+                         workers=1, progress=False).check()
+
+
+def test_check_store_folders(tmp_path, monkeypatch):
+    with pytest.raises(store.StoreError, match="does not exist"):
+        store.check_store(tmp_path / "missing" / "x.db")
+    with pytest.raises(store.StoreError, match="is a directory"):
+        store.check_store(tmp_path)
+    with pytest.raises(store.StoreError, match="no such database"):
+        store.check_store(tmp_path / "none.db", write=False)
+    # A read-only folder (simulated: root may write anywhere).
+    real_access = os.access
+    monkeypatch.setattr(store.os, "access",
+                        lambda p, mode: False if mode & os.W_OK else real_access(p, mode))
+    with pytest.raises(store.StoreError, match="not writable"):
+        store.check_store(tmp_path / "x.db")
+
+
+# -- killed parents and workers (issue 11, item 9) ---------------------------------------------
+
+def sleepy_sweep_script(db, piddir, quick_seeds, workers=2):
+    return f"""
+        import sys
+        import sweep_tasks
+        from asestiff.protocols.sweep import PhaseDiagram
+        pd = PhaseDiagram(2, 4, 0.5, samples=3, db={db!r}, task=sweep_tasks.sleepy_task,
+                          workers={workers}, progress=False,
+                          protocol={{"piddir": {piddir!r}, "quick_seeds": {quick_seeds!r}}})
+        try:
+            pd.run()
+        except KeyboardInterrupt as exc:
+            print("interrupted:", type(exc).__name__, file=sys.stderr)
+            sys.exit(getattr(exc, "exit_code", 130))
+        print("counts", pd.n_done, pd.n_skipped)
+    """
+
+
+def worker_pids(piddir, seeds=None):
+    return {int(name.split(".")[1]) for name in os.listdir(piddir)
+            if seeds is None or int(name.split(".")[0]) in seeds}
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_workers_die_with_a_killed_parent(tmp_path, db_path):
+    piddir = tmp_path / "pids"
+    piddir.mkdir()
+    parent = python(sleepy_sweep_script(db_path, str(piddir), []))
+    try:
+        wait_for(lambda: len(worker_pids(piddir)) == 2, what="two busy workers")
+        workers = worker_pids(piddir)
+        assert all(alive(pid) for pid in workers)
+        parent.kill()                                      # SIGKILL: no clean-up possible
+        parent.communicate(timeout=DEADLINE)
+        wait_for(lambda: not any(alive(pid) for pid in workers), ORPHAN_GRACE,
+                 "the orphaned workers to exit")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_stops_a_sweep_like_ctrl_c_and_it_resumes(tmp_path, db_path):
+    piddir = tmp_path / "pids"
+    piddir.mkdir()
+    parent = python(sleepy_sweep_script(db_path, str(piddir), [0]))
+    try:
+        wait_for(lambda: os.path.exists(db_path) and store.open_store(db_path).count() == 1
+                 and len(worker_pids(piddir, {1, 2})) == 2, what="a row and two busy workers")
+        workers = worker_pids(piddir)
+        parent.send_signal(signal.SIGTERM)
+        _, err = parent.communicate(timeout=DEADLINE)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    assert parent.returncode == 128 + signal.SIGTERM, err
+    assert "interrupted: SweepTerminated" in err and "Traceback" not in err
+    wait_for(lambda: not any(alive(pid) for pid in workers), ORPHAN_GRACE,
+             "the workers to be stopped")
+    assert len(store.read_rows(db_path)) == 1
+    again = python(sleepy_sweep_script(db_path, str(piddir), [0]), env={"SLEEPY_NAP": "0"})
+    out, err = again.communicate(timeout=DEADLINE)
+    assert again.returncode == 0, err
+    assert "counts 2 1" in out
+    assert set(task_counts(db_path).values()) == {1} and len(task_counts(db_path)) == 3
+
+
+def test_sigterm_handler_only_in_the_main_thread_and_restored():
+    from asestiff.protocols.sweep import sigterm_as_interrupt
+
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    with sigterm_as_interrupt():
+        with pytest.raises(SweepTerminated):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)                      # the handler runs between bytecodes
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_a_worker_killed_in_a_process_pool_fails_its_tasks_not_the_sweep(tmp_path, db_path,
+                                                                          capsys):
+    protocol = {"marker_dir": str(tmp_path), "kill_seed": 1, "delay": 0.0}
+    run = PhaseDiagram(2, 4, 0.5, samples=4, db=db_path, task=sweep_tasks.killing_task,
+                       workers=2, progress=False, protocol=protocol).run()
+    assert run.n_failed >= 1 and run.n_done + run.n_failed == 4
+    assert "worker process died" in capsys.readouterr().err
+    again = PhaseDiagram(2, 4, 0.5, samples=4, db=db_path, task=sweep_tasks.killing_task,
+                         workers=2, progress=False, protocol=protocol).run()
+    assert again.n_done == run.n_failed and again.n_failed == 0
+    assert set(task_counts(db_path).values()) == {1} and len(task_counts(db_path)) == 4
+
+
+# -- the distributed path (issue 11, item 13) -------------------------------------------------
+
+@pytest.fixture
+def local_cluster():
+    """A dask.distributed LocalCluster of two single-thread worker processes."""
+    if importlib.util.find_spec("distributed") is None:
+        pytest.skip("dask.distributed is not installed (pip install 'asestiff[test]')")
+    import logging
+
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+        yield cluster
+
+
+def test_dask_sweep_survives_a_killed_worker(local_cluster, tmp_path, db_path):
+    """A worker dies mid-sweep; dask reruns its task elsewhere: each task once."""
+    protocol = {"marker_dir": str(tmp_path), "kill_seed": 1, "delay": 0.2}
+    sweep = PhaseDiagram(2, 4, (0.5, 0.6), samples=3, db=db_path,
+                         task=sweep_tasks.killing_task, scheduler=local_cluster.scheduler_address,
+                         progress=False, protocol=protocol)
+    run = sweep.run()
+    assert (tmp_path / "killed-1").exists()                  # a worker really died
+    counts = task_counts(db_path)
+    if run.n_failed:  # dask gave up on it (KilledWorker): reported, and the rerun does it
+        assert "KilledWorker" in run.failures[0]["error"]
+        again = sweep.run()
+        assert again.n_done == run.n_failed and again.n_failed == 0
+        counts = task_counts(db_path)
+    assert len(counts) == 6 and set(counts.values()) == {1}
+    assert os.getpid() not in {row["pid"] for row in store.read_rows(db_path)}  # on workers
+    assert sweep.run().n_skipped == 6                           # resume: nothing left
+
+
+# -- the real task in a pool, and the progress display (issue 11, item 14) ----------------------
+
+class FakeTqdm:
+    """Records what a tqdm bar is asked to show."""
+
+    bars = []
+
+    def __init__(self, total, **kwargs):
+        self.total, self.kwargs, self.n, self.closed = total, kwargs, 0, False
+        self.postfix, self.written = {}, []
+        FakeTqdm.bars.append(self)
+
+    def set_postfix(self, refresh=True, **kwargs):
+        self.postfix = kwargs
+
+    def update(self, n):
+        self.n += n
+
+    def write(self, message, file=None):
+        self.written.append(message)
+
+    def close(self):
+        self.closed = True
+
+
+@pytest.mark.parametrize("bar", [False, True], ids=["lines", "tqdm"])
+def test_real_samples_on_a_process_pool_with_progress(db_path, monkeypatch, capsys, bar):
+    """run_sample itself (2D, N = 40, two tasks) on two worker processes."""
+    import types
+
+    if bar:
+        FakeTqdm.bars = []
+        monkeypatch.setitem(sys.modules, "tqdm", types.SimpleNamespace(tqdm=FakeTqdm))
+    else:
+        monkeypatch.setitem(sys.modules, "tqdm", None)       # import tqdm → ImportError
+    run = PhaseDiagram(2, 40, (0.7, 0.75), samples=1, db=db_path, workers=2,
+                       protocol={"d_eps": -0.04}).run()
+    assert (run.n_done, run.n_failed) == (2, 0), run.failures
+    rows = sorted(store.read_rows(db_path), key=lambda r: r["phi0"])
+    assert [r["phi0"] for r in rows] == [0.7, 0.75]
+    for row in rows:
+        assert row["converged"] is True and row["n"] == 40 and row["d_eps"] == -0.04
+        assert -1 < row["eps_j"] <= row["eps_c"] < 0        # jams after stress sets in
+        assert len(row["data"]["atoms_arrays"]["radii"]) == 40
+        assert row["protocol"] == '{"d_eps":-0.04}'
+    err = capsys.readouterr().err
+    if bar:                                  # messages go through the bar, keeping it intact
+        (tq,) = FakeTqdm.bars
+        err += "\n".join(tq.written)
+    assert "PhaseDiagram: 2 written, 0 skipped, 0 failed" in err and "2 processes" in err
+    if bar:
+        assert (tq.total, tq.n, tq.closed, tq.kwargs["desc"]) == (2, 2, True, "PhaseDiagram")
+        assert tq.postfix == dict(skipped=0, failed=0)
+    else:
+        assert "1/2 done, 0 skipped, 0 failed" in err and "2/2 done" in err

@@ -431,8 +431,21 @@ class SweepRunner:
 
     # -- running ------------------------------------------------------------------------
 
+    def check(self):
+        """Open the database as :meth:`run` will, before any work; return it.
+
+        Raises :class:`asestiff.store.StoreError` (a ``ValueError``) for a
+        missing or read-only folder, or a file that is not an ``ase.db``
+        database.
+        """
+        return store.check_store(self.db, write=True)
+
     def run(self):
-        """Run every task not yet stored; write each result as it finishes. Returns self."""
+        """Run every task not yet stored; write each result as it finishes. Returns self.
+
+        The database is checked first (:meth:`check`): a bad one raises before
+        any task runs.
+        """
         start = time.perf_counter()
         results = dict(n_done=0, n_skipped=0, n_failed=0, n_duplicates=0, n_unsaved=0,
                        fallback=None, seconds=0.0, failures=[])
@@ -440,7 +453,7 @@ class SweepRunner:
         progress = None
         with sigterm_as_interrupt():
             try:
-                db = store.open_store(self.db) if isinstance(self.db, str) else self.db
+                db = self.check()
                 done = store.done_keys(db)
                 todo = [(key, params) for key, params in self._tasks if key not in done]
                 results["n_skipped"] = len(self._tasks) - len(todo)
@@ -859,6 +872,10 @@ class PhaseDiagram:
                            self.db, store.ROPE_SCHEMA, workers=self.workers,
                            scheduler=self.scheduler, progress=self.progress,
                            name="PhaseDiagram")
+
+    def check(self):
+        """:meth:`SweepRunner.check`: the database is usable, before any work."""
+        return store.check_store(self.db, write=True)
 
     def run(self):
         """Run every task not yet stored; write each result as it finishes. Returns self."""
