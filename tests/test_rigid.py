@@ -316,8 +316,10 @@ def _relaxed(dim, optimizer, fmax=RELAX_FMAX):
     atoms, centres = _composite(dim)
     filt = RigidBodyFilter(atoms, centres)
     d0 = _body_distances(atoms)
-    if optimizer == "asestiff":
+    if optimizer in ("asestiff", "asestiff-python"):
         opt = LBFGS(filt)
+        if optimizer == "asestiff-python":
+            opt.attach(lambda: None)  # an observer keeps the run on the Python loop
         ok = opt.run(fmax=fmax, steps=5000)
     else:
         opt = optimizer(filt, logfile=None)
@@ -331,10 +333,14 @@ def _relaxed(dim, optimizer, fmax=RELAX_FMAX):
 
 
 def test_relaxations_reach_the_same_minimum(dim):
+    # asestiff.LBFGS runs its compiled loop on a filter over an asestiff
+    # calculator unless observers are attached; both loops are checked.
     e_lbfgs = _relaxed(dim, "asestiff")
+    e_python = _relaxed(dim, "asestiff-python")
     e_fire = _relaxed(dim, FIRE)
     assert e_lbfgs > 1e-3  # prestressed: a real minimum, not a floppy zero
     assert e_fire == pytest.approx(e_lbfgs, rel=RELAX_RTOL)
+    assert e_python == pytest.approx(e_lbfgs, rel=RELAX_RTOL)
 
 
 #: ASE's BFGS needs thousands of steps (each an eigendecomposition) below
