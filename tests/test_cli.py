@@ -1,9 +1,24 @@
-"""The ``asestiff`` command line (small sizes)."""
+"""The ``asestiff`` command line (small sizes).
+
+Most tests replace ``run_sample`` by :func:`recording_task` (fixture
+``fake_sample``): it records what the CLI passed and returns a result at once,
+so flags, checks and outputs are tested without computing samples; a few tests
+compute real ones (2D, N = 30-40).
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
 
 import ase.db
 import pytest
 
-from asestiff import __version__
+import sweep_tasks
+from asestiff import __version__, cli, store
 from asestiff.cli import main
 
 
@@ -111,3 +126,334 @@ def test_demo_small(tmp_path, capsys):
     out = capsys.readouterr().out
     assert __version__ in out and "2 samples computed" in out
     assert (tmp_path / "figs" / "phase_diagram_2d_n30.png").stat().st_size > 0
+
+
+# -- shared helpers of the tests below ----------------------------------------------------------
+
+#: What a task function was called with, per call (recording_task).
+CALLS = []
+
+
+def recording_task(dim, n, phi0, lambda_c=1.0, seed=0, trajectory=None, logfile=None,
+                   **protocol):
+    """Stands in for run_sample: records its arguments, returns a result at once."""
+    CALLS.append(dict(dim=dim, n=n, phi0=phi0, lambda_c=lambda_c, seed=seed,
+                      trajectory=trajectory, **protocol))
+    result = sweep_tasks.rope_result(dim, n, phi0, lambda_c, seed)
+    kvp = result["key_value_pairs"]
+    kvp.update(eps_c_coarse=kvp["eps_c"], eps_j_coarse=kvp["eps_j"], seconds=0.0,
+               **{k: v for k, v in protocol.items() if k != "fmax"})
+    return result
+
+
+@pytest.fixture
+def fake_sample(monkeypatch):
+    """run_sample replaced by recording_task (for the CLI and the sweeps' default task)."""
+    from asestiff.protocols import compression
+
+    CALLS.clear()
+    monkeypatch.setattr(compression, "run_sample", recording_task)
+    return CALLS
+
+
+PD = ["phase-diagram", "--dim", "2", "--n", "30", "--phi0", "0.65", "0.75", "--samples", "1",
+      "--workers", "1"]
+
+
+# -- help and first run (issue 11, item 12) ---------------------------------------------------
+
+def test_every_flag_has_help_and_shows_its_default(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "300")            # no line breaks inside the defaults
+    parser = cli.build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    for name, sub in commands.items():
+        for action in sub._actions:
+            assert action.help, f"{name} {action.option_strings} has no help text"
+    for argv, defaults in [(["demo"], ["asestiff-demo.db", "asestiff-demo-figures", "-0.02"]),
+                           (["plot"], ["(default: figures)"]),
+                           (["rope"], ["(default: 1e-09)", "(default: 0)", "0.82", "0.62"])]:
+        with pytest.raises(SystemExit):
+            main(argv + ["--help"])
+        out = " ".join(capsys.readouterr().out.split())
+        for text in defaults:
+            assert text in out, (argv, text)
+        assert "(default: None)" not in out and "(default: False)" not in out
+
+
+@pytest.mark.parametrize("argv", [
+    ["rope", "--dim", "3", "--n", "20", "--phi0", "0.63"],
+    ["rope", "--dim", "2", "--n", "20", "--phi0", "0.83"],
+    PD[:6] + ["0.7", "0.83", "0.9"] + PD[8:],
+    ["demo", "--phi0", "0.5", "0.85"],
+])
+def test_phi0_above_the_growth_limit_fails_once_before_any_work(argv, tmp_path, capsys,
+                                                               fake_sample):
+    if argv[0] == "phase-diagram":
+        argv = argv + ["--db", str(tmp_path / "x.db")]
+    if argv[0] == "demo":
+        argv = argv + ["--db", str(tmp_path / "x.db"), "--outdir", str(tmp_path / "f")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("--phi0") == 1 and "Traceback" not in err
+    assert "radius growth" in err and not fake_sample
+    assert not (tmp_path / "x.db").exists()
+
+
+def test_first_run_says_the_kernels_compile(tmp_path, capsys, fake_sample, monkeypatch):
+    argv = ["rope", "--dim", "2", "--n", "30", "--phi0", "0.7"]
+    monkeypatch.setattr(cli, "_kernels_cold", lambda: True)
+    assert main(argv) == 0
+    assert capsys.readouterr().err.count("compiling kernels (first run only, ~30 s)") == 1
+    assert main(PD + ["--db", str(tmp_path / "x.db")]) == 0
+    assert "compiling kernels" in capsys.readouterr().err
+    monkeypatch.setattr(cli, "_kernels_cold", lambda: False)
+    assert main(argv) == 0
+    assert "compiling" not in capsys.readouterr().err
+
+
+def test_kernel_cache_detection(monkeypatch):
+    assert isinstance(cli._kernels_cold(), bool)
+    monkeypatch.setattr(os.path, "exists", lambda path: False)      # no index file at all
+    assert cli._kernels_cold() is True
+
+
+# -- every numeric flag checked (issue 11, item 3) ---------------------------------------------
+
+ROPE = ["rope", "--dim", "2", "--n", "30", "--phi0", "0.7"]
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (ROPE + ["--fmax", "inf"], "--fmax"), (ROPE + ["--fmax", "nan"], "--fmax"),
+    (ROPE + ["--fmax", "1e-3"], "--fmax"), (ROPE + ["--fmax", "0"], "--fmax"),
+    (ROPE + ["--d-eps", "-inf"], "--d-eps"), (ROPE + ["--d-eps", "nan"], "--d-eps"),
+    (ROPE + ["--lambda-c", "inf"], "--lambda-c"), (ROPE + ["--lambda-c", "nan"], "--lambda-c"),
+    (ROPE + ["--decide-safety", "inf"], "--decide-safety"),
+    (ROPE + ["--decide-safety", "0.5"], "--decide-safety"),
+    (ROPE + ["--floppy-fraction", "nan"], "--floppy-fraction"),
+    (ROPE + ["--floppy-fraction", "1.5"], "--floppy-fraction"),
+    (ROPE + ["--coarsen", "0"], "--coarsen"), (ROPE + ["--coarsen", "1000"], "--coarsen"),
+    (ROPE + ["--refine", "-1"], "--refine"), (ROPE + ["--refine", "65"], "--refine"),
+    (ROPE + ["--refine", "2.5"], "--refine"),
+    (ROPE + ["--seed", "-1"], "--seed"), (ROPE[:3] + ["--n", "3", "--phi0", "0.7"], "--n"),
+    (ROPE[:5] + ["--phi0", "nan"], "--phi0"), (ROPE[:5] + ["--phi0", "inf"], "--phi0"),
+    (PD + ["--db", "x.db", "--seed0", "-1"], "--seed0"),
+    (PD + ["--db", "x.db", "--lambda-c", "1", "inf"], "--lambda-c"),
+    (PD[:-1] + ["0", "--db", "x.db"], "--workers"),
+    (["demo", "--samples", "inf"], "--samples"), (["demo", "--n", "1e9"], "--n"),
+])
+def test_numeric_flags_must_be_finite_and_in_range(argv, flag, capsys, fake_sample):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}" in err and "Traceback" not in err
+    assert not fake_sample
+
+
+# -- every flag reaches the protocol and the row (issue 11, item 14) ---------------------------
+
+DEFAULTS = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide_safety=1.0,
+                floppy_fraction=0.5, refine_search="bisect")
+
+
+@pytest.mark.parametrize("flags, changed", [
+    (["--d-eps", "-0.03"], dict(d_eps=-0.03)),
+    (["--fmax", "5e-10"], dict(fmax=5e-10)),
+    (["--refine", "3"], dict(refine=3)),
+    (["--coarsen", "2"], dict(coarsen=2)),
+    (["--decide-safety", "2.5"], dict(decide_safety=2.5)),
+    (["--floppy-fraction", "0.25"], dict(floppy_fraction=0.25)),
+    (["--refine-search", "scan"], dict(refine_search="scan")),
+    (["--no-decide"], dict(decide=False)),
+])
+@pytest.mark.parametrize("command", ["rope", "phase-diagram"])
+def test_each_protocol_flag_reaches_the_task_and_the_row(command, flags, changed, tmp_path,
+                                                         capsys, fake_sample):
+    db = str(tmp_path / "x.db")
+    argv = (ROPE if command == "rope" else PD) + ["--db", db] + flags
+    assert main(argv) == 0, capsys.readouterr().err
+    expected = dict(DEFAULTS, **changed)
+    assert fake_sample and all({k: call[k] for k in DEFAULTS} == expected
+                               for call in fake_sample)
+    for row in store.read_rows(db):
+        assert json.loads(row["protocol"]) == expected
+        assert row["task"] == store.task_key(dict(
+            dim=2, n=30, phi0=row["phi0"], lambda_c=1.0, seed=row["seed"], protocol=expected))
+
+
+def test_sample_flags_reach_the_task(tmp_path, capsys, fake_sample):
+    assert main(["rope", "--dim", "3", "--n", "12", "--phi0", "0.4", "--lambda-c", "1.5",
+                 "--seed", "7", "--trajectory", str(tmp_path / "t.traj")]) == 0
+    (call,) = fake_sample
+    assert (call["dim"], call["n"], call["phi0"], call["lambda_c"], call["seed"],
+            call["trajectory"]) == (3, 12, 0.4, 1.5, 7, str(tmp_path / "t.traj"))
+    fake_sample.clear()
+    db = str(tmp_path / "x.db")
+    assert main(["phase-diagram", "--dim", "2", "--n", "16", "--phi0", "0.6", "--lambda-c",
+                 "1.0", "1.4", "--samples", "2", "--seed0", "5", "--workers", "1",
+                 "--db", db]) == 0
+    assert sorted((c["lambda_c"], c["seed"]) for c in fake_sample) == [
+        (1.0, 5), (1.0, 6), (1.4, 5), (1.4, 6)]
+    assert {(r["n"], r["phi0"]) for r in store.read_rows(db)} == {(16, 0.6)}
+
+
+def test_non_default_flags_in_a_real_row(tmp_path, capsys):
+    db = tmp_path / "real.db"
+    assert main(ROPE + ["--d-eps", "-0.04", "--refine", "2", "--coarsen", "2", "--fmax",
+                        "5e-10", "--floppy-fraction", "0.4", "--refine-search", "scan",
+                        "--decide-safety", "1.5", "--seed", "1", "--db", str(db)]) == 0
+    (row,) = store.read_rows(db)
+    assert json.loads(row["protocol"]) == dict(
+        d_eps=-0.04, fmax=5e-10, refine=2, decide=True, coarsen=2, decide_safety=1.5,
+        floppy_fraction=0.4, refine_search="scan")
+    assert (row["seed"], row["d_eps"], row["refine"], row["force_tol"]) == (1, -0.04, 2, 5e-10)
+    assert main(ROPE + ["--d-eps", "-0.04", "--refine", "2", "--coarsen", "2", "--fmax",
+                        "5e-10", "--floppy-fraction", "0.4", "--refine-search", "scan",
+                        "--decide-safety", "1.5", "--seed", "1", "--db", str(db)]) == 0
+    assert "already stored" in capsys.readouterr().out and len(store.read_rows(db)) == 1
+
+
+# -- input and output problems (issue 11, item 8) ----------------------------------------------
+
+@pytest.mark.parametrize("content", [b"SQLite format 3\x00" + b"\x00" * 84,
+                                     bytes(range(256)) * 8], ids=["truncated", "not-sqlite"])
+@pytest.mark.parametrize("command", ["rope", "phase-diagram", "plot"])
+def test_a_broken_database_is_reported_before_any_work(command, content, tmp_path, capsys,
+                                                       fake_sample):
+    db = tmp_path / "bad.db"
+    db.write_bytes(content)
+    argv = {"rope": ROPE, "phase-diagram": PD, "plot": ["plot"]}[command] + ["--db", str(db)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--db" in err and "cannot be read as an ase.db database" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not fake_sample
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (ROPE + ["--trajectory", "{tmp}/missing/run.traj"], "--trajectory"),
+    (ROPE + ["--trajectory", "{tmp}/run.pdb"], "--trajectory"),
+    (ROPE + ["--db", "{tmp}/missing/x.db"], "--db"),
+    (PD + ["--db", "{tmp}/missing/x.db"], "--db"),
+    (["demo", "--db", "{tmp}/x.db", "--outdir", "{tmp}/file/figs"], "--outdir"),
+    (["plot", "--db", "{tmp}/none.db"], "--db"),
+])
+def test_output_paths_are_checked_before_any_work(argv, flag, tmp_path, capsys, fake_sample):
+    (tmp_path / "file").write_text("not a folder")
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert flag in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not fake_sample
+
+
+def test_a_read_only_folder_is_reported_before_any_work(tmp_path, capsys, fake_sample,
+                                                       monkeypatch):
+    real_access = os.access       # simulated: root may write anywhere
+    monkeypatch.setattr(store.os, "access",
+                        lambda p, mode: False if mode & os.W_OK else real_access(p, mode))
+    assert main(PD + ["--db", str(tmp_path / "x.db")]) == 2
+    err = capsys.readouterr().err
+    assert "--db" in err and "not writable" in err and not fake_sample
+
+
+def test_outdir_is_created_before_the_sweep(tmp_path, capsys, fake_sample):
+    outdir = tmp_path / "new" / "figs"
+    assert main(["demo", "--n", "30", "--phi0", "0.7", "0.8", "--samples", "1", "--workers",
+                 "1", "--db", str(tmp_path / "d.db"), "--outdir", str(outdir)]) == 0
+    assert list(outdir.glob("*.png"))
+
+
+@pytest.mark.parametrize("command", ["rope", "phase-diagram"])
+def test_a_failed_write_after_the_work_keeps_the_result(command, tmp_path, capsys, fake_sample,
+                                                        monkeypatch):
+    from ase.db.sqlite import SQLite3Database
+
+    def full_disk(self, *args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(SQLite3Database, "write", full_disk)
+    db = str(tmp_path / "x.db")
+    argv = (ROPE if command == "rope" else PD) + ["--db", db]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "No space left on device" in err
+    fallback = db + ".unsaved.json"
+    assert fallback in err and "--insert-into" in err
+    monkeypatch.undo()
+    rows = store.read_rows(fallback)
+    assert len(rows) == len(fake_sample) == (1 if command == "rope" else 2)
+    assert store.read_rows(db) == []
+
+
+def test_plot_a_database_of_another_program(tmp_path, capsys):
+    from ase import Atoms
+
+    db = tmp_path / "foreign.db"
+    with ase.db.connect(str(db)) as con:
+        con.write(Atoms("H2", positions=[[0, 0, 0], [0, 0, 0.7]]), relaxed=True)
+        con.write(Atoms("H2", positions=[[0, 0, 0], [0, 0, 0.7]]), dim=2, phi0="high")
+    assert main(["plot", "--db", str(db), "--outdir", str(tmp_path / "figs")]) == 2
+    captured = capsys.readouterr()
+    assert "no asestiff rope-model rows" in captured.err and "Traceback" not in captured.err
+    assert "2 rows are not asestiff rope-model results" in captured.out
+
+
+def test_plot_counts_duplicated_samples_once(tmp_path, capsys, fake_sample):
+    db = str(tmp_path / "dup.db")
+    assert main(PD + ["--db", db]) == 0
+    (first, *_) = store.read_rows(db)
+    params = dict(dim=2, n=30, phi0=first["phi0"], lambda_c=1.0, seed=first["seed"],
+                  protocol=json.loads(first["protocol"]))
+    store.write_result(db, recording_task(2, 30, first["phi0"], 1.0, first["seed"]), params,
+                       unique=False)                           # as two old sweeps did
+    capsys.readouterr()
+    assert main(["plot", "--db", db, "--outdir", str(tmp_path / "figs")]) == 0
+    assert "1 duplicate rows (a sample stored twice) counted once" in capsys.readouterr().out
+    assert main(PD + ["--db", db]) == 0                       # the summary table too
+    out = capsys.readouterr().out
+    assert "note: summary: 1 duplicate rows" in out and "0 samples computed, 2 already" in out
+
+
+# -- SIGTERM (issue 11, item 9) ---------------------------------------------------------------
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_stops_the_command_cleanly(tmp_path):
+    tests = os.path.dirname(os.path.abspath(__file__))
+    piddir = tmp_path / "pids"
+    piddir.mkdir()
+    db = str(tmp_path / "x.db")
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {tests!r})
+        import sweep_tasks
+        from asestiff import cli
+        from asestiff.protocols import compression
+
+        def sample(dim, n, phi0, lambda_c, seed, **protocol):
+            return sweep_tasks.sleepy_task(dim, n, phi0, lambda_c, seed, piddir={str(piddir)!r},
+                                           quick_seeds=())
+
+        compression.run_sample = sample
+        sys.exit(cli.main({PD[:-2] + ["--workers", "2", "--db", db]!r}))
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(os.listdir(piddir)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(os.listdir(piddir)) == 2, proc.stderr.read() if proc.poll() else ""
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert "terminated by SIGTERM (a rerun resumes where this stopped)" in err
+    assert "Traceback" not in err
+    workers = [int(name.split(".")[1]) for name in os.listdir(piddir)]
+    deadline = time.monotonic() + 10
+    while any(os.path.exists(f"/proc/{pid}") for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(os.path.exists(f"/proc/{pid}") for pid in workers), "workers left running"

@@ -9,7 +9,6 @@ sys.path (conftest.py), which forked pool workers inherit.
 """
 
 import collections
-import importlib.util
 import pickle
 import sys
 
@@ -273,8 +272,9 @@ def test_unpicklable_task_needs_workers_1(db_path):
     sweep(db_path, workers=1, task=lambda **kw: fake_task(**kw), samples=1).run()
 
 
-@pytest.mark.skipif(importlib.util.find_spec("dask") is not None, reason="checks the error raised when dask is missing; dask is installed here")
-def test_scheduler_without_dask(db_path):
+def test_scheduler_without_dask(db_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "dask", None)            # import dask → ImportError
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
     with pytest.raises(ImportError, match=r"pip install 'asestiff\[dask\]'"):
         sweep(db_path, workers=None, scheduler="tcp://127.0.0.1:8786")
 
