@@ -6,17 +6,22 @@ Conventions (units, cells, strain, stress sign) are written once, in
 
 __version__ = "0.3.0"
 
-from .build import rope_packing
+from .build import fiber_network, packing_network, rope_packing
 from .calculators import FiberCalculator, RopeCalculator
 from .cell import apply_strain, deformation_gradient
 from .optimize import LBFGS, OptimizeResult
-from .protocols import PhaseDiagram, UniaxialCompression
+from .protocols import PhaseDiagram, QuasistaticPath, UniaxialCompression
+from .rigid import RigidBodyFilter
 
 __all__ = [
     "RopeCalculator",
     "FiberCalculator",
     "LBFGS",
     "rope_packing",
+    "fiber_network",
+    "packing_network",
+    "RigidBodyFilter",
+    "QuasistaticPath",
     "UniaxialCompression",
     "PhaseDiagram",
     "OptimizeResult",

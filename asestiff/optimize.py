@@ -22,6 +22,7 @@ import scipy.sparse.linalg as spla
 from ase import Atoms
 
 from .calculators.base import StiffCalculator
+from .rigid import RigidBodyFilter
 
 from .kernels import relax as _relax
 from .kernels.lbfgs import two_loop_first, two_loop_second
@@ -187,6 +188,17 @@ class _ArrayObjective:
         if out is not None and "forces" in out:
             self.calc.store_results(atoms, out)
 
+    # -- the compiled loop's view: generalized coordinates = atom positions --
+
+    def compiled_start(self):
+        """``(q, atom positions (flat), rigid map, head, lipschitz)`` for the compiled loop."""
+        x = np.ascontiguousarray(self.x0(), dtype=float).copy()
+        return x, x.copy(), _relax.identity_map(self.dim), x.size, 1.0
+
+    def compiled_finish(self, q, xa, out):
+        self.last = out
+        self.sync(q, out)
+
 
 class _ASEObjective:
     """Generic path: anything with ASE's optimizable interface (Atoms, filters)."""
@@ -222,16 +234,61 @@ class _ASEObjective:
         self.obj.set_positions(x.reshape(self.shape))
 
 
+class _RigidArrayObjective(_ASEObjective):
+    """A :class:`asestiff.RigidBodyFilter` over an asestiff calculator.
+
+    The Python loop uses the filter's ASE interface; the compiled loop runs on
+    the filter's dof vector with the rigid map inside the kernel
+    (:func:`asestiff.kernels.relax.objective`), after a :meth:`rebase` so
+    that the rotations start at zero.
+    """
+
+    def __init__(self, filt):
+        _ASEObjective.__init__(self, filt)
+        self.filter = filt
+        self.atoms = filt.atoms
+        self.calc = self.atoms.calc
+        self.dim = self.calc.check_atoms(self.atoms)
+        self.cell = self.atoms.cell.array.copy()
+        self.n = len(self.atoms)
+
+    def length_scale(self):
+        return (abs(np.linalg.det(self.cell[: self.dim, : self.dim])) / self.n) ** (1.0 / self.dim)
+
+    def compiled_start(self):
+        filt, dim = self.filter, self.dim
+        filt.rebase()
+        q = np.ascontiguousarray(filt.get_dofs(), dtype=float).copy()
+        offsets = np.ascontiguousarray(filt.body_offsets, dtype=float)
+        k = filt.n_bodies
+        rigid = (np.ascontiguousarray(filt.free_indices, dtype=np.int64),
+                 np.ascontiguousarray(filt.centres, dtype=np.int64),
+                 np.ascontiguousarray(filt.anchors, dtype=np.int64),
+                 np.ascontiguousarray(filt.anchor_body, dtype=np.int64), offsets,
+                 np.ascontiguousarray(np.broadcast_to(np.eye(dim), (k, dim, dim))))
+        lever = float(np.sqrt(np.max(np.sum(offsets**2, axis=1)))) if len(offsets) else 0.0
+        xa = np.ascontiguousarray(self.atoms.positions[:, :dim]).ravel().copy()
+        return q, xa, rigid, (filt.n_free + k) * dim, 1.0 + lever
+
+    def compiled_finish(self, q, xa, out):
+        self.filter.set_dofs(q)
+        self.calc.store_results(self.atoms, out)
+
+
+
+
 class LBFGS:
     """L-BFGS with a Wolfe line search that stays exact below round-off.
 
     Parameters
     ----------
     atoms : ase.Atoms or ASE filter
-        With an asestiff calculator on plain ``Atoms`` the optimizer runs the
-        fast array path (and may use the analytic Hessian as preconditioner);
-        anything else goes through ``get_positions`` / ``get_forces`` /
-        ``get_potential_energy`` / ``set_positions``.
+        With an asestiff calculator on plain ``Atoms``, or on the atoms of a
+        :class:`asestiff.RigidBodyFilter`, the optimizer runs the compiled
+        loop on the calculator's term lists (plain ``Atoms`` may also use the
+        analytic Hessian as preconditioner); anything else goes through
+        ``get_positions`` / ``get_forces`` / ``get_potential_energy`` /
+        ``set_positions``.
     logfile : str, file or None
         ``'-'`` for stdout. Default None (silent): protocols run thousands of
         relaxations.
@@ -283,9 +340,13 @@ class LBFGS:
             raise ValueError(f"need 0 < c1 < 0.5 and c1 < c2 < 1, got c1={c1}, c2={c2}")
         self.atoms = atoms
         calc = getattr(atoms, "calc", None)
-        fast = (isinstance(calc, StiffCalculator) and isinstance(atoms, Atoms)
-                and not atoms.constraints)
-        self._obj = _ArrayObjective(atoms) if fast else _ASEObjective(atoms)
+        if isinstance(calc, StiffCalculator) and isinstance(atoms, Atoms) and not atoms.constraints:
+            self._obj = _ArrayObjective(atoms)
+        elif (isinstance(atoms, RigidBodyFilter)
+              and isinstance(getattr(atoms.atoms, "calc", None), StiffCalculator)):
+            self._obj = _RigidArrayObjective(atoms)
+        else:
+            self._obj = _ASEObjective(atoms)
         if maxstep is None:
             scale = self._obj.length_scale()
             maxstep = 0.1 * scale if scale else 0.2
@@ -383,7 +444,7 @@ class LBFGS:
     def _compiled_path_ok(self):
         """The compiled loop serves plain runs: no observers, log, or preconditioner."""
         obj = self._obj
-        return (isinstance(obj, _ArrayObjective) and not self.observers
+        return (isinstance(obj, (_ArrayObjective, _RigidArrayObjective)) and not self.observers
                 and self._logfile is None and self.precon is None
                 and obj.calc.verlet.default_skin > 0)
 
@@ -399,28 +460,28 @@ class LBFGS:
         start = time.perf_counter()
         obj = self._obj
         calc, dim, cell, n = obj.calc, obj.dim, obj.cell, obj.n
-        x = np.ascontiguousarray(obj.x0(), dtype=float).copy()
+        x, xa, rigid, head, lipschitz = obj.compiled_start()
         if not np.all(np.isfinite(x)):
             raise ValueError("positions contain NaN or inf")
-        x_nc = x.reshape(n, dim)
+        xa_nc = xa.reshape(n, dim)
         verlet = calc.verlet
-        terms = verlet.ensure(x_nc, cell)
+        terms = verlet.ensure(xa_nc, cell)
         g = np.empty_like(x)
-        e = _relax.energy_gradient(x, dim, *terms, g)
+        e = _relax.objective(x, dim, rigid, *terms, xa, g)
         nfev = 1
         ndof, m = x.size, self.memory.memory
         s_kn, y_kn = np.zeros((m, ndof)), np.zeros((m, ndof))
         rho_k, alpha_k = np.zeros(m), np.zeros(m)
         ring = np.zeros(2, np.int64)
         counters = np.zeros(3, np.int64)
-        out = np.array([e, obj.fmax(g)])
+        out = np.array([e, _relax.row_norm_max(g, dim, head)])
         # Adaptive skin: every trial point stays within half a skin of the list's
         # reference, so steps are capped by it. While lists expire within a few
         # iterations (large moves, e.g. from a random start) they are rebuilt
         # with a skin of 2 maxstep, so that maxstep, not the skin, limits steps;
         # once they last, with the calculator's (cheaper lists).
         skin0 = verlet.default_skin
-        wide = max(skin0, 2.0 * self.maxstep)
+        wide = max(skin0, 2.0 * self.maxstep * lipschitz)
         last_build = 0
         message = ""
         status = None
@@ -431,7 +492,7 @@ class LBFGS:
                 status = _relax.MAX_ITER
                 break
             status = _relax.lbfgs_iterations(
-                x, g, e, dim, *terms, s_kn, y_kn, rho_k, alpha_k,
+                x, g, e, dim, rigid, *terms, xa, head, lipschitz, s_kn, y_kn, rho_k, alpha_k,
                 ring, verlet.x_ref.ravel(), 0.5 * verlet.skin,
                 float(fmax),
                 target, self.maxstep, int(steps), check_every if stop is not None else 0,
@@ -439,7 +500,7 @@ class LBFGS:
             e = float(out[0])
             if status == _relax.REBUILD:
                 short = counters[0] - last_build < 5
-                terms = verlet.rebuild(x_nc, cell, skin=wide if short else skin0)
+                terms = verlet.rebuild(xa_nc, cell, skin=wide if short else skin0)
                 last_build = counters[0]
                 # No re-evaluation: the old lists were still exact at x (every
                 # point evaluated lies within half a skin of their reference).
@@ -462,10 +523,9 @@ class LBFGS:
         elif status == _relax.NONFINITE:
             message = "energy became non-finite"
         self.nsteps += nit
-        final = calc.evaluate(x_nc, cell, forces=True)
+        final = calc.evaluate(xa_nc, cell, forces=True)
         nfev += 1
-        obj.last = final
-        obj.sync(x, final)
+        obj.compiled_finish(x, xa, final)
         self.result = OptimizeResult(converged=bool(converged), nit=nit, nfev=nfev, fmax=fm,
                                      energy=float(e), message=message,
                                      seconds=time.perf_counter() - start)

@@ -26,10 +26,11 @@ import numpy as np
 from numba import njit
 
 from .lbfgs import two_loop_first, two_loop_second
+from .rigid import generalized_forces, rigid_positions
 from .bend import bend_terms_2d, bend_terms_3d
 from .central import pair_terms_2d, pair_terms_3d
 
-__all__ = ["lbfgs_iterations", "energy_gradient", "CONVERGED", "TARGET", "MAX_ITER",
+__all__ = ["lbfgs_iterations", "energy_gradient", "objective", "identity_map", "row_norm_max", "CONVERGED", "TARGET", "MAX_ITER",
            "REBUILD", "CHECK", "LS_FAILED", "NONFINITE"]
 
 CONVERGED, TARGET, MAX_ITER, REBUILD, CHECK, LS_FAILED, NONFINITE = range(7)
@@ -64,14 +65,49 @@ def energy_gradient(x, dim, pairs, bonds, bends, g):
     return e
 
 
+def identity_map(dim):
+    """The ``rigid`` argument of :func:`objective` for plain atoms (q = x)."""
+    return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+            np.zeros(0, np.int64), np.zeros((0, dim)), np.zeros((0, dim, dim)))
+
+
 @njit(cache=True)
-def _row_norm_max(v, dim):
+def objective(q, dim, rigid, pairs, bonds, bends, xa, g):
+    """Energy at the generalized coordinates ``q``; gradient into ``g``, atom positions into ``xa``.
+
+    ``rigid = (free_n, centre_k, anchor_a, body_a, b_ac, orient_k)`` is the
+    rigid map of :mod:`asestiff.kernels.rigid` (dof vector ``q``), or
+    :func:`identity_map` (all arrays empty: ``q`` are the atom positions).
+    """
+    free_n, centre_k, anchor_a, body_a, b_ac, orient_k = rigid
+    if free_n.shape[0] == 0 and centre_k.shape[0] == 0:
+        for a in range(q.shape[0]):
+            xa[a] = q[a]
+        return energy_gradient(q, dim, pairs, bonds, bends, g)
+    rigid_positions(q, dim, free_n, centre_k, anchor_a, body_a, b_ac, orient_k, xa)
+    ga = np.empty(xa.shape[0])
+    e = energy_gradient(xa, dim, pairs, bonds, bends, ga)
+    # Linear in its force argument: the atom gradient gives the generalized gradient.
+    generalized_forces(q, xa, ga, dim, free_n, centre_k, anchor_a, body_a, g)
+    return e
+
+
+@njit(cache=True)
+def row_norm_max(v, dim, head):
+    """Largest row norm of ``v``: rows of ``dim`` entries up to ``head``, then rows of
+    3 (3D) or 1 (2D) entries (the rotations of rigid bodies)."""
     best = 0.0
-    n = v.shape[0] // dim
-    for i in range(n):
+    for i in range(head // dim):
         acc = 0.0
         for c in range(dim):
             acc += v[dim * i + c] ** 2
+        if acc > best:
+            best = acc
+    width = 3 if dim == 3 else 1
+    for i in range((v.shape[0] - head) // width):
+        acc = 0.0
+        for c in range(width):
+            acc += v[head + width * i + c] ** 2
         if acc > best:
             best = acc
     return np.sqrt(best)
@@ -115,11 +151,11 @@ def _interpolate(a0, f0, d0, a1, f1, d1, use_energy):
 
 
 @njit(cache=True)
-def _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pairs, bonds, bends):
-    """Energy f, slope df at x + α p (into xt, gt); round-off flag; descent test."""
+def _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid, pairs, bonds, bends):
+    """Energy f, slope df at x + α p (into xt, gt; atoms into xat); round-off flag; descent test."""
     for a in range(x.shape[0]):
         xt[a] = x[a] + alpha * p[a]
-    f = energy_gradient(xt, dim, pairs, bonds, bends, gt)
+    f = objective(xt, dim, rigid, pairs, bonds, bends, xat, gt)
     df = _dot(gt, p)
     rnd = abs(f - f0) <= tol_f
     desc = np.isfinite(f) and (f <= f0 + c1 * alpha * df0 or (rnd and df <= (2 * c1 - 1) * df0))
@@ -127,13 +163,21 @@ def _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pairs, bonds, bends):
 
 
 @njit(cache=True)
-def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alpha_k, ring, x_ref, half_skin, fmax, target,
-                     maxstep, max_iter, check_every, c1, c2, max_ls, out, counters):
+def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipschitz, s_kn, y_kn,
+                     rho_k, alpha_k, ring, x_ref, half_skin, fmax, target, maxstep, max_iter,
+                     check_every, c1, c2, max_ls, out, counters):
     """Run L-BFGS iterations from (x, g, e0) in place until a status is reached.
 
-    ``ring`` = [count, next] of the (s, y) ring buffer ``s_kn``, ``y_kn``,
-    ``rho_k`` (kept across calls); ``counters`` = [nit, nfev, failures]
-    (accumulated); ``out`` = [energy, fmax] on return. Returns the status.
+    ``x`` are the generalized coordinates of ``rigid`` (:func:`objective`),
+    ``xa`` the atom positions of the current point (updated in place),
+    ``x_ref`` the atom positions the term lists were built at. Row norms
+    (fmax, step caps) follow :func:`row_norm_max` with ``head``; an atom moves
+    by at most ``lipschitz`` × the largest row of a step (1 for plain atoms,
+    1 + the largest anchor lever arm with rigid bodies), which is how steps
+    are kept within the Verlet skin. ``ring`` = [count, next] of the (s, y)
+    ring buffer ``s_kn``, ``y_kn``, ``rho_k`` (kept across calls);
+    ``counters`` = [nit, nfev, failures] (accumulated); ``out`` =
+    [energy, fmax] on return. Returns the status.
     """
     ndof = x.shape[0]
     m = s_kn.shape[0]
@@ -142,9 +186,11 @@ def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alph
     gt = np.empty(ndof)
     xb = np.empty(ndof)
     gb = np.empty(ndof)
+    xat = np.empty(xa.shape[0])
+    xab = np.empty(xa.shape[0])
     e = e0
     out[0] = e
-    out[1] = _row_norm_max(g, dim)
+    out[1] = row_norm_max(g, dim, head)
     while True:
         # -- direction: two-loop recursion, H0 = (s·y / y·y) I of the newest pair --
         count = ring[0]
@@ -171,11 +217,11 @@ def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alph
                 p[a] = -g[a]
             slope = _dot(g, p)
         # -- step cap: maxstep and the Verlet skin ---------------------------------
-        allowed = half_skin - _displacement_max(x, x_ref, dim)
+        allowed = half_skin - _displacement_max(xa, x_ref, dim)
         if allowed < 0.25 * half_skin:
             return REBUILD
-        pnorm = _row_norm_max(p, dim)
-        amax = min(maxstep, allowed) / max(pnorm, 1e-300)
+        pnorm = row_norm_max(p, dim, head)
+        amax = min(maxstep, allowed / lipschitz) / max(pnorm, 1e-300)
         alpha = amax if ring[0] == 0 else min(1.0, amax)
         # -- strong-Wolfe line search (N&W Alg. 3.5/3.6, round-off safe) -----------
         f0, df0 = e, slope
@@ -188,8 +234,8 @@ def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alph
         f_acc = 0.0
         f_best = 0.0
         for it in range(max_ls):
-            f, df, rnd, desc = _trial(x, p, alpha, xt, gt, f0, df0, tol_f, c1, dim, pairs, bonds,
-                                      bends)
+            f, df, rnd, desc = _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid,
+                                      pairs, bonds, bends)
             counters[1] += 1
             if not desc or (it > 0 and f >= f_prev and not rnd):
                 a_lo, f_lo, df_lo = a_prev, f_prev, df_prev
@@ -203,6 +249,7 @@ def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alph
             if df >= 0:
                 xb[:] = xt
                 gb[:] = gt
+                xab[:] = xat
                 f_best = f
                 have_best = True
                 a_lo, f_lo, df_lo = alpha, f, df
@@ -212,6 +259,7 @@ def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alph
             a_prev, f_prev, df_prev = alpha, f, df
             xb[:] = xt
             gb[:] = gt
+            xab[:] = xat
             f_best = f
             have_best = True
             alpha = min(4.0 * alpha, amax)
@@ -227,8 +275,8 @@ def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alph
                 hi_b = max(a_lo + 0.1 * width, a_hi - 0.1 * width)
                 if not (lo_b <= a <= hi_b):
                     a = 0.5 * (a_lo + a_hi)
-                f, df, rnd, desc = _trial(x, p, a, xt, gt, f0, df0, tol_f, c1, dim, pairs, bonds,
-                                          bends)
+                f, df, rnd, desc = _trial(x, p, a, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid,
+                                          pairs, bonds, bends)
                 counters[1] += 1
                 if not desc or (f >= f_lo and not rnd and a_lo != 0.0):
                     a_hi, f_hi, df_hi = a, f, df
@@ -242,12 +290,14 @@ def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alph
                     a_lo, f_lo, df_lo = a, f, df
                     xb[:] = xt
                     gb[:] = gt
+                    xab[:] = xat
                     f_best = f
                     have_best = True
         if not ok and have_best:
             # No strong-Wolfe point was isolated, but this one decreases the energy.
             xt[:] = xb
             gt[:] = gb
+            xat[:] = xab
             f_acc = f_best
             ok = True
         if not ok:
@@ -278,9 +328,10 @@ def lbfgs_iterations(x, g, e0, dim, pairs, bonds, bends, s_kn, y_kn, rho_k, alph
             ring[0] = min(ring[0] + 1, m)
         x[:] = xt
         g[:] = gt
+        xa[:] = xat
         e = f_acc
         counters[0] += 1
-        fm = _row_norm_max(g, dim)
+        fm = row_norm_max(g, dim, head)
         out[0] = e
         out[1] = fm
         if fm <= fmax:
