@@ -375,7 +375,23 @@ def open_store(url):
     db = ase.db.connect(os.fspath(url) if isinstance(url, os.PathLike) else url)
     if _is_sqlite(db):
         db.lock = None
+        path = db.filename
+        if path != ":memory:" and (not os.path.exists(path) or os.path.getsize(path) == 0):
+            _create_tables(db)
     return db
+
+
+def _create_tables(db):
+    """Create the tables of a new SQLite file while holding SQLite's write lock.
+
+    ase.db looks for its tables and then creates them; two processes creating
+    one file at once race on that ("table systems already exists", or a
+    half-made file read as an old format). Under ``BEGIN IMMEDIATE`` the second
+    waits for the first, then finds the tables.
+    """
+    with db:
+        db.connection.execute("BEGIN IMMEDIATE")
+        db.count()
 
 
 def _is_sqlite(db):

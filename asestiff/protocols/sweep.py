@@ -631,13 +631,17 @@ class SweepRunner:
                                 "while this task was in flight")
                         result = None if exc is not None else future.result()
                         self._finished(db, key, params, result, exc, results, progress)
-                if broken and client is None and not pending:
+                if broken and client is None and not pending and queue:
                     executor.shutdown(wait=True)
                     rebuilds += 1
                     if rebuilds > _POOL_REBUILDS:
                         progress.log(f"{self.name}: the process pool broke {rebuilds} times; "
                                      f"{len(queue)} tasks are left for the next run")
-                        queue.clear()
+                        error = RuntimeError(f"not run: the process pool broke {rebuilds} "
+                                             "times")
+                        while queue:
+                            key, params = queue.popleft()
+                            self._finished(db, key, params, None, error, results, progress)
                         break
                     progress.log(f"{self.name}: a worker process died; starting a new pool")
                     executor = self._new_pool(len(queue) or 1)
