@@ -12,6 +12,7 @@ write: the result is then kept in a fallback file, named in the message);
 import argparse
 import math
 import os
+import re
 import sqlite3
 import sys
 import warnings
@@ -282,11 +283,9 @@ def _figures(db, outdir, prefix=""):
 
     # One figure, one code version and one protocol: rows of older minor
     # versions (other algorithms) are left out, mixed protocols are named.
-    def minor(row):
-        try:
-            return tuple(int(p) for p in str(row.get("version", "0.0")).split(".")[:2])
-        except ValueError:
-            return (0, 0)
+    def minor(row):  # (major, minor); (0, 0) for a version asestiff did not write
+        match = re.match(r"(\d+)\.(\d+)", str(row.get("version", "0.0")))
+        return (int(match[1]), int(match[2])) if match else (0, 0)
     if rows:
         newest = max(minor(r) for r in rows)
         old = [r for r in rows if minor(r) != newest]

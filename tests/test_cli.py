@@ -393,10 +393,24 @@ def test_plot_a_database_of_another_program(tmp_path, capsys):
     with ase.db.connect(str(db)) as con:
         con.write(Atoms("H2", positions=[[0, 0, 0], [0, 0, 0.7]]), relaxed=True)
         con.write(Atoms("H2", positions=[[0, 0, 0], [0, 0, 0.7]]), dim=2, phi0="high")
+        con.write(Atoms("H2", positions=[[0, 0, 0], [0, 0, 0.7]]), version=7)
     assert main(["plot", "--db", str(db), "--outdir", str(tmp_path / "figs")]) == 2
     captured = capsys.readouterr()
     assert "no asestiff rope-model rows" in captured.err and "Traceback" not in captured.err
-    assert "2 rows are not asestiff rope-model results" in captured.out
+    assert "3 rows are not asestiff rope-model results" in captured.out
+    # Mixed with real rows (and one foreign row shaped like them, of version 7):
+    # the figure is drawn from the asestiff rows.
+    for seed, phi0 in enumerate((0.65, 0.75)):
+        store.write_result(str(db), sweep_tasks.rope_result(2, 30, phi0, 1.0, seed),
+                           dict(dim=2, n=30, phi0=phi0, lambda_c=1.0, seed=seed))
+    with ase.db.connect(str(db)) as con:
+        con.write(Atoms("H"), dim=2, n=30, phi0=0.7, lambda_c=1.0, seed=0, task="x1",
+                  version=7)
+    assert main(["plot", "--db", str(db), "--outdir", str(tmp_path / "figs")]) == 0
+    out = capsys.readouterr().out
+    assert "3 rows are not asestiff rope-model results" in out
+    assert "1 rows of asestiff < 0." in out                   # version 7 is not asestiff's
+    assert (tmp_path / "figs" / "phase_diagram_2d_n30.png").exists()
 
 
 def test_plot_counts_duplicated_samples_once(tmp_path, capsys, fake_sample):
