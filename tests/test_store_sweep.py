@@ -342,3 +342,11 @@ def test_task_keys_that_read_as_numbers_are_stored(tmp_path, monkeypatch):
         atoms = ase.Atoms("X", cell=[1, 1, 1], pbc=True)
         store.write_result(db, dict(atoms=atoms, key_value_pairs={}, data={}), params)
         assert store.done_keys(db) == {key}
+
+
+def test_phi0_beyond_the_growth_limit_fails_once_up_front(db_path):
+    with pytest.raises(ValueError, match=r"phi0 = \[0.85, 0.9\] above 0.82"):
+        PhaseDiagram(2, 30, (0.5, 0.85, 0.9), samples=3, db=db_path, workers=1)
+    with pytest.raises(ValueError, match="above 0.62"):
+        PhaseDiagram(3, 30, 0.63, samples=3, db=db_path, workers=1)
+    PhaseDiagram(2, 30, 0.85, samples=1, db=db_path, task=fake_task)  # its own task decides

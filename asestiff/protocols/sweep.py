@@ -782,10 +782,23 @@ class PhaseDiagram:
             if scheduler is None and workers != 1:
                 _check_picklable(task)
         self.task = task
+        if task is None:
+            self._check_growth_limit()
         if not isinstance(progress, bool):
             raise ValueError(f"progress must be True or False, got {progress!r}")
         self.progress = progress
         self._results = None
+
+    def _check_growth_limit(self):
+        """φ0 above what the default task's packings reach fails once, here, not per task."""
+        try:
+            from ..build.rope_packing import PHI_MAX
+        except ImportError:  # the task reports it then
+            return
+        high = [v for v in self.phi0 if v > PHI_MAX[self.dim]]
+        if high:
+            raise ValueError(f"phi0 = {high} above {PHI_MAX[self.dim]}, the largest phi0 "
+                             f"that radius growth reaches in {self.dim}D")
 
     # -- parameters ------------------------------------------------------------------
 
