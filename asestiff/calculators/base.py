@@ -19,6 +19,29 @@ subclass only says how its lists are built (:meth:`StiffCalculator.build_terms`)
 and which energy part each list is; energies, forces, stress, the Hessian,
 the nonaffine force Ξ and the optimizer's compiled loop
 (:mod:`asestiff.kernels.relax`) are the same code for every model.
+
+Image flags
+-----------
+A fixed-topology term carries an integer lattice shift written for one
+configuration, the *reference*: the positions of the first evaluation after
+the topology was set (or those given to :meth:`StiffCalculator.set_reference`).
+Energy, forces, stress, Hessian and Ξ must not depend on which periodic image
+of a particle ``atoms.positions`` holds (``atoms.wrap()``, or any particle
+moved by a lattice vector). So, as LAMMPS does with its image flags, every
+build of the term lists computes per-particle image flags by continuity,
+
+    n_i = round(s_i − s_i,ref),   s = x @ inv(cell)   (fractional coordinates),
+
+and the lists use the shift ``shift − n_j + n_i`` for a term from i to j
+(its vector ``x_j − x_i + (shift − n_j + n_i) @ cell`` is the one at the
+reference, followed continuously). Fractional coordinates do not change under
+``set_cell(..., scale_atoms=True)``, so strain leaves the flags alone. Between
+two builds no particle moves more than skin/2, so no flag can change; a wrap
+moves a particle by a whole lattice vector, which the Verlet list sees as a
+displacement and rebuilds for. The compiled optimizer loop therefore needs no
+flags of its own. **Assumption:** the nonaffine displacement of every particle
+since the reference stays below half a cell width (true in quasistatic
+protocols); a larger jump is taken for a jump to another image.
 """
 
 import numpy as np
@@ -32,7 +55,8 @@ from ..kernels.central import pair_terms, pair_terms_affine, pair_terms_hessian
 from ..kernels.neighbors import max_displacement_sq
 
 __all__ = ["StiffCalculator", "VerletList", "empty_central", "empty_bends", "as_float_array",
-           "positive_scalar", "as_index_array", "as_shift_array"]
+           "positive_scalar", "as_index_array", "as_shift_array", "image_shifts",
+           "perpendicular_widths"]
 
 
 def as_float_array(value, name, shape=None):
@@ -88,6 +112,32 @@ def as_shift_array(value, name, m):
             or (np.all(np.isfinite(arr)) and np.array_equal(arr, np.rint(arr)))):
         raise ValueError(f"{name} must be integers")
     return np.ascontiguousarray(arr, dtype=np.int64)
+
+
+def image_shifts(shift_mc, i_m, j_m, flags_nc):
+    """Shifts of terms i → j for positions with image flags ``flags_nc`` (module docstring).
+
+    Parameters
+    ----------
+    shift_mc : (M, 3) int
+        Shifts written for the reference configuration.
+    i_m, j_m : (M,) int
+        Start and end particle of each term.
+    flags_nc : (N, dim) int
+        Image flags ``round(s − s_ref)``.
+
+    Returns
+    -------
+    (M, dim) int64 contiguous: ``shift − n_j + n_i``.
+    """
+    dim = flags_nc.shape[1]
+    return np.ascontiguousarray(shift_mc[:, :dim] - flags_nc[j_m] + flags_nc[i_m],
+                                dtype=np.int64)
+
+
+def perpendicular_widths(h):
+    """Perpendicular widths V / |face| of the cell rows ``h`` (dim, dim): 1 / |column k of h⁻¹|."""
+    return 1.0 / np.linalg.norm(np.linalg.inv(h), axis=0)
 
 
 def empty_central(dim, mode):
@@ -193,7 +243,17 @@ class StiffCalculator(Calculator):
             raise TypeError(f"{type(self).__name__} got unknown arguments {sorted(unknown)}")
         # Before Calculator.__init__, which may call set().
         self.verlet = VerletList(self._build_terms_checked, 0.3)
+        self._s_ref = None
+        #: (N, dim) int64 image flags of the last build of the term lists (module docstring).
+        self.image_flags = None
         Calculator.__init__(self, **kwargs)
+
+    def _topology_changed(self):
+        """After a new topology: no results, no lists, no reference configuration."""
+        self.reset()
+        self.verlet.invalidate()
+        self._s_ref = None
+        self.image_flags = None
 
     @property
     def implemented_properties(self):
@@ -225,10 +285,110 @@ class StiffCalculator(Calculator):
         """The scalar parameters as a dict (what :meth:`copy` passes on)."""
         return {name: self.parameters[name] for name in self.parameter_names}
 
+    # -- reference configuration and image flags ---------------------------------
+
+    @property
+    def reference_fractional(self):
+        """(N, dim) fractional coordinates the topology's shifts refer to (None until set).
+
+        Taken at the first evaluation after the topology was set, or by
+        :meth:`set_reference`; kept by parameter changes, :meth:`reset` and
+        :meth:`copy`.
+        """
+        return None if self._s_ref is None else self._s_ref.copy()
+
+    def set_reference(self, positions, cell=None):
+        """Declare the configuration the topology's shifts were written for.
+
+        Parameters
+        ----------
+        positions : ase.Atoms or (N, dim) float
+            The atoms (their positions and cell), or positions in ``cell``.
+        cell : (3, 3) float
+            Needed with an array of positions.
+
+        Needed only if the positions of the first evaluation are not those
+        the shifts were built for (e.g. the atoms were wrapped after the
+        topology was made but before they were first evaluated).
+        """
+        if cell is None:
+            if not hasattr(positions, "cell"):
+                raise ValueError("cell is required when positions is an array")
+            x_nc, cell = self._positions(positions)
+        else:
+            x_nc, cell = self._check_arrays(np.ascontiguousarray(positions, dtype=float), cell,
+                                            reference=False)
+        dim = x_nc.shape[1]
+        self._s_ref = x_nc @ np.linalg.inv(cell[:dim, :dim])
+        self.image_flags = None
+        self.reset()
+        self.verlet.invalidate()
+
+    def image_flags_at(self, x_nc, cell):
+        """Image flags n = round(s − s_ref) (N, dim) int64 of positions ``x_nc`` in ``cell``.
+
+        The first call after the topology was set (with no
+        :meth:`set_reference`) makes ``x_nc`` the reference and returns zeros.
+        """
+        x_nc = np.asarray(x_nc, dtype=float)
+        dim = x_nc.shape[1]
+        s_nc = x_nc @ np.linalg.inv(np.asarray(cell, dtype=float)[:dim, :dim])
+        if self._s_ref is None:
+            self._s_ref = s_nc
+        elif self._s_ref.shape != s_nc.shape:
+            raise ValueError(f"x_nc: shape {x_nc.shape}, but the reference configuration of this "
+                             f"calculator has shape {self._s_ref.shape}")
+        return np.rint(s_nc - self._s_ref).astype(np.int64)
+
+    def contact_range(self):
+        """Largest centre distance at which a particle meets another (or its own image)."""
+        return 0.0
+
+    def _copy_reference_to(self, other):
+        """Give ``other`` (a copy) this calculator's reference configuration."""
+        other._s_ref = None if self._s_ref is None else self._s_ref.copy()
+        return other
+
     # -- arrays --------------------------------------------------------------------
 
     def _build_terms_checked(self, x_nc, cell, skin):
-        return self.build_terms(x_nc, cell, x_nc.shape[1], skin)
+        dim = x_nc.shape[1]
+        self.check_geometry(x_nc, cell, skin)
+        return self.build_terms(x_nc, cell, dim, skin)
+
+    def check_geometry(self, x_nc, cell, skin=None):
+        """Reject cells in which these positions cannot be evaluated correctly.
+
+        * ``skin / 2`` must stay below the narrowest perpendicular width of the
+          cell, so that moving a particle by a lattice vector (a wrap) always
+          counts as a displacement that rebuilds the lists (module docstring).
+        * A 3D cell in which every particle lies in one lattice plane and the
+          cell is thinner across that plane than :meth:`contact_range` is a 2D
+          sample given ``pbc = True``: each particle would overlap its own
+          periodic images across the plane (rope model: E ≈ 3.7 instead of
+          9e-6). It raises, with the 2D set-up in the message. Contacts with
+          own images in a genuinely 3D (or 2D) small cell are legitimate
+          periodic physics and are counted by the pair search.
+        """
+        dim = x_nc.shape[1]
+        h = np.asarray(cell, dtype=float)[:dim, :dim]
+        width = perpendicular_widths(h)
+        skin = self.verlet.default_skin if skin is None else float(skin)
+        if 0.5 * skin >= width.min():
+            raise ValueError(f"skin: half the skin ({0.5 * skin:.4g}) must stay below the "
+                             f"narrowest width of the cell ({width.min():.4g}), or a particle "
+                             "moved by a lattice vector would go unnoticed")
+        reach = self.contact_range()
+        if dim == 3 and reach > 0 and len(x_nc):
+            s_nc = x_nc @ np.linalg.inv(h)
+            for k in range(3):
+                if width[k] < reach and np.ptp(s_nc[:, k]) <= 1e-9:
+                    raise ValueError(
+                        f"cell: every particle lies in one lattice plane and the cell is only "
+                        f"{width[k]:.4g} thick across it, less than the contact distance "
+                        f"{reach:.4g}: each particle would overlap its own periodic images. "
+                        "This looks like a 2D sample: use pbc=(True, True, False) with "
+                        "cell[2] = (0, 0, 1) (see asestiff.cell)")
 
     def check_atoms(self, atoms):
         """Validate ``atoms`` against the topology; return its dimension (2 or 3)."""
@@ -251,19 +411,41 @@ class StiffCalculator(Calculator):
         """``(name, (M, 3) shifts)`` of each fixed-topology list (for validation)."""
         return ()
 
-    def _check_arrays(self, x_nc, cell):
-        """Shape and dtype checks of the array-level entry points (before any kernel)."""
+    def _check_arrays(self, x_nc, cell, reference=True):
+        """Shape, dtype and value checks of the array-level entry points (before any kernel).
+
+        ``x_nc`` must be a finite float64 array (N, dim) with N the number of
+        particles and dim 2 or 3 (that of the reference configuration, once
+        there is one); ``cell`` a finite, non-degenerate (3, 3) array, 2D
+        (``cell[2] = (0, 0, 1)``) for (N, 2) positions. Non-contiguous
+        positions are copied.
+        """
         if not isinstance(x_nc, np.ndarray) or x_nc.dtype != np.float64 or x_nc.ndim != 2:
-            raise ValueError("x_nc must be a float64 array of shape (N, dim)")
+            raise ValueError("x_nc must be a float64 array of shape (N, dim), got "
+                             f"{type(x_nc).__name__} {getattr(x_nc, 'dtype', '')} "
+                             f"{getattr(x_nc, 'shape', '')}")
         if x_nc.shape[0] != self.n_atoms or x_nc.shape[1] not in (2, 3):
-            raise ValueError(f"x_nc must have shape ({self.n_atoms}, dim) with dim 2 or 3, "
-                             f"got {x_nc.shape}")
-        cell = np.asarray(cell, dtype=float)
+            raise ValueError(f"x_nc must have shape ({self.n_atoms}, dim) with dim 2 or 3 "
+                             f"({self.size_name} has {self.n_atoms} particles), got {x_nc.shape}")
+        dim = x_nc.shape[1]
+        if reference and self._s_ref is not None and self._s_ref.shape[1] != dim:
+            ref = self._s_ref.shape[1]
+            raise ValueError(f"x_nc: this calculator was set up for a {ref}D system (its "
+                             f"reference positions are (N, {ref})), got (N, {dim}) positions"
+                             + ("; pass x[:, :2] of a 2D system" if ref == 2 else ""))
+        if not np.all(np.isfinite(x_nc)):
+            raise ValueError("x_nc contains NaN or inf")
+        try:
+            cell = np.asarray(cell, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError("cell must be a finite (3, 3) array of numbers") from None
         if cell.shape != (3, 3) or not np.all(np.isfinite(cell)):
             raise ValueError(f"cell must be a finite (3, 3) array, got shape {cell.shape}")
-        if x_nc.shape[1] == 2 and not (np.allclose(cell[2], (0.0, 0.0, 1.0))
-                                       and np.allclose(cell[:2, 2], 0.0)):
+        if dim == 2 and not (np.allclose(cell[2], (0.0, 0.0, 1.0))
+                             and np.allclose(cell[:2, 2], 0.0)):
             raise ValueError("cell: (N, 2) positions need a 2D cell (cell[2] = (0, 0, 1))")
+        if cell_volume(cell, dim) <= 1e-300:
+            raise ValueError(f"cell: degenerate cell (zero volume): {cell.tolist()}")
         if not x_nc.flags.c_contiguous:
             x_nc = np.ascontiguousarray(x_nc)
         return x_nc, cell
@@ -271,8 +453,9 @@ class StiffCalculator(Calculator):
     def evaluate(self, x_nc, cell, forces=True, stress=False):
         """Energy parts, forces and virial for positions ``x_nc`` (N, dim).
 
-        The array-level fast path (no ASE state machinery); shapes are
-        checked, contents are assumed valid (see :meth:`check_atoms`).
+        The array-level fast path (no ASE state machinery); shapes, types
+        and finiteness are checked (:meth:`_check_arrays`), the cell when the
+        lists are rebuilt (:meth:`check_geometry`, the pair search).
 
         Returns
         -------
@@ -314,7 +497,7 @@ class StiffCalculator(Calculator):
         pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
         parts = [pair_terms_hessian(x_nc, *lst[:5], lst[5], psd) for lst in (pairs, bonds)]
         if len(bends[0]):
-            parts.append(bend_terms_hessian(x_nc, *bends))
+            parts.append(bend_terms_hessian(x_nc, *bends, psd))
         ndof = dim * len(x_nc)
         return sp.coo_matrix(
             (np.concatenate([p[2] for p in parts]),

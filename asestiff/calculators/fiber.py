@@ -21,7 +21,7 @@ from ..kernels.bend import bend_angles
 from ..kernels.central import REPULSIVE, SPRING
 from ..kernels.neighbors import centre_pairs, shift_offsets
 from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_array,
-                   empty_bends, empty_central)
+                   empty_bends, empty_central, image_shifts, perpendicular_widths)
 
 __all__ = ["FiberCalculator", "rest_geometry", "bend_triples"]
 
@@ -104,7 +104,11 @@ class FiberCalculator(StiffCalculator):
     rest_lengths : (M,) float
         ℓ_0 > 0.
     shifts : (M, 3) int, optional
-        Lattice shifts: a bond's vector is ``x[j] − x[i] + shift @ cell``.
+        Lattice shifts: a bond's vector is ``x[j] − x[i] + shift @ cell`` in
+        the reference configuration (the first evaluation, or
+        :meth:`set_reference`); afterwards the images of the atoms are
+        followed by continuity, so wrapping atoms changes nothing
+        (:mod:`asestiff.calculators.base`, "Image flags").
     bend_pairs : (K, 2) int, optional
         Indices into ``bonds`` of two bonds that share one atom.
     rest_angles : (K,) float, optional
@@ -190,8 +194,7 @@ class FiberCalculator(StiffCalculator):
             if k else np.zeros(0)
         self.inclusions = self._check_inclusions(inclusions, n_atoms)
         self._n_atoms = n_atoms
-        self.reset()
-        self.verlet.invalidate()
+        self._topology_changed()
 
     @staticmethod
     def _check_inclusions(inclusions, n_atoms):
@@ -223,33 +226,53 @@ class FiberCalculator(StiffCalculator):
     def topology_shifts(self):
         return (("shifts", self.shifts),)
 
+    def contact_range(self):
+        inc = self.inclusions
+        if inc is None or len(inc["centres"]) == 0:
+            return 0.0
+        return 2.0 * float(inc["radii"].max())
+
     def copy(self):
-        """A new calculator with the same topology and parameters (no lists, no results)."""
-        return FiberCalculator(self.bonds, self.rest_lengths, self.shifts, self.bend_pairs,
-                               self.rest_angles, inclusions=self.inclusions, n_atoms=self.n_atoms,
-                               **self.scalar_parameters())
+        """A new calculator with the same topology, parameters and reference (no lists, no results)."""
+        return self._copy_reference_to(
+            FiberCalculator(self.bonds, self.rest_lengths, self.shifts, self.bend_pairs,
+                            self.rest_angles, inclusions=self.inclusions, n_atoms=self.n_atoms,
+                            **self.scalar_parameters()))
 
     # -- term lists --------------------------------------------------------------
 
     def build_terms(self, x_nc, cell, dim, skin):
-        """Bonds and bends (all active) and the inclusion pairs within contact + skin."""
+        """Bonds and bends (all active) and the inclusion pairs within contact + skin.
+
+        Bond and bend-segment shifts are corrected by the image flags of
+        ``x_nc`` (:attr:`image_flags`).
+        """
         h = np.ascontiguousarray(cell[:dim, :dim])
         params = self.parameters
-        bonds = (np.ascontiguousarray(self.bonds[:, 0]), np.ascontiguousarray(self.bonds[:, 1]),
-                 shift_offsets(np.ascontiguousarray(self.shifts[:, :dim]), h),
-                 self.rest_lengths, params["mu"] / self.rest_lengths, SPRING)
+        k_b = params["mu"] / self.rest_lengths
+        kb_t = params["kappa"] / self._ell_bend
+        for name, values in (("rest_lengths: mu / rest_length", k_b),
+                             ("rest_lengths: kappa / (mean rest length at a bend)", kb_t)):
+            if not np.all(np.isfinite(values)):
+                raise ValueError(f"{name} overflows (a rest length too short for the moduli)")
+        flags = self.image_flags_at(x_nc, cell)
+        self.image_flags = flags
+        i_m, j_m = self.bonds[:, 0], self.bonds[:, 1]
+        bonds = (np.ascontiguousarray(i_m), np.ascontiguousarray(j_m),
+                 shift_offsets(image_shifts(self.shifts, i_m, j_m, flags), h),
+                 self.rest_lengths, k_b, SPRING)
         if len(self.bend_pairs):
             c, a, b, sa, sb = self._triples
-            bends = (c, a, b, shift_offsets(np.ascontiguousarray(sa[:, :dim]), h),
-                     shift_offsets(np.ascontiguousarray(sb[:, :dim]), h), self.rest_angles,
-                     params["kappa"] / self._ell_bend)
+            # u = x_a − x_c + sa @ cell: a term from c to a, and likewise to b.
+            bends = (c, a, b, shift_offsets(image_shifts(sa, c, a, flags), h),
+                     shift_offsets(image_shifts(sb, c, b, flags), h), self.rest_angles, kb_t)
         else:
             bends = empty_bends(dim)
         inc = self.inclusions
         if inc is None or len(inc["centres"]) == 0:
             return empty_central(dim, REPULSIVE), bonds, bends
         reduced, _ = reduced_cell(cell, dim)
-        widths = 1.0 / np.linalg.norm(np.linalg.inv(reduced), axis=0)
+        widths = perpendicular_widths(reduced)
         reach = 2.0 * float(inc["radii"].max()) + skin
         if reach >= widths.min():
             raise ValueError(f"cell: its narrowest width {widths.min():.4g} is below the "
@@ -263,10 +286,16 @@ class FiberCalculator(StiffCalculator):
 
     # -- derived quantities ------------------------------------------------------
 
+    def bond_shifts(self, atoms):
+        """(M, dim) shifts of the bonds for the images ``atoms.positions`` holds now."""
+        x_nc, cell = self._positions(atoms)
+        return image_shifts(self.shifts, self.bonds[:, 0], self.bonds[:, 1],
+                            self.image_flags_at(x_nc, cell))
+
     def bond_tensions(self, atoms):
         """Per-bond length ℓ and tension μ (ℓ − ℓ_0)/ℓ_0 (> 0 stretched), both (M,)."""
-        dim = self.check_atoms(atoms)
-        x = atoms.positions[:, :dim]
-        d = x[self.bonds[:, 1]] - x[self.bonds[:, 0]] + self.shifts[:, :dim] @ atoms.cell.array[:dim, :dim]
+        x, cell = self._positions(atoms)
+        dim = x.shape[1]
+        d = x[self.bonds[:, 1]] - x[self.bonds[:, 0]] + self.bond_shifts(atoms) @ cell[:dim, :dim]
         length = np.linalg.norm(d, axis=1)
         return length, self.parameters["mu"] * (length - self.rest_lengths) / self.rest_lengths

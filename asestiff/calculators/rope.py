@@ -16,7 +16,7 @@ from ..cell import reduced_cell
 from ..kernels.central import REPULSIVE, ROPE, filter_ropes
 from ..kernels.neighbors import pair_search, shift_offsets
 from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_array,
-                   empty_bends)
+                   empty_bends, image_shifts)
 
 __all__ = ["RopeCalculator"]
 
@@ -35,8 +35,13 @@ class RopeCalculator(StiffCalculator):
         Rest lengths ℓ_0 (> 0); a rope is taut for ℓ > λ_c ℓ_0.
     shifts : (M, 3) int, optional
         Lattice shift of each rope: its vector is
-        ``x[j] - x[i] + shifts @ cell``. Zeros if omitted. In 2D the third
-        component must be zero.
+        ``x[j] - x[i] + shifts @ cell`` in the *reference configuration*, the
+        positions of the first evaluation (or :meth:`set_reference`). Later
+        the calculator follows each particle's image by continuity, so which
+        periodic image ``atoms.positions`` holds (``atoms.wrap()``) does not
+        matter (:mod:`asestiff.calculators.base`, "Image flags"; assumes a
+        nonaffine displacement below half a cell width since the reference).
+        Zeros if omitted. In 2D the third component must be zero.
     mu : float
         Rope modulus μ (default 1e-5).
     mu_p : float
@@ -49,6 +54,12 @@ class RopeCalculator(StiffCalculator):
 
     Notes
     -----
+    A particle in a periodic cell narrower than its contact distance touches
+    its own images; those contacts are counted (each once), as periodic
+    boundary conditions demand. A 3D cell in which all particles lie in one
+    lattice plane, thinner across it than 2 max(radii), is rejected as a 2D
+    sample given ``pbc = True`` (:meth:`check_geometry`).
+
     Properties: ``energy``, ``free_energy`` (equal: no entropy), ``forces``,
     ``stress`` (ASE Voigt, σ = (1/V) ∂E/∂ε), ``energy_rope``,
     ``energy_repulsion``. Only what is requested is computed: an energy-only
@@ -87,8 +98,7 @@ class RopeCalculator(StiffCalculator):
         self.ropes = ropes
         self.rest_lengths = rest_lengths
         self.shifts = as_shift_array(shifts, "shifts", m)
-        self.reset()
-        self.verlet.invalidate()
+        self._topology_changed()
 
     @property
     def n_atoms(self):
@@ -97,10 +107,14 @@ class RopeCalculator(StiffCalculator):
     def topology_shifts(self):
         return (("shifts", self.shifts),)
 
+    def contact_range(self):
+        return 2.0 * float(self.radii.max())
+
     def copy(self):
-        """A new calculator with the same topology and parameters (no lists, no results)."""
-        return RopeCalculator(self.radii, self.ropes, self.rest_lengths, self.shifts,
-                              **self.scalar_parameters())
+        """A new calculator with the same topology, parameters and reference (no lists, no results)."""
+        return self._copy_reference_to(
+            RopeCalculator(self.radii, self.ropes, self.rest_lengths, self.shifts,
+                           **self.scalar_parameters()))
 
     @property
     def mu(self):
@@ -125,21 +139,37 @@ class RopeCalculator(StiffCalculator):
         """Pairs within r_i + r_j + skin (repulsion) and the ropes that may turn taut.
 
         Ropes shorter than λ_c ℓ_0 − skin stay slack until the next rebuild
-        (no particle moves more than skin/2), so they are left out.
+        (no particle moves more than skin/2), so they are left out. Rope
+        shifts are corrected by the image flags of ``x_nc``
+        (:attr:`image_flags`).
         """
+        params = self.parameters
+        rope_thr = params["lambda_c"] * self.rest_lengths
+        rope_k = params["mu"] / rope_thr if len(rope_thr) else rope_thr
+        bad = ~(np.isfinite(rope_k) & (rope_thr > 0))
+        if np.any(bad):
+            k = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"rest_lengths: rope {k} has lambda_c * rest_length = "
+                             f"{rope_thr[k]:.3g}, so its stiffness mu / (lambda_c rest_length) "
+                             f"is {rope_k[k]:.3g}: not a finite energy")
+        sigma_max = self.contact_range()
+        if not np.isfinite(params["mu_p"] / sigma_max**2):
+            raise ValueError(f"radii: mu_p / (r_i + r_j)^2 overflows for radii {0.5 * sigma_max:.3g}")
+        flags = self.image_flags_at(x_nc, cell)
+        self.image_flags = flags
         reduced, transform = reduced_cell(cell, dim)
         i_p, j_p, shift_red = pair_search(x_nc, reduced, self.radii, skin)
         shift_pc = shift_red @ transform
         h = np.ascontiguousarray(cell[:dim, :dim])
         off_pc = shift_offsets(np.ascontiguousarray(shift_pc), h)
         sigma_p = self.radii[i_p] + self.radii[j_p]
-        rope_thr = self.parameters["lambda_c"] * self.rest_lengths
-        rope_off = shift_offsets(np.ascontiguousarray(self.shifts[:, :dim]), h)
-        keep = filter_ropes(x_nc, self.ropes[:, 0], self.ropes[:, 1], rope_off, rope_thr, skin)
-        pairs = (i_p, j_p, off_pc, sigma_p, self.parameters["mu_p"] / sigma_p**2, REPULSIVE)
-        ropes = (np.ascontiguousarray(self.ropes[keep, 0]), np.ascontiguousarray(self.ropes[keep, 1]),
+        i_m, j_m = self.ropes[:, 0], self.ropes[:, 1]
+        rope_off = shift_offsets(image_shifts(self.shifts, i_m, j_m, flags), h)
+        keep = filter_ropes(x_nc, i_m, j_m, rope_off, rope_thr, skin)
+        pairs = (i_p, j_p, off_pc, sigma_p, params["mu_p"] / sigma_p**2, REPULSIVE)
+        ropes = (np.ascontiguousarray(i_m[keep]), np.ascontiguousarray(j_m[keep]),
                  np.ascontiguousarray(rope_off[keep]), np.ascontiguousarray(rope_thr[keep]),
-                 self.parameters["mu"] / rope_thr[keep], ROPE)
+                 np.ascontiguousarray(rope_k[keep]), ROPE)
         return pairs, ropes, empty_bends(dim)
 
     def evaluate(self, x_nc, cell, forces=True, stress=False):

@@ -10,68 +10,164 @@ All kernels are dimension-generic: ``dim = x_nc.shape[1]`` is 2 or 3.
 import numpy as np
 from numba import njit
 
-__all__ = ["pair_search", "centre_pairs", "max_displacement_sq", "shift_offsets"]
+__all__ = ["pair_search", "centre_pairs", "max_displacement_sq", "shift_offsets",
+           "bin_layout", "MAX_SCAN", "MAX_TABLE"]
+
+#: Most bins (periodic images included) that the search scans around one bin,
+#: ∏ (2 reach_k + 1). A cell narrower than the cutoff needs ~ (cutoff / width)
+#: images per axis, each a genuine pair (a particle meets its own images); past
+#: this bound (in 3D a width below ~1/7 of the cutoff) the cell cannot be
+#: searched in reasonable memory and time and :func:`bin_layout` raises.
+MAX_SCAN = 4096
+#: Most entries of the neighbour-bin table (bins × scanned bins): 2^22 entries are
+#: 32 MiB of bin indices and 96 MiB of shifts in 3D. Bins are coarsened until the
+#: table fits (coarser bins also scan fewer bins), so this bounds memory, not
+#: which cells can be searched.
+MAX_TABLE = 1 << 22
+#: Fractional coordinates beyond 2^52 lose their position inside the cell
+#: (ulp ≥ 1) and overflow the int64 image counters long before 2^63.
+_MAX_FRACTIONAL = 2.0**52
 
 
-@njit(cache=True)
+def _float_array(value, name, ndim):
+    """Contiguous finite float64 copy-if-needed of a real array with ``ndim`` axes."""
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "fiu" or arr.ndim != ndim:
+        raise ValueError(f"{name} must be a real array with {ndim} axes, got dtype "
+                         f"{arr.dtype} and shape {arr.shape}")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def _check_positions_and_cell(x_nc, cell):
+    """Validated contiguous ``x_nc`` (N, dim), ``cell`` (dim, dim) and its inverse."""
+    x_nc = _float_array(x_nc, "x_nc", 2)
+    n, dim = x_nc.shape
+    if dim not in (2, 3):
+        raise ValueError(f"x_nc must have shape (N, 2) or (N, 3), got {x_nc.shape}")
+    cell = _float_array(cell, "cell", 2)
+    if cell.shape != (dim, dim):
+        raise ValueError(f"cell must have shape ({dim}, {dim}) for (N, {dim}) positions, "
+                         f"got {cell.shape}")
+    volume = abs(float(np.linalg.det(cell)))
+    scale = float(np.prod(np.linalg.norm(cell, axis=1)))
+    if not volume > 1e-14 * scale:
+        raise ValueError(f"cell is singular or nearly so (|det| = {volume:.3g}, product of "
+                         f"the row lengths {scale:.3g}): {cell.tolist()}")
+    inv = np.linalg.inv(cell)
+    if n and np.max(np.abs(x_nc @ inv)) >= _MAX_FRACTIONAL:
+        raise ValueError("x_nc: positions more than 2^52 cells away from the origin lose "
+                         "their place inside the cell")
+    return x_nc, cell, inv
+
+
+def bin_layout(cell, rc, n):
+    """Bins per axis and bins scanned per side for a cell-list search, both (dim,) int64.
+
+    Parameters
+    ----------
+    cell : (dim, dim) float
+        Lattice vectors as rows (non-singular).
+    rc : float
+        Largest pair cutoff (> 0).
+    n : int
+        Number of particles (at most ~2 bins per particle).
+
+    Raises ``ValueError`` (naming ``cell``) when covering the cutoff sphere would
+    scan more than :data:`MAX_SCAN` bins, i.e. when a perpendicular width of the
+    cell is far below the cutoff. Cost: O(dim²) and a few coarsening passes
+    (each halves a bin count), independent of the cell's shape.
+    """
+    cell = np.asarray(cell, dtype=float)
+    dim = cell.shape[0]
+    inv = np.linalg.inv(cell)
+    # Perpendicular widths: V / |face area| = 1 / |column k of inv|.
+    width = 1.0 / np.linalg.norm(inv, axis=0)
+    # Whatever the bins, the search must reach rc / width_k cells along axis k.
+    need = np.ceil(rc / width)
+    scan = float(np.prod(2.0 * need + 1.0))
+    if not scan <= MAX_SCAN:
+        raise ValueError(
+            f"cell: perpendicular widths {np.array2string(width, precision=4)} are too small "
+            f"for the pair cutoff {rc:.4g} (a search would scan {scan:.3g} periodic images per "
+            f"particle, more than {MAX_SCAN}); the cell is too thin or nearly singular for "
+            "this interaction range")
+    nb = np.clip(np.floor(np.minimum(width / rc, 1024.0)), 1, 1024).astype(np.int64)
+    # Never more bins than ~2 per particle: a dilute system (box >> cutoff) would
+    # otherwise allocate up to 1024^dim bins (GBs in 3D) to hold a few particles.
+    bins_max = 2.0 * n + 1.0
+    total_bins = float(np.prod(nb.astype(float)))
+    if total_bins > bins_max:
+        scale = (bins_max / total_bins) ** (1.0 / dim)
+        nb = np.maximum((nb * scale).astype(np.int64), 1)
+
+    def reach_of(nb):
+        # Bins to scan on each side so that the whole cutoff sphere is covered.
+        return np.ceil(rc / (width / nb)).astype(np.int64)
+
+    reach = reach_of(nb)
+    while float(np.prod(nb.astype(float))) * float(np.prod(2.0 * reach + 1.0)) > MAX_TABLE:
+        k = int(np.argmax(nb))  # nb = 1 everywhere leaves a table of at most MAX_SCAN
+        nb[k] = max(nb[k] // 2, 1)
+        reach = reach_of(nb)
+    return nb, reach
+
+
 def pair_search(x_nc, cell, cutoff_n, skin):
     """All pairs closer than ``cutoff_n[i] + cutoff_n[j] + skin``, each once.
 
     Parameters
     ----------
-    x_nc : (N, dim) float
-        Positions, not necessarily inside the cell.
-    cell : (dim, dim) float
+    x_nc : (N, dim) float64
+        Positions, not necessarily inside the cell (finite, within 2^52 cells
+        of the origin).
+    cell : (dim, dim) float64
         Lattice vectors as rows; should be reduced (see
         :func:`asestiff.cell.reduced_cell`) so that the search scans few bins.
     cutoff_n : (N,) float
-        Per-particle interaction radius (the particle radius for contacts).
+        Per-particle interaction radius (≥ 0; the particle radius for contacts).
     skin : float
-        Verlet skin added to every pair cutoff.
+        Verlet skin added to every pair cutoff (≥ 0).
 
     Returns
     -------
     i_p, j_p : (P,) int64
     shift_pc : (P, dim) int64
         Lattice shifts such that ``x[j] - x[i] + shift @ cell`` is the pair
-        vector; valid for the unwrapped input positions.
+        vector; valid for the unwrapped input positions. A particle's pairs
+        with its own images (i == j, nonzero shift) are included once each.
+
+    Raises
+    ------
+    ValueError
+        Arrays of the wrong shape, type or with non-finite entries, a
+        singular cell, or a cell too thin for the cutoff (:func:`bin_layout`),
+        before any kernel runs.
     """
+    x_nc, cell, _ = _check_positions_and_cell(x_nc, cell)
+    n, dim = x_nc.shape
+    cutoff_n = np.ascontiguousarray(cutoff_n, dtype=float)
+    if cutoff_n.shape != (n,):
+        raise ValueError(f"cutoff_n must have shape ({n},), got {cutoff_n.shape}")
+    if not np.all(np.isfinite(cutoff_n)) or np.any(cutoff_n < 0):
+        raise ValueError("cutoff_n must be finite and >= 0")
+    skin = float(skin)
+    if not (np.isfinite(skin) and skin >= 0):
+        raise ValueError(f"skin must be finite and >= 0, got {skin}")
+    rc = 2.0 * float(cutoff_n.max(initial=0.0)) + skin
+    if n == 0 or rc <= 0.0:  # pairs need r < rc: none
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, dim), np.int64)
+    nb, reach = bin_layout(cell, rc, n)
+    return _pair_search(x_nc, cell, cutoff_n, skin, nb, reach)
+
+
+@njit(cache=True)
+def _pair_search(x_nc, cell, cutoff_n, skin, nb, reach):
+    """The cell-list kernel of :func:`pair_search` (bins ``nb``, scan ``reach`` per side)."""
     n, dim = x_nc.shape
     inv = np.linalg.inv(cell)
-    rmax = 0.0
-    for i in range(n):
-        if cutoff_n[i] > rmax:
-            rmax = cutoff_n[i]
-    rc = 2.0 * rmax + skin
-    # Perpendicular widths of the cell: V / |face area| = 1 / |row k of inv.T|.
-    nb = np.empty(dim, np.int64)
-    reach = np.empty(dim, np.int64)
-    width_k = np.empty(dim)
-    bins_total = 1.0
-    for k in range(dim):
-        norm = 0.0
-        for c in range(dim):
-            norm += inv[c, k] * inv[c, k]
-        width = 1.0 / np.sqrt(norm)
-        width_k[k] = width
-        nbk = int(width / rc)
-        if nbk < 1:
-            nbk = 1
-        if nbk > 1024:
-            nbk = 1024
-        nb[k] = nbk
-        bins_total *= nbk
-    # Never more bins than ~2 per particle: a dilute system (box >> cutoff) would
-    # otherwise allocate up to 1024^dim bins (GBs in 3D) to hold a few particles.
-    bins_max = 2.0 * n + 1.0
-    if bins_total > bins_max:
-        scale = (bins_max / bins_total) ** (1.0 / dim)
-        for k in range(dim):
-            nbk = int(nb[k] * scale)
-            nb[k] = nbk if nbk > 1 else 1
-    for k in range(dim):
-        # Bins to scan on each side so that the whole cutoff sphere is covered.
-        reach[k] = int(np.ceil(rc / (width_k[k] / nb[k])))
     # Wrapped fractional coordinates and the image each particle came from.
     s_nc = x_nc @ inv
     img_nc = np.empty((n, dim), np.int64)
@@ -203,9 +299,21 @@ def _grow2(a, cap):
     return out
 
 
-@njit(cache=True)
 def max_displacement_sq(x_nc, x0_nc):
-    """Largest squared displacement ``max_n |x_n - x0_n|²``."""
+    """Largest squared displacement ``max_n |x_n - x0_n|²`` of two (N, dim) float64 arrays.
+
+    NaN anywhere gives NaN (so that a Verlet check ``<= bound`` fails).
+    """
+    if not (isinstance(x_nc, np.ndarray) and isinstance(x0_nc, np.ndarray)
+            and x_nc.dtype == np.float64 and x0_nc.dtype == np.float64
+            and x_nc.ndim == 2 and x_nc.shape == x0_nc.shape):
+        raise ValueError("x_nc and x0_nc must be float64 arrays of one shape (N, dim), got "
+                         f"{getattr(x_nc, 'shape', None)} and {getattr(x0_nc, 'shape', None)}")
+    return _max_displacement_sq(np.ascontiguousarray(x_nc), np.ascontiguousarray(x0_nc))
+
+
+@njit(cache=True)
+def _max_displacement_sq(x_nc, x0_nc):
     n, dim = x_nc.shape
     best = 0.0
     for i in range(n):
@@ -213,14 +321,28 @@ def max_displacement_sq(x_nc, x0_nc):
         for c in range(dim):
             d = x_nc[i, c] - x0_nc[i, c]
             r2 += d * d
-        if r2 > best:
+        if not r2 <= best:  # also NaN
             best = r2
+            if np.isnan(r2):
+                return r2
     return best
 
 
-@njit(cache=True)
 def shift_offsets(shift_pc, cell):
-    """Cartesian offsets ``shift_pc @ cell`` for integer shifts, shape (P, dim)."""
+    """Cartesian offsets ``shift_pc @ cell`` for integer shifts (P, dim) and a (dim, dim) cell."""
+    shift_pc = np.asarray(shift_pc)
+    cell = np.asarray(cell)
+    if (shift_pc.ndim != 2 or shift_pc.dtype.kind not in "iu" or cell.ndim != 2
+            or cell.shape != (shift_pc.shape[1], shift_pc.shape[1]) or cell.dtype.kind not in "fiu"):
+        raise ValueError(f"shift_pc must be integers of shape (P, dim) and cell real of shape "
+                         f"(dim, dim), got {shift_pc.dtype} {shift_pc.shape} and {cell.dtype} "
+                         f"{cell.shape}")
+    return _shift_offsets(np.ascontiguousarray(shift_pc, dtype=np.int64),
+                          np.ascontiguousarray(cell, dtype=np.float64))
+
+
+@njit(cache=True)
+def _shift_offsets(shift_pc, cell):
     p, dim = shift_pc.shape
     out = np.zeros((p, dim))
     for a in range(p):
@@ -232,7 +354,6 @@ def shift_offsets(shift_pc, cell):
     return out
 
 
-@njit(cache=True)
 def centre_pairs(x_nc, centres_k, radii_k, body_n, cell, skin, all_images):
     """Pairs of an inclusion centre with every other atom that it may repel.
 
@@ -267,7 +388,37 @@ def centre_pairs(x_nc, centres_k, radii_k, body_n, cell, skin, all_images):
         Contact distance: r_m + r_n for two centres, r_m for a centre and any
         other atom (H_R,a and H_R,b of the paper). A centre never repels the
         anchors of its own inclusion.
+
+    Raises ``ValueError`` for arrays of the wrong shape or type, indices out
+    of range or a singular cell, before the kernel runs.
     """
+    x_nc, cell, _ = _check_positions_and_cell(x_nc, cell)
+    n, dim = x_nc.shape
+    centres_k = np.asarray(centres_k)
+    body_n = np.asarray(body_n)
+    if centres_k.ndim != 1 or centres_k.dtype.kind not in "iu":
+        raise ValueError(f"centres_k must be a 1D integer array, got {centres_k.dtype} "
+                         f"{centres_k.shape}")
+    nk = len(centres_k)
+    if nk and (centres_k.min() < 0 or centres_k.max() >= n):
+        raise ValueError(f"centres_k index atoms outside 0..{n - 1}")
+    radii_k = np.ascontiguousarray(radii_k, dtype=float)
+    if radii_k.shape != (nk,) or not np.all(np.isfinite(radii_k)) or np.any(radii_k <= 0):
+        raise ValueError(f"radii_k must be {nk} finite radii > 0, got shape {radii_k.shape}")
+    if body_n.shape != (n,) or body_n.dtype.kind not in "iu":
+        raise ValueError(f"body_n must be ({n},) integers, got {body_n.dtype} {body_n.shape}")
+    if n and (body_n.min() < -1 or body_n.max() >= nk):
+        raise ValueError(f"body_n must lie in -1..{nk - 1}")
+    skin = float(skin)
+    if not (np.isfinite(skin) and skin >= 0):
+        raise ValueError(f"skin must be finite and >= 0, got {skin}")
+    return _centre_pairs(x_nc, np.ascontiguousarray(centres_k, dtype=np.int64), radii_k,
+                         np.ascontiguousarray(body_n, dtype=np.int64), cell, skin,
+                         bool(all_images))
+
+
+@njit(cache=True)
+def _centre_pairs(x_nc, centres_k, radii_k, body_n, cell, skin, all_images):
     n, dim = x_nc.shape
     nk = centres_k.shape[0]
     inv = np.linalg.inv(cell)

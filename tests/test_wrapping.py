@@ -1,0 +1,195 @@
+"""Results do not depend on which periodic image ``atoms.positions`` holds.
+
+Issue 11, item 2: ``atoms.wrap()`` changed the rope-model energy (9e-6 → 9e-4)
+because rope and bond shifts were tied to the positions as stored. The
+calculators now follow every particle's image by continuity from the reference
+configuration (image flags, :mod:`asestiff.calculators.base`). Each test here
+moves particles by lattice vectors *without* touching the topology and asks
+for the same energy, parts, forces, stress, Hessian and Ξ, to round-off
+(``ROUNDOFF_RTOL``, justified in ``conftest.py``).
+"""
+
+import numpy as np
+import pytest
+from conftest import ROUNDOFF_RTOL, assert_close_scaled, rope_system
+from test_fiber_calculator import loaded_network
+
+from asestiff import LBFGS, apply_strain
+
+ROPE_PARTS = ("energy_rope", "energy_repulsion")
+FIBER_PARTS = ("energy_stretch", "energy_bend", "energy_repulsion")
+
+#: (ε, γ) of the strained cells: compressed, sheared, both.
+STRAINS = {"compressed": (-0.3, 0.0), "sheared": (0.0, 0.4), "both": (-0.2, -0.7)}
+
+
+def _results(atoms, parts):
+    calc = atoms.calc
+    e = atoms.get_potential_energy()
+    out = {"energy": e, "forces": atoms.get_forces().copy(), "stress": atoms.get_stress().copy()}
+    out.update({p: calc.results[p] for p in parts})
+    return out
+
+
+def _assert_same(after, before, parts):
+    assert after["energy"] == pytest.approx(before["energy"], rel=ROUNDOFF_RTOL, abs=0)
+    for p in parts:
+        assert after[p] == pytest.approx(before[p], rel=ROUNDOFF_RTOL, abs=1e-300), p
+    assert_close_scaled(after["forces"], before["forces"], ROUNDOFF_RTOL, "forces")
+    assert_close_scaled(after["stress"], before["stress"], ROUNDOFF_RTOL, "stress")
+
+
+def _strained_ropes(dim, strain, seed=6):
+    eps, gamma = STRAINS[strain]
+    atoms = rope_system(dim, n=40, seed=seed, eps=eps, gamma=gamma)
+    # Half a box off, so that wrap() moves about half of the particles.
+    atoms.positions[:, :dim] += 0.5 * atoms.cell.array[:dim, :dim].sum(axis=0)
+    before = _results(atoms, ROPE_PARTS)
+    # Both terms active, so that both lists are checked.
+    assert before["energy_rope"] > 0 and before["energy_repulsion"] > 0
+    return atoms, before
+
+
+@pytest.mark.parametrize("strain", sorted(STRAINS))
+def test_rope_wrap(dim, strain):
+    atoms, before = _strained_ropes(dim, strain)
+    x0 = atoms.positions.copy()
+    atoms.wrap()
+    moved = np.any(np.abs(atoms.positions - x0) > 1e-6, axis=1)
+    assert moved.sum() >= len(atoms) // 4, "wrap() moved too few particles to test anything"
+    _assert_same(_results(atoms, ROPE_PARTS), before, ROPE_PARTS)
+
+
+@pytest.mark.parametrize("strain", sorted(STRAINS))
+@pytest.mark.parametrize("k", [1, -1, 2, -2])
+def test_rope_one_particle_by_lattice_vectors(dim, strain, k):
+    atoms, before = _strained_ropes(dim, strain)
+    calc = atoms.calc
+    # A particle with a taut rope, moved along every lattice vector in turn.
+    d = (atoms.positions[calc.ropes[:, 1], :dim] - atoms.positions[calc.ropes[:, 0], :dim]
+         + calc.shifts[:, :dim] @ atoms.cell.array[:dim, :dim])
+    taut = np.linalg.norm(d, axis=1) > calc.lambda_c * calc.rest_lengths
+    p = int(calc.ropes[np.flatnonzero(taut)[0], 0])
+    for axis in range(dim):
+        atoms.positions[p] += k * atoms.cell.array[axis]
+        _assert_same(_results(atoms, ROPE_PARTS), before, ROPE_PARTS)
+    np.testing.assert_array_equal(calc.image_flags[p], np.full(dim, k))
+
+
+def test_rope_many_particles_then_strain(dim):
+    """Random lattice moves of half the particles, then a strain step: as without moves."""
+    atoms, _ = _strained_ropes(dim, "sheared")
+    ref = atoms.copy()
+    ref.calc = atoms.calc.copy()
+    rng = np.random.default_rng(4)
+    m = np.zeros((len(atoms), 3), np.int64)
+    half = rng.choice(len(atoms), len(atoms) // 2, replace=False)
+    m[half, :dim] = rng.integers(-3, 4, (len(half), dim))
+    atoms.positions += m @ atoms.cell.array
+    for a in (atoms, ref):
+        apply_strain(a, -0.25, 0.6)
+    _assert_same(_results(atoms, ROPE_PARTS), _results(ref, ROPE_PARTS), ROPE_PARTS)
+
+
+def test_rope_hessian_and_xi_after_wrap(dim):
+    atoms, _ = _strained_ropes(dim, "both")
+    calc = atoms.calc
+    hess0 = calc.get_hessian(atoms).toarray()
+    xi0, born0 = calc.nonaffine_force(atoms)
+    atoms.wrap()
+    assert_close_scaled(calc.get_hessian(atoms).toarray(), hess0, ROUNDOFF_RTOL, "hessian")
+    xi1, born1 = calc.nonaffine_force(atoms)
+    assert_close_scaled(xi1, xi0, ROUNDOFF_RTOL, "Xi")
+    assert born1 == pytest.approx(born0, rel=ROUNDOFF_RTOL)
+
+
+def test_copy_keeps_the_reference(dim):
+    atoms, before = _strained_ropes(dim, "compressed")
+    atoms.wrap()
+    wrapped = atoms.copy()
+    wrapped.calc = atoms.calc.copy()  # evaluated first at wrapped positions
+    _assert_same(_results(wrapped, ROPE_PARTS), before, ROPE_PARTS)
+
+
+def test_reference_is_the_first_evaluation_or_set_reference(dim):
+    """Wrapping before the first evaluation makes the wrapped positions the
+    reference (documented); ``set_reference`` names the right one."""
+    atoms = rope_system(dim, n=40, seed=6, eps=-0.3)
+    unwrapped = atoms.copy()
+    unwrapped.calc = atoms.calc.copy()
+    e0 = unwrapped.get_potential_energy()
+    atoms.wrap()
+    # Shifts written for the unwrapped positions, taken literally at wrapped ones.
+    assert abs(atoms.get_potential_energy() - e0) > 1e-3 * e0
+    atoms.calc.set_reference(unwrapped)
+    assert atoms.get_potential_energy() == pytest.approx(e0, rel=ROUNDOFF_RTOL)
+    atoms.calc.set_reference(np.ascontiguousarray(unwrapped.positions[:, :dim]),
+                             unwrapped.cell.array)
+    assert atoms.get_potential_energy() == pytest.approx(e0, rel=ROUNDOFF_RTOL)
+    with pytest.raises(ValueError, match="cell"):
+        atoms.calc.set_reference(unwrapped.positions[:, :dim])
+
+
+def test_relaxation_after_a_wrap(dim):
+    """asestiff.LBFGS (compiled loop) from wrapped positions reaches the same state."""
+    atoms = rope_system(dim, n=30, seed=3, eps=-0.1, mu=0.05)
+    other = atoms.copy()
+    other.calc = atoms.calc.copy()
+    atoms.get_potential_energy()  # reference: the unwrapped positions
+    atoms.wrap()
+    assert np.any(np.abs(atoms.positions - other.positions) > 1e-6)
+    for a in (atoms, other):
+        assert LBFGS(a, logfile=None).run(fmax=1e-10, steps=20_000)
+    e_wrapped, e_plain = atoms.get_potential_energy(), other.get_potential_energy()
+    assert e_plain > 0
+    # The two runs see gradients equal to round-off, so they take the same steps
+    # until round-off differences grow; both stop at fmax = 1e-10 in the same
+    # minimum, whose energies then agree to ~fmax² / k ~ 1e-20 absolute.
+    assert e_wrapped == pytest.approx(e_plain, rel=1e-8, abs=1e-16)
+    delta = atoms.positions - other.positions
+    frac = np.linalg.solve(atoms.cell.array.T, delta.T).T[:, :dim]
+    assert np.allclose(frac, np.rint(frac), atol=1e-6)  # the same points, other images
+
+
+# -- fiber networks: bonds and bends --------------------------------------------------------
+
+def _loaded_fiber(dim, strain):
+    eps, gamma = STRAINS[strain]
+    atoms = loaded_network(dim, eps=eps, gamma=gamma)
+    atoms.positions[:, :dim] += 0.5 * atoms.cell.array[:dim, :dim].sum(axis=0)
+    before = _results(atoms, FIBER_PARTS)
+    assert all(before[p] > 0 for p in FIBER_PARTS)
+    return atoms, before
+
+
+@pytest.mark.parametrize("strain", sorted(STRAINS))
+def test_fiber_wrap(dim, strain):
+    atoms, before = _loaded_fiber(dim, strain)
+    calc = atoms.calc
+    hess0 = calc.get_hessian(atoms).toarray()
+    xi0, born0 = calc.nonaffine_force(atoms)
+    len0, ten0 = calc.bond_tensions(atoms)
+    x0 = atoms.positions.copy()
+    atoms.wrap()
+    assert np.sum(np.any(np.abs(atoms.positions - x0) > 1e-6, axis=1)) >= len(atoms) // 4
+    _assert_same(_results(atoms, FIBER_PARTS), before, FIBER_PARTS)
+    assert_close_scaled(calc.get_hessian(atoms).toarray(), hess0, ROUNDOFF_RTOL, "hessian")
+    xi1, born1 = calc.nonaffine_force(atoms)
+    assert_close_scaled(xi1, xi0, ROUNDOFF_RTOL, "Xi")
+    assert born1 == pytest.approx(born0, rel=ROUNDOFF_RTOL)
+    len1, ten1 = calc.bond_tensions(atoms)
+    assert_close_scaled(len1, len0, ROUNDOFF_RTOL, "bond lengths")
+
+
+@pytest.mark.parametrize("k", [1, -1, 2, -2])
+def test_fiber_bend_centre_by_lattice_vectors(dim, k):
+    """Moving the shared atom of bends (and an inclusion centre) by lattice vectors."""
+    atoms, before = _loaded_fiber(dim, "both")
+    calc = atoms.calc
+    c = calc._triples[0]
+    node = int(np.bincount(c).argmax())  # the atom with the most bends
+    centre = int(calc.inclusions["centres"][0])
+    for axis in range(dim):
+        atoms.positions[node] += k * atoms.cell.array[axis]
+        atoms.positions[centre] -= k * atoms.cell.array[axis]
+        _assert_same(_results(atoms, FIBER_PARTS), before, FIBER_PARTS)
