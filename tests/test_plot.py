@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from matplotlib import pyplot as plt
 from matplotlib.collections import EllipseCollection, LineCollection
+from ase import Atoms
+from matplotlib.colors import to_rgb
 from matplotlib.container import ErrorbarContainer
 
 from conftest import rope_system
@@ -429,3 +431,223 @@ def test_paper_figures_single_lambda(tmp_path):
     """One λ_c: only the phase diagram, for the one dimension present."""
     paths = plot.paper_figures(make_rows(dims=(3,), lambdas=(1.3,)), tmp_path, dpi=40)
     assert [p.name for p in paths] == ["phase_diagram_3d_n100.png"]
+
+
+# -- fiber networks (Fig. 3) --------------------------------------------------------
+
+NET_L = 10.0
+#: Segments each bond of :func:`known_network` is drawn as: inside the box; inside;
+#: across the horizontal face; across a corner (both faces); across the depth
+#: face only (3D: no copy, the images project onto each other); unwrapped two
+#: boxes away but inside once wrapped.
+NET_SEGMENTS = [1, 1, 2, 4, 1, 1]
+NET_STRETCHED, NET_COMPRESSED = 0, 1
+
+
+def known_network(view):
+    """Eleven nodes, six bonds of known tension, two inclusions (one across a face).
+
+    Positions are given in the picture's coordinates (h, v, depth) of ``view``
+    ('xy' is 2D). Bond 0 is stretched (ℓ/ℓ0 = 1.5), bond 1 compressed (0.8).
+    Inclusion 0 (radius 1.5) at h = 1 crosses the face h = 0; inclusion 1
+    (radius 1) crosses none.
+    """
+    from asestiff import FiberCalculator
+
+    dim = 2 if view == "xy" else 3
+    ph, pv = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}[view]
+    depth = 3 - ph - pv
+    uvw = np.array([[3, 3, 5], [4.5, 3, 5],      # bond 0: ℓ = 1.5
+                    [4.5, 3.8, 5],               # bond 1 (1-2): ℓ = 0.8
+                    [9.5, 5, 5], [0.4, 5, 5],    # bond 2: across h = L
+                    [9.6, 9.6, 5], [0.5, 0.5, 5],  # bond 3: across the corner
+                    [6, 6, 9.7], [6.3, 6, 0.3],  # bond 4: across the depth face
+                    [2 + 2 * NET_L, 7, 5], [2.8, 7, 5],  # bond 5: unwrapped
+                    [1, 5.5, 5], [6, 1.5, 5]])   # inclusion centres 11, 12
+    shift_uvw = np.array([[0, 0, 0], [0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 0, 1], [2, 0, 0]])
+    x = np.zeros((len(uvw), 3))
+    shifts = np.zeros((6, 3), int)
+    for k, axis in enumerate((ph, pv) if dim == 2 else (ph, pv, depth)):
+        x[:, axis] = uvw[:, k]
+        shifts[:, axis] = shift_uvw[:, k]
+    if dim == 2:  # bond 4 inside the box instead
+        x[8] = (6.3, 6.8, 0)
+        shifts[4] = 0
+    cell = np.eye(3) * NET_L
+    if dim == 2:
+        cell[2, 2] = 1.0
+    bonds = np.array([[0, 1], [1, 2], [3, 4], [5, 6], [7, 8], [9, 10]])
+    d = x[bonds[:, 1]] - x[bonds[:, 0]] + shifts @ cell
+    rest = np.linalg.norm(d, axis=1) / np.array([1.5, 0.8, 0.9, 1.2, 1.1, 0.95])
+    body = np.full(len(x), -1)
+    body[11], body[12] = 0, 1
+    calc = FiberCalculator(bonds, rest, shifts,
+                           inclusions=dict(centres=[11, 12], radii=[1.5, 1.0], body=body))
+    atoms = Atoms(["C"] * 11 + ["Au"] * 2, positions=x, cell=cell, pbc=(True, True, dim == 3))
+    atoms.calc = calc
+    return atoms, d, (ph, pv)
+
+
+def bond_lines(ax):
+    """All bond collections of a network picture: segments, bond index, colours, widths."""
+    found = by_gid(ax, "bonds")
+    assert found and all(isinstance(c, LineCollection) for c in found)
+    segs = np.concatenate([np.asarray(c.get_segments()) for c in found])
+    index = np.concatenate([c.bond_index for c in found])
+    colors = np.concatenate([c.get_colors() for c in found])
+    widths = np.concatenate([np.broadcast_to(c.get_linewidths(), len(c.get_segments()))
+                             for c in found])
+    return segs, index, colors, widths
+
+
+NET_VIEWS = ["xy", "xz", "yz"]
+
+
+@pytest.mark.parametrize("view", NET_VIEWS)
+def test_network_segments_fill_the_periodic_box(view):
+    atoms, d, (ph, pv) = known_network(view)
+    dim = 2 if view == "xy" else 3
+    segs, bond_s, depth_s = plot.network_segments(atoms.positions, atoms.cell.array,
+                                                  atoms.calc.bonds, atoms.calc.shifts, dim,
+                                                  view=view)
+    assert np.bincount(bond_s).tolist() == NET_SEGMENTS
+    assert bond_s[:6].tolist() == list(range(6))
+    # Every segment is the projected bond vector; copies are lattice translates.
+    np.testing.assert_allclose(segs[:, 1] - segs[:, 0], d[bond_s][:, [ph, pv]], atol=1e-12)
+    np.testing.assert_allclose((segs[:6, 0] % NET_L), segs[:6, 0], atol=1e-12)  # in the box
+    for b in range(6):
+        offsets = segs[bond_s == b, 0] - segs[b, 0]
+        np.testing.assert_allclose(offsets / NET_L, np.round(offsets / NET_L), atol=1e-12)
+    # The unwrapped bond starts at its wrapped position.
+    np.testing.assert_allclose(segs[5, 0], [2, 7], atol=1e-12)
+    assert np.all((depth_s >= 0) & (depth_s < 1))
+    if dim == 2:
+        assert np.all(depth_s == 0)
+
+
+@pytest.mark.parametrize("view", NET_VIEWS)
+def test_network_picture_lines_colours_widths(view):
+    atoms, _, _ = known_network(view)
+    linewidth = 0.7
+    ax = plot.network_picture(atoms, view=view, linewidth=linewidth)
+    segs, index, colors, widths = bond_lines(ax)
+    assert len(segs) == sum(NET_SEGMENTS)  # one line per drawn segment
+    assert np.bincount(index).tolist() == NET_SEGMENTS
+    _, tension = atoms.calc.bond_tensions(atoms)
+    assert tension[NET_STRETCHED] > 0 > tension[NET_COMPRESSED]
+    blue, orange = to_rgb(plot._STRETCHED_COLOR), to_rgb(plot._COMPRESSED_COLOR)
+    for line in np.nonzero(index == NET_STRETCHED)[0]:
+        np.testing.assert_allclose(colors[line, :3], blue)
+    for line in np.nonzero(index == NET_COMPRESSED)[0]:
+        np.testing.assert_allclose(colors[line, :3], orange)
+    expected_rgb = np.where((tension > 0)[:, None], blue, orange)
+    np.testing.assert_allclose(colors[:, :3], expected_rgb[index])
+    ratio = np.abs(tension) / np.abs(tension).mean()
+    np.testing.assert_allclose(widths, linewidth * np.clip(ratio, 1, 8)[index])
+    assert ax.get_legend() is not None
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "compressed" in texts and "stretched" in texts
+
+
+def test_network_picture_width_thresholds_and_faint_bonds():
+    """Widths are base × clip(|f|/⟨|f|⟩, lo, hi); bonds below lo are faint."""
+    atoms, _, _ = known_network("xy")
+    tensions = np.array([100.0, -1.0, -1.0, 2.0, 0.5, -0.1])
+    # With six bonds |f|/⟨|f|⟩ < 6: a given ⟨|f|⟩ = 1 puts bond 0 above 8.
+    ax = plot.network_picture(atoms, tensions=tensions, linewidth=0.5, faint_alpha=0.25,
+                              mean_force=1.0)
+    _, index, colors, widths = bond_lines(ax)
+    np.testing.assert_allclose(widths, 0.5 * np.clip(np.abs(tensions), 1, 8)[index])
+    assert widths.min() == 0.5 and widths.max() == 4.0  # [1, 8] × base
+    np.testing.assert_allclose(colors[:, 3], np.where(np.abs(tensions) < 1, 0.25, 1.0)[index])
+    # The default ⟨|f|⟩ is the mean over the bonds; other thresholds.
+    ratio = np.abs(tensions) / np.abs(tensions).mean()
+    ax = plot.network_picture(atoms, tensions=tensions, linewidth=0.5, thresholds=(0.5, 2))
+    _, index, _, widths = bond_lines(ax)
+    np.testing.assert_allclose(widths, 0.5 * np.clip(ratio, 0.5, 2)[index])
+    assert widths.min() == 0.25 and widths.max() == 1.0
+
+
+@pytest.mark.parametrize("view", NET_VIEWS)
+def test_network_picture_inclusions_and_box(view):
+    atoms, _, (ph, pv) = known_network(view)
+    ax = plot.network_picture(atoms, view=view)
+    circles = by_gid(ax, "inclusions")
+    offsets = np.concatenate([c.get_offsets() for c in circles])
+    widths = np.concatenate([c.get_widths() for c in circles])
+    assert len(offsets) == 2  # one circle per inclusion
+    order = np.argsort(widths)
+    np.testing.assert_allclose(widths[order], [2.0, 3.0])  # diameters
+    np.testing.assert_allclose(offsets[order], [[6, 1.5], [1, 5.5]])
+    images = np.concatenate([c.get_offsets() for c in by_gid(ax, "inclusion_images")])
+    np.testing.assert_allclose(images, [[1 + NET_L, 5.5]])  # the copy across h = 0
+    (box,) = by_gid(ax, "cell")
+    np.testing.assert_allclose(box.get_xy()[:4], [[0, 0], [NET_L, 0], [NET_L, NET_L],
+                                                  [0, NET_L]])
+    assert not ax.axison
+
+
+@pytest.mark.parametrize("view", ["xy", "xz", "yz"])
+def test_network_picture_sheared_compressed_box(view):
+    """The outer box is the parallelogram of the Lees-Edwards cell (γ = 0.3, ε = −0.2)."""
+    from asestiff.cell import strained_cell
+
+    atoms, _, (ph, pv) = known_network(view)
+    dim = 2 if view == "xy" else 3
+    gamma, eps = 0.3, -0.2
+    cell = strained_cell(atoms.cell.array, eps, gamma, dim)
+    atoms.set_cell(cell, scale_atoms=True)
+    ax = plot.network_picture(atoms, view=view, eps=eps)
+    (box,) = by_gid(ax, "cell")
+    plane = [k for k in range(dim) if k != 3 - ph - pv]  # lattice vectors in the picture
+    a, b = cell[plane[0]][[ph, pv]], cell[plane[1]][[ph, pv]]
+    np.testing.assert_allclose(box.get_xy()[:4], [[0, 0], a, a + b, b], atol=1e-12)
+    height = (1 + eps) * NET_L
+    # The compression axis is vertical; the shear tilts it in the x-z (x-y) plane only.
+    np.testing.assert_allclose(box.get_xy()[3], [0 if view == "yz" else gamma * height, height])
+    assert ax.get_title() == r"$\varepsilon = -0.2$"
+    segs, index, _, _ = bond_lines(ax)
+    assert set(index) == set(range(6))
+
+
+def test_network_picture_rejects_bad_input():
+    atoms, _, _ = known_network("xz")
+    with pytest.raises(ValueError, match="view"):
+        plot.network_picture(atoms, view="xy")
+    with pytest.raises(ValueError, match="thresholds"):
+        plot.network_picture(atoms, thresholds=(8, 1))
+    with pytest.raises(ValueError, match="tensions"):
+        plot.network_picture(atoms, tensions=np.ones(3))
+    with pytest.raises(ValueError, match="depth_alpha"):
+        plot.network_picture(atoms, depth_alpha=2.0)
+    rope, _, _ = known_network("xy")
+    rope.calc = None
+    with pytest.raises(ValueError, match="FiberCalculator"):
+        plot.network_picture(rope)
+    atoms2d, _, _ = known_network("xy")
+    with pytest.raises(ValueError, match="view"):
+        plot.network_picture(atoms2d, view="xz")
+    with pytest.raises(ValueError, match="labels"):
+        plot.network_snapshots([atoms], [], "never.png")
+
+
+def test_network_snapshots_of_a_compressed_composite(tmp_path):
+    """A real 2D composite: two panels in one PNG, every bond drawn."""
+    from asestiff import RigidBodyFilter, fiber_network
+
+    atoms = fiber_network(z=3, phi0=0.3, L=10, dim=2, seed=0)
+    frames = []
+    for eps in (-0.01, -0.2):
+        RigidBodyFilter(atoms).apply_strain(eps)
+        frame = atoms.copy()
+        frame.calc = atoms.calc
+        frames.append(frame)
+    ax = plot.network_picture(frames[1], eps=-0.2)
+    _, index, _, _ = bond_lines(ax)
+    assert set(index) == set(range(len(atoms.calc.bonds)))
+    circles = sum(len(c.get_offsets()) for c in by_gid(ax, "inclusions"))
+    assert circles == atoms.info["n_inclusions"]
+    plt.close("all")
+    path = plot.network_snapshots(frames, [-0.01, "compressed"], tmp_path / "fig3.png", dpi=40)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plt.get_fignums() == []
