@@ -419,40 +419,19 @@ class UniaxialCompression:
         self.logfile.flush()
 
     def _open_trajectory(self):
+        """One frame per coarse step through :class:`asestiff.trajectory.TrajectoryWriter`."""
         self._close = None
-        path = self.trajectory
-        if path is None:
+        if self.trajectory is None:
             return None
-        path = str(path)
-        atoms = self.atoms
-        if path.endswith(".traj"):
-            from ase.io import Trajectory
+        from ..trajectory import TrajectoryWriter
 
-            traj = Trajectory(path, "w")
-            self._close = traj.close
+        writer = TrajectoryWriter(self.trajectory, self.atoms)
+        self._close = writer.close
 
-            def write(rec):
-                atoms.get_stress()  # so that the frame carries the stress
-                traj.write(atoms)
-            return write
-        if path.endswith((".xyz", ".extxyz")):
-            from ase.io import write as ase_write
-
-            open(path, "w").close()
-
-            def write(rec):
-                _, _, tension_n = rope_tensions(atoms)
-                frame = atoms.copy()
-                frame.arrays["radii"] = atoms.calc.radii.copy()
-                frame.arrays["tension"] = tension_n
-                frame.info.update(eps=rec["eps"], energy_density=rec["energy_density"],
-                                  rope_fraction=rec["rope_fraction"],
-                                  repulsion_fraction=rec["repulsion_fraction"])
-                frame.info.pop("packing", None)
-                frame.info.pop("reference_cell", None)
-                ase_write(path, frame, format="extxyz", append=True)
-            return write
-        raise ValueError(f"trajectory must end in .traj, .xyz or .extxyz, got {path!r}")
+        def write(rec):
+            writer.write(info={key: rec[key] for key in
+                               ("eps", "energy_density", "rope_fraction", "repulsion_fraction")})
+        return write
 
 
 def sample_digest(atoms):

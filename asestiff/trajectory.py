@@ -1,0 +1,365 @@
+"""Trajectories of both models that keep what they carry, for ``ase gui`` and for reading back.
+
+One writer, :class:`TrajectoryWriter`, for the rope model and the fiber
+composite, in either format ASE offers:
+
+``*.xyz`` / ``*.extxyz`` (extended XYZ)
+    Per frame: positions, cell, pbc; the calculator's results through a
+    :class:`~ase.calculators.singlepoint.SinglePointCalculator` (``energy``,
+    ``free_energy``, ``forces``, ``stress``); the energy parts
+    (``energy_rope``, ``energy_repulsion``; ``energy_stretch``,
+    ``energy_bend``, ``energy_repulsion``) and the caller's ``info`` as info
+    keys; and the per-atom arrays of :func:`per_atom_arrays`.
+``*.traj`` (ASE trajectory)
+    The same results and info keys. ASE's trajectory format keeps only its own
+    per-atom arrays (numbers, positions, masses, tags, momenta, initial magnetic
+    moments and charges; checked with ase 3.30) and drops every other array, so
+    the per-atom arrays are stored in ``atoms.info['arrays']`` (a dict of
+    arrays, which the format keeps) and :func:`read_trajectory` puts them back
+    into ``atoms.arrays``. The per-atom ``tension`` is also written as the
+    initial charges, so that ``ase gui`` can colour by it (View → Colors →
+    By initial charge); ``info['charges']`` says so.
+
+Per-atom arrays (:func:`per_atom_arrays`)
+-----------------------------------------
+Rope model: ``radii`` (N,) and ``tension`` (N,), the summed tension of the
+ropes at each particle (:func:`asestiff.protocols.rope_tensions`; ≥ 0, 0 for
+slack ropes). Fiber composite: ``radius`` (N,) (the inclusion radius at the
+centres, 0 elsewhere), ``body`` (N,) and ``kind`` (N,) as built by
+:func:`asestiff.fiber_network`, ``tension`` (N,), the *signed* sum of the
+tensions μ(ℓ − ℓ0)/ℓ0 of the bonds at each atom (> 0 stretched; compressed
+and stretched bonds at one node partly cancel), and ``tension_abs`` (N,), the
+sum of their magnitudes |f|. Atoms without bonds (inclusion centres) have 0.
+
+True sizes in ``ase gui``
+-------------------------
+``ase gui`` draws an atom as a disk of radius ``covalent_radii[Z] ×
+radii_scale`` (``ase.gui.images.Images.get_radii``; ``radii_scale`` = 0.89
+by default) and reads no per-atom radius array, so every particle of element
+X is a dot of radius 0.178. With ``gui_sizes=True`` (default) the frames get
+display symbols instead (:func:`gui_symbols`): for each particle the element
+whose drawn radius is nearest its true radius (radius 1 → Si, drawn at 0.988;
+1.4 → Ti, 1.424; 2 → Ra, 1.967: within 2 %), and, for the point-like atoms of
+a fiber network, small ones (free nodes H, drawn at 0.28; anchors and merged
+nodes X, 0.18). The symbols are for display only: the models and
+:func:`read_trajectory` ignore them, and the true radii stay in the arrays.
+A personal ``ase gui`` configuration that changes ``radii_scale`` or
+``covalent_radii`` changes the drawn sizes.
+"""
+
+from pathlib import Path
+import warnings
+
+import numpy as np
+from ase import Atoms
+from ase.calculators.singlepoint import SinglePointCalculator
+from ase.data import chemical_symbols, covalent_radii
+from ase.gui.defaults import gui_default_settings
+
+from .protocols.compression import rope_tensions
+
+__all__ = ["GUI_RADII_SCALE", "TrajectoryWriter", "gui_symbols", "per_atom_arrays",
+           "read_trajectory", "trajectory_frame"]
+
+#: ``ase gui``'s default factor between covalent radius and drawn radius.
+GUI_RADII_SCALE = float(gui_default_settings["radii_scale"])
+#: Drawn radius of the nearest element above which :func:`gui_symbols` warns.
+GUI_SIZE_RTOL = 0.05
+#: Display symbols of the point-like atoms of a fiber network, by ``kind``
+#: (0 free node, 1 merged node, 2 anchor, 3 centre; centres have a radius).
+FIBER_POINT_SYMBOLS = {0: "H", 1: "X", 2: "X", 3: "X"}
+#: Results copied into the frames' SinglePointCalculator, when the calculator has them.
+RESULTS = ("energy", "free_energy", "forces", "stress")
+FORMATS = {".traj": "traj", ".xyz": "extxyz", ".extxyz": "extxyz"}
+
+
+def _model(atoms):
+    calc = getattr(atoms, "calc", None)
+    if hasattr(calc, "ropes") and hasattr(calc, "radii"):
+        return "rope"
+    if hasattr(calc, "bonds") and hasattr(calc, "bond_tensions"):
+        return "fiber"
+    return None
+
+
+def per_atom_arrays(atoms):
+    """The per-atom arrays a frame carries (module docstring), each (N,).
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A rope-model sample (``RopeCalculator``) or a fiber composite
+        (``FiberCalculator``). Other atoms give their ``radii`` array, if any.
+
+    Returns
+    -------
+    dict of str to ndarray
+    """
+    model = _model(atoms)
+    calc = atoms.calc
+    if model == "rope":
+        _, _, tension_n = rope_tensions(atoms)
+        return {"radii": np.array(calc.radii, dtype=float), "tension": tension_n}
+    if model == "fiber":
+        n = len(atoms)
+        _, tension_b = calc.bond_tensions(atoms)
+        i, j = calc.bonds[:, 0], calc.bonds[:, 1]
+        out = {}
+        for name in ("radius", "body", "kind"):
+            if name in atoms.arrays:
+                value = atoms.arrays[name]
+                out[name] = np.array(value, dtype=float if name == "radius" else np.int64)
+        out["tension"] = np.bincount(i, tension_b, n) + np.bincount(j, tension_b, n)
+        magnitude = np.abs(tension_b)
+        out["tension_abs"] = np.bincount(i, magnitude, n) + np.bincount(j, magnitude, n)
+        return out
+    if "radii" in atoms.arrays:
+        return {"radii": np.array(atoms.arrays["radii"], dtype=float)}
+    return {}
+
+
+def gui_symbols(radii, points="X", radii_scale=GUI_RADII_SCALE):
+    """Display symbols whose ``ase gui`` disks have the given radii.
+
+    Parameters
+    ----------
+    radii : (N,) float
+        True radii (≥ 0); 0 marks a point-like atom.
+    points : str or (N,) str
+        Symbol(s) of the atoms of radius 0.
+    radii_scale : float
+        ``ase gui``'s factor between covalent and drawn radius.
+
+    Returns
+    -------
+    symbols : list of str
+        For each atom of radius r > 0 the element (H … Lr) whose drawn radius
+        ``covalent_radii[Z] × radii_scale`` is nearest r; ``points`` elsewhere.
+    drawn : (N,) float
+        The radii ``ase gui`` draws with these symbols.
+
+    Warns
+    -----
+    UserWarning
+        When a drawn radius is more than 5 % off (no element fits, e.g. r > 2.3).
+    """
+    r = np.asarray(radii, dtype=float)
+    if r.ndim != 1 or not np.all(np.isfinite(r)) or np.any(r < 0):
+        raise ValueError("radii must be a 1D array of finite values >= 0")
+    if not radii_scale > 0:
+        raise ValueError(f"radii_scale must be > 0, got {radii_scale!r}")
+    symbols = np.array(np.broadcast_to(np.asarray(points, dtype=object), r.shape))
+    candidates = np.arange(1, 104)  # real elements; X (Z = 0) is the point symbol
+    drawn_z = covalent_radii[candidates] * radii_scale
+    sized = r > 0
+    best = candidates[np.argmin(np.abs(drawn_z[None, :] - r[sized, None]), axis=1)]
+    symbols[sized] = [chemical_symbols[z] for z in best]
+    numbers = Atoms(list(symbols)).numbers
+    drawn = covalent_radii[numbers] * radii_scale
+    off = sized & (np.abs(drawn - r) > GUI_SIZE_RTOL * np.where(sized, r, 1.0))
+    if np.any(off):
+        k = int(np.flatnonzero(off)[0])
+        warnings.warn(f"ase gui cannot draw radius {r[k]:g} within {GUI_SIZE_RTOL:.0%}: the "
+                      f"nearest element {symbols[k]} is drawn at {drawn[k]:.3g} "
+                      f"({int(off.sum())} atoms); scale with 'ase gui -s'", stacklevel=2)
+    return [str(s) for s in symbols], drawn
+
+
+def _display_symbols(atoms, arrays):
+    model = _model(atoms)
+    if model == "rope" or (model is None and "radii" in arrays):
+        return gui_symbols(arrays["radii"])[0]
+    if model == "fiber" and "radius" in arrays:
+        kind = arrays.get("kind", np.zeros(len(atoms), np.int64))
+        points = [FIBER_POINT_SYMBOLS.get(int(k), "X") for k in kind]
+        return gui_symbols(arrays["radius"], points=points)[0]
+    return atoms.get_chemical_symbols()
+
+
+def _scalar_info(info):
+    """The entries of ``info`` that every format keeps: numbers, strings, booleans."""
+    out = {}
+    for key, value in info.items():
+        if isinstance(value, (bool, np.bool_)):
+            out[key] = bool(value)
+        elif isinstance(value, (int, np.integer)):
+            out[key] = int(value)
+        elif isinstance(value, (float, np.floating)):
+            out[key] = float(value)
+        elif isinstance(value, str):
+            out[key] = value
+    return out
+
+
+def trajectory_frame(atoms, info=None, *, fmt="extxyz", gui_sizes=True):
+    """One frame: a copy of ``atoms`` with the results, info and arrays it should carry.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        The current state; its calculator (if any) is evaluated here.
+    info : dict, optional
+        Extra per-frame info keys (numbers or strings, e.g. ``eps``).
+    fmt : {'extxyz', 'traj'}
+        Where the per-atom arrays go (module docstring).
+    gui_sizes : bool
+        Display symbols that give ``ase gui`` the true sizes (:func:`gui_symbols`).
+
+    Returns
+    -------
+    ase.Atoms
+        With a ``SinglePointCalculator`` (``energy``, ``free_energy``,
+        ``forces``, ``stress`` where the calculator has them). Of
+        ``atoms.info`` only the numbers, strings and booleans are kept
+        (``packing`` and ``reference_cell`` are not).
+    """
+    if fmt not in ("extxyz", "traj"):
+        raise ValueError(f"fmt must be 'extxyz' or 'traj', got {fmt!r}")
+    arrays = per_atom_arrays(atoms)
+    frame = Atoms(positions=atoms.positions, cell=atoms.cell.array, pbc=atoms.pbc)
+    if gui_sizes:
+        frame.set_chemical_symbols(_display_symbols(atoms, arrays))
+    else:
+        frame.numbers = atoms.numbers
+    frame.info.update(_scalar_info(atoms.info))
+    calc = atoms.calc
+    results = {}
+    if calc is not None:
+        implemented = getattr(calc, "implemented_properties", RESULTS)
+        for name in RESULTS:
+            if name in implemented:
+                results[name] = np.array(calc.get_property(name, atoms), copy=True)
+        for name in implemented:  # the energy parts
+            if name.startswith("energy_"):
+                frame.info[name] = float(calc.get_property(name, atoms))
+    if info:
+        extra = _scalar_info(info)
+        if len(extra) != len(info):
+            bad = sorted(set(info) - set(extra))
+            raise ValueError(f"info: values must be numbers, strings or booleans ({bad})")
+        frame.info.update(extra)
+    if fmt == "extxyz":
+        for name, value in arrays.items():
+            frame.arrays[name] = value
+    else:
+        frame.info["arrays"] = arrays
+        if "tension" in arrays:
+            frame.set_initial_charges(arrays["tension"])
+            frame.info["charges"] = "tension"
+    if results:
+        frame.calc = SinglePointCalculator(frame, **results)
+    return frame
+
+
+class TrajectoryWriter:
+    """Frames of a rope-model or fiber-network run, as ``.traj`` or extended XYZ.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Output file; the suffix picks the format: ``.traj``, ``.xyz`` or
+        ``.extxyz`` (module docstring). An existing file is overwritten.
+    atoms : ase.Atoms
+        The atoms whose state :meth:`write` records (with its calculator).
+    gui_sizes : bool
+        Display symbols that make ``ase gui`` draw the true sizes.
+
+    Examples
+    --------
+    >>> with TrajectoryWriter("run.extxyz", atoms) as traj:    # doctest: +SKIP
+    ...     traj.write(info={"eps": -0.01})
+    """
+
+    def __init__(self, path, atoms, *, gui_sizes=True):
+        self.path = Path(path)
+        fmt = FORMATS.get(self.path.suffix.lower())
+        if fmt is None:
+            raise ValueError(f"trajectory path must end in .traj, .xyz or .extxyz, "
+                             f"got {str(path)!r}")
+        if not isinstance(atoms, Atoms):
+            raise ValueError(f"atoms must be an ase.Atoms, got {type(atoms).__name__}")
+        self.format = fmt
+        self.atoms = atoms
+        self.gui_sizes = bool(gui_sizes)
+        self.frames = 0
+        if fmt == "traj":
+            from ase.io import Trajectory
+
+            self._file = Trajectory(str(self.path), "w")
+        else:
+            self._file = open(self.path, "w")
+
+    def write(self, atoms=None, info=None):
+        """Append one frame of ``atoms`` (default: the writer's atoms); returns it.
+
+        Parameters
+        ----------
+        atoms : ase.Atoms, optional
+            State to record (same model as the writer's atoms).
+        info : dict, optional
+            Per-frame info keys (numbers, strings or booleans).
+        """
+        if self._file is None:
+            raise ValueError(f"trajectory {str(self.path)!r} is closed")
+        frame = trajectory_frame(self.atoms if atoms is None else atoms, info,
+                                 fmt=self.format, gui_sizes=self.gui_sizes)
+        if self.format == "traj":
+            self._file.write(frame)
+        else:
+            from ase.io.extxyz import write_extxyz
+
+            write_extxyz(self._file, frame)
+            self._file.flush()  # a run that dies keeps its frames
+        self.frames += 1
+        return frame
+
+    @property
+    def closed(self):
+        return self._file is None
+
+    def close(self):
+        """Close the file (again: nothing)."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __repr__(self):
+        return (f"TrajectoryWriter({str(self.path)!r}, format={self.format!r}, "
+                f"frames={self.frames}, gui_sizes={self.gui_sizes})")
+
+
+def read_trajectory(path, index=":"):
+    """Frames written by :class:`TrajectoryWriter`, with their per-atom arrays in ``atoms.arrays``.
+
+    ``ase.io.read`` gives the same frames; for ``.traj`` files this also moves
+    ``info['arrays']`` back into ``atoms.arrays`` and drops the initial
+    charges that only repeat the tension for ``ase gui``.
+
+    Parameters
+    ----------
+    path : str or path-like
+    index : str or int
+        ASE index (``':'`` all frames, ``-1`` the last).
+
+    Returns
+    -------
+    list of ase.Atoms or ase.Atoms
+        A list for a slice index, one frame otherwise.
+    """
+    from ase.io import read
+
+    frames = read(str(path), index)
+    for frame in frames if isinstance(frames, list) else [frames]:
+        arrays = frame.info.pop("arrays", None)
+        if arrays is not None:
+            if frame.info.pop("charges", None) == "tension":
+                del frame.arrays["initial_charges"]
+            for name, value in arrays.items():
+                frame.arrays[name] = np.asarray(value)
+    return frames
