@@ -373,11 +373,6 @@ class StiffCalculator(Calculator):
         dim = x_nc.shape[1]
         h = np.asarray(cell, dtype=float)[:dim, :dim]
         width = perpendicular_widths(h)
-        skin = self.verlet.default_skin if skin is None else float(skin)
-        if 0.5 * skin >= width.min():
-            raise ValueError(f"skin: half the skin ({0.5 * skin:.4g}) must stay below the "
-                             f"narrowest width of the cell ({width.min():.4g}), or a particle "
-                             "moved by a lattice vector would go unnoticed")
         reach = self.contact_range()
         if dim == 3 and reach > 0 and len(x_nc):
             s_nc = x_nc @ np.linalg.inv(h)
@@ -389,6 +384,12 @@ class StiffCalculator(Calculator):
                         f"{reach:.4g}: each particle would overlap its own periodic images. "
                         "This looks like a 2D sample: use pbc=(True, True, False) with "
                         "cell[2] = (0, 0, 1) (see asestiff.cell)")
+        skin = self.verlet.default_skin if skin is None else float(skin)
+        if 0.5 * skin >= width.min():
+            raise ValueError(f"cell: its narrowest width {width.min():.4g} is not above half the "
+                             f"Verlet skin ({0.5 * skin:.4g}), so a particle moved by a lattice "
+                             "vector would go unnoticed: the cell is too thin (or the skin too "
+                             "large)")
 
     def check_atoms(self, atoms):
         """Validate ``atoms`` against the topology; return its dimension (2 or 3)."""

@@ -26,6 +26,16 @@ from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_arr
 __all__ = ["FiberCalculator", "rest_geometry", "bend_triples"]
 
 
+def _bend_inputs(bonds, shifts, bend_pairs, n_max):
+    bonds = as_index_array(bonds, "bonds", 2, n_max, "atoms")
+    m = len(bonds)
+    shifts = as_shift_array(shifts, "shifts", m)
+    bend_pairs = as_index_array(bend_pairs, "bend_pairs", 2, max(m, 1), "bonds")
+    if m == 0 and len(bend_pairs):
+        raise ValueError("bend_pairs given without bonds")
+    return bonds, shifts, bend_pairs
+
+
 def bend_triples(bonds, shifts, bend_pairs):
     """Shared node and the two segments of each bend.
 
@@ -42,9 +52,13 @@ def bend_triples(bonds, shifts, bend_pairs):
         Shared atom and far ends.
     shift_a, shift_b : (K, 3) int64
         Lattice shifts of the segments c→a and c→b: ``u = x_a − x_c + shift_a @ cell``.
+
+    Raises ``ValueError`` (naming the argument) for arrays of the wrong shape or
+    type and indices out of range.
     """
-    bonds = np.asarray(bonds, dtype=np.int64)
-    shifts = np.asarray(shifts, dtype=np.int64)
+    flat = np.asarray(bonds)
+    n_max = int(flat.max()) + 1 if flat.size and np.issubdtype(flat.dtype, np.integer) else 1
+    bonds, shifts, bend_pairs = _bend_inputs(bonds, shifts, bend_pairs, max(n_max, 1))
     k1, k2 = bend_pairs[:, 0], bend_pairs[:, 1]
     (i1, j1), (i2, j2) = bonds[k1].T, bonds[k2].T
     s1, s2 = shifts[k1], shifts[k2]
@@ -61,7 +75,8 @@ def bend_triples(bonds, shifts, bend_pairs):
     b = np.where(second_at_i, j2, i2)
     shift_a = np.where(first_at_i[:, None], s1, -s1)
     shift_b = np.where(second_at_i[:, None], s2, -s2)
-    return c, a, b, np.ascontiguousarray(shift_a), np.ascontiguousarray(shift_b)
+    return (np.ascontiguousarray(c), np.ascontiguousarray(a), np.ascontiguousarray(b),
+            np.ascontiguousarray(shift_a), np.ascontiguousarray(shift_b))
 
 
 def rest_geometry(positions, cell, bonds, shifts, bend_pairs):
@@ -69,8 +84,10 @@ def rest_geometry(positions, cell, bonds, shifts, bend_pairs):
 
     Parameters
     ----------
-    positions : (N, 3) float
+    positions : (N, 3) or (N, 2) float
+        Positions (a 2D system may give only its in-plane columns).
     cell : (3, 3) float
+        Lattice vectors as rows (or (2, 2) with (N, 2) positions).
     bonds : (M, 2) int
     shifts : (M, 3) int
     bend_pairs : (K, 2) int
@@ -80,17 +97,28 @@ def rest_geometry(positions, cell, bonds, shifts, bend_pairs):
     rest_lengths : (M,) float
     rest_angles : (K,) float
         θ = atan2(|u × v|, u · v) ∈ [0, π].
+
+    Raises ``ValueError`` (naming the argument) for arrays of the wrong shape,
+    non-finite values or indices out of range, before any kernel runs.
     """
-    x = np.ascontiguousarray(positions, dtype=float)
-    cell = np.asarray(cell, dtype=float)
-    bonds = np.asarray(bonds, dtype=np.int64).reshape(-1, 2)
-    shifts = np.asarray(shifts, dtype=np.int64).reshape(-1, 3)
-    d = x[bonds[:, 1]] - x[bonds[:, 0]] + shifts @ cell
-    lengths = np.linalg.norm(d, axis=1)
-    bend_pairs = np.asarray(bend_pairs, dtype=np.int64).reshape(-1, 2)
+    x = as_float_array(positions, "positions")
+    if x.ndim != 2 or x.shape[1] not in (2, 3):
+        raise ValueError(f"positions must have shape (N, 3) or (N, 2), got {x.shape}")
+    d = x.shape[1]
+    cell = as_float_array(cell, "cell")
+    if cell.shape not in ((3, 3), (d, d)):
+        raise ValueError(f"cell must have shape (3, 3), got {cell.shape}")
+    h = np.ascontiguousarray(cell[:d, :d])
+    bonds, shifts, bend_pairs = _bend_inputs(bonds, shifts,
+                                             np.zeros((0, 2), np.int64) if bend_pairs is None
+                                             else bend_pairs, len(x))
+    vec = x[bonds[:, 1]] - x[bonds[:, 0]] + shifts[:, :d] @ h
+    lengths = np.linalg.norm(vec, axis=1)
     c, a, b, sa, sb = bend_triples(bonds, shifts, bend_pairs)
-    angles = bend_angles(x, c, a, b, np.ascontiguousarray(sa @ cell, dtype=float),
-                         np.ascontiguousarray(sb @ cell, dtype=float))
+    if len(c) == 0:
+        return lengths, np.zeros(0)
+    angles = bend_angles(x, c, a, b, np.ascontiguousarray(sa[:, :d] @ h, dtype=float),
+                         np.ascontiguousarray(sb[:, :d] @ h, dtype=float))
     return lengths, angles
 
 
@@ -249,8 +277,9 @@ class FiberCalculator(StiffCalculator):
         """
         h = np.ascontiguousarray(cell[:dim, :dim])
         params = self.parameters
-        k_b = params["mu"] / self.rest_lengths
-        kb_t = params["kappa"] / self._ell_bend
+        with np.errstate(over="ignore", divide="ignore"):
+            k_b = params["mu"] / self.rest_lengths
+            kb_t = params["kappa"] / self._ell_bend
         for name, values in (("rest_lengths: mu / rest_length", k_b),
                              ("rest_lengths: kappa / (mean rest length at a bend)", kb_t)):
             if not np.all(np.isfinite(values)):

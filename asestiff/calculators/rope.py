@@ -144,17 +144,21 @@ class RopeCalculator(StiffCalculator):
         (:attr:`image_flags`).
         """
         params = self.parameters
-        rope_thr = params["lambda_c"] * self.rest_lengths
-        rope_k = params["mu"] / rope_thr if len(rope_thr) else rope_thr
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore", under="ignore"):
+            rope_thr = params["lambda_c"] * self.rest_lengths
+            rope_k = params["mu"] / rope_thr if len(rope_thr) else rope_thr
         bad = ~(np.isfinite(rope_k) & (rope_thr > 0))
         if np.any(bad):
             k = int(np.flatnonzero(bad)[0])
             raise ValueError(f"rest_lengths: rope {k} has lambda_c * rest_length = "
                              f"{rope_thr[k]:.3g}, so its stiffness mu / (lambda_c rest_length) "
                              f"is {rope_k[k]:.3g}: not a finite energy")
-        sigma_max = self.contact_range()
-        if not np.isfinite(params["mu_p"] / sigma_max**2):
-            raise ValueError(f"radii: mu_p / (r_i + r_j)^2 overflows for radii {0.5 * sigma_max:.3g}")
+        sigma_min = 2.0 * self.radii.min()  # np.float64: overflow gives inf, not an exception
+        with np.errstate(over="ignore", divide="ignore", under="ignore"):
+            k_max = params["mu_p"] / sigma_min**2
+        if not np.isfinite(k_max):
+            raise ValueError(f"radii: mu_p / (r_i + r_j)^2 overflows for radii "
+                             f"{0.5 * sigma_min:.3g}")
         flags = self.image_flags_at(x_nc, cell)
         self.image_flags = flags
         reduced, transform = reduced_cell(cell, dim)

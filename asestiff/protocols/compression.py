@@ -107,6 +107,27 @@ def rope_tensions(atoms):
     return length / calc.rest_lengths, tension, per_particle
 
 
+def _finite(value, name):
+    """``value`` as a finite float, or ``ValueError`` naming ``name``."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(out):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return out
+
+
+def _integer(value, name, minimum):
+    """``value`` as an int ≥ ``minimum`` (integral floats such as 2e5 accepted)."""
+    out = _finite(value, name)
+    if out != int(out) or out < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(out)
+
+
 class UniaxialCompression:
     """Quasistatic uniaxial compression to beyond jamming.
 
@@ -182,19 +203,32 @@ class UniaxialCompression:
                  memory=5, coarsen=4, refine_search="bisect", trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
+        d_eps = _finite(d_eps, "d_eps")
+        eps_max = _finite(eps_max, "eps_max")
         if not d_eps < 0:
             raise ValueError(f"d_eps must be < 0 (compression), got {d_eps}")
+        if not d_eps > -1:
+            raise ValueError(f"d_eps must be > -1 (eps = -1 collapses the cell), got {d_eps}")
         if not -1 < eps_max < 0 or eps_max > d_eps:
             raise ValueError(f"eps_max must lie in (-1, d_eps], got {eps_max}")
         for name, value in (("energy_threshold", energy_threshold), ("fmax", fmax)):
-            if not value > 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
-        if not 0 < floppy_fraction <= 1:  # above 1 a stressed state could pass as floppy
+            if not _finite(value, name) > 0:
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        # above 1 a stressed state could pass as floppy
+        if not 0 < _finite(floppy_fraction, "floppy_fraction") <= 1:
             raise ValueError(f"floppy_fraction must lie in (0, 1], got {floppy_fraction}")
-        if not 0 < repulsion_share < 1:
+        if not 0 < _finite(repulsion_share, "repulsion_share") < 1:
             raise ValueError(f"repulsion_share must lie in (0, 1), got {repulsion_share}")
-        if int(refine) < 0 or int(steps_after_jamming) < 0 or int(max_iter) < 1:
-            raise ValueError("refine and steps_after_jamming must be >= 0, max_iter >= 1")
+        refine = _integer(refine, "refine", 0)
+        steps_after_jamming = _integer(steps_after_jamming, "steps_after_jamming", 0)
+        max_iter = _integer(max_iter, "max_iter", 1)
+        memory = _integer(memory, "memory", 1)
+        coarsen = _integer(coarsen, "coarsen", 1)
+        if not _finite(decide_safety, "decide_safety") >= 1:
+            raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
+        if not (isinstance(decide, (bool, np.bool_))
+                or (isinstance(decide, (int, np.integer)) and decide in (0, 1))):
+            raise ValueError(f"decide must be True or False, got {decide!r}")
         self.atoms = atoms
         self.dim = atoms.calc.check_atoms(atoms)
         self.d_eps = float(d_eps)
@@ -207,17 +241,11 @@ class UniaxialCompression:
         self.steps_after_jamming = int(steps_after_jamming)
         self.floppy_fraction = float(floppy_fraction)
         self.decide = bool(decide)
-        if int(memory) < 1:
-            raise ValueError(f"memory must be >= 1, got {memory}")
         self.memory = int(memory)
         if refine_search not in ("bisect", "scan"):
             raise ValueError(f"refine_search must be 'bisect' or 'scan', got {refine_search!r}")
         self.refine_search = refine_search
-        if int(coarsen) < 1:
-            raise ValueError(f"coarsen must be >= 1, got {coarsen}")
         self.coarsen = int(coarsen)
-        if not decide_safety >= 1:
-            raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
         self.decide_safety = float(decide_safety)
         calc = atoms.calc
         longest = float(np.max(calc.lambda_c * calc.rest_lengths)) if len(calc.rest_lengths) else 1.0
