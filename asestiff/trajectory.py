@@ -9,7 +9,10 @@ composite, in either format ASE offers:
     ``free_energy``, ``forces``, ``stress``); the energy parts
     (``energy_rope``, ``energy_repulsion``; ``energy_stretch``,
     ``energy_bend``, ``energy_repulsion``) and the caller's ``info`` as info
-    keys; and the per-atom arrays of :func:`per_atom_arrays`.
+    keys; and the per-atom arrays of :func:`per_atom_arrays`. Written at full
+    float64 precision (17 significant digits; ``ase.io.write`` rounds every
+    per-atom column to 8 decimals, which loses rope tensions ~1e-7 and small
+    forces), in ASE's layout, so ``ase.io.read`` and ``ase gui`` read it.
 ``*.traj`` (ASE trajectory)
     The same results and info keys. ASE's trajectory format keeps only its own
     per-atom arrays (numbers, positions, masses, tags, momenta, initial magnetic
@@ -251,6 +254,50 @@ def trajectory_frame(atoms, info=None, *, fmt="extxyz", gui_sizes=True):
     return frame
 
 
+def _write_extxyz_frame(fd, frame):
+    """Write one extended-XYZ frame at full float64 precision.
+
+    ``ase.io.write`` formats every per-atom float column as ``%16.8f``, which
+    turns a rope tension of 3e-7 into two digits and forces at fmax = 1e-9 into
+    zeros. This writes the same layout (ASE's own header from
+    ``ase.io.extxyz.output_column_format``) with 17 significant digits; the
+    results go where ASE's reader finds them (``energy``, ``free_energy`` and
+    the 3 × 3 ``stress`` on the comment line, ``forces`` as a column) and
+    become its SinglePointCalculator again.
+    """
+    from ase.io.extxyz import output_column_format
+    from ase.stress import voigt_6_to_full_3x3_stress
+
+    atoms = Atoms(numbers=frame.numbers, positions=frame.positions, cell=frame.cell,
+                  pbc=frame.pbc, info=dict(frame.info))
+    for name, value in frame.arrays.items():
+        if name not in ("numbers", "positions"):
+            atoms.arrays[name] = value
+    results = frame.calc.results if frame.calc is not None else {}
+    for name in ("energy", "free_energy"):
+        if name in results:
+            atoms.info[name] = float(results[name])
+    if "stress" in results:
+        atoms.info["stress"] = voigt_6_to_full_3x3_stress(results["stress"])
+    if "forces" in results:
+        atoms.arrays["forces"] = np.asarray(results["forces"], dtype=float)
+    columns = ["symbols", "positions"] + [k for k in atoms.arrays
+                                          if k not in ("numbers", "positions")]
+    arrays = dict(atoms.arrays, symbols=np.array(atoms.get_chemical_symbols()))
+    comment, ncols, dtype, fmt = output_column_format(atoms, columns, arrays)
+    fmt = fmt.replace("%16.8f", "%24.16e")
+    data = np.zeros(len(atoms), dtype)
+    for column, ncol in zip(columns, ncols):
+        value = arrays[column]
+        if ncol == 1:
+            data[column] = np.squeeze(value)
+        else:
+            for c in range(ncol):
+                data[column + str(c)] = value[:, c]
+    fd.write(f"{len(atoms)}\n{comment}\n")
+    fd.writelines(fmt % tuple(row) for row in data)
+
+
 class TrajectoryWriter:
     """Frames of a rope-model or fiber-network run, as ``.traj`` or extended XYZ.
 
@@ -306,9 +353,7 @@ class TrajectoryWriter:
         if self.format == "traj":
             self._file.write(frame)
         else:
-            from ase.io.extxyz import write_extxyz
-
-            write_extxyz(self._file, frame)
+            _write_extxyz_frame(self._file, frame)
             self._file.flush()  # a run that dies keeps its frames
         self.frames += 1
         return frame
