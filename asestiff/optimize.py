@@ -22,7 +22,8 @@ import scipy.sparse.linalg as spla
 from ase import Atoms
 
 from .calculators.base import StiffCalculator
-from .rigid import RigidBodyFilter
+from .kernels.rigid import rigid_positions
+from .rigid import RigidBodyFilter, rigid_jacobian
 
 from .kernels import relax as _relax
 from .kernels.lbfgs import two_loop_first, two_loop_second
@@ -234,47 +235,102 @@ class _ASEObjective:
         self.obj.set_positions(x.reshape(self.shape))
 
 
-class _RigidArrayObjective(_ASEObjective):
+class _RigidArrayObjective:
     """A :class:`asestiff.RigidBodyFilter` over an asestiff calculator.
 
-    The Python loop uses the filter's ASE interface; the compiled loop runs on
-    the filter's dof vector with the rigid map inside the kernel
-    (:func:`asestiff.kernels.relax.objective`), after a :meth:`rebase` so
-    that the rotations start at zero.
+    Both loops run on the filter's dof vector with the rigid map of
+    :func:`asestiff.kernels.relax.objective`, in the frame of a
+    :meth:`~asestiff.RigidBodyFilter.rebase` done when the objective is made
+    (rotations start at zero). The preconditioner is Jᵀ H⁺ J with H⁺ the
+    calculator's positive semidefinite Hessian approximation and J the
+    small-rotation Jacobian of the rigid map (:func:`asestiff.rigid.rigid_jacobian`).
     """
 
+    has_hessian = True
+
     def __init__(self, filt):
-        _ASEObjective.__init__(self, filt)
         self.filter = filt
         self.atoms = filt.atoms
         self.calc = self.atoms.calc
-        self.dim = self.calc.check_atoms(self.atoms)
+        self.dim = dim = self.calc.check_atoms(self.atoms)
         self.cell = self.atoms.cell.array.copy()
         self.n = len(self.atoms)
+        filt.rebase()  # small rotations keep the preconditioner's Jacobian accurate
+        self._frame()
+        self.last = None
+
+    def _frame(self):
+        """The rigid map in the filter's current frame, and its state."""
+        filt, dim = self.filter, self.dim
+        offsets = np.ascontiguousarray(filt.body_offsets, dtype=float)  # Q_k b_a
+        k = filt.n_bodies
+        self.rigid = (np.ascontiguousarray(filt.free_indices, dtype=np.int64),
+                      np.ascontiguousarray(filt.centres, dtype=np.int64),
+                      np.ascontiguousarray(filt.anchors, dtype=np.int64),
+                      np.ascontiguousarray(filt.anchor_body, dtype=np.int64), offsets,
+                      np.ascontiguousarray(np.broadcast_to(np.eye(dim), (k, dim, dim))))
+        self.head = (filt.n_free + k) * dim
+        lever = float(np.sqrt(np.max(np.sum(offsets**2, axis=1)))) if len(offsets) else 0.0
+        self.lipschitz = 1.0 + lever
+        self.xa = np.ascontiguousarray(self.atoms.positions[:, :dim]).ravel().copy()
+        return np.ascontiguousarray(filt.get_dofs(), dtype=float).copy()
+
+    def _atoms_at(self, q):
+        rigid_positions(q, self.dim, *self.rigid, self.xa)
+        return self.xa.reshape(self.n, self.dim)
+
+    def x0(self):
+        return self._frame()
+
+    def evaluate(self, q):
+        xa_nc = self._atoms_at(q)
+        terms = self.calc.verlet.ensure(xa_nc, self.cell)
+        g = np.empty_like(q)
+        e = _relax.objective(q, self.dim, self.rigid, *terms, self.xa, g)
+        self.last = None
+        return float(e), g
+
+    def signature(self):
+        return None  # refactorised by age only: the active set of a network barely changes
+
+    def hessian(self, q, psd=True):
+        xa_nc = self._atoms_at(q).copy()
+        h = self.calc.hessian(xa_nc, self.cell, psd=psd)
+        free, centres, anchors, body, _, _ = self.rigid
+        lever = xa_nc[anchors] - xa_nc[centres[body]]
+        jac = rigid_jacobian(self.dim, self.n, free, centres, anchors, body, lever)
+        return (jac.T @ h @ jac).tocsr()
+
+    def fmax(self, g):
+        return float(_relax.row_norm_max(g, self.dim, self.head))
+
+    def max_row_norm(self, p):
+        return float(_relax.row_norm_max(p, self.dim, self.head))
+
+    def block_traces(self, diag):
+        dim, head = self.dim, self.head
+        width = 3 if dim == 3 else 1
+        return np.concatenate([diag[:head].reshape(-1, dim).sum(axis=1),
+                               diag[head:].reshape(-1, width).sum(axis=1)])
 
     def length_scale(self):
         return (abs(np.linalg.det(self.cell[: self.dim, : self.dim])) / self.n) ** (1.0 / self.dim)
 
+    def sync(self, q, out=None):
+        self.filter.set_dofs(q)
+        if out is None:
+            out = self.calc.evaluate(self._atoms_at(q).copy(), self.cell, forces=True)
+        self.calc.store_results(self.atoms, out)
+
+    # -- the compiled loop's view ------------------------------------------------
+
     def compiled_start(self):
-        filt, dim = self.filter, self.dim
-        filt.rebase()
-        q = np.ascontiguousarray(filt.get_dofs(), dtype=float).copy()
-        offsets = np.ascontiguousarray(filt.body_offsets, dtype=float)
-        k = filt.n_bodies
-        rigid = (np.ascontiguousarray(filt.free_indices, dtype=np.int64),
-                 np.ascontiguousarray(filt.centres, dtype=np.int64),
-                 np.ascontiguousarray(filt.anchors, dtype=np.int64),
-                 np.ascontiguousarray(filt.anchor_body, dtype=np.int64), offsets,
-                 np.ascontiguousarray(np.broadcast_to(np.eye(dim), (k, dim, dim))))
-        lever = float(np.sqrt(np.max(np.sum(offsets**2, axis=1)))) if len(offsets) else 0.0
-        xa = np.ascontiguousarray(self.atoms.positions[:, :dim]).ravel().copy()
-        return q, xa, rigid, (filt.n_free + k) * dim, 1.0 + lever
+        q = self._frame()
+        return q, self.xa.copy(), self.rigid, self.head, self.lipschitz
 
     def compiled_finish(self, q, xa, out):
         self.filter.set_dofs(q)
         self.calc.store_results(self.atoms, out)
-
-
 
 
 class LBFGS:
@@ -312,7 +368,17 @@ class LBFGS:
         (154 → 20 on a 2D N = 100 packing) but loses to plain L-BFGS from
         random starts and in rope-stretched states, whose floppy modes it
         amplifies by 1/s, so the default is None (plain L-BFGS, H0 = γ I with
-        γ = s·y / y·y).
+        γ = s·y / y·y). ``'exact'``: the same with the *exact* Hessian
+        (compressed bonds' negative geometric stiffness and the bends' full
+        second derivative kept), the shift raised ×10 until H + s I is
+        positive definite (inertia from the LU pivots); it is what fiber
+        networks need (κ/μ = 1e-4: plain L-BFGS did not reach fmax = 1e-10
+        in 2·10⁵ iterations at L = 15, this takes ~500; ``benchmarks/fiber.py``),
+        and it also works through a :class:`asestiff.RigidBodyFilter`
+        (Hessian Jᵀ H J in the filter's coordinates).
+    precon_max_age : int, optional
+        Refactorise the preconditioner at least every this many iterations
+        (default: only when the active set changes).
     c1, c2 : float
         Wolfe constants (sufficient decrease, strong curvature).
 
@@ -332,10 +398,10 @@ class LBFGS:
     """
 
     def __init__(self, atoms, logfile=None, trajectory=None, memory=20, maxstep=None,
-                 precon=None, precon_shift=1e-3, precon_refresh=10,
+                 precon=None, precon_shift=1e-3, precon_refresh=10, precon_max_age=None,
                  c1=1e-4, c2=0.9, max_linesearch=40):
-        if precon not in ("hessian", None):
-            raise ValueError(f"precon must be 'hessian' or None, got {precon!r}")
+        if precon not in ("hessian", "exact", None):
+            raise ValueError(f"precon must be 'hessian', 'exact' or None, got {precon!r}")
         if not 0 < c1 < 0.5 or not c1 < c2 < 1:
             raise ValueError(f"need 0 < c1 < 0.5 and c1 < c2 < 1, got c1={c1}, c2={c2}")
         self.atoms = atoms
@@ -359,6 +425,7 @@ class LBFGS:
         self.precon = precon if self._obj.has_hessian else None
         self.precon_shift = float(precon_shift)
         self.precon_refresh = int(precon_refresh)
+        self.precon_max_age = np.inf if precon_max_age is None else int(precon_max_age)
         self.c1, self.c2 = float(c1), float(c2)
         self.max_linesearch = int(max_linesearch)
         self.observers = []
@@ -545,7 +612,7 @@ class LBFGS:
         self._lu = None
         self._lu_age = 0
         self._lu_signature = None
-        use_precon = self.precon == "hessian"
+        use_precon = self.precon is not None
         fm = obj.fmax(g)
         converged = fm <= fmax or e <= target
         message = ""
@@ -606,14 +673,16 @@ class LBFGS:
     # -- preconditioner ------------------------------------------------------------
 
     def _preconditioner(self, x, use):
-        """Return ``q -> (H⁺ + s I)⁻¹ q`` or None."""
+        """Return ``q -> (H̃ + s I)⁻¹ q`` or None (see the class docstring, ``precon``)."""
         if not use:
             return None
         obj = self._obj
         sig = obj.signature()
-        stale = self._lu is None or (sig != self._lu_signature and self._lu_age >= self.precon_refresh)
+        stale = (self._lu is None or self._lu_age >= self.precon_max_age
+                 or (sig != self._lu_signature and self._lu_age >= self.precon_refresh))
         if stale:
-            h = obj.hessian(x, psd=True)
+            exact = self.precon == "exact"
+            h = obj.hessian(x, psd=not exact)
             # The trace of each particle's block is rotation invariant and at
             # least the stiffness of its weakest active term: a safe scale.
             trace = obj.block_traces(h.diagonal())
@@ -622,10 +691,19 @@ class LBFGS:
                 self._lu = None
                 return None  # nothing active: the energy is flat, plain L-BFGS
             shift = self.precon_shift * positive.min()
-            h = (h + shift * sp.identity(h.shape[0], format="csr")).tocsc()
-            self._lu = spla.splu(h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                 options=dict(SymmetricMode=True))
-            self._nfact += 1
+            eye = sp.identity(h.shape[0], format="csr")
+            for _ in range(12):
+                lu = spla.splu((h + shift * eye).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                               diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+                self._nfact += 1
+                # Symmetric permutation, no pivoting: U's diagonal has the
+                # inertia of H̃ + sI (Sylvester). The exact Hessian of a
+                # compressed network is indefinite away from its minimum.
+                if not exact or np.all(lu.U.diagonal() > 0):
+                    break
+                shift *= 10.0
+            self._lu = lu
+            self.precon_shift_used = shift
             self._lu_age = 0
             self._lu_signature = sig
         return self._lu.solve

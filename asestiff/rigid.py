@@ -16,7 +16,7 @@ from ase.utils.abc import Optimizable
 from .cell import strained_cell, system_dimension
 from .kernels.rigid import body_matrices, dof_count, generalized_forces, rigid_positions
 
-__all__ = ["RigidBodyFilter"]
+__all__ = ["RigidBodyFilter", "rigid_jacobian"]
 
 
 class RigidBodyFilter:
@@ -352,35 +352,8 @@ class RigidBodyFilter:
         return self._jacobian()
 
     def _jacobian(self):
-        dim, nf, k = self.dim, self.n_free, self.n_bodies
-        oc, orot = nf * dim, (nf + k) * dim
-        comp = np.arange(dim)
-        body_atoms = np.concatenate([self.centres, self.anchors])
-        body_of = np.concatenate([np.arange(k), self.anchor_body])
-        rows = [(dim * self.free_indices[:, None] + comp).ravel(),
-                (dim * body_atoms[:, None] + comp).ravel()]
-        cols = [(dim * np.arange(nf)[:, None] + comp).ravel(),
-                (oc + dim * body_of[:, None] + comp).ravel()]
-        vals = [np.ones(rows[0].size), np.ones(rows[1].size)]
-        r = self._lever_arms()
-        na = len(self.anchors)
-        if dim == 3:
-            z = np.zeros(na)
-            block = np.stack([np.stack([z, r[:, 2], -r[:, 1]], 1),
-                              np.stack([-r[:, 2], z, r[:, 0]], 1),
-                              np.stack([r[:, 1], -r[:, 0], z], 1)], 1)  # −[r]×, (A, 3, 3)
-            rows.append(np.broadcast_to(3 * self.anchors[:, None, None] + comp[None, :, None],
-                                        (na, 3, 3)).ravel())
-            cols.append(np.broadcast_to(orot + 3 * self.anchor_body[:, None, None]
-                                        + comp[None, None, :], (na, 3, 3)).ravel())
-            vals.append(block.ravel())
-        else:
-            rows.append((2 * self.anchors[:, None] + comp).ravel())
-            cols.append(np.repeat(orot + self.anchor_body, 2))
-            vals.append(np.stack([-r[:, 1], r[:, 0]], 1).ravel())
-        n_atom_dofs = dim * len(self.atoms)
-        return sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                             shape=(n_atom_dofs, self.ndof)).tocsr()
+        return rigid_jacobian(self.dim, len(self.atoms), self.free_indices, self.centres,
+                              self.anchors, self.anchor_body, self._lever_arms())
 
     def _geometric_term(self):
         """Σ_a ∇E · ∂²x_a/∂ω∂ω at ω = 0: sparse (ndof, ndof), rotation blocks only.
@@ -596,3 +569,44 @@ def _check_extent(b_ac, cell, dim, anchors):
         raise ValueError(f"atoms.positions: anchor {a} is more than half a cell width from "
                          "its centre; store anchors as the image next to their centre "
                          "(bonds carry image shifts, so the filter cannot wrap them)")
+
+
+def rigid_jacobian(dim, n_atoms, free_indices, centres, anchors, anchor_body, lever_ac):
+    """∂x/∂q of the rigid map at ω = 0, sparse CSR ``(dim N, ndof)``.
+
+    Free nodes: identity; body atoms: identity on their centre's translation;
+    anchors on their rotation: −[r_a]× (3D, δx = δω × r_a) or (−r_y, r_x)
+    (2D), with ``lever_ac`` (A, dim) the lever arms r_a = x_a − c_k. At ω ≠ 0
+    the exact Jacobian has an extra factor J_l(ω) on the rotation columns;
+    this one is then the small-rotation approximation (what a preconditioner
+    needs).
+    """
+    nf, k = len(free_indices), len(centres)
+    oc, orot = nf * dim, (nf + k) * dim
+    comp = np.arange(dim)
+    body_atoms = np.concatenate([centres, anchors])
+    body_of = np.concatenate([np.arange(k), anchor_body])
+    rows = [(dim * free_indices[:, None] + comp).ravel(),
+            (dim * body_atoms[:, None] + comp).ravel()]
+    cols = [(dim * np.arange(nf)[:, None] + comp).ravel(),
+            (oc + dim * body_of[:, None] + comp).ravel()]
+    vals = [np.ones(rows[0].size), np.ones(rows[1].size)]
+    r = lever_ac
+    na = len(anchors)
+    if dim == 3:
+        z = np.zeros(na)
+        block = np.stack([np.stack([z, r[:, 2], -r[:, 1]], 1),
+                          np.stack([-r[:, 2], z, r[:, 0]], 1),
+                          np.stack([r[:, 1], -r[:, 0], z], 1)], 1)  # −[r]×, (A, 3, 3)
+        rows.append(np.broadcast_to(3 * anchors[:, None, None] + comp[None, :, None],
+                                    (na, 3, 3)).ravel())
+        cols.append(np.broadcast_to(orot + 3 * anchor_body[:, None, None]
+                                    + comp[None, None, :], (na, 3, 3)).ravel())
+        vals.append(block.ravel())
+    else:
+        rows.append((2 * anchors[:, None] + comp).ravel())
+        cols.append(np.repeat(orot + anchor_body, 2))
+        vals.append(np.stack([-r[:, 1], r[:, 0]], 1).ravel())
+    n_atom_dofs = dim * n_atoms
+    return sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(n_atom_dofs, int(dof_count(nf, k, dim)))).tocsr()

@@ -191,8 +191,11 @@ def _segments(x_nc, c, a, b, offa, offb, u, v):
 
 
 @njit(cache=True)
-def _local_hessian(u, v, theta0, kb, m):
+def _local_hessian(u, v, theta0, kb, m, gauss_newton=False):
     """∂²E/∂(u, v)² of one bend into ``m`` (2 dim, 2 dim); returns False if undefined.
+
+    ``gauss_newton=True`` keeps only k_b ∇θ ∇θᵀ (positive semidefinite; the
+    term (θ − θ_0) ∇²θ is dropped), for preconditioners.
 
     Undefined (zero-length segment, or u ∥ v where the plane of the bend is
     not defined): ``m`` is zeroed.
@@ -221,7 +224,7 @@ def _local_hessian(u, v, theta0, kb, m):
     if s <= 0.0:
         return False
     theta = np.arctan2(s, uv)
-    dth = theta - theta0
+    dth = 0.0 if gauss_newton else theta - theta0
     sin_t = s / (a * b)
     cot_t = uv / s
     for k in range(3):
@@ -258,8 +261,11 @@ def _local_hessian(u, v, theta0, kb, m):
 
 
 @njit(cache=True)
-def bend_terms_hessian(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t):
+def bend_terms_hessian(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, psd):
     """COO entries of the exact Hessian of a list of bends (duplicates summed later).
+
+    ``psd=True``: the Gauss-Newton part k_b ∇θ ∇θᵀ only (positive
+    semidefinite), for preconditioners.
 
     With M the local Hessian in (u, v) (module docstring) and u = x_a − x_c,
     v = x_b − x_c, the atom blocks are (a, a) = M_uu, (a, b) = M_uv,
@@ -282,7 +288,7 @@ def bend_terms_hessian(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t):
     cnt = 0
     for t in range(nt):
         _segments(x_nc, c_t[t], a_t[t], b_t[t], offa_tc[t], offb_tc[t], u, v)
-        if not _local_hessian(u, v, theta0_t[t], kb_t[t], m):
+        if not _local_hessian(u, v, theta0_t[t], kb_t[t], m, psd):
             continue
         atom[0] = a_t[t]
         atom[1] = b_t[t]

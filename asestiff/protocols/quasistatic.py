@@ -16,7 +16,7 @@ the main path.
 import numpy as np
 
 from ..cell import apply_strain, cell_volume, system_dimension
-from ..optimize import LBFGS
+from ..optimize import LBFGS, OptimizeResult
 
 __all__ = ["QuasistaticPath", "has_rigid_bodies"]
 
@@ -39,6 +39,16 @@ class QuasistaticPath:
         the current cell.
     memory : int
         L-BFGS memory of the relaxations.
+    strategy : {'auto', 'lbfgs', 'preconditioned'}
+        How states are relaxed. ``'lbfgs'``: the compiled L-BFGS loop.
+        ``'preconditioned'``: ``warmup`` compiled L-BFGS iterations, then
+        L-BFGS whose initial inverse Hessian is (H + s I)⁻¹ of the exact
+        Hessian with the smallest shift s (×10 steps) that makes it positive
+        definite, refactorised every ``precon_max_age`` iterations.
+        ``'auto'``: preconditioned for systems with bending terms (fiber
+        networks: κ/μ = 1e-4 makes them stiff ODEs that plain L-BFGS needs
+        >2·10⁵ iterations for at L = 15, against ~500 preconditioned; see
+        ``benchmarks/fiber.py``), plain L-BFGS otherwise (the rope model).
 
     Attributes
     ----------
@@ -51,7 +61,8 @@ class QuasistaticPath:
         The strain of the current state.
     """
 
-    def __init__(self, atoms, reference_cell=None, memory=5):
+    def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=500,
+                 precon_max_age=50):
         self.atoms = atoms
         self.dim = system_dimension(atoms.cell.array, atoms.pbc)
         if reference_cell is None:
@@ -61,6 +72,14 @@ class QuasistaticPath:
         self.memory = int(memory)
         if self.memory < 1:
             raise ValueError(f"memory must be >= 1, got {memory}")
+        if strategy not in ("auto", "lbfgs", "preconditioned"):
+            raise ValueError(f"strategy must be 'auto', 'lbfgs' or 'preconditioned', got {strategy!r}")
+        if strategy == "auto":
+            bends = getattr(atoms.calc, "bend_pairs", None)
+            strategy = "preconditioned" if bends is not None and len(bends) else "lbfgs"
+        self.strategy = strategy
+        self.warmup = int(warmup)
+        self.precon_max_age = int(precon_max_age)
         self.eps = self.gamma = 0.0
         self.rigid = self._new_filter()
 
@@ -85,19 +104,36 @@ class QuasistaticPath:
             apply_strain(self.atoms, eps, gamma, reference_cell=self.reference_cell)
         self.eps, self.gamma = float(eps), float(gamma)
 
-    def optimizer(self):
+    def optimizer(self, **kwargs):
         """A fresh :class:`asestiff.LBFGS` over the path's degrees of freedom."""
+        kwargs.setdefault("memory", self.memory)
         if self.rigid is not None:
             self.rigid.rebase()
-            return LBFGS(self.rigid, memory=self.memory)
-        return LBFGS(self.atoms, memory=self.memory)
+            return LBFGS(self.rigid, **kwargs)
+        return LBFGS(self.atoms, **kwargs)
 
     def relax(self, fmax, steps, energy_target=None, stop=None, stop_every=10):
-        """Relax the current state; returns the :class:`asestiff.OptimizeResult`."""
+        """Relax the current state by :attr:`strategy`; returns an :class:`asestiff.OptimizeResult`.
+
+        With the preconditioned strategy the record sums both stages
+        (iterations, evaluations, factorisations, seconds).
+        """
         opt = self.optimizer()
-        opt.run(fmax=fmax, steps=steps, energy_target=energy_target, stop=stop,
+        first = min(steps, self.warmup) if self.strategy == "preconditioned" else steps
+        opt.run(fmax=fmax, steps=first, energy_target=energy_target, stop=stop,
                 stop_every=stop_every)
-        return opt.result
+        res = opt.result
+        if res.converged or self.strategy != "preconditioned" or steps <= first:
+            return res
+        opt2 = self.optimizer(precon="exact", memory=10, precon_shift=1e-4,
+                              precon_max_age=self.precon_max_age)
+        opt2.run(fmax=fmax, steps=steps - res.nit, energy_target=energy_target, stop=stop,
+                 stop_every=stop_every)
+        res2 = opt2.result
+        return OptimizeResult(converged=res2.converged, nit=res.nit + res2.nit,
+                              nfev=res.nfev + res2.nfev, fmax=res2.fmax, energy=res2.energy,
+                              message=res2.message, n_factorizations=res2.n_factorizations,
+                              seconds=res.seconds + res2.seconds)
 
     def positions(self):
         """Contiguous (N, dim) positions of the current state."""
@@ -124,6 +160,7 @@ class QuasistaticPath:
         """An independent path at the same state, with its own calculator (``calc.copy()``)."""
         atoms = self.atoms.copy()
         atoms.calc = self.atoms.calc.copy()
-        new = QuasistaticPath(atoms, self.reference_cell, self.memory)
+        new = QuasistaticPath(atoms, self.reference_cell, self.memory, self.strategy,
+                              self.warmup, self.precon_max_age)
         new.eps, new.gamma = self.eps, self.gamma
         return new

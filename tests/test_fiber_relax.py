@@ -1,0 +1,80 @@
+"""Relaxing fiber composites: the preconditioned strategy, rigid bodies, peers agree.
+
+Small packing-derived composites (3D L = 6, 2D L = 12): a strain step, then
+relaxations to fmax = 1e-10 through RigidBodyFilter.
+"""
+
+import numpy as np
+import pytest
+from ase.optimize import FIRE
+
+from asestiff import LBFGS, QuasistaticPath, RigidBodyFilter, fiber_network
+
+FMAX = 1e-10
+
+
+def composite(dim):
+    if dim == 3:
+        return fiber_network(z=4.0, phi0=0.3, L=6, dim=3, seed=1)
+    return fiber_network(z=3.2, phi0=0.3, L=12, dim=2, seed=1)
+
+
+def body_distances(atoms):
+    body = atoms.arrays["body"]
+    out = []
+    for k in range(body.max() + 1):
+        x = atoms.positions[body == k]
+        out.append(np.linalg.norm(x[:, None] - x[None], axis=-1))
+    return out
+
+
+def test_auto_strategy_is_preconditioned_for_networks(dim):
+    atoms = composite(dim)
+    path = QuasistaticPath(atoms)
+    assert path.strategy == "preconditioned"
+    assert path.rigid is not None
+
+
+def test_compression_step_converges_and_keeps_bodies_rigid(dim):
+    atoms = composite(dim)
+    before = body_distances(atoms)
+    path = QuasistaticPath(atoms, warmup=100)
+    path.strain(-0.03)
+    res = path.relax(FMAX, 20_000)
+    assert res.converged, res.message
+    assert res.fmax <= FMAX
+    # The reported energy is the atoms' energy, and the state is a minimum of
+    # the generalized forces, not of the atom forces (anchors carry forces).
+    assert atoms.get_potential_energy() == pytest.approx(res.energy, rel=1e-12)
+    assert np.abs(RigidBodyFilter(atoms).get_forces()).max() <= FMAX * 1.0000001
+    for d0, d1 in zip(before, body_distances(atoms)):
+        assert np.abs(d1 - d0).max() < 1e-10
+
+
+def test_preconditioned_and_plain_lbfgs_and_fire_reach_one_minimum(dim):
+    """From a state already near its minimum the three methods must agree."""
+    atoms = composite(dim)
+    path = QuasistaticPath(atoms, warmup=100)
+    path.strain(-0.02)
+    path.relax(1e-5, 20_000)  # into the basin
+    energies = {}
+    for name in ("exact", "plain", "fire"):
+        a = atoms.copy()
+        a.calc = atoms.calc.copy()
+        filt = RigidBodyFilter(a)
+        if name == "fire":
+            assert FIRE(filt, logfile=None).run(fmax=1e-6, steps=30_000)
+            for d0, d1 in zip(body_distances(atoms), body_distances(a)):
+                assert np.abs(d1 - d0).max() < 1e-10
+        else:
+            opt = LBFGS(filt, precon="exact" if name == "exact" else None, memory=10,
+                        precon_max_age=50)
+            assert opt.run(fmax=FMAX, steps=200_000), opt.result.message
+        energies[name] = a.get_potential_energy()
+    assert energies["plain"] == pytest.approx(energies["exact"], rel=1e-10)
+    # ASE's FIRE crawls along the soft bending modes (3D: fmax 1e-7 not reached
+    # in 3e4 steps), so it stops at 1e-6, where it leaves E − E_min ~ n fmax² /
+    # (2 k_soft): measured 1.3e-5 (2D) and 3e-6 (3D) relative. It must lie
+    # above the minimum and within 1e-4 of it.
+    assert energies["fire"] >= energies["exact"] * (1 - 1e-12)
+    assert energies["fire"] == pytest.approx(energies["exact"], rel=1e-4)
