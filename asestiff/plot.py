@@ -1000,7 +1000,8 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     atoms : ase.Atoms
         A fiber network (e.g. :func:`asestiff.fiber_network`) with its
         :class:`~asestiff.FiberCalculator` attached: the topology (``bonds``,
-        ``shifts``, ``inclusions``) and ``bond_tensions`` are read from it.
+        ``bond_shifts(atoms)`` or ``shifts``, ``inclusions``) and
+        ``bond_tensions`` are read from it.
     ax : matplotlib.axes.Axes, optional
         Axes to draw on; a new figure if None.
     view : {'xy'} in 2D, {'xz', 'yz'} in 3D, optional
@@ -1062,7 +1063,10 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
                         ("inclusion_alpha", inclusion_alpha)):
         if not 0 <= value <= 1:
             raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
-    bonds, shifts = calc.bonds, calc.shifts
+    bonds = calc.bonds
+    # The shifts for the images the positions hold now (a FiberCalculator follows
+    # wrapped atoms by continuity); the stored ones otherwise.
+    shifts = calc.bond_shifts(atoms) if hasattr(calc, "bond_shifts") else calc.shifts
     if tensions is None:
         tensions = calc.bond_tensions(atoms)[1]
     tensions = _as_array(tensions, "tensions", float, [(len(bonds),)])

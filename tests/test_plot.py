@@ -610,6 +610,22 @@ def test_network_picture_sheared_compressed_box(view):
     assert set(index) == set(range(6))
 
 
+@pytest.mark.parametrize("view", ["xy", "xz"])
+def test_network_picture_of_wrapped_atoms_is_the_same(view):
+    """The calculator follows wrapped atoms by continuity; so does the picture."""
+    atoms, _, _ = known_network(view)
+    def drawn():  # the lines in a fixed order: by bond, then by position
+        segs, index, colors, widths = bond_lines(plot.network_picture(atoms, view=view))
+        order = np.lexsort((segs[:, 0, 1], segs[:, 0, 0], index))
+        return segs[order], index[order], colors[order], widths[order]
+
+    before = drawn()
+    atoms.wrap()
+    assert atoms.positions[9].max() < NET_L  # the unwrapped node moved two boxes
+    for a, b in zip(before, drawn()):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+
+
 def test_network_picture_rejects_bad_input():
     atoms, _, _ = known_network("xz")
     with pytest.raises(ValueError, match="view"):
