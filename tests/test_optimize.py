@@ -242,3 +242,25 @@ def test_hessian_preconditioner_needs_the_fast_path():
     atoms.set_constraint(FixAtoms(indices=[0]))
     with pytest.raises(ValueError, match="precon"):
         LBFGS(atoms, precon="hessian")
+
+
+@pytest.mark.parametrize("filter_name", ["UnitCellFilter", "FrechetCellFilter"])
+def test_lbfgs_takes_ase_cell_filters(dim, filter_name):
+    """Issue 11.5: ASE's cell filters raised AttributeError in 0.3."""
+    import ase.filters
+
+    from asestiff import rope_packing
+
+    atoms = rope_packing(dim, 30, 0.55, 0)
+    atoms.positions[:, :dim] += 0.05 * np.random.default_rng(0).standard_normal((30, dim))
+    cls = getattr(ase.filters, filter_name)
+    # 2D: only the in-plane cell components may relax (cell[2] stays (0, 0, 1)).
+    filt = cls(atoms) if dim == 3 else cls(atoms, mask=[1, 1, 0, 0, 0, 1])
+    opt = LBFGS(filt)
+    assert opt.run(fmax=1e-6, steps=2000), opt.result.message
+    assert np.abs(filt.get_forces()).max() <= 1e-6
+
+
+def test_lbfgs_refuses_what_it_cannot_drive():
+    with pytest.raises(TypeError, match="Optimizable"):
+        LBFGS(object())
