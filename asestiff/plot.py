@@ -973,9 +973,9 @@ def _bond_widths(tension, thresholds, mean_force, linewidth):
 
 
 def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=None,
-                    mean_force=None, linewidth=0.6, faint_alpha=0.35, depth_alpha=0.3,
-                    depth_layers=8, inclusion_alpha=None, clip=True, legend=True, title=None,
-                    eps=None):
+                    mean_force=None, linewidth=0.45, faint_alpha=0.35, depth_alpha=0.2,
+                    depth_layers=16, slab=None, inclusion_alpha=1.0, clip=True, legend=True,
+                    title=None, eps=None):
     """Fiber network with its inclusions, bonds coloured by their tension (Fig. 3).
 
     Compressed bonds (tension f < 0) are orange, stretched ones (f > 0) blue,
@@ -990,10 +990,12 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     copies that fill the box (:func:`network_segments`), and clipped to it.
 
     2D systems are drawn in the xy plane; 3D ones projected orthographically
-    onto the x–z (or y–z) plane with the compression axis z vertical. In 3D the
-    depth is cued by opacity (the farthest bonds have alpha ``depth_alpha``,
-    the nearest 1), and bonds and inclusions are drawn in ``depth_layers`` slabs
-    from back to front, so a near inclusion hides the bonds behind it.
+    onto the x–z (or y–z) plane with the compression axis z vertical. In 3D
+    bonds and inclusions are drawn in ``depth_layers`` slabs from back to
+    front, so that an (opaque) inclusion hides what lies behind it; the depth
+    is cued by opacity (the farthest bonds have alpha ``depth_alpha``, the
+    nearest 1) and by the shade of the inclusions (farther is darker). A whole
+    L = 15 cell at φ0 = 0.3 is dense; ``slab`` draws a section instead.
 
     Parameters
     ----------
@@ -1013,8 +1015,8 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
         Bond tensions to colour by (> 0 stretched); default
         ``atoms.calc.bond_tensions(atoms)[1]``, μ (ℓ − ℓ0)/ℓ0.
     mean_force : float, optional
-        The ⟨|f|⟩ to normalise by; default the mean over this picture's bonds.
-        Pass one value to compare pictures on one scale.
+        The ⟨|f|⟩ to normalise by; default the mean over all bonds of this
+        picture (also with ``slab``). Pass one value to compare pictures on one scale.
     linewidth : float
         Base line width in points (the width at |f|/⟨|f|⟩ ≤ lower threshold).
     faint_alpha : float
@@ -1023,9 +1025,15 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
         3D: opacity of the farthest bonds (the nearest have 1).
     depth_layers : int
         3D: number of depth slabs drawn back to front.
-    inclusion_alpha : float, optional
-        Opacity of the inclusion disks; default 1 in 2D, 0.6 in 3D (where a
-        projected sphere would otherwise hide every bond behind it).
+    slab : (2,) float, optional
+        3D: draw only the section between these depths, given as fractions
+        0 ≤ lo < hi ≤ 1 of the cell along the depth lattice vector (0 the far
+        face, 1 the near one): the bonds whose midpoints lie in it and the
+        parts of the inclusions that do (a sphere cut by a face of the section
+        is drawn with the radius of its cut). Default: the whole cell.
+    inclusion_alpha : float
+        Opacity of the inclusion disks (1: a near inclusion hides the bonds
+        behind it; lower lets them show through).
     clip : bool
         Clip bonds and inclusions to the box.
     legend : bool
@@ -1043,7 +1051,7 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
         segment), each with an attribute ``bond_index`` (S_k,) naming the bond
         of each of its lines; the inclusions are the
         :class:`~matplotlib.collections.EllipseCollection` objects with gid
-        ``'inclusions'`` (one circle per inclusion, in all slabs together) and
+        ``'inclusions'`` (one circle per inclusion drawn, in all slabs together) and
         gid ``'inclusion_images'`` (the periodic copies at the box edges); the
         box is the :class:`~matplotlib.patches.Polygon` with gid ``'cell'``.
     """
@@ -1057,12 +1065,18 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     if int(depth_layers) < 1:
         raise ValueError(f"depth_layers must be >= 1, got {depth_layers!r}")
     layers = 1 if dim == 2 else int(depth_layers)
-    if inclusion_alpha is None:
-        inclusion_alpha = 1.0 if dim == 2 else 0.6
     for name, value in (("faint_alpha", faint_alpha), ("depth_alpha", depth_alpha),
                         ("inclusion_alpha", inclusion_alpha)):
         if not 0 <= value <= 1:
             raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+    if slab is not None:
+        if dim == 2:
+            raise ValueError("slab: a 2D picture has no depth")
+        lo_d, hi_d = (float(v) for v in slab)
+        if not 0 <= lo_d < hi_d <= 1:
+            raise ValueError(f"slab must be (lo, hi) with 0 <= lo < hi <= 1, got {slab!r}")
+    else:
+        lo_d, hi_d = 0.0, 1.0
     bonds = calc.bonds
     # The shifts for the images the positions hold now (a FiberCalculator follows
     # wrapped atoms by continuity); the stored ones otherwise.
@@ -1072,9 +1086,12 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     tensions = _as_array(tensions, "tensions", float, [(len(bonds),)])
     h = atoms.cell.array[:dim, :dim]
     x = atoms.positions[:, :dim]
-    segments, bond_s, depth_s = network_segments(atoms.positions, atoms.cell.array, bonds,
-                                                 shifts, dim, view)
+    segments, bond_s, near_s = network_segments(atoms.positions, atoms.cell.array, bonds,
+                                                shifts, dim, view)
     ratio, widths, faint = _bond_widths(tensions, thresholds, mean_force, linewidth)
+    keep = (near_s >= lo_d) & (near_s < hi_d) if slab is not None else slice(None)
+    segments, bond_s, near_s = segments[keep], bond_s[keep], near_s[keep]
+    depth_s = (near_s - lo_d) / (hi_d - lo_d)  # 0 far … 1 near, within the section
 
     ax = _new_ax(ax, figsize=(5.0, 5.0))
     box_vectors, plane = _projected_box(h, ph, pv, depth_axis)
@@ -1103,12 +1120,26 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     c_frac = x[centres] @ h_inv
     c_frac -= np.floor(c_frac)
     c_near = _nearness(c_frac, ph, pv, depth_axis)
+    if slab is not None:
+        # The drawn radius of each sphere's part inside the section (over its
+        # periodic images along the depth), 0 where it misses the section.
+        thickness = np.linalg.norm(h[depth_axis])
+        drawn = np.zeros(len(centres))
+        for k in (-1.0, 0.0, 1.0):
+            c = c_near + k
+            gap = np.maximum(np.maximum(lo_d - c, c - hi_d), 0.0) * thickness
+            drawn = np.maximum(drawn, np.sqrt(np.maximum(radii ** 2 - gap ** 2, 0.0)))
+        c_near = np.clip(c_near, lo_d, hi_d)
+        shown = np.nonzero(drawn > 0)[0]
+        centres, radii, c_frac, c_near = (centres[shown], drawn[shown], c_frac[shown],
+                                          c_near[shown])
+    c_depth = (c_near - lo_d) / (hi_d - lo_d)
     c_pos = (c_frac @ h)[:, [ph, pv]]
     area = abs(np.linalg.det(box_vectors))
     # Height of the projected box across each pair of faces, in units of its fraction.
     heights = area / np.linalg.norm(box_vectors[::-1], axis=1)
     c_plane = c_frac[:, plane]
-    images, image_index = [], []
+    images, image_index = [np.zeros((0, 2))], [np.zeros(0, int)]
     for a in (-1, 0, 1):
         for b in (-1, 0, 1):
             if a == b == 0:
@@ -1118,18 +1149,20 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
             hit = np.all((f > -reach) & (f < 1 + reach), axis=1)
             images.append(c_pos[hit] + a * box_vectors[0] + b * box_vectors[1])
             image_index.append(np.nonzero(hit)[0])
-    images = np.concatenate(images) if images else np.zeros((0, 2))
-    image_index = np.concatenate(image_index).astype(int) if image_index else np.zeros(0, int)
-    c_layer = np.minimum((c_near * layers).astype(int), layers - 1)
+    images, image_index = np.concatenate(images), np.concatenate(image_index)
+    c_layer = np.minimum((c_depth * layers).astype(int), layers - 1)
+    # Farther inclusions are darker (3D); all light gray in 2D.
+    shade = 0.86 - (0.18 * (1.0 - c_depth) if dim == 3 else 0.0)
+    c_face = np.array([to_rgba(str(g), inclusion_alpha)
+                       for g in np.broadcast_to(shade, len(centres))]).reshape(-1, 4)
 
     def disks(which, offsets, gid, zorder):
         if not len(which):
             return
         coll = EllipseCollection(2 * radii[which], 2 * radii[which], np.zeros(len(which)),
                                  units="xy", offsets=offsets, offset_transform=ax.transData,
-                                 facecolors=to_rgba(_INCLUSION_FACE, inclusion_alpha),
-                                 edgecolors=_INCLUSION_EDGE,
-                                 linewidths=0.8, zorder=zorder, gid=gid)
+                                 facecolors=c_face[which], edgecolors=_INCLUSION_EDGE,
+                                 linewidths=0.7, zorder=zorder, gid=gid)
         if clip_patch is not None:
             coll.set_clip_path(clip_patch)
         ax.add_collection(coll)
@@ -1146,7 +1179,7 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
                 lines.set_clip_path(clip_patch)
             ax.add_collection(lines)
         mine = np.nonzero(c_layer == k)[0]
-        mine = mine[np.argsort(c_near[mine], kind="stable")]
+        mine = mine[np.argsort(c_depth[mine], kind="stable")]
         disks(mine, c_pos[mine], "inclusions", 4 * k + 3)
         copies = c_layer[image_index] == k
         disks(image_index[copies], images[copies], "inclusion_images", 4 * k + 3)
@@ -1213,7 +1246,7 @@ def network_snapshots(frames, labels, path, *, dpi=200, panel_size=4.0, **kwargs
             network_picture(frame, ax=ax, eps=float(label), legend=False, **kwargs)
     if legend:
         handles, texts = _network_key(kwargs.get("thresholds", (1, 8)),
-                                      kwargs.get("linewidth", 0.6))
+                                      kwargs.get("linewidth", 0.45))
         fig.legend(handles, texts, loc="lower center", ncol=len(handles), frameon=False,
                    fontsize="small")
     fig.tight_layout(rect=(0, 0.06 if legend else 0, 1, 1))

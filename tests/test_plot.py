@@ -626,6 +626,36 @@ def test_network_picture_of_wrapped_atoms_is_the_same(view):
         np.testing.assert_allclose(a, b, atol=1e-12)
 
 
+@pytest.mark.parametrize("view", ["xz", "yz"])
+def test_network_picture_slab(view):
+    """A section along the depth: bonds by midpoint, spheres by their cut radius.
+
+    In :func:`known_network` every bond and both centres lie at depth 5 (half
+    the cell: nearness 0.5) except bond 4, whose midpoint is on the depth face
+    (nearness 0).
+    """
+    atoms, _, _ = known_network(view)
+
+    def drawn(slab):
+        ax = plot.network_picture(atoms, view=view, slab=slab)
+        index = np.concatenate([c.bond_index for c in by_gid(ax, "bonds")] or [[]])
+        widths = [c.get_widths() for c in by_gid(ax, "inclusions")]
+        return sorted(set(index.astype(int))), np.sort(np.concatenate(widths or [[]]))
+
+    bonds, diameters = drawn((0.4, 0.6))
+    assert bonds == [0, 1, 2, 3, 5]
+    np.testing.assert_allclose(diameters, [2.0, 3.0])
+    bonds, diameters = drawn((0.0, 0.3))  # 2 from the centres: beyond both radii
+    assert bonds == [4] and len(diameters) == 0
+    bonds, diameters = drawn((0.55, 1.0))  # 0.5 from the centres: cut circles
+    assert bonds == []
+    np.testing.assert_allclose(diameters, 2 * np.sqrt([1.0 - 0.25, 2.25 - 0.25]))
+    with pytest.raises(ValueError, match="slab"):
+        plot.network_picture(atoms, view=view, slab=(0.6, 0.4))
+    with pytest.raises(ValueError, match="slab"):
+        plot.network_picture(known_network("xy")[0], slab=(0.2, 0.4))
+
+
 def test_network_picture_rejects_bad_input():
     atoms, _, _ = known_network("xz")
     with pytest.raises(ValueError, match="view"):
