@@ -1235,15 +1235,20 @@ def network_snapshots(frames, labels, path, *, dpi=200, panel_size=4.0, **kwargs
         raise ValueError("frames: no frames to draw")
     if len(labels) != len(frames):
         raise ValueError(f"labels: need one per frame ({len(frames)}), got {len(labels)}")
-    kwargs.pop("ax", None)
+    if "ax" in kwargs:
+        raise ValueError("ax: network_snapshots makes its own figure")
     legend = kwargs.pop("legend", True)
     fig, axes = plt.subplots(1, len(frames), figsize=(panel_size * len(frames), panel_size * 1.15),
                              squeeze=False)
-    for i, (frame, label, ax) in enumerate(zip(frames, labels, axes[0])):
-        if isinstance(label, str):
-            network_picture(frame, ax=ax, title=label, legend=False, **kwargs)
-        else:
-            network_picture(frame, ax=ax, eps=float(label), legend=False, **kwargs)
+    try:
+        for frame, label, ax in zip(frames, labels, axes[0]):
+            if isinstance(label, str):
+                network_picture(frame, ax=ax, title=label, legend=False, **kwargs)
+            else:
+                network_picture(frame, ax=ax, eps=float(label), legend=False, **kwargs)
+    except Exception:
+        plt.close(fig)
+        raise
     if legend:
         handles, texts = _network_key(kwargs.get("thresholds", (1, 8)),
                                       kwargs.get("linewidth", 0.45))

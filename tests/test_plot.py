@@ -675,6 +675,12 @@ def test_network_picture_rejects_bad_input():
         plot.network_picture(atoms2d, view="xz")
     with pytest.raises(ValueError, match="labels"):
         plot.network_snapshots([atoms], [], "never.png")
+    with pytest.raises(ValueError, match="ax"):
+        plot.network_snapshots([atoms], [0.0], "never.png", ax=plt.gca())
+    plt.close("all")
+    with pytest.raises(ValueError, match="view"):  # a failing panel leaves no figure open
+        plot.network_snapshots([atoms], [0.0], "never.png", view="xy")
+    assert plt.get_fignums() == []
 
 
 def test_network_snapshots_of_a_compressed_composite(tmp_path):
