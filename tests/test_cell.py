@@ -159,7 +159,31 @@ def test_reduced_cell_spans_the_same_lattice(dim, gamma):
     h = cell[:dim, :dim]
     assert transform.dtype.kind == "i"
     assert abs(round(np.linalg.det(transform))) == 1
-    np.testing.assert_allclose(reduced, transform @ h, rtol=0, atol=1e-12 * np.abs(h).max())
+    # (reduced == transform @ h holds by construction, so checking it tests nothing.)
+    # What can fail: the basis must actually be reduced. The shortest nonzero
+    # lattice vector (brute force over n @ h, |n_k| <= 6, enough for |γ| <= 3 here)
+    # is a combination of the reduced rows with coefficients in {-1, 0, 1} (in 2D a
+    # Lagrange-Gauss basis has it as a row); an unreduced sheared basis needs
+    # larger coefficients.
+    grid = np.array(np.meshgrid(*[np.arange(-6, 7)] * dim)).reshape(dim, -1).T
+    grid = grid[np.any(grid != 0, axis=1)]
+    shortest = np.min(np.linalg.norm(grid @ h, axis=1))
+    small = np.array(np.meshgrid(*[np.arange(-1, 2)] * dim)).reshape(dim, -1).T
+    small = small[np.any(small != 0, axis=1)]
+    assert np.min(np.linalg.norm(small @ reduced, axis=1)) == pytest.approx(shortest,
+                                                                            rel=LINALG_RTOL)
+    if dim == 2:
+        a, b = reduced
+        assert a @ a <= b @ b * (1 + 1e-12) and abs(a @ b) <= 0.5 * (a @ a) * (1 + 1e-12)
+        assert np.linalg.norm(a) == pytest.approx(shortest, rel=LINALG_RTOL)
+    # Orthogonality defect ∏|b_k| / V: at most 2/√3 for a Gauss-reduced 2D basis; the
+    # sheared orthorhombic 3D lattices here reduce to ≤ 1.11 (measured), while the
+    # unreduced cells reach 1.41 (γ = ±1) and 3.16 (γ = 3).
+    defect = np.prod(np.linalg.norm(reduced, axis=1)) / abs(np.linalg.det(reduced))
+    assert defect <= 2.0 / np.sqrt(3.0) + 1e-12
+    # And the original basis is an integer combination of the reduced one.
+    back = h @ np.linalg.inv(reduced)
+    np.testing.assert_allclose(back, np.rint(back), rtol=0, atol=1e-9)
     # Reduced vectors are never longer than the shortest lattice vector needs:
     # the perpendicular widths of the reduced cell are at least those of the
     # original (the pair search relies on this to scan few bins).
@@ -219,9 +243,23 @@ def test_random_packing_bad_n_and_radii():
         random_packing(4, 5, 0.5, 0)
 
 
-def test_random_packing_single_particle():
-    atoms = random_packing(3, 1, 0.3, 0)
+def test_random_packing_single_particle(dim):
+    """One particle: the box has the requested packing fraction, the particle lies
+    inside it (z = 0 in 2D), and the seed decides where."""
+    atoms = random_packing(dim, 1, 0.3, 0)
     assert len(atoms) == 1
+    assert system_dimension(atoms.cell.array, atoms.pbc) == dim
+    radii = atoms.arrays["radii"]
+    np.testing.assert_array_equal(radii, default_radii(dim, 1))
+    unit = np.pi if dim == 2 else 4.0 * np.pi / 3.0
+    assert unit * radii[0] ** dim / cell_volume(atoms.cell.array, dim) == pytest.approx(
+        0.3, rel=LINALG_RTOL)
+    frac = atoms.get_scaled_positions(wrap=False)[0, :dim]
+    assert np.all((frac >= 0) & (frac < 1))
+    if dim == 2:
+        assert atoms.positions[0, 2] == 0.0
+    np.testing.assert_array_equal(atoms.positions, random_packing(dim, 1, 0.3, 0).positions)
+    assert not np.allclose(atoms.positions, random_packing(dim, 1, 0.3, 1).positions)
 
 
 def _delaunay_checks(atoms, dim, ropes, shifts, rest):

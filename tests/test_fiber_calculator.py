@@ -275,3 +275,31 @@ def test_atoms_mismatch_and_thin_cell_are_rejected():
         thin.get_potential_energy()
     with pytest.raises(ValueError, match="x_nc"):
         calc.evaluate(np.zeros((3, 3)), atoms.cell.array)
+
+
+@pytest.mark.parametrize("change", [dict(mu=2.5), dict(kappa=0.05), dict(mu_R=7.0),
+                                    dict(mu=0.5, kappa=1.0, mu_R=0.5)],
+                         ids=lambda c: ",".join(c))
+def test_set_then_evaluate_matches_a_fresh_calculator(dim, change):
+    """``calc.set(...)`` after an evaluation gives the results of a fresh calculator
+    with the new parameters and of the NumPy reference."""
+    atoms = loaded_network(dim)
+    calc = atoms.calc
+    e0 = atoms.get_potential_energy()
+    calc.set(**change)
+    e1 = atoms.get_potential_energy()
+    f1, s1 = atoms.get_forces().copy(), atoms.get_stress().copy()
+    assert e1 != pytest.approx(e0, rel=1e-6), "the change changes nothing"
+    fresh = atoms.copy()
+    fresh.calc = FiberCalculator(calc.bonds, calc.rest_lengths, calc.shifts, calc.bend_pairs,
+                                 calc.rest_angles, inclusions=calc.inclusions,
+                                 **{k: calc.parameters[k] for k in ("mu", "kappa", "mu_R")})
+    assert fresh.get_potential_energy() == e1
+    np.testing.assert_array_equal(fresh.get_forces(), f1)
+    np.testing.assert_array_equal(fresh.get_stress(), s1)
+    p = calc.parameters
+    ref = reference_fiber_model(atoms.positions, atoms.cell.array, dim, calc.bonds,
+                                calc.rest_lengths, calc.shifts, calc.bend_pairs, calc.rest_angles,
+                                p["mu"], p["kappa"], p["mu_R"], calc.inclusions)
+    for part in ("energy_stretch", "energy_bend", "energy_repulsion"):
+        assert calc.results[part] == pytest.approx(ref[part], rel=REF_RTOL), part

@@ -427,3 +427,58 @@ def test_2d_out_of_plane_rejected():
     atoms.calc = RopeCalculator([1.0, 1.0], [[0, 1]], [2.0], [[0, 0, 1]])
     with pytest.raises(ValueError, match="shifts"):
         atoms.get_potential_energy()
+
+
+# -- 8. parameter changes after evaluation ---------------------------------------------------
+
+@pytest.mark.parametrize("change", [dict(lambda_c=1.25), dict(lambda_c=0.85), dict(mu=0.2),
+                                    dict(mu_p=2.5), dict(mu=1e-3, mu_p=0.5, lambda_c=1.1)],
+                         ids=lambda c: ",".join(c))
+def test_set_then_evaluate_matches_a_fresh_calculator(dim, change):
+    """``calc.set(...)`` after an evaluation: the same results as a calculator built
+    with the new parameters, and as the NumPy reference (the term lists built
+    with the old parameters must not survive the change)."""
+    atoms = rope_system(dim, n=30, seed=3, eps=-0.1)
+    calc = atoms.calc
+    before = _evaluate(atoms)
+    calc.set(**change)
+    after = _evaluate(atoms)
+    fresh = atoms.copy()
+    params = dict(mu=calc.mu, mu_p=calc.mu_p, lambda_c=calc.lambda_c)
+    fresh.calc = RopeCalculator(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts,
+                                **params)
+    expected = _evaluate(fresh)
+    assert after[0] != pytest.approx(before[0], rel=1e-6), "the change changes nothing"
+    assert after[0] == expected[0] and after[3] == expected[3] and after[4] == expected[4]
+    np.testing.assert_array_equal(after[1], expected[1])
+    np.testing.assert_array_equal(after[2], expected[2])
+    _assert_matches_reference(atoms)
+
+
+def test_verlet_lists_follow_moves_of_half_a_skin(dim):
+    """Lists are exact while no particle moved more than skin/2 (and rebuilt after).
+
+    Two particles just outside the pair list (σ + skin + 0.01) each move 0.7 skin
+    towards the other: more than half a skin, so the lists must be rebuilt, and the
+    particles now overlap by 0.4 skin − 0.01.
+    """
+    skin = 0.3
+    sigma = 2.0
+    gap = sigma + skin + 0.01
+    atoms = _pair(dim, 5.0, 5.0 + gap, [1.0, 1.0], skin=skin)
+    assert atoms.get_potential_energy() == 0.0
+    assert atoms.calc.evaluate(np.ascontiguousarray(atoms.positions[:, :dim]),
+                               atoms.cell.array)["n_active"][0] == 0
+    atoms.positions[0, 0] += 0.7 * skin
+    atoms.positions[1, 0] -= 0.7 * skin
+    ell = gap - 1.4 * skin
+    expected = 0.5 * (1 - ell / sigma) ** 2
+    assert atoms.get_potential_energy() == pytest.approx(expected, rel=ANALYTIC_RTOL)
+    # Within half a skin: the old lists stay (no rebuild) and stay exact.
+    builds = atoms.calc.n_list_builds
+    atoms.positions[0, 0] -= 0.2 * skin
+    ell += 0.2 * skin
+    assert ell < sigma
+    assert atoms.get_potential_energy() == pytest.approx(0.5 * (1 - ell / sigma) ** 2,
+                                                         rel=ANALYTIC_RTOL)
+    assert atoms.calc.n_list_builds == builds

@@ -15,8 +15,17 @@ from asestiff.calculators import RopeCalculator
 from asestiff.cell import cell_volume
 
 PHI_J = {2: 0.84, 3: 0.64}
-#: ε_j tolerance of the issue for 2D N ≈ 400 against φ0/φ_j − 1.
-EPS_J_TOL = 0.04
+#: ε_j against φ0/φ_j − 1 for 2D N = 400 (dε = −0.02 refined 4×: a grid of 0.005).
+#: Measured deviations ε_j − (φ0/0.84 − 1) over seeds 0–5 (this code, issue 11):
+#: φ0 = 0.6: −0.004, −0.004, −0.009, +0.001, −0.004, −0.004; φ0 = 0.7: −0.003,
+#: +0.002, −0.003, −0.003, −0.008, −0.008. The sample-to-sample scatter of φ_j at
+#: N = 400 dominates; 0.015 is the largest |deviation| seen (0.009) plus one refined
+#: step (0.005), rounded up. (It was 0.04, ten times the deviation of seed 0.)
+EPS_J_TOL = 0.015
+#: The same in 3D, N = 300, φ0 = 0.3, dε = −0.02 with the default coarsen = 4 (ε_j
+#: refined back to the 0.02 grid): ε_j = −0.54 for seeds 0–4 against −0.531 (law
+#: with φ_j = 0.64); one strain step (0.02) covers it.
+EPS_J_TOL_3D = 0.02
 
 
 @pytest.mark.parametrize("dim, n, phi0", [(2, 200, 0.75), (3, 200, 0.5)])
@@ -28,10 +37,19 @@ def test_growth_reaches_phi0_without_overlap(dim, n, phi0):
     record = atoms.info["packing"]
     assert record["energy_per_particle"] <= GROWTH_ENERGY_TOL
     assert record["max_overlap"] < 1e-10
-    # Fresh calculator, fresh lists: the energy is zero up to the documented tolerance.
+    # A fresh calculator (fresh lists, not the one the growth relaxed with): the
+    # energy is zero up to the documented tolerance and equals the attached one's.
     calc = atoms.calc
-    assert atoms.get_potential_energy() <= n * GROWTH_ENERGY_TOL
-    assert calc.get_property("energy_rope", atoms) == 0.0  # ropes start at rest length
+    fresh = RopeCalculator(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts,
+                           mu=calc.mu, mu_p=calc.mu_p, lambda_c=calc.lambda_c)
+    e_fresh = fresh.get_potential_energy(atoms)
+    assert e_fresh <= n * GROWTH_ENERGY_TOL
+    assert e_fresh == pytest.approx(atoms.get_potential_energy(), rel=1e-12, abs=1e-300)
+    assert fresh.get_property("energy_rope", atoms) == 0.0  # ropes start at rest length
+    # The ropes are the Delaunay edges at rest: every rope exactly at its rest length.
+    x = atoms.positions[:, :dim]
+    d = x[calc.ropes[:, 1]] - x[calc.ropes[:, 0]] + calc.shifts[:, :dim] @ atoms.cell.array[:dim, :dim]
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), calc.rest_lengths, rtol=1e-12)
 
 
 def test_delaunay_topology_counts():
@@ -113,6 +131,7 @@ def test_3d_tension_propagates_before_jamming_at_phi0_0_3():
     assert comp.converged
     assert comp.eps_c is not None and comp.eps_j is not None
     assert abs(comp.eps_c) < abs(comp.eps_j)
+    assert abs(comp.eps_j - (0.3 / PHI_J[3] - 1)) < EPS_J_TOL_3D
     first = int(np.argmax(comp.steps["energy_density"] > comp.energy_threshold))
     assert comp.steps["rope_fraction"][first] > 0.9  # onset is stretching dominated
 
@@ -221,7 +240,12 @@ def test_compiled_and_python_paths_agree():
     assert not slow._compiled_path_ok()
     assert fast.run(fmax=1e-11) and slow.run(fmax=1e-11)
     e_fast, e_slow = atoms.get_potential_energy(), twin.get_potential_energy()
-    assert e_fast == pytest.approx(e_slow, rel=1e-8)
+    # Measured: |Δe|/e = 1.2e-16, max |Δx| = 4.4e-7 (the two loops take 993 and
+    # 1062 iterations, so they are not bit-identical). Both stop at fmax = 1e-11,
+    # which leaves at most ~N fmax² / (2 k_min) ≈ 100 · 1e-22 / 7e-6 ≈ 1.4e-15
+    # (2.5e-14 relative) above the common minimum (k_min = μ / max λ_c ℓ_0):
+    # rel = 1e-12 keeps a margin of 40 over that bound (it was 1e-8).
+    assert e_fast == pytest.approx(e_slow, rel=1e-12)
     assert np.abs(atoms.positions - twin.positions).max() < 1e-5
 
 

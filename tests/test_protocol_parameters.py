@@ -1,0 +1,94 @@
+"""Each parameter of UniaxialCompression has its effect; regression pins of ε_c, ε_j.
+
+Issue 11, item 14: mutants that ignore a protocol parameter (``floppy_fraction``,
+``energy_threshold``) or move the ε_c criterion (10× the threshold) passed the
+suite. These tests run the protocol on one small 2D sample (N = 80, φ0 = 0.6,
+dε = −0.02, no coarsening: ~0.6 s per run) and check that changing a
+parameter changes what it should. ``benchmarks/mutations.py`` lists the
+mutants they catch.
+"""
+
+import functools
+
+import numpy as np
+import pytest
+
+from asestiff import UniaxialCompression, rope_packing
+
+BASE = dict(d_eps=-0.02, coarsen=1)
+
+#: Regression pins, NOT physical references: ε_c and ε_j of
+#: ``rope_packing(2, 80, 0.6, seed)`` under ``UniaxialCompression(d_eps=-0.02,
+#: coarsen=1)`` with all other parameters at their defaults, as computed by this
+#: code (asestiff 0.3, commit 93b4173 plus the image-flag and validation changes
+#: of issue 11) on the 2-core development machine. The values lie on the strain
+#: grid (multiples of 0.02), so they are compared exactly (to 1e-12). A change
+#: means the protocol, the relaxation or the sample builder now gives other
+#: critical strains: find out why before updating them. The paper's physics is
+#: checked elsewhere (tests/test_rope_model.py: jamming law, slack).
+PINS = {0: (-0.06, -0.30), 1: (-0.04, -0.30), 2: (-0.04, -0.30)}
+
+
+@functools.lru_cache(maxsize=None)
+def _run(seed=0, **kwargs):
+    atoms = rope_packing(2, 80, 0.6, seed=seed)
+    comp = UniaxialCompression(atoms, **dict(BASE, **kwargs)).run()
+    assert comp.converged
+    return comp
+
+
+def _floppy(comp):
+    return comp.steps["energy_density"] <= comp.energy_threshold
+
+
+@pytest.mark.parametrize("seed", sorted(PINS))
+def test_critical_strain_pins(seed):
+    comp = _run(seed)
+    eps_c, eps_j = PINS[seed]
+    assert comp.eps_c == pytest.approx(eps_c, abs=1e-12)
+    assert comp.eps_j == pytest.approx(eps_j, abs=1e-12)
+
+
+def test_energy_threshold_moves_eps_c():
+    """A 100× higher threshold is crossed later (H/V grows with compression past ε_c)."""
+    low, high = _run(), _run(energy_threshold=1e-9)
+    assert high.eps_c < low.eps_c - 0.02 - 1e-12  # by more than one step
+    # Every state before ε_c is below the threshold that defines it, and the
+    # ε_c state above it.
+    for comp in (low, high):
+        before = comp.steps["eps"] > comp.eps_c + 1e-12
+        assert np.all(comp.steps["energy_density"][before] <= comp.energy_threshold)
+        at = np.isclose(comp.steps["eps"], comp.eps_c)
+        assert np.all(comp.steps["energy_density"][at] > comp.energy_threshold)
+
+
+def test_floppy_fraction_changes_the_relaxations():
+    """A floppy relaxation stops at H/V ≤ fraction × threshold: the smaller the
+    fraction, the more iterations the floppy steps take; ε_c (decided by the
+    threshold, not the fraction) is the same."""
+    runs = {f: _run(floppy_fraction=f) for f in (1.0, 0.5, 1e-3)}
+    nit = {f: int(c.steps["nit"][_floppy(c)].sum()) for f, c in runs.items()}
+    assert nit[1.0] < nit[0.5] < nit[1e-3], nit
+    for f in (1.0, 0.5):  # these targets are reached before fmax: the stop is the target
+        comp = runs[f]
+        assert np.all(comp.steps["energy_density"][_floppy(comp)] <= f * comp.energy_threshold)
+    assert len({c.eps_c for c in runs.values()}) == 1
+
+
+def test_repulsion_share_moves_eps_j():
+    """H_rep/H rises from ~0.06 to ~0.98 within one step at jamming here: a share
+    of 0.05 puts ε_j one step earlier; ε_c is unchanged."""
+    default, low = _run(), _run(repulsion_share=0.05)
+    assert low.eps_j == pytest.approx(default.eps_j + 0.02, abs=1e-12)
+    assert low.eps_c == default.eps_c
+    k = int(np.argmax(np.isclose(low.steps["eps"], low.eps_j)))
+    assert 0.05 < low.steps["repulsion_fraction"][k] <= 0.5
+
+
+@pytest.mark.parametrize("after", [0, 3])
+def test_steps_after_jamming_and_eps_max(after):
+    comp = _run(steps_after_jamming=after)
+    assert comp.steps["eps"][-1] == pytest.approx(comp.eps_j_coarse + after * BASE["d_eps"])
+    stopped = _run(eps_max=-0.2)
+    assert stopped.steps["eps"][-1] == pytest.approx(-0.2) and stopped.eps_j is None
+    np.testing.assert_allclose(np.diff(stopped.steps["eps"]), BASE["d_eps"])
