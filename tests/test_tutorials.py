@@ -37,3 +37,23 @@ def test_tutorial_protocol_is_the_cli_default():
     args = build_parser().parse_args(["phase-diagram", "--dim", "3", "--phi0", "0.3",
                                       "--samples", "1", "--db", "x.db"])
     assert _protocol(args) == _load("01_rope_model").PROTOCOL
+
+
+def test_fiber_composite_tutorial_quick(tmp_path, capsys):
+    """L = 6 composite to ε = −0.05: every step converged to 1e-10, pictures, resume."""
+    tutorial = _load("02_fiber_composite")
+    record = tutorial.main(["--quick", "--outdir", str(tmp_path)])
+    steps = record["steps"]
+    assert [round(s["eps"], 3) for s in steps] == [-0.01, -0.02, -0.03, -0.04, -0.05]
+    assert all(s["converged"] and s["fmax"] <= 1e-10 for s in steps)
+    # Compression of the bending-dominated network: H/V grows, bending dominates.
+    energy = [s["energy_density"] for s in steps]
+    assert all(b > a for a, b in zip(energy, energy[1:]))
+    assert all(s["bend_fraction"] > 0.5 for s in steps)
+    quick = tmp_path / "quick"
+    pictures = sorted(p.name for p in quick.glob("*.png"))
+    assert len(pictures) == 2 and all((quick / p).stat().st_size > 0 for p in pictures)
+    # A rerun resumes after the last step: nothing is relaxed again.
+    again = tutorial.main(["--quick", "--outdir", str(tmp_path)])
+    assert again["steps"] == steps
+    assert "resuming after eps = -0.050" in capsys.readouterr().out

@@ -103,7 +103,7 @@ def main(argv=None):
     total = sum(s["seconds"] for s in record["steps"])
     print(f"relaxations: {total:.0f} s in all, "
           f"{sum(not s['converged'] for s in record['steps'])} not converged")
-    pictures(traj_path, args, stem)
+    pictures(atoms, traj_path, args, stem)
     return record
 
 
@@ -116,22 +116,25 @@ def write_frame(atoms, path, step):
     write(path, frame, format="extxyz", append=True)
 
 
-def pictures(traj_path, args, stem):
-    """Fig. 3-style pictures of the first and last frames, if the renderer is there."""
+def pictures(atoms, traj_path, args, stem):
+    """Fig. 3-style pictures of the first and the last frame: whole cell and a middle slab."""
     from ase.io import read
 
     from asestiff import plot
 
-    if not hasattr(plot, "network_snapshots"):
-        print("no network renderer in this version: pictures skipped", file=sys.stderr)
-        return None
     frames = read(traj_path, ":")
-    chosen = [frames[0], frames[-1]]
-    labels = [f"ε = {f.info['eps']:.2f}" for f in chosen]
-    out = os.path.join(args.figures, stem + "_fig3.png")
-    plot.network_snapshots(chosen, labels, out, calc=None)
-    print(f"wrote {out}")
-    return out
+    chosen = []
+    for frame in (frames[0], frames[-1]):
+        frame.calc = atoms.calc  # the topology, shared (the frames hold positions and cell)
+        chosen.append(frame)
+    labels = [float(f.info["eps"]) for f in chosen]
+    written = [plot.network_snapshots(chosen, labels, os.path.join(args.figures, stem + "_fig3.png")),
+               plot.network_snapshots(chosen, labels,
+                                      os.path.join(args.figures, stem + "_fig3_slab.png"),
+                                      slab=(0.35, 0.65))]
+    for path in written:
+        print(f"wrote {path}")
+    return written
 
 
 if __name__ == "__main__":
