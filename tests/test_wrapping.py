@@ -91,6 +91,22 @@ def test_rope_many_particles_then_strain(dim):
     _assert_same(_results(atoms, ROPE_PARTS), _results(ref, ROPE_PARTS), ROPE_PARTS)
 
 
+def test_rope_shifts_give_the_rope_vectors_after_a_wrap(dim):
+    atoms, _ = _strained_ropes(dim, "sheared")
+    calc = atoms.calc
+    h = atoms.cell.array[:dim, :dim]
+
+    def vectors():
+        x = atoms.positions[:, :dim]
+        return x[calc.ropes[:, 1]] - x[calc.ropes[:, 0]] + calc.rope_shifts(atoms) @ h
+
+    before = vectors()
+    np.testing.assert_array_equal(calc.rope_shifts(atoms), calc.shifts[:, :dim])
+    atoms.wrap()
+    assert np.any(calc.rope_shifts(atoms) != calc.shifts[:, :dim])
+    np.testing.assert_allclose(vectors(), before, rtol=0, atol=1e-12 * np.abs(h).max())
+
+
 def test_rope_hessian_and_xi_after_wrap(dim):
     atoms, _ = _strained_ropes(dim, "both")
     calc = atoms.calc

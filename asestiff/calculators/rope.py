@@ -116,6 +116,16 @@ class RopeCalculator(StiffCalculator):
             RopeCalculator(self.radii, self.ropes, self.rest_lengths, self.shifts,
                            **self.scalar_parameters()))
 
+    def rope_shifts(self, atoms):
+        """(M, dim) rope shifts for the images ``atoms.positions`` holds now.
+
+        ``x[j] − x[i] + rope_shifts(atoms) @ cell`` are the rope vectors, also
+        after the atoms were wrapped (:attr:`shifts` hold for the reference).
+        """
+        x_nc, cell = self._positions(atoms)
+        return image_shifts(self.shifts, self.ropes[:, 0], self.ropes[:, 1],
+                            self.image_flags_at(x_nc, cell))
+
     @property
     def mu(self):
         return self.parameters["mu"]

@@ -5,6 +5,11 @@ Array-name suffixes (matscipy's legend): ``_n`` per particle, ``_p`` per pair,
 ``d_pc = x_nc[j] - x_nc[i] + shift_p @ cell``.
 
 All kernels are dimension-generic: ``dim = x_nc.shape[1]`` is 2 or 3.
+
+The public functions validate their arguments (shapes, dtypes, finiteness,
+index ranges, a searchable cell) and raise ``ValueError`` before the numba
+kernel (the same name with a leading underscore) runs: a kernel indexes
+without bounds checks, so a wrong shape would read or write out of bounds.
 """
 
 import numpy as np
