@@ -174,12 +174,13 @@ class UniaxialCompression:
         107k vs 102k) at half the cost per iteration (the two-loop recursion
         over 20 pairs costs as much as the energy).
     trajectory : str, optional
-        Written once per coarse step. ``*.traj``: ASE trajectory (energy,
-        stress, forces per frame; ``ase gui file.traj``); ``*.xyz`` /
-        ``*.extxyz``: extended XYZ that also keeps the per-atom arrays
-        ``radii`` and ``tension`` (summed rope tension per particle), for
-        ``ase gui`` → View → Colors → "By user-defined key" (or radii via
-        "Atomic radii" after ``atoms.set_array``).
+        Written once per coarse step by
+        :class:`asestiff.trajectory.TrajectoryWriter` (``*.traj``,
+        ``*.xyz``, ``*.extxyz``): energy, forces, stress and the energy parts
+        in every frame, the per-atom ``radii`` and ``tension`` (summed rope
+        tension per particle; extxyz arrays, in ``.traj`` in
+        ``info['arrays']``), and symbols that make ``ase gui`` draw the
+        particles at their true sizes.
     logfile : file, optional
         One line per step (e.g. ``sys.stdout``).
 
