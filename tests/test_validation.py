@@ -190,6 +190,12 @@ def test_calculator_arrays_are_checked(dim, kind):
         for xb, cb, name in bad_inputs:
             with pytest.raises(ValueError, match=name):
                 method(xb, cb)
+    # The Verlet list's public rebuild and the image flags check as well.
+    for xb, cb, name in bad_inputs[:9]:
+        with pytest.raises(ValueError, match=name):
+            calc.verlet.rebuild(xb, cb)
+    with pytest.raises(ValueError, match="x_nc"):
+        calc.image_flags_at(x[:-1], cell)
     # Non-contiguous input is accepted and gives the same numbers.
     wide = np.zeros((n, 2 * dim))
     wide[:, ::2] = x

@@ -331,6 +331,8 @@ class StiffCalculator(Calculator):
         :meth:`set_reference`) makes ``x_nc`` the reference and returns zeros.
         """
         x_nc = np.asarray(x_nc, dtype=float)
+        if x_nc.ndim != 2 or x_nc.shape[0] != self.n_atoms or x_nc.shape[1] not in (2, 3):
+            raise ValueError(f"x_nc must have shape ({self.n_atoms}, dim), got {x_nc.shape}")
         dim = x_nc.shape[1]
         s_nc = x_nc @ np.linalg.inv(np.asarray(cell, dtype=float)[:dim, :dim])
         if self._s_ref is None:
@@ -352,6 +354,8 @@ class StiffCalculator(Calculator):
     # -- arrays --------------------------------------------------------------------
 
     def _build_terms_checked(self, x_nc, cell, skin):
+        # verlet.ensure / rebuild are public too: check before any kernel sees the arrays.
+        x_nc, cell = self._check_arrays(x_nc, cell)
         dim = x_nc.shape[1]
         self.check_geometry(x_nc, cell, skin)
         return self.build_terms(x_nc, cell, dim, skin)
