@@ -325,3 +325,12 @@ def test_bin_layout_bounds():
     # ... one that needs more than MAX_SCAN is refused, naming the cell.
     with pytest.raises(ValueError, match="cell"):
         bin_layout(np.diag([10.0, 10.0, 1e-3]), 2.3, 100)
+
+
+def test_points_and_lines_in_a_thin_3d_cell_are_not_called_2d():
+    """Only a sheet of particles is taken for a 2D sample: one particle, or all at one
+    point, in a small 3D box meet their own images as periodic physics demands."""
+    for x in (np.array([[0.5, 0.5, 0.5]]), np.full((3, 3), 0.5)):
+        atoms = make_atoms(x, 1.5 * np.eye(3))
+        atoms.calc = RopeCalculator(np.ones(len(x)), np.zeros((0, 2), int), [])
+        assert atoms.get_potential_energy() > 0

@@ -366,9 +366,9 @@ class StiffCalculator(Calculator):
         * ``skin / 2`` must stay below the narrowest perpendicular width of the
           cell, so that moving a particle by a lattice vector (a wrap) always
           counts as a displacement that rebuilds the lists (module docstring).
-        * A 3D cell in which every particle lies in one lattice plane and the
-          cell is thinner across that plane than :meth:`contact_range` is a 2D
-          sample given ``pbc = True``: each particle would overlap its own
+        * A 3D cell in which every particle (three or more, spread over the
+          plane) lies in one lattice plane and the cell is thinner across that
+          plane than :meth:`contact_range` is a 2D sample given ``pbc = True``: each particle would overlap its own
           periodic images across the plane (rope model: E ≈ 3.7 instead of
           9e-6). It raises, with the 2D set-up in the message. Contacts with
           own images in a genuinely 3D (or 2D) small cell are legitimate
@@ -378,10 +378,13 @@ class StiffCalculator(Calculator):
         h = np.asarray(cell, dtype=float)[:dim, :dim]
         width = perpendicular_widths(h)
         reach = self.contact_range()
-        if dim == 3 and reach > 0 and len(x_nc):
+        if dim == 3 and reach > 0 and len(x_nc) >= 3:
             s_nc = x_nc @ np.linalg.inv(h)
+            spread = np.ptp(s_nc, axis=0) > 1e-9
             for k in range(3):
-                if width[k] < reach and np.ptp(s_nc[:, k]) <= 1e-9:
+                # Flat along k but spread along both other axes: a sheet, not a
+                # single particle or particles all at one point or on one line.
+                if width[k] < reach and not spread[k] and np.sum(spread) == 2:
                     raise ValueError(
                         f"cell: every particle lies in one lattice plane and the cell is only "
                         f"{width[k]:.4g} thick across it, less than the contact distance "
