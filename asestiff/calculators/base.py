@@ -41,7 +41,10 @@ moves a particle by a whole lattice vector, which the Verlet list sees as a
 displacement and rebuilds for. The compiled optimizer loop therefore needs no
 flags of its own. **Assumption:** the nonaffine displacement of every particle
 since the reference stays below half a cell width (true in quasistatic
-protocols); a larger jump is taken for a jump to another image.
+protocols); a larger jump is taken for a jump to another image. A cell change
+*without* scaling the atoms (``set_cell(..., scale_atoms=False)``) is such a
+displacement in fractional terms: for a particle m cells from the origin it
+moves s by about m times the relative change of the cell.
 """
 
 import numpy as np
