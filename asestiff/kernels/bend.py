@@ -32,7 +32,51 @@ import numpy as np
 from numba import njit
 
 __all__ = ["bend_terms", "bend_terms_2d", "bend_terms_3d", "bend_terms_hessian",
-           "bend_terms_affine", "bend_angles"]
+           "bend_terms_affine", "bend_angles", "angle"]
+
+
+# Cephes' atan (S. L. Moshier): range reduction to |x| ≤ 0.66 and a rational
+# approximation, relative error ≤ 2.2e-16 in IEEE double. glibc's atan2 is
+# correctly rounded but ~40 ns a call (its slow paths), more than the rest of
+# a bend's energy and forces together; this one is a few ns.
+_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1,
+           -7.500855792314704667340e1, -1.228866684490136173410e2,
+           -6.485021904942025371773e1)
+_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2,
+           4.328810604912902668951e2, 4.853903996359136964868e2,
+           1.945506571482613964425e2)
+_T3P8 = 2.41421356237309504880  # tan(3π/8)
+_MOREBITS = 6.123233995736765886130e-17  # π/2 − fl(π/2)
+
+
+@njit(cache=True)
+def _atan_positive(x):
+    """atan(x) for x ≥ 0 (Cephes)."""
+    if x > _T3P8:
+        y0 = 0.5 * np.pi
+        extra = _MOREBITS
+        x = -1.0 / x
+    elif x <= 0.66:
+        y0 = 0.0
+        extra = 0.0
+    else:
+        y0 = 0.25 * np.pi
+        extra = 0.5 * _MOREBITS
+        x = (x - 1.0) / (x + 1.0)
+    z = x * x
+    p = (((_ATAN_P[0] * z + _ATAN_P[1]) * z + _ATAN_P[2]) * z + _ATAN_P[3]) * z + _ATAN_P[4]
+    q = ((((z + _ATAN_Q[0]) * z + _ATAN_Q[1]) * z + _ATAN_Q[2]) * z + _ATAN_Q[3]) * z + _ATAN_Q[4]
+    return y0 + (x * (z * p / q) + x + extra)
+
+
+@njit(cache=True)
+def angle(s, c):
+    """θ = atan2(s, c) for s ≥ 0 (the bend angle, in [0, π])."""
+    if c > 0.0:
+        return _atan_positive(s / c)
+    if c < 0.0:
+        return np.pi - _atan_positive(s / -c)
+    return 0.5 * np.pi if s > 0.0 else 0.0
 
 
 @njit(cache=True)
@@ -76,7 +120,7 @@ def bend_terms_3d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
         nz = ux * vy - uy * vx
         s = np.sqrt(nx * nx + ny * ny + nz * nz)
         uv = ux * vx + uy * vy + uz * vz
-        theta = np.arctan2(s, uv)
+        theta = angle(s, uv)
         dth = theta - theta0_t[t]
         energy += 0.5 * kb_t[t] * dth * dth
         if not want_forces:
@@ -139,7 +183,7 @@ def bend_terms_2d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
         vy = x_nc[b, 1] - x_nc[c, 1] + offb_tc[t, 1]
         s = abs(ux * vy - uy * vx)
         uv = ux * vx + uy * vy
-        theta = np.arctan2(s, uv)
+        theta = angle(s, uv)
         dth = theta - theta0_t[t]
         energy += 0.5 * kb_t[t] * dth * dth
         if not want_forces:
@@ -223,7 +267,7 @@ def _local_hessian(u, v, theta0, kb, m, gauss_newton=False):
         s = abs(u[0] * v[1] - u[1] * v[0])
     if s <= 0.0:
         return False
-    theta = np.arctan2(s, uv)
+    theta = angle(s, uv)
     dth = 0.0 if gauss_newton else theta - theta0
     sin_t = s / (a * b)
     cot_t = uv / s
@@ -364,5 +408,5 @@ def bend_angles(x_nc, c_t, a_t, b_t, offa_tc, offb_tc):
             s = np.sqrt(nx * nx + ny * ny + nz * nz)
         else:
             s = abs(u[0] * v[1] - u[1] * v[0])
-        out[t] = np.arctan2(s, uv)
+        out[t] = angle(s, uv)
     return out
