@@ -176,6 +176,26 @@ def pair_terms(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, viri
 
 
 @njit(cache=True)
+def _active_vector(x_nc, i, j, off_c, thr, mode, d):
+    """Fill ``d`` = x_j − x_i + off; return ℓ² if the term is active, else 0.
+
+    Coincident centres (ℓ = 0) also return 0: they have no direction, so no
+    curvature is assigned (as their force is zero in :func:`pair_terms_3d`).
+    """
+    r2 = 0.0
+    for c in range(x_nc.shape[1]):
+        dc = x_nc[j, c] - x_nc[i, c] + off_c[c]
+        d[c] = dc
+        r2 += dc * dc
+    if mode == REPULSIVE:
+        if r2 >= thr * thr:
+            return 0.0
+    elif mode == ROPE and r2 <= thr * thr:
+        return 0.0
+    return r2
+
+
+@njit(cache=True)
 def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd):
     """COO entries of the exact Hessian of one list of central terms.
 
@@ -201,20 +221,11 @@ def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd):
     for a in range(npair):
         i = i_p[a]
         j = j_p[a]
-        r2 = 0.0
-        for c in range(dim):
-            dc = x_nc[j, c] - x_nc[i, c] + off_pc[a, c]
-            d[c] = dc
-            r2 += dc * dc
         thr = thr_p[a]
-        if mode == REPULSIVE:
-            if r2 >= thr * thr:
-                continue
-        elif mode == ROPE and r2 <= thr * thr:
+        r2 = _active_vector(x_nc, i, j, off_pc[a], thr, mode, d)
+        if r2 <= 0.0:
             continue
         ell = np.sqrt(r2)
-        if ell == 0.0:
-            continue
         k = k_p[a]
         tangential = k * (ell - thr) / ell
         if psd and tangential < 0.0:
@@ -284,20 +295,11 @@ def pair_terms_affine(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, axis, xi_nc):
     for a in range(i_p.shape[0]):
         i = i_p[a]
         j = j_p[a]
-        r2 = 0.0
-        for c in range(dim):
-            dc = x_nc[j, c] - x_nc[i, c] + off_pc[a, c]
-            d[c] = dc
-            r2 += dc * dc
         thr = thr_p[a]
-        if mode == REPULSIVE:
-            if r2 >= thr * thr:
-                continue
-        elif mode == ROPE and r2 <= thr * thr:
+        r2 = _active_vector(x_nc, i, j, off_pc[a], thr, mode, d)
+        if r2 <= 0.0:
             continue
         ell = np.sqrt(r2)
-        if ell == 0.0:
-            continue
         k = k_p[a]
         tangential = k * (ell - thr) / ell
         gd = d[axis]  # (G d) = gd e_x

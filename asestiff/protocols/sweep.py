@@ -122,6 +122,21 @@ def _as_tuple(value, name, check):
     return tuple(out)
 
 
+def _executor(workers, scheduler):
+    """Validated ``(workers, scheduler)``: a positive pool size or a dask address, not both."""
+    if workers is not None:
+        workers = _int(workers, "workers", 1)
+    if scheduler is not None:
+        if workers is not None:
+            raise ValueError("workers and scheduler are exclusive: a dask scheduler "
+                             "has its own workers")
+        if not isinstance(scheduler, str) or not scheduler:
+            raise ValueError(f"scheduler must be an address string such as "
+                             f"'tcp://host:8786', got {scheduler!r}")
+        _import_dask()  # fail now, not after setting up
+    return workers, scheduler
+
+
 def _int(value, name, minimum):
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ValueError(f"{name} must be an integer, got {value!r}")
@@ -359,18 +374,7 @@ class SweepRunner:
             raise ValueError(f"task must be callable, got {task!r}")
         self.task = task
         self.db = _check_db(db)
-        if workers is not None:
-            workers = _int(workers, "workers", 1)
-        if scheduler is not None:
-            if workers is not None:
-                raise ValueError("workers and scheduler are exclusive: a dask scheduler "
-                                 "has its own workers")
-            if not isinstance(scheduler, str) or not scheduler:
-                raise ValueError(f"scheduler must be an address string such as "
-                                 f"'tcp://host:8786', got {scheduler!r}")
-            _import_dask()  # fail now, not after setting up
-        self.workers = workers
-        self.scheduler = scheduler
+        self.workers, self.scheduler = _executor(workers, scheduler)
         if self.scheduler is not None or self.workers != 1:
             _check_picklable(task)
         if not isinstance(progress, bool):
@@ -764,18 +768,7 @@ class PhaseDiagram:
                 raise ValueError(f"protocol keys must be identifiers, got {key!r}")
         store.canonical_json(protocol)  # JSON-able and finite, or a ValueError now
         self.protocol = dict(protocol)
-        if workers is not None:
-            workers = _int(workers, "workers", 1)
-        if scheduler is not None:
-            if workers is not None:
-                raise ValueError("workers and scheduler are exclusive: a dask scheduler "
-                                 "has its own workers")
-            if not isinstance(scheduler, str) or not scheduler:
-                raise ValueError(f"scheduler must be an address string such as "
-                                 f"'tcp://host:8786', got {scheduler!r}")
-            _import_dask()  # fail now, not after setting up
-        self.workers = workers
-        self.scheduler = scheduler
+        self.workers, self.scheduler = _executor(workers, scheduler)
         if task is not None:
             if not callable(task):
                 raise ValueError(f"task must be callable, got {task!r}")
