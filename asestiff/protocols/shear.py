@@ -1,0 +1,449 @@
+r"""The shear modulus G at a relaxed state, by finite differences or by linear response.
+
+Both methods measure G = ∂σ/∂γ about the current state at strain (ε, γ0),
+with the strain of :mod:`asestiff.cell` (Λ(γ, ε) = S(γ) U(ε), measured from
+the reference cell) and σ the protocol's shear stress (1/V) ∂H/∂γ.
+
+**Finite differences** (the paper's protocol, Methods "Rheology
+simulation"): the state is copied twice, strained to γ0 + dγ and γ0 − dγ
+(relative to the reference cell, as an increment of the current positions,
+:class:`~asestiff.protocols.QuasistaticPath`), each copy is relaxed, and
+
+.. math:: G = \frac{σ(γ_0 + dγ) − σ(γ_0 − dγ)}{2\, dγ} .
+
+This is a secant: with the paper's dγ = 0.01 it includes the O(dγ²)
+curvature of σ(γ) and any contact that opens or closes within ±dγ.
+
+**Linear response** (``method='hessian'``): with x = S(γ) x_0 + u (the
+affine map plus a Cartesian displacement), minimising H over u at each γ
+gives, at a relaxed state (∂H/∂u = 0),
+
+.. math:: G V = \frac{∂^2 H}{∂γ^2}\Big|_{\rm affine} − Ξ^T H^{+} Ξ ,
+          \qquad Ξ = \frac{∂}{∂γ}\frac{∂H}{∂x}\Big|_{\rm affine},
+
+H the Hessian ∂²H/∂x∂x and H⁺ its pseudo-inverse (the relaxation
+u = −H⁺ Ξ dγ). With rigid inclusions the coordinates are the filter's dofs q
+(free nodes, centres, rotations; :class:`~asestiff.RigidBodyFilter`): H_q
+from :meth:`RigidBodyFilter.get_hessian`, Ξ̃ from
+:meth:`RigidBodyFilter.nonaffine_force` and the affine term corrected by
+:meth:`RigidBodyFilter.born_correction` for the rigid rule of the anchors.
+Simple shear keeps V, so no −σ dV/dγ term appears.
+
+**Shear stress with rigid bodies.** The calculator's virial stress
+(``atoms.get_stress()``) is the derivative along the *all-atom* affine path,
+which shears the inclusions; along the filter's path the anchors move
+rigidly, by G c dγ instead of G x_a dγ (G = e_x ⊗ e_axis), and
+
+.. math:: \frac{1}{V}\frac{∂H}{∂γ}\Big|_{\rm filter} = σ_{x,\rm axis}^{\rm virial}
+          + \frac{1}{V} \sum_a F_{a,x}\, r_{a,\rm axis},
+          \qquad r_a = x_a − c_{k(a)},
+
+F_a the calculator's force on anchor a. The second term (the inclusions'
+internal stress) is not zero at equilibrium: only each body's total force and
+torque vanish. :func:`shear_stress` returns this σ; the finite-difference G
+uses it, so that both methods differentiate the same energy.
+
+**Zero modes.** H is singular: uniform translations (always), atoms without
+any term (rattlers), floppy mechanisms. They are removed exactly, not
+regularised: the dim translation dofs of one well-connected node are pinned,
+dofs with empty Hessian rows are dropped, and the rest is factorised by a
+sparse LU with a symmetric fill-reducing permutation and diagonal pivots
+(SuperLU, ``diag_pivot_thresh=0``, an LDLᵀ in effect); pivots below
+``pivot_tol · max |H_ii|`` mark further zero modes, whose dofs are pinned
+and the matrix refactorised. Pinning dofs along a null vector v leaves G
+unchanged when Ξ · v = 0: any solution u of H u = Ξ gives Ξ · u = Ξᵀ H⁺ Ξ.
+This is checked, not assumed: the residual ‖H u − Ξ‖ / ‖Ξ‖ on *all* dofs,
+pinned ones included, is reported (``details['residual']``) and must be at
+round-off; a larger one (Ξ loads a zero mode, or a soft mode was mistaken for
+one) is a failure (``converged = False`` and a warning). Negative pivots
+(an unstable state) are counted and warned about.
+"""
+
+import time
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from ..cell import cell_volume, deformation_gradient, system_dimension
+from .quasistatic import QuasistaticPath
+
+__all__ = ["ShearModulus", "shear_stress", "strain_of_cell", "linear_shear_modulus"]
+
+METHODS = ("finite-difference", "hessian")
+
+#: Largest relative residual ‖H u − Ξ‖∞ / ‖Ξ‖∞ accepted for the linear-response solve.
+RESIDUAL_TOL = 1e-8
+#: Force level above which the linear-response formula is warned about.
+RELAXED_FMAX = 1e-8
+
+
+def strain_of_cell(cell, reference_cell, dim, tol=1e-10):
+    """(ε, γ) with ``cell = reference_cell @ Λ(γ, ε).T``; ``ValueError`` if there is none.
+
+    Parameters
+    ----------
+    cell, reference_cell : (3, 3) float
+    dim : {2, 3}
+    tol : float
+        Largest entry of Λ − Λ(γ, ε) accepted (other strain components).
+    """
+    cell = np.asarray(cell, dtype=float)[:dim, :dim]
+    ref = np.asarray(reference_cell, dtype=float)[:dim, :dim]
+    lam = np.linalg.solve(ref, cell).T
+    axis = dim - 1
+    eps = lam[axis, axis] - 1.0
+    gamma = lam[0, axis] / lam[axis, axis]
+    err = np.abs(lam - deformation_gradient(gamma, eps, dim)).max()
+    if not err <= tol:
+        raise ValueError("atoms: the cell is not Λ(γ, ε) applied to the reference cell "
+                         f"(other strain components up to {err:.3g}); pass reference_cell")
+    return float(eps), float(gamma)
+
+
+def shear_stress(atoms, rigid=None):
+    """The protocol's shear stress (1/V) ∂H/∂γ of ``atoms`` (σ_xz in 3D, σ_xy in 2D).
+
+    Without rigid bodies it is ``atoms.get_stress()[4]`` (3D) or ``[5]`` (2D).
+    With a :class:`~asestiff.RigidBodyFilter` it is the derivative along the
+    filter's affine path (anchors rigid), the virial plus
+    (1/V) Σ_a F_a,x r_a,axis (see the module docstring).
+    """
+    dim = system_dimension(atoms.cell.array, atoms.pbc)
+    sigma = float(atoms.get_stress()[4 if dim == 3 else 5])
+    if rigid is None or len(rigid.anchors) == 0:
+        return sigma
+    f = atoms.get_forces()[rigid.anchors, :dim]
+    x = atoms.positions[:, :dim]
+    r = x[rigid.anchors] - x[rigid.centres[rigid.anchor_body]]
+    volume = cell_volume(atoms.cell.array, dim)
+    return sigma + float(f[:, 0] @ r[:, dim - 1]) / volume
+
+
+def _fmax(atoms, rigid):
+    f = rigid.get_forces() if rigid is not None else atoms.get_forces()
+    return float(np.sqrt((f**2).sum(axis=1)).max()) if len(f) else 0.0
+
+
+def _translation_dofs(n_rows, dim):
+    """(n_rows, dim) dof indices of the translation rows (rows first in both dof layouts)."""
+    return dim * np.arange(n_rows)[:, None] + np.arange(dim)
+
+
+def _factor(h, keep):
+    a = sp.csc_matrix(h[keep][:, keep])
+    return sla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options=dict(SymmetricMode=True))
+
+
+def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max_passes=4):
+    r"""G = (born − Ξᵀ H⁺ Ξ) / V with the zero modes of H removed exactly.
+
+    Parameters
+    ----------
+    h : (n, n) sparse float
+        The Hessian (symmetric).
+    xi : (n,) float
+        The mixed derivative Ξ.
+    born : float
+        ∂²H/∂γ² along the affine path.
+    volume : float
+    translations : (m, dim) int
+        Dof indices of the translation rows (atoms, or free nodes and
+        centres): one of them is pinned, and Ξ must have zero total over them.
+    pivot_tol : float
+        Pivots below ``pivot_tol · max |H_ii|`` are zero modes.
+    max_passes : int
+        Factorisations at most (each pins the dofs of the zero pivots found).
+
+    Returns
+    -------
+    G : float
+    info : dict
+        ``n_zero_modes`` (translations + empty rows + zero pivots, and each
+        of them), ``n_negative_pivots``, ``min_pivot`` (relative), ``residual``
+        (‖H u − Ξ‖∞ / ‖Ξ‖∞ on all dofs), ``xi_total`` (relative), ``passes``,
+        ``symmetric_pivoting``, ``pinned`` (dof indices).
+    """
+    h = sp.csr_matrix(h, dtype=float)
+    h.eliminate_zeros()
+    xi = np.asarray(xi, dtype=float)
+    n = h.shape[0]
+    dim = translations.shape[1]
+    diag = np.abs(h.diagonal())
+    scale = float(diag.max()) if n else 1.0
+    xi_scale = float(np.abs(xi).max()) if n else 0.0
+    xi_total = float(np.abs(xi[translations].sum(axis=0)).max()) / max(xi_scale, 1e-300)
+
+    empty = np.diff(h.indptr) == 0
+    pinned = np.zeros(n, bool)
+    pinned[empty] = True
+    # Pin the translation row with the stiffest diagonal: it belongs to the rigid backbone.
+    row = int(np.argmax(diag[translations].sum(axis=1)))
+    pinned[translations[row]] = True
+    n_pivot_zero = 0
+    n_negative = 0
+    min_pivot = np.inf
+    symmetric = True
+    for passes in range(1, max_passes + 1):
+        keep = np.flatnonzero(~pinned)
+        lu = _factor(h, keep)
+        d = lu.U.diagonal()
+        tiny = np.abs(d) < pivot_tol * scale
+        if not tiny.any():
+            break
+        cols = np.argsort(lu.perm_c)[tiny]
+        pinned[keep[cols]] = True
+        n_pivot_zero += int(tiny.sum())
+    else:
+        raise RuntimeError(f"linear_shear_modulus: zero pivots remain after {max_passes} "
+                           "factorisations")
+    symmetric = bool(np.array_equal(lu.perm_r, lu.perm_c))
+    n_negative = int((d < 0).sum())
+    min_pivot = float(np.abs(d).min()) / scale if len(d) else np.inf
+
+    u = np.zeros(n)
+    u[keep] = lu.solve(xi[keep])
+    # One step of iterative refinement: the residual below is then at round-off.
+    u[keep] += lu.solve(xi[keep] - h[keep] @ u)
+    # Relative to ‖Ξ‖∞, floored at 1e-6 of the stiffest term's natural scale
+    # (max |H_ii| × the spacing (V/n)^(1/dim)): in a centrosymmetric lattice Ξ is
+    # round-off, and so is the residual.
+    spacing = (volume / max(len(translations), 1)) ** (1.0 / dim)
+    residual = float(np.abs(h @ u - xi).max()) / max(xi_scale, 1e-6 * scale * spacing, 1e-300)
+    g = (born - float(xi @ u)) / volume
+    info = dict(
+        n_zero_modes=int(dim + empty.sum() + n_pivot_zero),
+        zero_modes=dict(translations=dim, empty_rows=int(empty.sum()), pivots=n_pivot_zero),
+        n_negative_pivots=n_negative,
+        min_pivot=min_pivot,
+        residual=residual,
+        xi_total=xi_total,
+        passes=passes,
+        symmetric_pivoting=symmetric,
+        pinned=np.flatnonzero(pinned),
+        born=float(born),
+        nonaffine=float(xi @ u),
+    )
+    return g, info
+
+
+def _finite(value, name):
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+class ShearModulus:
+    """Shear modulus G = ∂σ_xz/∂γ (σ_xy in 2D) at the current relaxed state.
+
+    See the module docstring for both methods, the rigid-body stress and the
+    zero modes. The input is never modified: every computation runs on a copy
+    of the atoms with a copy of the calculator.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms or QuasistaticPath
+        A relaxed asestiff system with its calculator (atoms with a ``body``
+        array naming inclusions go through :class:`~asestiff.RigidBodyFilter`),
+        or a path, whose atoms, reference cell, strain and relaxation
+        strategy are used.
+    method : {'finite-difference', 'hessian'}
+    dgamma : float
+        Shear step of the finite differences (> 0; the paper's 0.01).
+    fmax : float
+        Force tolerance of the ±dγ relaxations (the filter's generalized
+        forces, torques included, with rigid bodies).
+    steps : int
+        Iteration limit of each relaxation.
+    reference_cell : (3, 3) float, optional
+        The cell of zero strain. Default ``atoms.info['reference_cell']`` or
+        the current cell (the rule of :class:`QuasistaticPath`). The current
+        cell must be Λ(γ0, ε) applied to it; γ0 ± dγ are applied from it.
+    strategy, memory : optional
+        Passed to :class:`QuasistaticPath` (relaxations).
+    pivot_tol : float
+        Relative pivot below which the Hessian has a zero mode (``'hessian'``).
+
+    Attributes (after :meth:`run`)
+    ----------
+    G : float
+    converged : bool
+        Both relaxations converged (finite differences), or the solve's
+        residual is at round-off and the state has no negative pivot
+        (Hessian).
+    details : dict
+        Finite differences: ``sigma_plus``, ``sigma_minus``, ``sigma0``,
+        ``fmax0``, ``converged_plus/minus``, ``nit_plus/minus``,
+        ``fmax_plus/minus``, ``seconds_plus/minus``, ``seconds``.
+        Hessian: see :func:`linear_shear_modulus`, plus ``fmax0``,
+        ``volume``, ``seconds``.
+    eps, gamma : float
+        The strain of the state (from the cell and the reference cell).
+    """
+
+    def __init__(self, atoms, method="finite-difference", dgamma=0.01, fmax=1e-10, steps=100000,
+                 reference_cell=None, strategy=None, memory=None, pivot_tol=1e-10):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        dgamma = _finite(dgamma, "dgamma")
+        if dgamma <= 0:
+            raise ValueError(f"dgamma must be > 0, got {dgamma}")
+        fmax = _finite(fmax, "fmax")
+        if fmax <= 0:
+            raise ValueError(f"fmax must be > 0, got {fmax}")
+        pivot_tol = _finite(pivot_tol, "pivot_tol")
+        if not 0 < pivot_tol < 1:
+            raise ValueError(f"pivot_tol must be in (0, 1), got {pivot_tol}")
+        if int(steps) != steps or steps < 1:
+            raise ValueError(f"steps must be a positive integer, got {steps!r}")
+        options = {}
+        if isinstance(atoms, QuasistaticPath):
+            path = atoms
+            atoms = path.atoms
+            if reference_cell is None:
+                reference_cell = path.reference_cell
+            options = dict(strategy=path.strategy, memory=path.memory, warmup=path.warmup,
+                           precon_max_age=path.precon_max_age)
+        if strategy is not None:
+            options["strategy"] = strategy
+        if memory is not None:
+            options["memory"] = memory
+        if atoms.calc is None:
+            raise ValueError("atoms: no calculator attached")
+        self.atoms = atoms
+        self.dim = system_dimension(atoms.cell.array, atoms.pbc)
+        if reference_cell is None:
+            reference_cell = atoms.info.get("reference_cell", atoms.cell.array)
+        self.reference_cell = np.array(reference_cell, dtype=float)
+        system_dimension(self.reference_cell, atoms.pbc)
+        self.eps, self.gamma = strain_of_cell(atoms.cell.array, self.reference_cell, self.dim)
+        self.method = method
+        self.dgamma = dgamma
+        self.fmax = fmax
+        self.steps = int(steps)
+        self.pivot_tol = pivot_tol
+        self._options = options
+        self._G = None
+        self._converged = None
+        self._details = None
+
+    def __repr__(self):
+        g = "not run" if self._G is None else f"G={self._G:.6g}"
+        return (f"ShearModulus({self.atoms.get_chemical_formula()!r}, method={self.method!r}, "
+                f"dgamma={self.dgamma:g}, fmax={self.fmax:g}, eps={self.eps:g}, "
+                f"gamma={self.gamma:g}; {g})")
+
+    # -- results ---------------------------------------------------------------------------
+
+    def _result(self, value):
+        if self._G is None:
+            raise RuntimeError("ShearModulus: call run() first")
+        return value
+
+    @property
+    def G(self):
+        """The shear modulus (float)."""
+        return self._result(self._G)
+
+    @property
+    def converged(self):
+        return self._result(self._converged)
+
+    @property
+    def details(self):
+        return self._result(dict(self._details))
+
+    def to_dict(self):
+        """Parameters and results as plain Python values (for a results store)."""
+        out = dict(method=self.method, dgamma=self.dgamma, fmax=self.fmax, steps=self.steps,
+                   pivot_tol=self.pivot_tol, eps=self.eps, gamma=self.gamma, dim=self.dim,
+                   G=self.G, converged=self.converged)
+        for key, value in self._details.items():
+            if isinstance(value, np.ndarray):
+                continue
+            out[key] = value.copy() if isinstance(value, dict) else value
+        return out
+
+    # -- computation -----------------------------------------------------------------------
+
+    def _path(self):
+        atoms = self.atoms.copy()
+        atoms.calc = self.atoms.calc.copy()
+        path = QuasistaticPath(atoms, self.reference_cell, **self._options)
+        path.eps, path.gamma = self.eps, self.gamma
+        return path
+
+    def run(self):
+        """Compute G; returns self."""
+        t0 = time.perf_counter()
+        if self.method == "finite-difference":
+            self._run_fd()
+        else:
+            self._run_hessian()
+        self._details["seconds"] = time.perf_counter() - t0
+        return self
+
+    def _run_fd(self):
+        base = self._path()
+        details = dict(fmax0=_fmax(base.atoms, base.rigid),
+                       sigma0=shear_stress(base.atoms, base.rigid))
+        sigma = {}
+        for sign, name in ((1.0, "plus"), (-1.0, "minus")):
+            branch = base.copy()
+            branch.strain(self.eps, self.gamma + sign * self.dgamma)
+            res = branch.relax(self.fmax, self.steps)
+            sigma[name] = shear_stress(branch.atoms, branch.rigid)
+            details.update({f"sigma_{name}": sigma[name], f"converged_{name}": bool(res.converged),
+                            f"nit_{name}": int(res.nit), f"fmax_{name}": float(res.fmax),
+                            f"seconds_{name}": float(res.seconds),
+                            f"message_{name}": str(res.message)})
+        self._G = (sigma["plus"] - sigma["minus"]) / (2.0 * self.dgamma)
+        self._converged = details["converged_plus"] and details["converged_minus"]
+        self._details = details
+        if not self._converged:
+            failed = [n for n in ("plus", "minus") if not details[f"converged_{n}"]]
+            which = " and ".join(("+" if n == "plus" else "−") + "dγ" for n in failed)
+            reached = ", ".join(f"{details['fmax_' + n]:.3g}" for n in failed)
+            warnings.warn(f"ShearModulus: the relaxation at γ0 {which} did not converge to "
+                          f"fmax={self.fmax:g} in {self.steps} steps (fmax reached: {reached}); "
+                          "G is unreliable", RuntimeWarning, stacklevel=3)
+
+    def _run_hessian(self):
+        path = self._path()
+        atoms, rigid, dim = path.atoms, path.rigid, path.dim
+        fmax0 = _fmax(atoms, rigid)
+        if fmax0 > RELAXED_FMAX:
+            warnings.warn(f"ShearModulus: the state is not relaxed (fmax = {fmax0:.3g} > "
+                          f"{RELAXED_FMAX:g}); the linear-response G assumes force balance",
+                          RuntimeWarning, stacklevel=3)
+        xi_atoms, born = atoms.calc.nonaffine_force(atoms)
+        if rigid is None:
+            h = atoms.calc.get_hessian(atoms)
+            xi = np.asarray(xi_atoms, dtype=float).ravel()
+            translations = _translation_dofs(len(atoms), dim)
+        else:
+            h = rigid.get_hessian()
+            xi = rigid.nonaffine_force(xi_atoms, rebase=False)
+            born = born + rigid.born_correction(xi_atoms, rebase=False)
+            translations = _translation_dofs(rigid.n_free + rigid.n_bodies, dim)
+        volume = cell_volume(atoms.cell.array, dim)
+        g, info = linear_shear_modulus(h, xi, born, volume, translations, self.pivot_tol)
+        info.update(fmax0=fmax0, volume=volume)
+        info.pop("pinned")
+        self._G = float(g)
+        self._converged = bool(info["residual"] <= RESIDUAL_TOL and info["n_negative_pivots"] == 0)
+        self._details = info
+        if info["residual"] > RESIDUAL_TOL:
+            warnings.warn(f"ShearModulus: H u = Ξ is not solved (relative residual "
+                          f"{info['residual']:.3g}): Ξ loads a zero mode or a soft mode was "
+                          "taken for one (pivot_tol); G is unreliable", RuntimeWarning,
+                          stacklevel=3)
+        if info["n_negative_pivots"]:
+            warnings.warn(f"ShearModulus: the Hessian has {info['n_negative_pivots']} negative "
+                          "pivots: the state is not a minimum", RuntimeWarning, stacklevel=3)
