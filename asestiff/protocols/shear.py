@@ -49,7 +49,7 @@ regularised: the dim translation dofs of one well-connected node are pinned,
 dofs with empty Hessian rows are dropped, and the rest is factorised by a
 sparse LU with a symmetric fill-reducing permutation and diagonal pivots
 (SuperLU, ``diag_pivot_thresh=0``, an LDLᵀ in effect); pivots below
-``pivot_tol · max |H_ii|`` mark further zero modes, whose dofs are pinned
+``pivot_tol · H_kk`` (the dof's own diagonal) mark further zero modes, whose dofs are pinned
 and the matrix refactorised. Pinning dofs along a null vector v leaves G
 unchanged when Ξ · v = 0: any solution u of H u = Ξ gives Ξ · u = Ξᵀ H⁺ Ξ.
 This is checked, not assumed: the residual ‖H u − Ξ‖ / ‖Ξ‖ on *all* dofs,
@@ -131,10 +131,20 @@ def _translation_dofs(n_rows, dim):
     return dim * np.arange(n_rows)[:, None] + np.arange(dim)
 
 
-def _factor(h, keep):
+def _factor(h, keep, shift=0.0):
     a = sp.csc_matrix(h[keep][:, keep])
+    if shift:
+        a = (a + sp.diags(shift * a.diagonal())).tocsc()
     return sla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                     options=dict(SymmetricMode=True))
+
+
+def _tiny_pivots(lu, diag_keep, pivot_tol):
+    """Positions (into ``keep``) of pivots below ``pivot_tol`` times their own diagonal."""
+    d = lu.U.diagonal()
+    col = np.argsort(lu.perm_c)  # pivot k eliminates column col[k]
+    tiny = np.abs(d) < pivot_tol * diag_keep[col]
+    return col[tiny], d, col
 
 
 def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max_passes=4):
@@ -153,7 +163,7 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         Dof indices of the translation rows (atoms, or free nodes and
         centres): one of them is pinned, and Ξ must have zero total over them.
     pivot_tol : float
-        Pivots below ``pivot_tol · max |H_ii|`` are zero modes.
+        Pivots below ``pivot_tol · H_kk`` (the dof's own diagonal) are zero modes.
     max_passes : int
         Factorisations at most (each pins the dofs of the zero pivots found).
 
@@ -162,7 +172,7 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     G : float
     info : dict
         ``n_zero_modes`` (translations + empty rows + zero pivots, and each
-        of them), ``n_negative_pivots``, ``min_pivot`` (relative), ``residual``
+        of them), ``n_negative_pivots``, ``min_pivot`` (relative to its diagonal), ``residual``
         (‖H u − Ξ‖∞ / ‖Ξ‖∞ on all dofs), ``xi_total`` (relative), ``passes``,
         ``symmetric_pivoting``, ``pinned`` (dof indices).
     """
@@ -183,25 +193,29 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     row = int(np.argmax(diag[translations].sum(axis=1)))
     pinned[translations[row]] = True
     n_pivot_zero = 0
-    n_negative = 0
-    min_pivot = np.inf
-    symmetric = True
     for passes in range(1, max_passes + 1):
         keep = np.flatnonzero(~pinned)
+        # Detection on H + s diag(H), s = pivot_tol / 1000: no pivot is then exactly
+        # zero, so SuperLU keeps to diagonal (symmetric) pivots, and a zero mode's pivot
+        # is ~s H_kk, far below pivot_tol H_kk, while a soft mode's is unchanged.
+        lu = _factor(h, keep, shift=1e-3 * pivot_tol)
+        found, _, _ = _tiny_pivots(lu, diag[keep], pivot_tol)
+        if not np.array_equal(lu.perm_r, lu.perm_c):
+            raise RuntimeError("linear_shear_modulus: SuperLU left the diagonal pivots; "
+                               "the zero-mode detection needs a symmetric elimination")
+        pinned[keep[found]] = True
+        n_pivot_zero += len(found)
+        keep = np.flatnonzero(~pinned)
         lu = _factor(h, keep)
-        d = lu.U.diagonal()
-        tiny = np.abs(d) < pivot_tol * scale
-        if not tiny.any():
+        again, d, _ = _tiny_pivots(lu, diag[keep], pivot_tol)
+        if not len(again):
             break
-        cols = np.argsort(lu.perm_c)[tiny]
-        pinned[keep[cols]] = True
-        n_pivot_zero += int(tiny.sum())
     else:
         raise RuntimeError(f"linear_shear_modulus: zero pivots remain after {max_passes} "
                            "factorisations")
     symmetric = bool(np.array_equal(lu.perm_r, lu.perm_c))
     n_negative = int((d < 0).sum())
-    min_pivot = float(np.abs(d).min()) / scale if len(d) else np.inf
+    min_pivot = float(np.min(np.abs(d) / diag[keep][np.argsort(lu.perm_c)])) if len(d) else np.inf
 
     u = np.zeros(n)
     u[keep] = lu.solve(xi[keep])
