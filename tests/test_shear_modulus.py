@@ -3,8 +3,6 @@
 Tolerances are named and justified where they are defined.
 """
 
-import warnings
-
 import numpy as np
 import pytest
 import scipy.linalg as la
@@ -89,8 +87,8 @@ def test_analytic_lattices(dim, l0):
     fd = ShearModulus(atoms, dgamma=1e-3).run()
     assert fd.converged
     assert fd.G == pytest.approx(want, rel=LATTICE_FD_RTOL)
-    # The paper's secant step is also close (3e-5 measured) on a lattice.
-    assert ShearModulus(atoms).run().G == pytest.approx(want, rel=1e-4)
+    # The paper's secant step dγ = 0.01 on a lattice:
+    assert ShearModulus(atoms).run().G == pytest.approx(want, rel=1e-4)  # 3e-5 measured
 
 
 def test_zero_modes_are_removed_exactly():

@@ -12,7 +12,11 @@ simulation"): the state is copied twice, strained to γ0 + dγ and γ0 − dγ
 .. math:: G = \frac{σ(γ_0 + dγ) − σ(γ_0 − dγ)}{2\, dγ} .
 
 This is a secant: with the paper's dγ = 0.01 it includes the O(dγ²)
-curvature of σ(γ) and any contact that opens or closes within ±dγ.
+curvature of σ(γ) (0.2-0.8 % of G on small z = 4 networks and composites,
+κ = 1e-4) and any contact that opens or closes within ±dγ. The repulsion is
+one-sided, so H is only C¹ in γ where a contact is at touching: there the
+two one-sided moduli differ, the Hessian G is the modulus of the contact set
+of the current state, and the finite differences converge to their mean.
 
 **Linear response** (``method='hessian'``): with x = S(γ) x_0 + u (the
 affine map plus a Cartesian displacement), minimising H over u at each γ
@@ -73,7 +77,8 @@ __all__ = ["ShearModulus", "shear_stress", "strain_of_cell", "linear_shear_modul
 
 METHODS = ("finite-difference", "hessian")
 
-#: Largest relative residual ‖H u − Ξ‖∞ / ‖Ξ‖∞ accepted for the linear-response solve.
+#: Largest relative residual ‖H u − Ξ‖∞ / ‖Ξ‖∞ accepted for the linear-response
+#: solve (measured: 1e-16 to 1e-14 on networks and composites).
 RESIDUAL_TOL = 1e-8
 #: Force level above which the linear-response formula is warned about.
 RELAXED_FMAX = 1e-8
