@@ -10,7 +10,7 @@ from .build import fiber_network, packing_network, rope_packing
 from .calculators import FiberCalculator, RopeCalculator
 from .cell import apply_strain, deformation_gradient
 from .optimize import LBFGS, OptimizeResult
-from .protocols import PhaseDiagram, QuasistaticPath, UniaxialCompression
+from .protocols import PhaseDiagram, QuasistaticPath, ShearModulus, UniaxialCompression
 from .rigid import RigidBodyFilter
 
 __all__ = [
@@ -22,6 +22,7 @@ __all__ = [
     "packing_network",
     "RigidBodyFilter",
     "QuasistaticPath",
+    "ShearModulus",
     "UniaxialCompression",
     "PhaseDiagram",
     "OptimizeResult",

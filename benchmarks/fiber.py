@@ -108,12 +108,16 @@ def run_fire2(atoms, state, args):
     from fire import fire_relax
 
     best = None
-    for dt0 in (0.01, 0.03, 0.1):
+    for dt0 in (0.01, 0.03):
         a, path = fresh(atoms, state)
-        budget_steps = 200_000
-        out = fire_relax(path.rigid, fmax=args.fmax, steps=budget_steps, dt0=dt0)
+        # Iterations that fit half the budget (each costs about one evaluation).
+        probe = fire_relax(path.rigid, fmax=args.fmax, steps=200, dt0=dt0)
+        a, path = fresh(atoms, state)
+        steps = max(200, int(0.5 * args.budget / (probe["seconds"] / max(probe["nit"], 1))))
+        out = fire_relax(path.rigid, fmax=args.fmax, steps=steps, dt0=dt0)
         row = (out["converged"], out["fmax"], out["energy"], out["seconds"], out["nit"], dt0)
-        if best is None or (row[0], -row[3]) > (best[0], -best[3]) or (not best[0] and row[1] < best[1]):
+        if best is None or (row[0] and (not best[0] or row[3] < best[3])) or \
+                (not best[0] and not row[0] and row[1] < best[1]):
             best = row
     return best
 
