@@ -41,10 +41,16 @@ class QuasistaticPath:
         L-BFGS memory of the relaxations.
     strategy : {'auto', 'lbfgs', 'preconditioned'}
         How states are relaxed. ``'lbfgs'``: the compiled L-BFGS loop.
-        ``'preconditioned'``: ``warmup`` compiled L-BFGS iterations, then
-        L-BFGS whose initial inverse Hessian is (H + s I)⁻¹ of the exact
-        Hessian with the smallest shift s (×10 steps) that makes it positive
-        definite, refactorised every ``precon_max_age`` iterations.
+        ``'preconditioned'``: the compiled L-BFGS loop until fmax ≤
+        ``warmup_fmax`` (at most ``warmup`` iterations), then L-BFGS whose
+        initial inverse Hessian is (H + s I)⁻¹ of the exact Hessian with the
+        smallest shift s (×10 steps) that makes it positive definite,
+        refactorised every ``precon_max_age`` iterations. The warm-up picks
+        the basin as first-order methods do: from the affine state a
+        Newton-like method can jump to another minimum (3D L = 15, φ0 = 0.4,
+        ε −0.01 → −0.02: 0.6 % lower in energy with 500 warm-up iterations,
+        while plain L-BFGS, ASE's LBFGS and SciPy's L-BFGS-B all reach the
+        one that the warm-up to 1e-4 then gives, in half the time).
         ``'auto'``: preconditioned for systems with bending terms (fiber
         networks: κ/μ = 1e-4 makes them stiff ODEs that plain L-BFGS needs
         >2·10⁵ iterations for at L = 15, against ~500 preconditioned; see
@@ -61,8 +67,8 @@ class QuasistaticPath:
         The strain of the current state.
     """
 
-    def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=500,
-                 precon_max_age=50):
+    def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
+                 warmup_fmax=1e-4, precon_max_age=50):
         self.atoms = atoms
         self.dim = system_dimension(atoms.cell.array, atoms.pbc)
         if reference_cell is None:
@@ -79,6 +85,10 @@ class QuasistaticPath:
             strategy = "preconditioned" if bends is not None and len(bends) else "lbfgs"
         self.strategy = strategy
         self.warmup = int(warmup)
+        self.warmup_fmax = float(warmup_fmax)
+        if not (self.warmup >= 0 and np.isfinite(self.warmup_fmax) and self.warmup_fmax > 0):
+            raise ValueError(f"warmup must be >= 0 and warmup_fmax finite and > 0, got "
+                             f"{warmup}, {warmup_fmax}")
         self.precon_max_age = int(precon_max_age)
         self.eps = self.gamma = 0.0
         self.rigid = self._new_filter()
@@ -119,11 +129,18 @@ class QuasistaticPath:
         (iterations, evaluations, factorisations, seconds).
         """
         opt = self.optimizer()
-        first = min(steps, self.warmup) if self.strategy == "preconditioned" else steps
-        opt.run(fmax=fmax, steps=first, energy_target=energy_target, stop=stop,
-                stop_every=stop_every)
+        if self.strategy != "preconditioned":
+            opt.run(fmax=fmax, steps=steps, energy_target=energy_target, stop=stop,
+                    stop_every=stop_every)
+            return opt.result
+        first = min(steps, self.warmup)
+        opt.run(fmax=max(fmax, self.warmup_fmax), steps=first, energy_target=energy_target,
+                stop=stop, stop_every=stop_every)
         res = opt.result
-        if res.converged or self.strategy != "preconditioned" or steps <= first:
+        # Done if it met fmax itself, or an energy target or stop test ended it
+        # (its message then is not "converged"), or no iterations are left.
+        if (res.converged and (res.fmax <= fmax or res.message != "converged")) \
+                or steps <= res.nit:
             return res
         opt2 = self.optimizer(precon="exact", memory=10, precon_shift=1e-4,
                               precon_max_age=self.precon_max_age)
@@ -161,6 +178,6 @@ class QuasistaticPath:
         atoms = self.atoms.copy()
         atoms.calc = self.atoms.calc.copy()
         new = QuasistaticPath(atoms, self.reference_cell, self.memory, self.strategy,
-                              self.warmup, self.precon_max_age)
+                              self.warmup, self.warmup_fmax, self.precon_max_age)
         new.eps, new.gamma = self.eps, self.gamma
         return new
