@@ -17,6 +17,14 @@ Before the mutants, the union of the named tests runs once unmutated (the
 baseline): a test that already fails would "catch" everything. The numba
 cache (``__pycache__``) is copied with the sources, modification times kept,
 so only the kernels of a mutated module are recompiled. Not run by CI.
+
+Last run (issue 11, after commit ba9719a; 2-core machine, ~3 min in all): all
+13 mutants caught by their tests. Against the tests as they were before the
+item-14 tests (``--tests-from`` a checkout of a241443, every mutant against
+test_rope_model, test_rope_calculator, test_fiber_calculator, test_numerics
+and test_wrapping) six survived: eps_c_threshold_10x, energy_threshold_ignored,
+floppy_fraction_ignored, lambda_c_ignored_after_set, mu_ignored_after_set,
+verlet_full_skin.
 """
 
 import argparse
@@ -206,8 +214,10 @@ def main(argv=None):
             _copy_tree(dest, args.tests_from)
             _apply(m, dest)
             status, failed, seconds = _run_tests(dest, m.tests, args.timeout)
+        names = sorted({_short(f) for f in failed})
         caught = "SURVIVED" if status == "passed" else (
-            ", ".join(sorted({_short(f) for f in failed})) or status)
+            ", ".join(names[:3]) + (f" (+{len(names) - 3} more)" if len(names) > 3 else "")
+            if names else status)
         rows.append((m.name, caught, seconds))
         print(f"{m.name}: {caught} ({seconds:.0f} s)", flush=True)
     width = max(len(r[0]) for r in rows)
