@@ -730,7 +730,8 @@ def snapshot_atoms(atoms, ax=None, axis=0, **kwargs):
     if missing:
         raise ValueError(f"atoms: its calculator has no rope topology ({', '.join(missing)})")
     dim = 3 if atoms.pbc[2] else 2
-    return snapshot(atoms.positions, atoms.cell.array, calc.radii, calc.ropes, calc.shifts,
+    shifts = calc.rope_shifts(atoms) if hasattr(calc, "rope_shifts") else calc.shifts
+    return snapshot(atoms.positions, atoms.cell.array, calc.radii, calc.ropes, shifts,
                     calc.rest_lengths, calc.lambda_c, dim, ax=ax, axis=axis, **kwargs)
 
 

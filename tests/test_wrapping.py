@@ -209,3 +209,16 @@ def test_fiber_bend_centre_by_lattice_vectors(dim, k):
         atoms.positions[node] += k * atoms.cell.array[axis]
         atoms.positions[centre] -= k * atoms.cell.array[axis]
         _assert_same(_results(atoms, FIBER_PARTS), before, FIBER_PARTS)
+
+
+def test_rope_tensions_do_not_depend_on_wrapping(dim):
+    """Derived records (max ℓ/ℓ_0, per-particle tension) follow the image flags too."""
+    from asestiff.protocols import rope_tensions
+
+    atoms = rope_system(dim, kick=0.2, eps=-0.1, gamma=0.2)
+    atoms.get_potential_energy()  # fixes the reference images
+    before = rope_tensions(atoms)
+    atoms.wrap()
+    after = rope_tensions(atoms)
+    for a, b in zip(before, after):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-15)

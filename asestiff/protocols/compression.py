@@ -98,7 +98,8 @@ def rope_tensions(atoms):
     dim = system_dimension(atoms.cell.array, atoms.pbc)
     x = atoms.positions[:, :dim]
     i, j = calc.ropes[:, 0], calc.ropes[:, 1]
-    d = x[j] - x[i] + calc.shifts[:, :dim] @ atoms.cell.array[:dim, :dim]
+    # The shifts for the images the positions hold now (atoms may have been wrapped).
+    d = x[j] - x[i] + calc.rope_shifts(atoms)[:, :dim] @ atoms.cell.array[:dim, :dim]
     length = np.linalg.norm(d, axis=1)
     slack = calc.lambda_c * calc.rest_lengths
     tension = calc.mu * np.maximum(length - slack, 0.0) / slack
