@@ -438,6 +438,12 @@ def _centre_pairs(x_nc, centres_k, radii_k, body_n, cell, skin, all_images):
     shift = np.empty(dim, np.int64)
     span = 3 if all_images else 1
     total = span ** dim
+    width = np.empty(dim)
+    for c in range(dim):
+        norm = 0.0
+        for e in range(dim):
+            norm += inv[e, c] * inv[e, c]
+        width[c] = 1.0 / np.sqrt(norm)
     for k in range(nk):
         i = centres_k[k]
         for j in range(n):
@@ -452,8 +458,16 @@ def _centre_pairs(x_nc, centres_k, radii_k, body_n, cell, skin, all_images):
                     continue  # centre pairs once
                 thr += radii_k[bj]
             rc = thr + skin
+            far = False
             for c in range(dim):
-                base[c] = -int(np.floor(s_nc[j, c] - s_nc[i, c] + 0.5))
+                f = s_nc[j, c] - s_nc[i, c]
+                base[c] = -int(np.floor(f + 0.5))
+                # |d| ≥ |f_c| × the spacing of lattice planes c: most partners of
+                # a centre are rejected here, before the distance (exact test).
+                if not all_images and abs(f + base[c]) * width[c] >= rc:
+                    far = True
+            if far:
+                continue
             for t in range(total):
                 tt = t
                 for c in range(dim):
