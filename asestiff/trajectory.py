@@ -310,6 +310,9 @@ class TrajectoryWriter:
         The atoms whose state :meth:`write` records (with its calculator).
     gui_sizes : bool
         Display symbols that make ``ase gui`` draw the true sizes.
+    append : bool
+        Add frames to an existing file instead of starting a new one (a
+        resumed run continues its trajectory).
 
     Examples
     --------
@@ -317,7 +320,7 @@ class TrajectoryWriter:
     ...     traj.write(info={"eps": -0.01})
     """
 
-    def __init__(self, path, atoms, *, gui_sizes=True):
+    def __init__(self, path, atoms, *, gui_sizes=True, append=False):
         self.path = Path(path)
         fmt = FORMATS.get(self.path.suffix.lower())
         if fmt is None:
@@ -332,9 +335,9 @@ class TrajectoryWriter:
         if fmt == "traj":
             from ase.io import Trajectory
 
-            self._file = Trajectory(str(self.path), "w")
+            self._file = Trajectory(str(self.path), "a" if append else "w")
         else:
-            self._file = open(self.path, "w")
+            self._file = open(self.path, "a" if append else "w")
 
     def write(self, atoms=None, info=None):
         """Append one frame of ``atoms`` (default: the writer's atoms); returns it.

@@ -204,3 +204,20 @@ def test_atoms_info_that_no_format_keeps_is_left_out(tmp_path):
         frame = ase.io.read(str(path))
         assert "reference_cell" not in frame.info and "packing" not in frame.info
         assert frame.info["phi0"] == atoms.info["phi0"]
+
+
+def test_append_continues_a_trajectory(tmp_path):
+    """A resumed run adds frames to its trajectory instead of starting it anew."""
+    from ase.io import read
+
+    from asestiff import rope_packing
+    from asestiff.trajectory import TrajectoryWriter
+
+    atoms = rope_packing(2, 20, 0.5, 0)
+    for suffix in (".extxyz", ".traj"):
+        path = tmp_path / f"run{suffix}"
+        for k in range(3):
+            with TrajectoryWriter(path, atoms, append=k > 0) as writer:
+                writer.write(info={"step": k})
+        frames = read(path, ":")
+        assert [f.info["step"] for f in frames] == [0, 1, 2]

@@ -26,6 +26,7 @@ import numpy as np
 
 import asestiff
 from asestiff import QuasistaticPath, fiber_network
+from asestiff.trajectory import TrajectoryWriter, read_trajectory
 
 
 def parse(argv=None):
@@ -108,21 +109,17 @@ def main(argv=None):
 
 
 def write_frame(atoms, path, step):
-    """Append the state to an extxyz trajectory (``body`` and ``radius`` arrays, step info)."""
-    from ase.io import write
-
-    frame = atoms.copy()
-    frame.info = {k: v for k, v in step.items()}
-    write(path, frame, format="extxyz", append=True)
+    """Append the state to the extxyz trajectory: results, ``body``, ``radius``, per-atom
+    bond tensions and the step's record (:class:`asestiff.trajectory.TrajectoryWriter`)."""
+    with TrajectoryWriter(path, atoms, append=True) as writer:
+        writer.write(info=step)
 
 
 def pictures(atoms, traj_path, args, stem):
     """Fig. 3-style pictures of the first and the last frame: whole cell and a middle slab."""
-    from ase.io import read
-
     from asestiff import plot
 
-    frames = read(traj_path, ":")
+    frames = read_trajectory(traj_path)
     chosen = []
     for frame in (frames[0], frames[-1]):
         frame.calc = atoms.calc  # the topology, shared (the frames hold positions and cell)
