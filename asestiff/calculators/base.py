@@ -58,6 +58,7 @@ from ..kernels.central import pair_terms, pair_terms_affine, pair_terms_hessian
 from ..kernels.neighbors import max_displacement_sq
 
 __all__ = ["StiffCalculator", "VerletList", "empty_central", "empty_bends", "as_float_array",
+           "finite_float", "integer_at_least",
            "positive_scalar", "as_index_array", "as_shift_array", "image_shifts",
            "perpendicular_widths"]
 
@@ -73,6 +74,27 @@ def as_float_array(value, name, shape=None):
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite")
     return arr
+
+
+def finite_float(value, name):
+    """``value`` as a finite float (not a bool or string), or ``ValueError`` naming ``name``."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(out):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return out
+
+
+def integer_at_least(value, name, minimum):
+    """``value`` as an int ≥ ``minimum`` (integral floats such as 2e5 accepted)."""
+    out = finite_float(value, name)
+    if out != int(out) or out < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(out)
 
 
 def positive_scalar(value, name, allow_zero=True):

@@ -74,6 +74,7 @@ import time
 
 import numpy as np
 
+from ..calculators.base import finite_float, integer_at_least
 from ..cell import system_dimension
 from .quasistatic import QuasistaticPath
 
@@ -106,27 +107,6 @@ def rope_tensions(atoms):
     per_particle = (np.bincount(i, tension, minlength=len(atoms))
                     + np.bincount(j, tension, minlength=len(atoms)))
     return length / calc.rest_lengths, tension, per_particle
-
-
-def _finite(value, name):
-    """``value`` as a finite float, or ``ValueError`` naming ``name``."""
-    if isinstance(value, (bool, np.bool_, str, bytes)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(out):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return out
-
-
-def _integer(value, name, minimum):
-    """``value`` as an int ≥ ``minimum`` (integral floats such as 2e5 accepted)."""
-    out = _finite(value, name)
-    if out != int(out) or out < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(out)
 
 
 class UniaxialCompression:
@@ -205,8 +185,8 @@ class UniaxialCompression:
                  memory=5, coarsen=4, refine_search="bisect", trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
-        d_eps = _finite(d_eps, "d_eps")
-        eps_max = _finite(eps_max, "eps_max")
+        d_eps = finite_float(d_eps, "d_eps")
+        eps_max = finite_float(eps_max, "eps_max")
         if not d_eps < 0:
             raise ValueError(f"d_eps must be < 0 (compression), got {d_eps}")
         if not d_eps > -1:
@@ -214,19 +194,19 @@ class UniaxialCompression:
         if not -1 < eps_max < 0 or eps_max > d_eps:
             raise ValueError(f"eps_max must lie in (-1, d_eps], got {eps_max}")
         for name, value in (("energy_threshold", energy_threshold), ("fmax", fmax)):
-            if not _finite(value, name) > 0:
+            if not finite_float(value, name) > 0:
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
         # above 1 a stressed state could pass as floppy
-        if not 0 < _finite(floppy_fraction, "floppy_fraction") <= 1:
+        if not 0 < finite_float(floppy_fraction, "floppy_fraction") <= 1:
             raise ValueError(f"floppy_fraction must lie in (0, 1], got {floppy_fraction}")
-        if not 0 < _finite(repulsion_share, "repulsion_share") < 1:
+        if not 0 < finite_float(repulsion_share, "repulsion_share") < 1:
             raise ValueError(f"repulsion_share must lie in (0, 1), got {repulsion_share}")
-        refine = _integer(refine, "refine", 0)
-        steps_after_jamming = _integer(steps_after_jamming, "steps_after_jamming", 0)
-        max_iter = _integer(max_iter, "max_iter", 1)
-        memory = _integer(memory, "memory", 1)
-        coarsen = _integer(coarsen, "coarsen", 1)
-        if not _finite(decide_safety, "decide_safety") >= 1:
+        refine = integer_at_least(refine, "refine", 0)
+        steps_after_jamming = integer_at_least(steps_after_jamming, "steps_after_jamming", 0)
+        max_iter = integer_at_least(max_iter, "max_iter", 1)
+        memory = integer_at_least(memory, "memory", 1)
+        coarsen = integer_at_least(coarsen, "coarsen", 1)
+        if not finite_float(decide_safety, "decide_safety") >= 1:
             raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
         if not (isinstance(decide, (bool, np.bool_))
                 or (isinstance(decide, (int, np.integer)) and decide in (0, 1))):

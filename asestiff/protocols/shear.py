@@ -71,6 +71,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from ..cell import cell_volume, deformation_gradient, system_dimension
+from ..calculators.base import finite_float
 from .quasistatic import QuasistaticPath
 
 __all__ = ["ShearModulus", "shear_stress", "strain_of_cell", "linear_shear_modulus"]
@@ -248,16 +249,6 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     return g, info
 
 
-def _finite(value, name):
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
-    if not np.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
-
-
 class ShearModulus:
     """Shear modulus G = ∂σ_xz/∂γ (σ_xy in 2D) at the current relaxed state.
 
@@ -310,13 +301,13 @@ class ShearModulus:
                  reference_cell=None, strategy=None, memory=None, pivot_tol=1e-10):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-        dgamma = _finite(dgamma, "dgamma")
+        dgamma = finite_float(dgamma, "dgamma")
         if dgamma <= 0:
             raise ValueError(f"dgamma must be > 0, got {dgamma}")
-        fmax = _finite(fmax, "fmax")
+        fmax = finite_float(fmax, "fmax")
         if fmax <= 0:
             raise ValueError(f"fmax must be > 0, got {fmax}")
-        pivot_tol = _finite(pivot_tol, "pivot_tol")
+        pivot_tol = finite_float(pivot_tol, "pivot_tol")
         if not 0 < pivot_tol < 1:
             raise ValueError(f"pivot_tol must be in (0, 1), got {pivot_tol}")
         if int(steps) != steps or steps < 1:
