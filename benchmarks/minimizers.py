@@ -1,4 +1,4 @@
-"""Minimizer benchmark: asestiff.LBFGS against ASE, SciPy and JAX-MD.
+"""Minimizer benchmark: asestiff.LBFGS against a numba FIRE 2.0, ASE, SciPy and JAX-MD.
 
 Same random start, same energy, relaxed to fmax = 1e-10 (per-particle force
 norm). Prints one table per case with wall time (median of --repeat runs;
@@ -56,9 +56,7 @@ CASES = {
 
 def fresh(atoms):
     copy = atoms.copy()
-    calc = atoms.calc
-    copy.calc = RopeCalculator(calc.radii, calc.ropes, calc.rest_lengths, calc.shifts,
-                               mu=calc.mu, mu_p=calc.mu_p, lambda_c=calc.lambda_c)
+    copy.calc = atoms.calc.copy()
     return copy
 
 
@@ -84,6 +82,25 @@ def run_asestiff(atoms, budget, python_loop=False, **kwargs):
     r = opt.result
     return dict(seconds=r.seconds, n_evals=r.nfev, energy=r.energy, fmax=r.fmax,
                 converged=r.converged and r.message != "budget")
+
+
+def run_fire2(atoms, budget, dt0s=(0.1, 0.3, 1.0)):
+    """FIRE 2.0 in numba on the same kernels (benchmarks/fire.py), best of a few dt_0.
+
+    The iteration cap is sized to the budget from a short probe run.
+    """
+    from fire import fire_relax
+
+    best = None
+    for dt0 in dt0s:
+        probe = fire_relax(fresh(atoms), fmax=FMAX, steps=200, dt0=dt0)
+        steps = max(200, int(budget / (probe["seconds"] / max(probe["nit"], 1))))
+        out = fire_relax(fresh(atoms), fmax=FMAX, steps=steps, dt0=dt0)
+        row = dict(seconds=out["seconds"], n_evals=out["nfev"], energy=out["energy"],
+                   fmax=out["fmax"], converged=out["converged"], dt0=dt0)
+        if best is None or (row["converged"], -row["seconds"]) > (best["converged"], -best["seconds"]):
+            best = row
+    return best
 
 
 def run_ase(atoms, budget, optimizer):
@@ -181,12 +198,12 @@ def eval_costs(atoms):
     out = {"asestiff kernel (evaluate)": (time.perf_counter() - t) / reps * 1e6}
     from asestiff.kernels.relax import energy_gradient
 
-    lists = calc._ensure_lists(x, cell, dim)
+    terms = calc.verlet.ensure(x, cell)
     flat, grad = np.ascontiguousarray(x).ravel(), np.empty(x.size)
-    energy_gradient(flat, dim, *lists["pair"][:5], *lists["rope"], grad)
+    energy_gradient(flat, dim, *terms, grad)
     t = time.perf_counter()
     for _ in range(reps):
-        energy_gradient(flat, dim, *lists["pair"][:5], *lists["rope"], grad)
+        energy_gradient(flat, dim, *terms, grad)
     out["asestiff compiled loop's evaluation"] = (time.perf_counter() - t) / reps * 1e6
     a = fresh(atoms)
     a.get_forces()
@@ -220,7 +237,7 @@ def main(argv=None):
     parser.add_argument("--no-precon", action="store_true",
                         help="skip the precon='hessian' rows (slow; see RESULTS.md)")
     parser.add_argument("--peers", nargs="*",
-                        default=["ase-lbfgs", "ase-fire", "scipy", "jaxmd"])
+                        default=["fire2", "ase-lbfgs", "ase-fire", "scipy", "jaxmd"])
     args = parser.parse_args(argv)
     import platform
 
@@ -243,6 +260,7 @@ def main(argv=None):
             rows.append(("asestiff.LBFGS precon=hessian",
                          median_run(run_asestiff, atoms, 1, args.budget, precon="hessian")))
         peer_fns = {
+            "fire2": ("FIRE 2.0 numba (same kernels)", run_fire2),
             "ase-lbfgs": ("ase.optimize.LBFGS", lambda a, b: run_ase(a, b, AseLBFGS)),
             "ase-fire": ("ase.optimize.FIRE", lambda a, b: run_ase(a, b, AseFIRE)),
             "scipy": ("scipy L-BFGS-B", run_scipy),
