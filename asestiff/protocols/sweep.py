@@ -313,7 +313,38 @@ def _terminate_pool(executor, processes):
 
 # -- the runner -------------------------------------------------------------------------
 
-class SweepRunner:
+class _SweepResults:
+    """Read-only results of the last ``run()``, shared by :class:`SweepRunner` and the
+    sweeps built on it (``_results`` is None before a run)."""
+
+    def _result(self, name):
+        if self._results is None:
+            raise RuntimeError(f"{self._result_owner()}.{name} is known after run(); "
+                               "call run() first")
+        return self._results[name]
+
+    def _result_owner(self):
+        return getattr(self, "name", type(self).__name__)
+
+    n_done = property(lambda self: self._result("n_done"),
+                      doc="Tasks run and written by the last :meth:`run`.")
+    n_skipped = property(lambda self: self._result("n_skipped"),
+                         doc="Tasks found stored (at the start, or before submitting).")
+    n_failed = property(lambda self: self._result("n_failed"),
+                        doc="Tasks that raised in the last :meth:`run` (no row written).")
+    n_duplicates = property(lambda self: self._result("n_duplicates"),
+                            doc="Tasks computed but stored meanwhile by another writer.")
+    n_unsaved = property(lambda self: self._result("n_unsaved"),
+                         doc="Results written to :attr:`fallback`, not to the database.")
+    fallback = property(lambda self: self._result("fallback"),
+                        doc="The JSON ase.db file of results the database refused, or None.")
+    seconds = property(lambda self: self._result("seconds"),
+                       doc="Wall time of the last :meth:`run` in seconds.")
+    failures = property(lambda self: self._result("failures"),
+                        doc="Per failed task: params, key, error, traceback.")
+
+
+class SweepRunner(_SweepResults):
     """Run the tasks of one model into a results database, each task stored once.
 
     Parameters
@@ -405,28 +436,6 @@ class SweepRunner:
         return list(self._tasks)
 
     # -- results ------------------------------------------------------------------------
-
-    def _result(self, name):
-        if self._results is None:
-            raise RuntimeError(f"{self.name}.{name} is known after run(); call run() first")
-        return self._results[name]
-
-    n_done = property(lambda self: self._result("n_done"),
-                      doc="Tasks run and written by the last :meth:`run`.")
-    n_skipped = property(lambda self: self._result("n_skipped"),
-                         doc="Tasks found stored (at the start, or before submitting).")
-    n_failed = property(lambda self: self._result("n_failed"),
-                        doc="Tasks that raised in the last :meth:`run` (no row written).")
-    n_duplicates = property(lambda self: self._result("n_duplicates"),
-                            doc="Tasks computed but stored meanwhile by another writer.")
-    n_unsaved = property(lambda self: self._result("n_unsaved"),
-                         doc="Results written to :attr:`fallback`, not to the database.")
-    fallback = property(lambda self: self._result("fallback"),
-                        doc="The JSON ase.db file of results the database refused, or None.")
-    seconds = property(lambda self: self._result("seconds"),
-                       doc="Wall time of the last :meth:`run` in seconds.")
-    failures = property(lambda self: self._result("failures"),
-                        doc="Per failed task: params, key, error, traceback.")
 
     def counts(self):
         """The counts and wall time of the last :meth:`run` as a dict."""
@@ -683,7 +692,7 @@ def _check_picklable(task):
                          f"(use a module-level function, or workers=1): {exc}") from None
 
 
-class PhaseDiagram:
+class PhaseDiagram(_SweepResults):
     """Critical strains over (φ0, λ_c) and seeds, stored in an ``ase.db`` database.
 
     The rope model's sweep: its tasks (:data:`asestiff.store.ROPE_SCHEMA`) run
@@ -841,28 +850,6 @@ class PhaseDiagram:
         return out
 
     # -- results ------------------------------------------------------------------------
-
-    def _result(self, name):
-        if self._results is None:
-            raise RuntimeError(f"PhaseDiagram.{name} is known after run(); call run() first")
-        return self._results[name]
-
-    n_done = property(lambda self: self._result("n_done"),
-                      doc="Tasks run and written by the last :meth:`run`.")
-    n_skipped = property(lambda self: self._result("n_skipped"),
-                         doc="Tasks already in the database when :meth:`run` started.")
-    n_failed = property(lambda self: self._result("n_failed"),
-                        doc="Tasks that raised in the last :meth:`run` (no row written).")
-    seconds = property(lambda self: self._result("seconds"),
-                       doc="Wall time of the last :meth:`run` in seconds.")
-    failures = property(lambda self: self._result("failures"),
-                        doc="Per failed task: params, key, error, traceback.")
-    n_duplicates = property(lambda self: self._result("n_duplicates"),
-                            doc="Tasks computed but stored meanwhile by another writer.")
-    n_unsaved = property(lambda self: self._result("n_unsaved"),
-                         doc="Results written to :attr:`fallback`, not to the database.")
-    fallback = property(lambda self: self._result("fallback"),
-                        doc="The JSON ase.db file of results the database refused, or None.")
 
     def rows(self):
         """This sweep's stored rows (:func:`asestiff.store.read_rows`), in row order."""
