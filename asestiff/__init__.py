@@ -10,7 +10,8 @@ from .build import fiber_network, packing_network, rope_packing
 from .calculators import FiberCalculator, RopeCalculator
 from .cell import apply_strain, deformation_gradient
 from .optimize import LBFGS, OptimizeResult
-from .protocols import PhaseDiagram, QuasistaticPath, ShearModulus, UniaxialCompression
+from .protocols import (PhaseDiagram, QuasistaticPath, Rheology, RheologySweep, ShearModulus,
+                        UniaxialCompression, nonaffinity)
 from .rigid import RigidBodyFilter
 
 __all__ = [
@@ -25,6 +26,9 @@ __all__ = [
     "ShearModulus",
     "UniaxialCompression",
     "PhaseDiagram",
+    "Rheology",
+    "RheologySweep",
+    "nonaffinity",
     "OptimizeResult",
     "apply_strain",
     "deformation_gradient",

@@ -107,6 +107,7 @@ from ase.db.core import reserved_keys as _ase_reserved_keys
 from ase.formula import Formula
 
 __all__ = [
+    "FIBER_SCHEMA",
     "PARAMETER_KEYS",
     "RESERVED_KEYS",
     "ROPE_SCHEMA",
@@ -357,6 +358,14 @@ ROPE_SCHEMA = TaskSchema("rope", [("dim", int), ("n", int), ("phi0", float),
 
 #: The parameters that, with the protocol dict, define one rope-model task.
 PARAMETER_KEYS = ROPE_SCHEMA.names
+
+#: The fiber composite's rheology task (:func:`asestiff.protocols.rheology.run_rheology`):
+#: a ``dim``-dimensional network of L^dim nodes diluted to ``z``, bending ``kappa``,
+#: inclusions at ``phi0`` (attached by free joints or not), one strain ``branch``
+#: (``'compression'``, ``'extension'`` or ``'both'``), seed ``seed``.
+FIBER_SCHEMA = TaskSchema("fiber", [("dim", int), ("L", int), ("z", float), ("phi0", float),
+                                    ("kappa", float), ("attached", bool), ("branch", str),
+                                    ("seed", int)])
 
 
 # -- opening ------------------------------------------------------------------------

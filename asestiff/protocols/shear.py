@@ -153,7 +153,7 @@ def _tiny_pivots(lu, diag_keep, pivot_tol):
     return col[tiny], d, col
 
 
-def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max_passes=4):
+def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max_passes=8):
     r"""G = (born − Ξᵀ H⁺ Ξ) / V with the zero modes of H removed exactly.
 
     Parameters
@@ -216,6 +216,10 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         again, d, _ = _tiny_pivots(lu, diag[keep], pivot_tol)
         if not len(again):
             break
+        # A zero mode's tiny pivot lands on whichever of its dofs is eliminated last,
+        # which depends on the ordering: pin what this factorisation found as well.
+        pinned[keep[again]] = True
+        n_pivot_zero += len(again)
     else:
         raise RuntimeError(f"linear_shear_modulus: zero pivots remain after {max_passes} "
                            "factorisations")

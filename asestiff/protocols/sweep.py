@@ -100,7 +100,7 @@ def _default_task():
     return run_sample
 
 
-def _as_tuple(value, name, check):
+def as_tuple(value, name, check):
     """A non-empty tuple of validated floats from a scalar or a sequence."""
     if isinstance(value, (str, bytes)):
         raise ValueError(f"{name} must be a number or a sequence of numbers, got {value!r}")
@@ -122,7 +122,7 @@ def _as_tuple(value, name, check):
     return tuple(out)
 
 
-def _executor(workers, scheduler):
+def check_executor(workers, scheduler):
     """Validated ``(workers, scheduler)``: a positive pool size or a dask address, not both."""
     if workers is not None:
         workers = _int(workers, "workers", 1)
@@ -326,6 +326,10 @@ class _SweepResults:
     def _result_owner(self):
         return getattr(self, "name", type(self).__name__)
 
+    def results(self):
+        """The counts, seconds and failures of the last run as a dict, or None before one."""
+        return None if self._results is None else dict(self._results)
+
     n_done = property(lambda self: self._result("n_done"),
                       doc="Tasks run and written by the last :meth:`run`.")
     n_skipped = property(lambda self: self._result("n_skipped"),
@@ -404,8 +408,8 @@ class SweepRunner(_SweepResults):
         if not callable(task):
             raise ValueError(f"task must be callable, got {task!r}")
         self.task = task
-        self.db = _check_db(db)
-        self.workers, self.scheduler = _executor(workers, scheduler)
+        self.db = check_db(db)
+        self.workers, self.scheduler = check_executor(workers, scheduler)
         if self.scheduler is not None or self.workers != 1:
             _check_picklable(task)
         if not isinstance(progress, bool):
@@ -676,7 +680,7 @@ class SweepRunner(_SweepResults):
                 client.close()
 
 
-def _check_db(db):
+def check_db(db):
     if isinstance(db, store.ase.db.core.Database):
         return db
     if isinstance(db, (str, os.PathLike)) and os.fspath(db):
@@ -760,30 +764,14 @@ class PhaseDiagram(_SweepResults):
             raise ValueError(f"dim must be 2 or 3, got {dim!r}")
         self.dim = int(dim)
         self.n = _int(n, "n", 1)
-        self.phi0 = _as_tuple(phi0, "phi0", lambda v: 0.0 < v < 1.0)
-        self.lambda_c = _as_tuple(lambda_c, "lambda_c", lambda v: v > 0.0)
+        self.phi0 = as_tuple(phi0, "phi0", lambda v: 0.0 < v < 1.0)
+        self.lambda_c = as_tuple(lambda_c, "lambda_c", lambda v: v > 0.0)
         self.samples = _int(samples, "samples", 1)
         self.seed0 = _int(seed0, "seed0", 0)
-        self.db = _check_db(db)
-        protocol = {} if protocol is None else protocol
-        if not isinstance(protocol, dict):
-            raise ValueError(f"protocol must be a dict of keyword arguments, got "
-                             f"{type(protocol).__name__}")
-        clash = sorted(set(protocol) & set(store.PARAMETER_KEYS))
-        if clash:
-            raise ValueError(f"protocol must not set the sweep parameters {clash}")
-        for key in protocol:
-            if not isinstance(key, str) or not key.isidentifier():
-                raise ValueError(f"protocol keys must be identifiers, got {key!r}")
-        store.canonical_json(protocol)  # JSON-able and finite, or a ValueError now
-        self.protocol = dict(protocol)
-        self.workers, self.scheduler = _executor(workers, scheduler)
-        if task is not None:
-            if not callable(task):
-                raise ValueError(f"task must be callable, got {task!r}")
-            if scheduler is None and workers != 1:
-                _check_picklable(task)
-        self.task = task
+        self.db = check_db(db)
+        self.protocol = check_protocol(protocol, store.ROPE_SCHEMA)
+        self.workers, self.scheduler = check_executor(workers, scheduler)
+        self.task = check_task(task, workers, scheduler)
         if task is None:
             self._check_growth_limit()
         if not isinstance(progress, bool):
@@ -880,9 +868,39 @@ class PhaseDiagram(_SweepResults):
         try:
             runner.run()
         finally:
-            if runner._results is not None:
-                self._results = dict(runner._results)
+            if runner.results() is not None:
+                self._results = runner.results()
         return self
+
+
+def check_protocol(protocol, schema):
+    """A validated copy of a sweep's ``protocol`` dict (keyword arguments of its task).
+
+    Keys must be identifiers and not the schema's parameters; values JSON-able
+    and finite (they are hashed into the task keys).
+    """
+    protocol = {} if protocol is None else protocol
+    if not isinstance(protocol, dict):
+        raise ValueError(f"protocol must be a dict of keyword arguments, got "
+                         f"{type(protocol).__name__}")
+    clash = sorted(set(protocol) & set(schema.names))
+    if clash:
+        raise ValueError(f"protocol must not set the sweep parameters {clash}")
+    for key in protocol:
+        if not isinstance(key, str) or not key.isidentifier():
+            raise ValueError(f"protocol keys must be identifiers, got {key!r}")
+    store.canonical_json(protocol)  # JSON-able and finite, or a ValueError now
+    return dict(protocol)
+
+
+def check_task(task, workers, scheduler):
+    """``task`` (None: the sweep's default), callable and, for a pool or dask, picklable."""
+    if task is not None:
+        if not callable(task):
+            raise ValueError(f"task must be callable, got {task!r}")
+        if scheduler is None and workers != 1:
+            _check_picklable(task)
+    return task
 
 
 def _cpu_count():

@@ -1,0 +1,267 @@
+r"""Analysis of stored results: G(ε) curves, critical strains, the rope-model collapse.
+
+The composite's rows (:data:`asestiff.store.FIBER_SCHEMA`, one per strain
+branch) are joined into curves by :func:`rheology_curves`; the paper's
+derived quantities are computed from them:
+
+- :func:`critical_extension_strain`: ε_c,ext of a curve under extension, both
+  as the inflection point of log G(ε) (the steepest rise of log G, where the
+  network crosses from bending to stretching) and as the strain where
+  H_S/H first reaches ½;
+- :func:`softening_minimum`: the strain of the minimum of G under compression;
+- :func:`rope_critical_strain`: ε_c(φ0, λ_c) of the 3D rope model from its
+  stored rows, interpolated linearly in λ_c, so that the predicted
+  ε_c(φ0, z) = ε_c(φ0, λ_c = 1 + ε_c,ext) of the paper follows;
+- :func:`collapse_spread`: how well G/G0 collapses when ε is divided by the
+  predicted ε_c (the spread of the minimum's position before and after).
+
+All functions take plain arrays or the row dicts of
+:func:`asestiff.store.read_rows`; none computes anything new.
+"""
+
+import json
+import math
+from collections import defaultdict
+
+import numpy as np
+
+__all__ = ["rheology_curves", "critical_extension_strain", "softening_minimum",
+           "rope_critical_strain", "collapse_spread", "protocol_of", "CURVE_KEYS"]
+
+#: The parameters that identify one composite sample (its curve joins the rows of
+#: its branches).
+CURVE_KEYS = ("dim", "L", "z", "phi0", "kappa", "attached", "seed", "protocol", "version")
+
+
+def _minor(version):
+    parts = str(version).split(".")
+    return ".".join(parts[:2])
+
+
+def rheology_curves(rows):
+    """Join the branch rows of each composite sample into one curve ordered by ε.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of :func:`asestiff.store.read_rows`; rows of other models are skipped.
+
+    Returns
+    -------
+    list of dict
+        One per sample (the :data:`CURVE_KEYS`, with ``version`` cut to
+        major.minor), sorted by (z, kappa, phi0, seed): those parameters, plus
+        ``branches`` (the branch names joined), ``eps_jam`` (or None), ``G0``, and
+        one 1D array per per-step field (``eps``, ``G``, ``G_fd``, ``G_hessian``,
+        ``stretch_fraction``, ``nonaffinity``, ...), with ε = 0 once.
+    """
+    groups = defaultdict(list)
+    for row in rows:
+        if row.get("model") != "fiber" or "data" not in row:
+            continue
+        key = tuple(_minor(row.get(k)) if k == "version" else row.get(k) for k in CURVE_KEYS)
+        groups[key].append(row)
+    curves = []
+    for key, members in groups.items():
+        steps = defaultdict(list)
+        seen = set()
+        branches = []
+        eps_jam = None
+        for row in sorted(members, key=lambda r: str(r.get("branch"))):
+            branches.append(str(row.get("branch")))
+            if row.get("eps_jam") is not None:
+                eps_jam = row["eps_jam"]
+            data = row["data"]["steps"]
+            for k, eps in enumerate(np.asarray(data["eps"], dtype=float)):
+                token = round(float(eps), 12)
+                if token in seen:
+                    continue
+                seen.add(token)
+                for name, values in data.items():
+                    steps[name].append(np.asarray(values)[k])
+        order = np.argsort(steps["eps"])
+        curve = dict(zip(CURVE_KEYS, key))
+        curve.update(branches=",".join(branches), eps_jam=eps_jam, n_rows=len(members))
+        for name, values in steps.items():
+            curve[name] = np.asarray(values)[order]
+        zero = np.flatnonzero(curve["eps"] == 0.0)
+        curve["G0"] = float(curve["G"][zero[0]]) if len(zero) else float("nan")
+        curves.append(curve)
+    curves.sort(key=lambda c: (c["z"], c["kappa"], c["phi0"], c["seed"]))
+    return curves
+
+
+def _finite_positive(eps, values):
+    eps = np.asarray(eps, dtype=float)
+    values = np.asarray(values, dtype=float)
+    ok = np.isfinite(eps) & np.isfinite(values) & (values > 0)
+    return eps[ok], values[ok]
+
+
+def critical_extension_strain(eps, G, stretch_fraction=None):
+    r"""ε_c,ext of a curve under extension (ε > 0), by two definitions.
+
+    Parameters
+    ----------
+    eps, G : (n,) float
+        Strains and moduli of one curve (any order; only ε > 0 and G > 0 are used,
+        with ε = 0 when present as the start).
+    stretch_fraction : (n,) float, optional
+        H_S/H at the same strains.
+
+    Returns
+    -------
+    dict
+        ``inflection``: the strain of the steepest rise of log G (the inflection
+        point of log G(ε)), from the largest finite-difference slope between
+        consecutive strains, refined by the vertex of the parabola through that
+        slope and its neighbours (at the midpoints of the intervals); NaN with
+        fewer than three strains. ``max_slope``: d log G/dε there.
+        ``half_stretch``: the first strain where H_S/H reaches ½ (linear
+        interpolation), NaN if never (or no ``stretch_fraction``).
+    """
+    e, g = _finite_positive(eps, G)
+    keep = e >= 0
+    e, g = e[keep], g[keep]
+    order = np.argsort(e)
+    e, g = e[order], g[order]
+    out = dict(inflection=float("nan"), max_slope=float("nan"), half_stretch=float("nan"))
+    if len(e) >= 3:
+        mid = 0.5 * (e[1:] + e[:-1])
+        slope = np.diff(np.log(g)) / np.diff(e)
+        k = int(np.argmax(slope))
+        out["max_slope"] = float(slope[k])
+        out["inflection"] = float(mid[k])
+        if 0 < k < len(slope) - 1:
+            x, y = mid[k - 1:k + 2], slope[k - 1:k + 2]
+            a, b, _ = np.polyfit(x, y, 2)
+            if a < 0:
+                vertex = -b / (2 * a)
+                if x[0] <= vertex <= x[2]:
+                    out["inflection"] = float(vertex)
+    if stretch_fraction is not None:
+        e_all = np.asarray(eps, dtype=float)
+        s_all = np.asarray(stretch_fraction, dtype=float)
+        keep = (e_all > 0) & np.isfinite(s_all)
+        order = np.argsort(e_all[keep])
+        es, ss = e_all[keep][order], s_all[keep][order]
+        above = np.flatnonzero(ss >= 0.5)
+        if len(above):
+            k = int(above[0])
+            if k == 0:
+                out["half_stretch"] = float(es[0])
+            else:
+                x0, x1, y0, y1 = es[k - 1], es[k], ss[k - 1], ss[k]
+                out["half_stretch"] = float(x0 + (0.5 - y0) * (x1 - x0) / (y1 - y0))
+    return out
+
+
+def softening_minimum(eps, G):
+    """The strain and value of the minimum of G under compression (ε ≤ 0).
+
+    The smallest G on the grid, refined by the vertex of the parabola through
+    log G at it and its neighbours when it is interior. Returns
+    ``(eps_min, G_min, interior)``; ``interior`` is False when the minimum is
+    the last (most compressed) strain or ε = 0, i.e. no minimum was resolved.
+    """
+    e, g = _finite_positive(eps, G)
+    keep = e <= 0
+    e, g = e[keep], g[keep]
+    if not len(e):
+        return float("nan"), float("nan"), False
+    order = np.argsort(e)
+    e, g = e[order], g[order]
+    k = int(np.argmin(g))
+    interior = 0 < k < len(e) - 1
+    e_min, g_min = float(e[k]), float(g[k])
+    if interior:
+        a, b, c = np.polyfit(e[k - 1:k + 2], np.log(g[k - 1:k + 2]), 2)
+        if a > 0:
+            vertex = -b / (2 * a)
+            if e[k - 1] <= vertex <= e[k + 1]:
+                e_min, g_min = float(vertex), float(np.exp(c - b * b / (4 * a)))
+    return e_min, g_min, interior
+
+
+def rope_critical_strain(rows, phi0, lambda_c, dim=3, n=None):
+    """ε_c(φ0, λ_c) of the rope model from stored rows: mean and sd over seeds.
+
+    Rows at the requested φ0 (within 1e-9) are grouped by λ_c; ``lambda_c``
+    between two stored values is interpolated linearly (mean and sd alike);
+    outside the stored range it is an error. Samples without ε_c (not reached)
+    are left out and counted.
+
+    Returns
+    -------
+    dict
+        ``mean``, ``sd``, ``n_samples`` (at the bracketing λ_c values, summed),
+        ``lambda_c_values`` (the stored ones used).
+    """
+    by_lambda = defaultdict(list)
+    for row in rows:
+        if row.get("model", "rope") != "rope" or row.get("dim") != dim:
+            continue
+        if n is not None and row.get("n") != n:
+            continue
+        if not math.isclose(float(row.get("phi0", -1)), float(phi0), abs_tol=1e-9):
+            continue
+        if row.get("eps_c") is None:
+            continue
+        by_lambda[float(row["lambda_c"])].append(float(row["eps_c"]))
+    if not by_lambda:
+        raise ValueError(f"rows: no rope-model eps_c stored at phi0 = {phi0} (dim {dim})")
+    values = sorted(by_lambda)
+    stats = {lc: (float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else float("nan"),
+                  len(v)) for lc, v in by_lambda.items()}
+    lambda_c = float(lambda_c)
+    for lc in values:
+        if math.isclose(lc, lambda_c, abs_tol=1e-9):
+            m, s, k = stats[lc]
+            return dict(mean=m, sd=s, n_samples=k, lambda_c_values=[lc])
+    lower = [v for v in values if v < lambda_c]
+    upper = [v for v in values if v > lambda_c]
+    if not lower or not upper:
+        raise ValueError(f"lambda_c = {lambda_c} is outside the stored rope-model values "
+                         f"{values} at phi0 = {phi0}; run that sweep")
+    a, b = lower[-1], upper[0]
+    w = (lambda_c - a) / (b - a)
+    (ma, sa, ka), (mb, sb, kb) = stats[a], stats[b]
+    return dict(mean=(1 - w) * ma + w * mb, sd=(1 - w) * sa + w * sb, n_samples=ka + kb,
+                lambda_c_values=[a, b])
+
+
+def collapse_spread(eps_min, eps_c):
+    """How well dividing by the predicted ε_c collapses the softening minima.
+
+    Parameters
+    ----------
+    eps_min : (k,) float
+        Strain of the minimum of G of each curve (compression, < 0).
+    eps_c : (k,) float
+        The predicted ε_c(φ0, z) of each curve (< 0).
+
+    Returns
+    -------
+    dict
+        ``spread_eps``: sd/|mean| of ε_min (the relative spread before scaling),
+        ``spread_scaled``: sd/|mean| of ε_min/ε_c (after), ``ratio``:
+        spread_scaled / spread_eps (< 1: the scaling collapses the minima).
+    """
+    e = np.asarray(eps_min, dtype=float)
+    c = np.asarray(eps_c, dtype=float)
+    ok = np.isfinite(e) & np.isfinite(c) & (c != 0)
+    e, c = e[ok], c[ok]
+    if len(e) < 2:
+        return dict(spread_eps=float("nan"), spread_scaled=float("nan"), ratio=float("nan"),
+                    n_curves=int(len(e)))
+    scaled = e / c
+    spread_eps = float(np.std(e, ddof=1) / abs(np.mean(e)))
+    spread_scaled = float(np.std(scaled, ddof=1) / abs(np.mean(scaled)))
+    return dict(spread_eps=spread_eps, spread_scaled=spread_scaled,
+                ratio=spread_scaled / spread_eps if spread_eps > 0 else float("nan"),
+                n_curves=int(len(e)))
+
+
+def protocol_of(curve):
+    """The protocol dict of a curve (its rows' canonical JSON)."""
+    return json.loads(curve.get("protocol") or "{}")

@@ -1,0 +1,486 @@
+r"""Rheology of the fiber composite: G(ε) under uniaxial compression and extension.
+
+The paper's protocol (Methods, "Rheology simulation"): from the relaxed state
+at ε = 0, uniaxial strain is applied in steps of dε with zero lateral strain
+(:class:`~asestiff.QuasistaticPath`; inclusion centres affinely, anchors
+rigidly through :class:`~asestiff.RigidBodyFilter`), each state is relaxed,
+and at every step the shear modulus G is measured
+(:class:`~asestiff.ShearModulus`: the paper's ±dγ secant, or the exact
+linear-response modulus) together with
+
+- the energy shares H_S/H, H_B/H, H_R/H and the energy density H/V;
+- the nonaffinity Γ of the inclusion centres (:func:`nonaffinity`);
+- the largest bond stretch max ℓ/ℓ0 (Fig. S11);
+- the relaxation's convergence, iterations and time.
+
+Compression goes from 0 to ``eps_min`` and stops after the first *jammed*
+step, H_R/H > ``jam_fraction`` (the rope model's criterion, with the
+inclusions' repulsion in the role of the particles'); extension goes from 0
+to ``eps_max``. The two branches start from the same relaxed ε = 0 state
+and are independent, so a sweep runs them as separate tasks
+(``branch='compression'`` or ``'extension'``) and either can be rerun alone.
+
+:func:`run_rheology` is the task function of a sweep
+(:class:`RheologySweep`, rows as in :mod:`asestiff.store` with
+:data:`asestiff.store.FIBER_SCHEMA`).
+"""
+
+import time
+import warnings
+
+import numpy as np
+
+from .. import store
+from ..cell import deformation_gradient
+from ..calculators.base import finite_float, integer_at_least
+from .quasistatic import QuasistaticPath
+from .shear import METHODS, ShearModulus
+from .sweep import (SweepRunner, _SweepResults, as_tuple, check_db, check_protocol, check_task,
+                    check_executor)
+
+__all__ = ["Rheology", "RheologySweep", "nonaffinity", "run_rheology", "BRANCHES",
+           "STEP_FIELDS"]
+
+BRANCHES = ("compression", "extension", "both")
+
+#: Per-step record of :class:`Rheology` (each a float or a bool); ``G_<method>``
+#: and ``G_<method>_converged`` are added for every method measured.
+STEP_FIELDS = ("eps", "G", "G_converged", "energy_density", "stretch_fraction",
+               "bend_fraction", "repulsion_fraction", "nonaffinity", "max_stretch",
+               "n_contacts", "converged", "fmax", "nit", "nfev", "seconds", "seconds_G")
+
+
+def nonaffinity(positions, affine_positions, r, eps):
+    r"""The nonaffinity Γ of a set of particles (the paper's eq. for Γ):
+
+    .. math:: Γ(ε) = \frac{⟨|\vec u_i(ε) − \vec u_{i,\rm aff}(ε)|^2⟩}{r^2 ε^2}
+
+    Parameters
+    ----------
+    positions : (K, d) float
+        The relaxed positions u_i(ε), *unwrapped* (continuous along the path).
+    affine_positions : (K, d) float
+        The positions under the affine deformation of the initial configuration,
+        Λ(ε) x_i(0).
+    r : float
+        Particle (inclusion) radius, > 0.
+    eps : float
+        The applied strain, ≠ 0.
+
+    Each set is shifted so that its mean is the origin (the paper's rule for
+    periodic systems: a uniform translation is not a rearrangement). Returns
+    NaN for an empty set; ``d_Γ = r |ε| √Γ`` is the mean nonaffine distance.
+    """
+    x = np.asarray(positions, dtype=float)
+    xa = np.asarray(affine_positions, dtype=float)
+    if x.ndim != 2 or x.shape != xa.shape:
+        raise ValueError(f"positions and affine_positions must be (K, d) arrays of one shape, "
+                         f"got {x.shape} and {xa.shape}")
+    r = finite_float(r, "r")
+    if r <= 0:
+        raise ValueError(f"r must be > 0, got {r}")
+    eps = finite_float(eps, "eps")
+    if eps == 0:
+        raise ValueError("eps must be nonzero (Γ is normalised by ε²)")
+    if not len(x):
+        return float("nan")
+    du = (x - x.mean(axis=0)) - (xa - xa.mean(axis=0))
+    return float((du**2).sum(axis=1).mean() / (r * r * eps * eps))
+
+
+def _methods(method):
+    methods = (method,) if isinstance(method, str) else tuple(method)
+    if not methods or any(m not in METHODS for m in methods) or len(set(methods)) != len(methods):
+        raise ValueError(f"method must be one of {METHODS} or a sequence of distinct ones, "
+                         f"got {method!r}")
+    return methods
+
+
+class Rheology:
+    """G(ε) and the energy shares along a quasistatic uniaxial strain sweep.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A fiber network or composite with its :class:`~asestiff.FiberCalculator`
+        (any asestiff system works), stress-free as built or not: the state at
+        ε = 0 is relaxed first. Not modified (the sweep runs on a copy).
+    branch : {'both', 'compression', 'extension'}
+    d_eps : float
+        Strain step magnitude (> 0; the paper's 0.01), used in both directions.
+    eps_min : float
+        Last compression strain, in (−1, 0).
+    eps_max : float
+        Last extension strain, > 0.
+    jam_fraction : float
+        Compression stops after the first step with H_R/H above it (jammed).
+    method : str or sequence of str
+        :class:`~asestiff.ShearModulus` method(s) at every step; the first gives
+        the ``G`` column, each gives ``G_<method>`` (``'finite-difference'``
+        writes ``G_fd``, ``'hessian'`` writes ``G_hessian``). Default the
+        paper's finite differences.
+    dgamma : float
+        Shear step of the finite differences.
+    fmax : float
+        Force tolerance of every relaxation (the filter's generalized forces).
+    steps : int
+        Iteration limit of every relaxation.
+    strategy : str
+        :class:`~asestiff.QuasistaticPath` relaxation strategy.
+    callback : callable, optional
+        ``callback(branch, record, path)`` after every step (progress, trajectories).
+
+    Attributes (after :meth:`run`)
+    ------------------------------
+    steps : list of dict
+        One record per step (:data:`STEP_FIELDS` and the ``G_<method>`` columns),
+        ordered by ε: compression from the most compressed, then ε = 0, then
+        extension.
+    G0 : float
+        G at ε = 0.
+    eps_jam : float or None
+        The first jammed strain (None: not reached).
+    converged : bool
+        Every relaxation and every G converged.
+    seconds : float
+    final_path : QuasistaticPath
+        The path at the last step run (of extension when both branches ran).
+    """
+
+    def __init__(self, atoms, branch="both", d_eps=0.01, eps_min=-0.4, eps_max=0.5,
+                 jam_fraction=0.5, method="finite-difference", dgamma=0.01, fmax=1e-10,
+                 steps=100_000, strategy="auto", callback=None):
+        if atoms.calc is None:
+            raise ValueError("atoms: no calculator attached")
+        if branch not in BRANCHES:
+            raise ValueError(f"branch must be one of {BRANCHES}, got {branch!r}")
+        self.d_eps = finite_float(d_eps, "d_eps")
+        if not 0 < self.d_eps < 1:
+            raise ValueError(f"d_eps must be in (0, 1) (a magnitude), got {d_eps}")
+        self.eps_min = finite_float(eps_min, "eps_min")
+        if not -1 < self.eps_min < 0:
+            raise ValueError(f"eps_min must be in (-1, 0), got {eps_min}")
+        self.eps_max = finite_float(eps_max, "eps_max")
+        if not self.eps_max > 0:
+            raise ValueError(f"eps_max must be > 0, got {eps_max}")
+        self.jam_fraction = finite_float(jam_fraction, "jam_fraction")
+        if not 0 < self.jam_fraction <= 1:
+            raise ValueError(f"jam_fraction must be in (0, 1], got {jam_fraction}")
+        self.methods = _methods(method)
+        self.dgamma = finite_float(dgamma, "dgamma")
+        if not self.dgamma > 0:
+            raise ValueError(f"dgamma must be > 0, got {dgamma}")
+        self.fmax = finite_float(fmax, "fmax")
+        if not self.fmax > 0:
+            raise ValueError(f"fmax must be > 0, got {fmax}")
+        self.max_steps = integer_at_least(steps, "steps", 1)
+        if callback is not None and not callable(callback):
+            raise ValueError(f"callback must be callable, got {callback!r}")
+        self.branch = branch
+        self.strategy = strategy
+        self.callback = callback
+        work = atoms.copy()
+        work.calc = atoms.calc.copy()
+        self.path = QuasistaticPath(work, strategy=strategy)
+        self._results = None
+
+    def __repr__(self):
+        return (f"Rheology({self.path.atoms.get_chemical_formula()!r}, branch={self.branch!r}, "
+                f"d_eps={self.d_eps:g}, eps_min={self.eps_min:g}, eps_max={self.eps_max:g}, "
+                f"method={self.methods!r}, dgamma={self.dgamma:g}, fmax={self.fmax:g})")
+
+    # -- results --------------------------------------------------------------------------
+
+    def _result(self, name):
+        if self._results is None:
+            raise RuntimeError(f"Rheology.{name} is known after run(); call run() first")
+        return self._results[name]
+
+    steps = property(lambda self: [dict(s) for s in self._result("steps")])
+    G0 = property(lambda self: self._result("G0"))
+    eps_jam = property(lambda self: self._result("eps_jam"))
+    converged = property(lambda self: self._result("converged"))
+    seconds = property(lambda self: self._result("seconds"))
+
+    def arrays(self):
+        """The per-step records as a dict of 1D arrays (one entry per field)."""
+        steps = self._result("steps")
+        return {k: np.array([s[k] for s in steps]) for k in steps[0]}
+
+    def to_dict(self):
+        """Parameters and results as plain values (``steps`` as a dict of arrays)."""
+        return dict(branch=self.branch, d_eps=self.d_eps, eps_min=self.eps_min,
+                    eps_max=self.eps_max, jam_fraction=self.jam_fraction,
+                    method=",".join(self.methods), dgamma=self.dgamma, force_tol=self.fmax,
+                    max_steps=self.max_steps, G0=self.G0, eps_jam=self.eps_jam,
+                    converged=self.converged,
+                    n_unconverged=sum(not s["converged"] for s in self._result("steps")),
+                    n_G_unconverged=sum(not s["G_converged"] for s in self._result("steps")),
+                    seconds=self.seconds, steps=self.arrays())
+
+    # -- the sweep ------------------------------------------------------------------------
+
+    def _inclusions(self):
+        inc = getattr(self.path.atoms.calc, "inclusions", None)
+        if not inc or not len(inc.get("centres", ())):
+            return None, None
+        return np.asarray(inc["centres"]), np.asarray(inc["radii"], dtype=float)
+
+    def _measure(self, path, eps, res, centres, radius, x0_centres):
+        t0 = time.perf_counter()
+        rec = dict(eps=float(eps))
+        out = path.evaluate()
+        energy = out["energy"]
+        share = (lambda part: float(part / energy) if energy > 0 else 0.0)
+        rec.update(energy_density=float(energy / path.volume),
+                   stretch_fraction=share(out["energy_stretch"]),
+                   bend_fraction=share(out["energy_bend"]),
+                   repulsion_fraction=share(out["energy_repulsion"]))
+        if centres is not None and eps != 0:
+            lam = deformation_gradient(0.0, eps, path.dim)
+            x = path.atoms.positions[centres, :path.dim]
+            rec["nonaffinity"] = nonaffinity(x, x0_centres @ lam.T, float(radius.mean()), eps)
+        else:
+            rec["nonaffinity"] = float("nan")
+        calc = path.atoms.calc
+        if hasattr(calc, "bond_tensions") and len(getattr(calc, "bonds", ())):
+            length, _ = calc.bond_tensions(path.atoms)
+            rec["max_stretch"] = float(np.max(length / calc.rest_lengths))
+        else:
+            rec["max_stretch"] = float("nan")
+        # n_active counts (pairs, bonds, bends) with a nonzero term: the contacts first.
+        rec["n_contacts"] = int(out["n_active"][0]) if "n_active" in out else 0
+        rec.update(converged=bool(res.converged), fmax=float(res.fmax), nit=int(res.nit),
+                   nfev=int(res.nfev), seconds=float(res.seconds))
+        g_ok = True
+        for k, method in enumerate(self.methods):
+            name = "G_fd" if method == "finite-difference" else "G_hessian"
+            try:
+                # ShearModulus warns of its own failures; they are recorded per step here
+                # (G_<method>_converged) and summarised once by run().
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    sm = ShearModulus(path, method=method, dgamma=self.dgamma, fmax=self.fmax,
+                                      steps=self.max_steps).run()
+                g, ok = float(sm.G), bool(sm.converged)
+            except (RuntimeError, np.linalg.LinAlgError) as exc:
+                warnings.warn(f"Rheology: G ({method}) failed at eps = {eps:.4g}: {exc}",
+                              RuntimeWarning, stacklevel=3)
+                g, ok = float("nan"), False
+            rec[name], rec[name + "_converged"] = g, ok
+            if k == 0:
+                rec["G"], g_ok = g, ok
+        rec["G_converged"] = g_ok
+        rec["seconds_G"] = time.perf_counter() - t0
+        return rec
+
+    def _branch(self, base, sign, last, centres, radius, x0, records):
+        path = base.copy()
+        n = int(np.floor(abs(last) / self.d_eps + 1e-9))
+        for k in range(1, n + 1):
+            eps = sign * k * self.d_eps
+            path.strain(eps)
+            res = path.relax(self.fmax, self.max_steps)
+            if not res.converged:
+                warnings.warn(f"Rheology: the relaxation at eps = {eps:.4g} did not converge "
+                              f"(fmax {res.fmax:.3g} > {self.fmax:g} after {res.nit} "
+                              "iterations); its G is unreliable", RuntimeWarning, stacklevel=3)
+            rec = self._measure(path, eps, res, centres, radius, x0)
+            records.append(rec)
+            if self.callback is not None:
+                self.callback("compression" if sign < 0 else "extension", rec, path)
+            if sign < 0 and rec["repulsion_fraction"] > self.jam_fraction:
+                return eps, path
+        return None, path
+
+    def run(self):
+        """Relax ε = 0, then run the branch(es); returns self."""
+        start = time.perf_counter()
+        base = self.path
+        res = base.relax(self.fmax, self.max_steps)
+        centres, radius = self._inclusions()
+        x0 = base.atoms.positions[centres, :base.dim].copy() if centres is not None else None
+        zero = self._measure(base, 0.0, res, centres, radius, x0)
+        if self.callback is not None:
+            self.callback("zero", zero, base)
+        compressed, extended, eps_jam, last = [], [], None, base
+        if self.branch in ("compression", "both"):
+            eps_jam, last = self._branch(base, -1.0, self.eps_min, centres, radius, x0,
+                                         compressed)
+        if self.branch in ("extension", "both"):
+            _, last = self._branch(base, 1.0, self.eps_max, centres, radius, x0, extended)
+        self.final_path = last
+        steps = compressed[::-1] + [zero] + extended
+        bad = [s["eps"] for s in steps if not s["G_converged"]]
+        if bad:
+            warnings.warn(f"Rheology: G ({self.methods[0]}) did not converge at "
+                          f"{len(bad)} of {len(steps)} strains (eps = "
+                          f"{', '.join(f'{e:.3g}' for e in bad[:8])}"
+                          f"{', ...' if len(bad) > 8 else ''}); see G_converged",
+                          RuntimeWarning, stacklevel=2)
+        self._results = dict(
+            steps=steps, G0=zero["G"], eps_jam=eps_jam,
+            converged=all(s["converged"] and s["G_converged"] for s in steps),
+            seconds=time.perf_counter() - start)
+        return self
+
+
+def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, mu_R=100.0,
+                 radius=2.0, **protocol):
+    """Build one composite, run :class:`Rheology` on it, and return a record for
+    :mod:`asestiff.store` (the task function of :class:`RheologySweep`).
+
+    ``protocol`` goes to :class:`Rheology`. Returns ``{'atoms': final state of the
+    last branch run (no calculator), 'key_value_pairs': {...}, 'data': {...}}``:
+    key-value pairs of the parameters, the construction (``n_atoms``,
+    ``n_inclusions``, ``phi0_actual``, ``z_actual``, ``z0``, ``n_merged``), and the
+    results (``G0``, ``eps_jam`` when jammed, ``converged``, ``n_unconverged``,
+    ``seconds``); data ``steps`` (per-step arrays, :data:`STEP_FIELDS`).
+    """
+    from ..build import fiber_network
+
+    start = time.perf_counter()
+    atoms = fiber_network(z=z, phi0=phi0, L=L, dim=dim, seed=seed, radius=radius,
+                          kappa=kappa, mu=mu, mu_R=mu_R, attached=attached)
+    seconds_build = time.perf_counter() - start
+    rheo = Rheology(atoms, branch=branch, **protocol).run()
+    result = rheo.to_dict()
+    steps = result.pop("steps")
+    info = atoms.info
+    kvp = dict(dim=int(dim), L=int(L), z=float(z), phi0=float(phi0), kappa=float(kappa),
+               attached=bool(attached), seed=int(seed), mu=float(mu), mu_R=float(mu_R),
+               radius=float(radius), n_atoms=len(atoms),
+               n_inclusions=int(info.get("n_inclusions", 0)),
+               phi0_actual=float(info.get("phi0", 0.0)), z_actual=float(info.get("z", z)),
+               z0=float(info.get("z0", np.nan)), n_merged=int(info.get("n_merged", 0)),
+               seconds_build=seconds_build)
+    kvp.update(result)
+    kvp["seconds"] = time.perf_counter() - start
+    final = rheo.final_path.atoms.copy()
+    final.calc = None
+    final.info = {}
+    return dict(atoms=final, key_value_pairs=kvp, data=dict(steps=steps))
+
+
+class RheologySweep(_SweepResults):
+    """G(ε) curves over φ0, z, κ, branches and seeds, stored in an ``ase.db`` database.
+
+    The composite's sweep: its tasks (:data:`asestiff.store.FIBER_SCHEMA`) run on
+    the same :class:`~asestiff.protocols.sweep.SweepRunner` as the rope model's
+    :class:`~asestiff.PhaseDiagram` (execution, resume, one row per task). The
+    tasks are the product
+
+        seeds × φ0 × z × κ × branches
+
+    in that order (seed-major: an interrupted sweep leaves every point with about
+    the same number of samples), at fixed dim, L and ``attached``.
+
+    Parameters
+    ----------
+    phi0 : float or sequence of float
+        Inclusion volume fractions, each in [0, 0.7).
+    dim : {2, 3}
+    L : int
+        Box side in node spacings (L^dim nodes before cutting), ≥ 4.
+    z : float or sequence of float
+        Target connectivities, each in (2, z0).
+    kappa : float or sequence of float
+        Bending moduli, each > 0.
+    attached : bool
+        Inclusions attached to the network by free joints (the paper's main
+        model) or detached (Fig. S12).
+    branches : sequence of {'compression', 'extension', 'both'}
+        One task per branch (default both branches as separate tasks).
+    samples, seed0 : int
+        Seeds ``seed0 .. seed0 + samples − 1``.
+    db : str, path-like or ase.db Database
+    protocol : dict, optional
+        Keyword arguments of :func:`run_rheology` / :class:`Rheology` beyond the
+        schema's parameters (``d_eps``, ``eps_min``, ``method``, ...). Part of each
+        task's key.
+    workers, scheduler, task, progress
+        As for :class:`~asestiff.PhaseDiagram`.
+    """
+
+    def __init__(self, phi0, *, dim=3, L=15, z=4.0, kappa=1e-4, attached=True,
+                 branches=("compression", "extension"), samples=1, seed0=0, db="fiber.db",
+                 protocol=None, workers=None, scheduler=None, task=None, progress=True):
+        if isinstance(dim, bool) or dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3, got {dim!r}")
+        self.dim = int(dim)
+        self.L = integer_at_least(L, "L", 4)
+        self.phi0 = as_tuple(phi0, "phi0", lambda v: 0.0 <= v < 0.7)
+        self.z = as_tuple(z, "z", lambda v: v > 2.0)
+        self.kappa = as_tuple(kappa, "kappa", lambda v: v > 0.0)
+        if not isinstance(attached, bool):
+            raise ValueError(f"attached must be True or False, got {attached!r}")
+        self.attached = attached
+        branches = (branches,) if isinstance(branches, str) else tuple(branches)
+        if not branches or any(b not in BRANCHES for b in branches):
+            raise ValueError(f"branches must be a sequence of {BRANCHES}, got {branches!r}")
+        self.branches = tuple(dict.fromkeys(branches))
+        self.samples = integer_at_least(samples, "samples", 1)
+        self.seed0 = integer_at_least(seed0, "seed0", 0)
+        self.db = check_db(db)
+        self.protocol = check_protocol(protocol, store.FIBER_SCHEMA)
+        self.workers, self.scheduler = check_executor(workers, scheduler)
+        self.task = check_task(task, workers, scheduler)
+        if not isinstance(progress, bool):
+            raise ValueError(f"progress must be True or False, got {progress!r}")
+        self.progress = progress
+        self._results = None
+
+    def __repr__(self):
+        return (f"RheologySweep(phi0={self.phi0}, dim={self.dim}, L={self.L}, z={self.z}, "
+                f"kappa={self.kappa}, attached={self.attached}, branches={self.branches}, "
+                f"samples={self.samples}, seed0={self.seed0}, db={self.db!r}, "
+                f"protocol={self.protocol!r}, workers={self.workers}, "
+                f"scheduler={self.scheduler!r})")
+
+    @property
+    def seeds(self):
+        return range(self.seed0, self.seed0 + self.samples)
+
+    def tasks(self):
+        """The distinct tasks, seed-major: list of ``(key, params)``."""
+        out, seen = [], set()
+        for seed in self.seeds:
+            for phi0 in self.phi0:
+                for z in self.z:
+                    for kappa in self.kappa:
+                        for branch in self.branches:
+                            params = dict(dim=self.dim, L=self.L, z=z, phi0=phi0, kappa=kappa,
+                                          attached=self.attached, branch=branch, seed=seed,
+                                          protocol=dict(self.protocol))
+                            key = store.task_key(params, schema=store.FIBER_SCHEMA)
+                            if key not in seen:
+                                seen.add(key)
+                                out.append((key, params))
+        return out
+
+    def rows(self):
+        """This sweep's stored rows, in row order."""
+        keys = {key for key, _ in self.tasks()}
+        return [row for row in store.read_rows(self.db, model="fiber", dim=self.dim, L=self.L)
+                if row.get("task") in keys]
+
+    def runner(self):
+        """The :class:`~asestiff.protocols.sweep.SweepRunner` of this sweep's tasks."""
+        task = run_rheology if self.task is None else self.task
+        return SweepRunner(task, [params for _, params in self.tasks()], self.db,
+                           store.FIBER_SCHEMA, workers=self.workers, scheduler=self.scheduler,
+                           progress=self.progress, name="RheologySweep")
+
+    def check(self):
+        """The database is usable, before any work."""
+        return store.check_store(self.db, write=True)
+
+    def run(self):
+        """Run every task not yet stored; write each result as it finishes. Returns self."""
+        runner = self.runner()
+        try:
+            runner.run()
+        finally:
+            if runner.results() is not None:
+                self._results = runner.results()
+        return self
