@@ -43,8 +43,15 @@ __all__ = ["Rheology", "RheologySweep", "nonaffinity", "run_rheology", "BRANCHES
 
 BRANCHES = ("compression", "extension", "both")
 
+#: H/V at or below which a state's energy is round-off (a stress-free network is
+#: built at H/V ~ 1e-33; the first strain step of 0.01 gives > 1e-10): its energy
+#: shares are then NaN, not the ratio of two round-off numbers.
+ROUNDOFF_ENERGY_DENSITY = 1e-20
+
 #: Per-step record of :class:`Rheology` (each a float or a bool); ``G_<method>``
-#: and ``G_<method>_converged`` are added for every method measured.
+#: and ``G_<method>_converged`` are added for every method measured, and with the
+#: Hessian ``G_hessian_negative_pivots`` (> 0: not a minimum; −1: the solve
+#: failed) and ``G_hessian_residual``.
 STEP_FIELDS = ("eps", "G", "G_converged", "energy_density", "stretch_fraction",
                "bend_fraction", "repulsion_fraction", "nonaffinity", "max_stretch",
                "n_contacts", "converged", "fmax", "nit", "nfev", "seconds", "seconds_G")
@@ -231,7 +238,9 @@ class Rheology:
         rec = dict(eps=float(eps))
         out = path.evaluate()
         energy = out["energy"]
-        share = (lambda part: float(part / energy) if energy > 0 else 0.0)
+        # A state with no energy beyond round-off (ε = 0 as built) has no shares.
+        shared = energy / path.volume > ROUNDOFF_ENERGY_DENSITY
+        share = (lambda part: float(part / energy) if shared else float("nan"))
         rec.update(energy_density=float(energy / path.volume),
                    stretch_fraction=share(out["energy_stretch"]),
                    bend_fraction=share(out["energy_bend"]),
@@ -263,10 +272,16 @@ class Rheology:
                     sm = ShearModulus(path, method=method, dgamma=self.dgamma, fmax=self.fmax,
                                       steps=self.max_steps).run()
                 g, ok = float(sm.G), bool(sm.converged)
+                if method == "hessian":
+                    rec["G_hessian_negative_pivots"] = int(sm.details["n_negative_pivots"])
+                    rec["G_hessian_residual"] = float(sm.details["residual"])
             except (RuntimeError, np.linalg.LinAlgError) as exc:
                 warnings.warn(f"Rheology: G ({method}) failed at eps = {eps:.4g}: {exc}",
                               RuntimeWarning, stacklevel=3)
                 g, ok = float("nan"), False
+                if method == "hessian":
+                    rec["G_hessian_negative_pivots"] = -1
+                    rec["G_hessian_residual"] = float("nan")
             rec[name], rec[name + "_converged"] = g, ok
             if k == 0:
                 rec["G"], g_ok = g, ok

@@ -1,0 +1,282 @@
+"""Rheology of the composite: Γ, the strain sweep with G per step, its sweep rows, analysis.
+
+Physics checks at small L (the paper's trends, not its numbers): an empty z = 4
+network softens under compression and stiffens under extension while H_S/H
+rises from ≪ 1 to ≈ 1; with inclusions at φ0 = 0.4, G has a minimum under
+compression and rises after it, and Γ falls, then rises with G.
+"""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from asestiff import Rheology, RheologySweep, fiber_network, nonaffinity, store
+from asestiff import analysis
+from asestiff.cell import deformation_gradient
+
+
+# -- Γ ---------------------------------------------------------------------------------
+
+def test_nonaffinity_of_an_affine_field_is_zero():
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(0, 10, (20, 3))
+    lam = deformation_gradient(0.0, -0.2, 3)
+    assert nonaffinity(x0 @ lam.T, x0 @ lam.T, 2.0, -0.2) == 0.0
+    # A uniform translation is not a rearrangement (each set is centred).
+    assert nonaffinity(x0 @ lam.T + [1.0, -2.0, 0.5], x0 @ lam.T, 2.0, -0.2) == pytest.approx(
+        0.0, abs=1e-28)
+
+
+def test_nonaffinity_of_one_displaced_particle():
+    # Particle 0 moved by δ: after centring, ⟨|du|²⟩ = |δ|² (K − 1)/K².
+    rng = np.random.default_rng(1)
+    k, r, eps = 10, 2.0, -0.1
+    xa = rng.uniform(0, 10, (k, 2))
+    delta = np.array([0.3, -0.4])
+    x = xa.copy()
+    x[0] += delta
+    expected = (delta @ delta) * (k - 1) / k**2 / (r * r * eps * eps)
+    assert nonaffinity(x, xa, r, eps) == pytest.approx(expected, rel=1e-13)
+    assert math.isnan(nonaffinity(np.zeros((0, 3)), np.zeros((0, 3)), r, eps))
+
+
+@pytest.mark.parametrize("args, name", [
+    ((np.zeros((3, 3)), np.zeros((4, 3)), 2.0, 0.1), "positions"),
+    ((np.zeros((3, 3)), np.zeros((3, 3)), 0.0, 0.1), "r"),
+    ((np.zeros((3, 3)), np.zeros((3, 3)), 2.0, 0.0), "eps"),
+    ((np.zeros((3, 3)), np.zeros((3, 3)), 2.0, float("nan")), "eps"),
+])
+def test_nonaffinity_bad_input(args, name):
+    with pytest.raises(ValueError, match=name):
+        nonaffinity(*args)
+
+
+# -- the sweep of one sample ----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def empty_network_curve():
+    atoms = fiber_network(z=4.0, phi0=0.0, L=6, seed=0)
+    return Rheology(atoms, d_eps=0.1, eps_min=-0.3, eps_max=0.4,
+                    method=("finite-difference", "hessian")).run()
+
+
+def test_empty_network_softens_in_compression_and_stiffens_in_extension(empty_network_curve):
+    rheo = empty_network_curve
+    a = rheo.arrays()
+    np.testing.assert_allclose(a["eps"], [-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3, 0.4],
+                               atol=1e-12)
+    assert rheo.converged
+    g0 = rheo.G0
+    assert g0 == a["G"][3] and g0 > 0
+    # Compression softens: G falls below G0 (to a plateau ~G0/4 here at ε ≤ −0.2).
+    assert a["G"][0] < a["G"][2] < 0.6 * g0 and a["G"][1] < a["G"][2]
+    # Extension stiffens, by orders of magnitude (bending → stretching).
+    assert np.all(np.diff(a["G"][3:]) > 0)
+    assert a["G"][-1] > 100 * g0
+    # H_S/H: ≪ 1 at small extension, ≈ 1 once stretched; no share at ε = 0 (no energy).
+    hs = a["stretch_fraction"]
+    assert math.isnan(hs[3])
+    assert hs[4] < 0.1 and hs[-1] > 0.9
+    np.testing.assert_allclose(a["stretch_fraction"][[0, 1, 2, 4, 5, 6, 7]]
+                               + a["bend_fraction"][[0, 1, 2, 4, 5, 6, 7]]
+                               + a["repulsion_fraction"][[0, 1, 2, 4, 5, 6, 7]], 1.0,
+                               rtol=1e-12)
+    # No inclusions: no Γ; the largest stretch grows under extension.
+    assert np.all(np.isnan(a["nonaffinity"]))
+    assert a["max_stretch"][-1] > a["max_stretch"][4] > 1.0
+    assert rheo.eps_jam is None
+
+
+def test_both_moduli_are_recorded_and_agree_where_smooth(empty_network_curve):
+    a = empty_network_curve.arrays()
+    np.testing.assert_array_equal(a["G"], a["G_fd"])
+    assert np.all(a["G_hessian_negative_pivots"] == 0)
+    assert np.all(a["G_hessian_residual"] < 1e-8)
+    # No contacts in an empty network: the secant differs from the linear modulus
+    # only by the O(dγ²) curvature of σ(γ), here below 2 %.
+    np.testing.assert_allclose(a["G_fd"], a["G_hessian"], rtol=0.02)
+
+
+def test_inclusions_give_a_minimum_and_nonaffinity_rises_with_stiffening():
+    # φ0 = 0.4 at L = 8 (six inclusions): softening, a minimum, then stiffening, with
+    # Γ falling and then rising (paper, Fig. 4a and the inset of 4b).
+    atoms = fiber_network(z=4.0, phi0=0.4, L=8, seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        rheo = Rheology(atoms, branch="compression", d_eps=0.05, eps_min=-0.25,
+                        method="hessian").run()
+    a = rheo.arrays()
+    eps, g, gamma = a["eps"], a["G"], a["nonaffinity"]
+    assert np.all(a["converged"])
+    e_min, g_min, interior = analysis.softening_minimum(eps, g)
+    assert interior and -0.15 < e_min < 0 and g_min < rheo.G0
+    assert g[0] > 3 * rheo.G0  # stiffened well beyond G0 at ε = −0.25
+    k_min = int(np.nanargmin(gamma))
+    assert 0 < k_min < len(eps) - 2  # Γ has an interior minimum ...
+    assert gamma[0] > gamma[k_min]  # ... and rises again in the stiffening regime
+    assert np.all(a["n_contacts"][:-1] >= 1)
+
+
+def test_callback_and_jamming_stop():
+    atoms = fiber_network(z=4.0, phi0=0.3, L=6, seed=0)
+    seen = []
+    rheo = Rheology(atoms, branch="compression", d_eps=0.1, eps_min=-0.5, jam_fraction=0.01,
+                    method="hessian", callback=lambda b, r, p: seen.append((b, r["eps"])))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        rheo.run()
+    steps = rheo.steps
+    assert seen[0] == ("zero", 0.0)
+    # Stopped after the first step with H_R/H above the (low) jamming fraction.
+    jammed = [s for s in steps if s["repulsion_fraction"] > 0.01]
+    assert rheo.eps_jam == pytest.approx(max(s["eps"] for s in jammed))
+    assert len(jammed) == 1
+    assert min(s["eps"] for s in steps) == rheo.eps_jam
+    assert rheo.final_path.eps == pytest.approx(rheo.eps_jam)
+
+
+def test_input_atoms_are_left_unchanged():
+    atoms = fiber_network(z=4.0, phi0=0.0, L=5, seed=0)
+    x, cell = atoms.positions.copy(), atoms.cell.array.copy()
+    Rheology(atoms, branch="extension", d_eps=0.1, eps_max=0.1, method="hessian").run()
+    np.testing.assert_array_equal(atoms.positions, x)
+    np.testing.assert_array_equal(atoms.cell.array, cell)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(branch="shear"), "branch"),
+    (dict(d_eps=0.0), "d_eps"),
+    (dict(d_eps=-0.01), "d_eps"),
+    (dict(eps_min=0.1), "eps_min"),
+    (dict(eps_max=-0.1), "eps_max"),
+    (dict(jam_fraction=0.0), "jam_fraction"),
+    (dict(method="secant"), "method"),
+    (dict(method=("hessian", "hessian")), "method"),
+    (dict(dgamma=0.0), "dgamma"),
+    (dict(fmax=float("nan")), "fmax"),
+    (dict(steps=0), "steps"),
+    (dict(callback=3), "callback"),
+])
+def test_bad_input(kwargs, name):
+    atoms = fiber_network(z=4.0, phi0=0.0, L=5, seed=0)
+    with pytest.raises(ValueError, match=name):
+        Rheology(atoms, **kwargs)
+
+
+def test_results_before_run_raise():
+    rheo = Rheology(fiber_network(z=4.0, phi0=0.0, L=5, seed=0))
+    with pytest.raises(RuntimeError, match="run"):
+        rheo.G0
+
+
+# -- sweeps and rows ------------------------------------------------------------------
+
+PROTOCOL = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.2, method=["finite-difference", "hessian"])
+
+
+def test_sweep_rows_resume_and_curves(tmp_path):
+    db = str(tmp_path / "fiber.db")
+    sweep = RheologySweep([0.0], L=5, samples=2, db=db, protocol=PROTOCOL, workers=1,
+                          progress=False)
+    keys = [key for key, _ in sweep.tasks()]
+    assert len(keys) == len(set(keys)) == 4  # 2 seeds × 2 branches
+    sweep.run()
+    assert (sweep.n_done, sweep.n_failed) == (4, 0)
+    again = RheologySweep([0.0], L=5, samples=2, db=db, protocol=PROTOCOL, workers=1,
+                          progress=False).run()
+    assert (again.n_done, again.n_skipped) == (0, 4)
+    rows = sweep.rows()
+    assert len(rows) == 4
+    row = rows[0]
+    assert row["model"] == "fiber" and row["L"] == 5 and row["attached"] is True
+    assert row["force_tol"] == 1e-10 and row["method"] == "finite-difference,hessian"
+    for name in ("eps", "G", "G_fd", "G_hessian", "stretch_fraction", "nonaffinity"):
+        assert name in row["data"]["steps"]
+    curves = analysis.rheology_curves(rows)
+    assert len(curves) == 2 and [c["seed"] for c in curves] == [0, 1]
+    for curve in curves:
+        np.testing.assert_allclose(curve["eps"], [-0.2, -0.1, 0.0, 0.1, 0.2], atol=1e-12)
+        assert curve["branches"] == "compression,extension"
+        assert curve["G0"] == curve["G"][2]
+    # Another protocol is another task; the rows of the first stay.
+    other = RheologySweep([0.0], L=5, samples=1, db=db, branches=("extension",),
+                          protocol=dict(PROTOCOL, d_eps=0.2), workers=1, progress=False)
+    assert not set(k for k, _ in other.tasks()) & set(keys)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(phi0=[0.8]), "phi0"),
+    (dict(phi0=[0.1], dim=1), "dim"),
+    (dict(phi0=[0.1], L=2), "L"),
+    (dict(phi0=[0.1], z=[1.5]), "z"),
+    (dict(phi0=[0.1], kappa=[-1.0]), "kappa"),
+    (dict(phi0=[0.1], attached="yes"), "attached"),
+    (dict(phi0=[0.1], branches=("up",)), "branches"),
+    (dict(phi0=[0.1], samples=0), "samples"),
+    (dict(phi0=[0.1], protocol=dict(seed=3)), "protocol"),
+    (dict(phi0=[0.1], protocol=[1]), "protocol"),
+])
+def test_sweep_bad_input(kwargs, name, tmp_path):
+    with pytest.raises(ValueError, match=name):
+        RheologySweep(db=str(tmp_path / "x.db"), workers=1, **kwargs)
+
+
+def test_fiber_schema_keys_differ_from_rope_keys():
+    params = dict(dim=3, L=15, z=4.0, phi0=0.4, kappa=1e-4, attached=True,
+                  branch="compression", seed=0)
+    k1 = store.task_key(params, schema=store.FIBER_SCHEMA)
+    k2 = store.task_key(dict(params, branch="extension"), schema=store.FIBER_SCHEMA)
+    k3 = store.task_key(dict(params, attached=False), schema=store.FIBER_SCHEMA)
+    assert len({k1, k2, k3}) == 3
+
+
+# -- analysis -------------------------------------------------------------------------
+
+def test_critical_extension_strain_of_a_known_curve():
+    # log G = a + b tanh((ε − ε*)/w): the inflection of log G is at ε*.
+    eps = np.arange(0.0, 0.61, 0.02)
+    for center in (0.2, 0.31):
+        log_g = -8 + 3 * np.tanh((eps - center) / 0.08)
+        hs = 1 / (1 + np.exp(-(eps - 0.25) / 0.03))
+        out = analysis.critical_extension_strain(eps, np.exp(log_g), hs)
+        assert out["inflection"] == pytest.approx(center, abs=0.003)
+        assert out["half_stretch"] == pytest.approx(0.25, abs=0.002)
+    # Compression points and non-positive G are ignored; never ½ gives NaN.
+    out = analysis.critical_extension_strain(np.r_[-0.1, eps], np.r_[5.0, np.exp(log_g)],
+                                             np.r_[0.9, 0.1 + 0 * eps])
+    assert out["inflection"] == pytest.approx(0.31, abs=0.003)
+    assert math.isnan(out["half_stretch"])
+
+
+def test_softening_minimum():
+    eps = np.linspace(-0.4, 0.0, 17)
+    g = np.exp(30 * (eps + 0.13) ** 2)
+    e_min, g_min, interior = analysis.softening_minimum(eps, g)
+    assert interior and e_min == pytest.approx(-0.13, abs=1e-9) and g_min == pytest.approx(1)
+    assert analysis.softening_minimum(eps, np.exp(-eps))[2] is False
+
+
+def test_rope_critical_strain_interpolates_in_lambda_c():
+    rows = [dict(model="rope", dim=3, n=1000, phi0=0.3, lambda_c=lc, seed=s, eps_c=e)
+            for lc, values in ((1.2, (-0.20, -0.22)), (1.3, (-0.26, -0.28)))
+            for s, e in enumerate(values)]
+    rows.append(dict(model="rope", dim=3, n=1000, phi0=0.3, lambda_c=1.2, seed=9))  # no ε_c
+    at = analysis.rope_critical_strain(rows, 0.3, 1.2)
+    assert at["mean"] == pytest.approx(-0.21) and at["n_samples"] == 2
+    mid = analysis.rope_critical_strain(rows, 0.3, 1.25)
+    assert mid["mean"] == pytest.approx(-0.24) and mid["lambda_c_values"] == [1.2, 1.3]
+    with pytest.raises(ValueError, match="lambda_c"):
+        analysis.rope_critical_strain(rows, 0.3, 1.4)
+    with pytest.raises(ValueError, match="phi0"):
+        analysis.rope_critical_strain(rows, 0.5, 1.2)
+
+
+def test_collapse_spread():
+    eps_c = np.array([-0.1, -0.2, -0.3])
+    perfect = analysis.collapse_spread(0.5 * eps_c, eps_c)
+    assert perfect["spread_scaled"] == pytest.approx(0.0, abs=1e-15)
+    assert perfect["spread_eps"] == pytest.approx(0.5)
+    assert perfect["ratio"] == pytest.approx(0.0, abs=1e-15)
+    assert math.isnan(analysis.collapse_spread([-0.1], [-0.2])["ratio"])
