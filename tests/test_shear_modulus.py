@@ -229,6 +229,16 @@ def test_composite_methods_agree(composite):
     assert fd.G == pytest.approx(hess.G, rel=AGREE_RTOL)
 
 
+def test_linear_response_predictor_reaches_the_same_state_sooner(composite):
+    # The ±dγ relaxations started from −u dγ (u = H⁺Ξ) end where the affine starts end.
+    plain = ShearModulus(composite, dgamma=1e-3, fmax=FMAX).run()
+    pred = ShearModulus(composite, dgamma=1e-3, fmax=FMAX, predictor=True).run()
+    assert pred.converged and pred.details["predictor"] and not plain.details["predictor"]
+    assert pred.G == pytest.approx(plain.G, rel=1e-6)
+    nit = lambda sm: sm.details["nit_plus"] + sm.details["nit_minus"]
+    assert nit(pred) < nit(plain)
+
+
 def test_composite_hessian_against_dense_pseudo_inverse():
     """3D composite with two floppy modes besides the translations (measured): the pinned
     sparse solve equals the dense pseudo-inverse in the filter's coordinates."""
@@ -277,6 +287,7 @@ def test_results_api():
     (dict(fmax=0.0), "fmax"),
     (dict(steps=0), "steps"),
     (dict(pivot_tol=2.0), "pivot_tol"),
+    (dict(predictor="yes"), "predictor"),
 ])
 def test_bad_input(kwargs, name):
     with pytest.raises(ValueError, match=name):

@@ -180,7 +180,8 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         ``n_zero_modes`` (translations + empty rows + zero pivots, and each
         of them), ``n_negative_pivots``, ``min_pivot`` (relative to its diagonal), ``residual``
         (‖H u − Ξ‖∞ / ‖Ξ‖∞ on all dofs), ``xi_total`` (relative), ``passes``,
-        ``symmetric_pivoting``, ``pinned`` (dof indices).
+        ``symmetric_pivoting``, ``pinned`` (dof indices), ``u`` (the solution of
+        H u = Ξ: the relaxation under a shear dγ is −u dγ).
     """
     h = sp.csr_matrix(h, dtype=float)
     h.eliminate_zeros()
@@ -249,6 +250,7 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         pinned=np.flatnonzero(pinned),
         born=float(born),
         nonaffine=float(xi @ u),
+        u=u,
     )
     return g, info
 
@@ -283,6 +285,16 @@ class ShearModulus:
         Passed to :class:`QuasistaticPath` (relaxations).
     pivot_tol : float
         Relative pivot below which the Hessian has a zero mode (``'hessian'``).
+    predictor : bool
+        Finite differences: start each ±dγ relaxation from the linear response
+        (affine state minus u dγ, u = H⁺Ξ from one sparse factorisation) instead
+        of the affine state. It pays only where the response is linear within
+        ±dγ: 3D L = 8, φ0 = 0.4, at dγ = 0.001 it cuts the iterations 300 → 40; at
+        the paper's dγ = 0.01 it saves nothing (contacts open and close and the
+        nonaffine field is far from linear: ±10-150 % iterations) and can end in
+        another of several nearby minima (ε = −0.1: G 0.02112 instead of 0.02125),
+        hence off by default. Falls back to the affine start
+        (``details['predictor'] = False``) when the exact solve fails.
 
     Attributes (after :meth:`run`)
     ----------
@@ -302,7 +314,8 @@ class ShearModulus:
     """
 
     def __init__(self, atoms, method="finite-difference", dgamma=0.01, fmax=1e-10, steps=100000,
-                 reference_cell=None, strategy=None, memory=None, pivot_tol=1e-10):
+                 reference_cell=None, strategy=None, memory=None, pivot_tol=1e-10,
+                 predictor=False):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         dgamma = finite_float(dgamma, "dgamma")
@@ -342,6 +355,9 @@ class ShearModulus:
         self.fmax = fmax
         self.steps = int(steps)
         self.pivot_tol = pivot_tol
+        if not isinstance(predictor, bool):
+            raise ValueError(f"predictor must be True or False, got {predictor!r}")
+        self.predictor = predictor
         self._options = options
         self._G = None
         self._converged = None
@@ -407,10 +423,23 @@ class ShearModulus:
         base = self._path()
         details = dict(fmax0=_fmax(base.atoms, base.rigid),
                        sigma0=shear_stress(base.atoms, base.rigid))
+        u = None
+        if self.predictor:
+            try:
+                _, info = self._linear_response(base)
+                u = info["u"]
+            except RuntimeError:  # no exact solve: start from the affine state
+                u = None
+        details["predictor"] = u is not None
         sigma = {}
         for sign, name in ((1.0, "plus"), (-1.0, "minus")):
             branch = base.copy()
             branch.strain(self.eps, self.gamma + sign * self.dgamma)
+            if u is not None:
+                # Start from the linear response, −u dγ beyond the affine state: the
+                # relaxation then only removes the O(dγ²) rest (and the effect of
+                # contacts that open or close) instead of the whole nonaffine field.
+                _displace(branch, -sign * self.dgamma * u)
             res = branch.relax(self.fmax, self.steps)
             sigma[name] = shear_stress(branch.atoms, branch.rigid)
             details.update({f"sigma_{name}": sigma[name], f"converged_{name}": bool(res.converged),
@@ -430,12 +459,30 @@ class ShearModulus:
 
     def _run_hessian(self):
         path = self._path()
-        atoms, rigid, dim = path.atoms, path.rigid, path.dim
-        fmax0 = _fmax(atoms, rigid)
+        fmax0 = _fmax(path.atoms, path.rigid)
         if fmax0 > RELAXED_FMAX:
             warnings.warn(f"ShearModulus: the state is not relaxed (fmax = {fmax0:.3g} > "
                           f"{RELAXED_FMAX:g}); the linear-response G assumes force balance",
                           RuntimeWarning, stacklevel=3)
+        g, info = self._linear_response(path)
+        info.update(fmax0=fmax0)
+        info.pop("pinned")
+        info.pop("u")
+        self._G = float(g)
+        self._converged = bool(info["residual"] <= RESIDUAL_TOL and info["n_negative_pivots"] == 0)
+        self._details = info
+        if info["residual"] > RESIDUAL_TOL:
+            warnings.warn(f"ShearModulus: H u = Ξ is not solved (relative residual "
+                          f"{info['residual']:.3g}): Ξ loads a zero mode or a soft mode was "
+                          "taken for one (pivot_tol); G is unreliable", RuntimeWarning,
+                          stacklevel=3)
+        if info["n_negative_pivots"]:
+            warnings.warn(f"ShearModulus: the Hessian has {info['n_negative_pivots']} negative "
+                          "pivots: the state is not a minimum", RuntimeWarning, stacklevel=3)
+
+    def _linear_response(self, path):
+        """(G, info) of :func:`linear_shear_modulus` at the path's state, in its dofs."""
+        atoms, rigid, dim = path.atoms, path.rigid, path.dim
         xi_atoms, born = atoms.calc.nonaffine_force(atoms)
         if rigid is None:
             h = atoms.calc.get_hessian(atoms)
@@ -448,16 +495,16 @@ class ShearModulus:
             translations = _translation_dofs(rigid.n_free + rigid.n_bodies, dim)
         volume = cell_volume(atoms.cell.array, dim)
         g, info = linear_shear_modulus(h, xi, born, volume, translations, self.pivot_tol)
-        info.update(fmax0=fmax0, volume=volume)
-        info.pop("pinned")
-        self._G = float(g)
-        self._converged = bool(info["residual"] <= RESIDUAL_TOL and info["n_negative_pivots"] == 0)
-        self._details = info
-        if info["residual"] > RESIDUAL_TOL:
-            warnings.warn(f"ShearModulus: H u = Ξ is not solved (relative residual "
-                          f"{info['residual']:.3g}): Ξ loads a zero mode or a soft mode was "
-                          "taken for one (pivot_tol); G is unreliable", RuntimeWarning,
-                          stacklevel=3)
-        if info["n_negative_pivots"]:
-            warnings.warn(f"ShearModulus: the Hessian has {info['n_negative_pivots']} negative "
-                          "pivots: the state is not a minimum", RuntimeWarning, stacklevel=3)
+        info.update(volume=volume)
+        return g, info
+
+
+def _displace(path, du):
+    """Move the path's state by ``du`` in its dofs (the filter's, or the atoms' dim N)."""
+    if path.rigid is not None:
+        path.rigid.set_dofs(path.rigid.get_dofs() + du)
+    else:
+        dim = path.dim
+        x = path.atoms.positions.copy()
+        x[:, :dim] += du.reshape(-1, dim)
+        path.atoms.set_positions(x, apply_constraint=False)
