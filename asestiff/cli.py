@@ -73,6 +73,19 @@ _fraction = _float(lambda v: 0 < v < 1, "in (0, 1)")
 _positive = _float(lambda v: v > 0, "> 0")
 _step = _float(lambda v: -1 < v < 0, "in (-1, 0) (compression)")
 _fmax = _float(lambda v: 0 < v <= FMAX_LIMIT, f"in (0, {FMAX_LIMIT:g}]")
+_inclusion_fraction = _float(lambda v: 0 <= v < 0.7, "in [0, 0.7)")
+_magnitude = _float(lambda v: 0 < v < 1, "in (0, 1) (a magnitude)")
+_compression = _float(lambda v: -1 < v < 0, "in (-1, 0)")
+_unit_fraction = _float(lambda v: 0 < v <= 1, "in (0, 1]")
+_connectivity = _float(lambda v: v > 2, "> 2")
+
+#: Smallest composite box side: an inclusion of radius 2 must not meet its own image.
+_L_MIN = 5
+
+#: Defaults of the rheology protocol flags that a task's protocol dict (its key)
+#: records only when changed: those of :class:`asestiff.Rheology` (a test checks that
+#: they agree), so that a sweep written with them from Python resumes from the CLI.
+RHEOLOGY_DEFAULTS = dict(dgamma=0.01, fmax=1e-10, steps=100_000, jam_fraction=0.5)
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -84,6 +97,9 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
                 or action.default is argparse.SUPPRESS or action.required
                 or not action.option_strings):
             return text
+        if isinstance(action.default, (list, tuple)):      # as typed: X Y, not [X, Y]
+            shown = " ".join(str(v) for v in action.default).replace("%", "%%")
+            return text + f" (default: {shown})"
         return text + " (default: %(default)s)"
 
 
@@ -131,13 +147,31 @@ def _check_outdir(path):
         raise _UsageError(f"argument --outdir: {path!r} is not writable")
 
 
-def _check_db(path, write=True):
+def _check_db(path, write=True, flag="--db"):
     from .store import StoreError, check_store
 
     try:
         return check_store(path, write=write)
     except StoreError as exc:
-        raise _UsageError(f"argument --db: {exc}") from None
+        raise _UsageError(f"argument {flag}: {exc}") from None
+
+
+def _check_composite(args):
+    """--phi0 and --z within what the composite builder makes in this dimension."""
+    from .build.inclusions import PHI_MAX
+    from .build.network import Z0_TARGET
+
+    high = [v for v in args.phi0 if v > PHI_MAX[args.dim]]
+    if high:
+        raise _UsageError(f"argument --phi0: {', '.join(f'{v:g}' for v in high)} above "
+                          f"{PHI_MAX[args.dim]:g}, the largest inclusion fraction of the "
+                          f"{args.dim}D composite")
+    z0 = Z0_TARGET[args.dim]
+    high = [v for v in args.z if v >= z0]
+    if high:
+        raise _UsageError(f"argument --z: {', '.join(f'{v:g}' for v in high)} not below "
+                          f"z0 = {z0:g}, the connectivity of the undiluted {args.dim}D "
+                          "packing-derived network")
 
 
 def _kernels_cold():
@@ -179,7 +213,7 @@ def _note_compiling(args):
         print("compiling kernels (first run only, ~30 s)...", file=sys.stderr, flush=True)
 
 
-# -- commands --------------------------------------------------------------------------------
+# -- the rope model --------------------------------------------------------------------------
 
 def _protocol(args):
     """UniaxialCompression keyword arguments from the common flags.
@@ -234,6 +268,20 @@ def _unsaved_message(n, db, fallback):
             f"with: ase db {fallback} --insert-into {db})")
 
 
+def _report_counts(sweep, db, what="samples"):
+    print(f"{sweep.n_done} {what} computed, {sweep.n_skipped} already in {db}, "
+          f"{sweep.n_failed} failed, {sweep.seconds:.1f} s")
+    if sweep.n_duplicates:
+        print(f"{sweep.n_duplicates} {what} were written meanwhile by another run on {db} "
+              "(this run's copies discarded)")
+
+
+def _report_unsaved(args, sweep, db):
+    if sweep.n_unsaved:
+        print(f"asestiff {args.command}: error: "
+              f"{_unsaved_message(sweep.n_unsaved, db, sweep.fallback)}", file=sys.stderr)
+
+
 def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=None):
     from .protocols import PhaseDiagram
 
@@ -244,20 +292,14 @@ def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=N
     print(f"asestiff {__version__}: {sweep!r}", flush=True)
     _note_compiling(args)
     sweep.run()
-    print(f"{sweep.n_done} samples computed, {sweep.n_skipped} already in {db}, "
-          f"{sweep.n_failed} failed, {sweep.seconds:.1f} s")
-    if sweep.n_duplicates:
-        print(f"{sweep.n_duplicates} samples were written meanwhile by another run on {db} "
-              "(this run's copies discarded)")
+    _report_counts(sweep, db)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)
         table = sweep.summary()
     for warning in caught:
         print(f"note: {warning.message}")
     print(_summary_table(table))
-    if sweep.n_unsaved:
-        print(f"asestiff {args.command}: error: "
-              f"{_unsaved_message(sweep.n_unsaved, db, sweep.fallback)}", file=sys.stderr)
+    _report_unsaved(args, sweep, db)
     return sweep
 
 
@@ -265,38 +307,261 @@ def _sweep_exit_code(sweep):
     return 1 if sweep.n_failed or sweep.n_unsaved else 0
 
 
-def _figures(db, outdir, prefix=""):
-    from . import plot
-    from .store import PARAMETER_KEYS, read_rows, unique_rows
+# -- the composite ---------------------------------------------------------------------------
 
-    rows = read_rows(db)
-    # Rope-model rows only: rows of another model, or of another program, lack
-    # the rope parameters (rows of asestiff <= 0.3 have no 'model' key).
-    usable = [r for r in rows if r.get("model", "rope") == "rope" and "task" in r
-              and all(isinstance(r.get(k), (int, float)) for k in PARAMETER_KEYS)]
-    if len(usable) < len(rows):
-        print(f"note: {len(rows) - len(usable)} rows are not asestiff rope-model results "
-              "and are left out")
-    rows, duplicates = unique_rows(usable)
+def _rheology_protocol(args):
+    """The protocol dict of the rheology tasks (part of each task's key).
+
+    Strain range and methods always; the other protocol flags only where they
+    differ from :data:`RHEOLOGY_DEFAULTS`, so that the task keys equal those of a
+    sweep started from Python with the same settings (and so resume it).
+    """
+    protocol = dict(d_eps=args.d_eps, eps_min=args.eps_min, eps_max=args.eps_max,
+                    method=list(args.method))
+    for name, default in RHEOLOGY_DEFAULTS.items():
+        value = getattr(args, name)
+        if value != default:
+            protocol[name] = value
+    return protocol
+
+
+def _rheology_sweep(args):
+    """The :class:`~asestiff.RheologySweep` of the ``rheology`` command's arguments."""
+    from .protocols import RheologySweep
+
+    return RheologySweep(args.phi0, dim=args.dim, L=args.L, z=args.z, kappa=args.kappa,
+                         attached=not args.detached, branches=args.branches,
+                         samples=args.samples, seed0=args.seed0, db=args.db,
+                         protocol=_rheology_protocol(args), workers=args.workers,
+                         scheduler=args.scheduler)
+
+
+def _mean(values):
+    """Mean of the finite values, NaN if none (no warning)."""
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return sum(finite) / len(finite) if finite else float("nan")
+
+
+def _has(curve, branch):
+    return branch in curve["branches"].split(",") or "both" in curve["branches"].split(",")
+
+
+def _rheology_table(curves, method):
+    """Per (z, kappa, phi0): samples, G0, the minimum of G under compression, eps_c,ext."""
+    from . import analysis
+
+    groups = {}
+    for curve in curves:
+        groups.setdefault((curve["z"], curve["kappa"], curve["phi0"]), []).append(curve)
+
+    def show(value, fmt):
+        return "-" if not math.isfinite(value) else format(value, fmt)
+
+    lines = [f"{'z':>5} {'kappa':>7} {'phi0':>6} {'n':>3} {'G0':>9} {'G_min':>9} "
+             f"{'eps(G_min)':>10} {'eps_c,ext':>9} {'H_S/H=1/2':>9} {'unconverged':>11}"]
+    for (z, kappa, phi0), members in sorted(groups.items()):
+        g_min, e_min, edge, inflection, half = [], [], False, [], []
+        bad = 0
+        for c in members:
+            if _has(c, "compression"):
+                e, g, interior = analysis.softening_minimum(c["eps"], c["G"])
+                e_min.append(e)
+                g_min.append(g)
+                edge = edge or not interior
+            if _has(c, "extension"):
+                ext = analysis.critical_extension_strain(c["eps"], c["G"],
+                                                         c.get("stretch_fraction"))
+                inflection.append(ext["inflection"])
+                half.append(ext["half_stretch"])
+            bad += sum(not (ok and g_ok) for ok, g_ok in zip(c.get("converged", ()),
+                                                            c.get("G_converged", ())))
+        e_text = show(_mean(e_min), ".3f") + ("*" if edge and e_min else " ")
+        lines.append(f"{z:5.2f} {kappa:7.0e} {phi0:6.3f} {len(members):>3} "
+                     f"{show(_mean([c['G0'] for c in members]), '9.3e')} "
+                     f"{show(_mean(g_min), '9.3e'):>9} {e_text:>10} "
+                     f"{show(_mean(inflection), '9.3f'):>9} {show(_mean(half), '9.3f'):>9} "
+                     f"{bad:>11}")
+    lines += [f"means over the n seeds; G by {method}; G_min: the smallest G under "
+              "compression and its strain",
+              "(* at the end of the range: no minimum resolved); eps_c,ext: the inflection "
+              "of log G under extension;",
+              "H_S/H=1/2: the strain where the stretching share reaches 1/2; unconverged: "
+              "steps whose relaxation or G did not converge"]
+    return "\n".join(lines)
+
+
+def _run_rheology(args, sweep):
+    """Run a :class:`~asestiff.RheologySweep` with the CLI's reports; returns the sweep."""
+    from . import analysis
+
+    _check_db(sweep.db)
+    print(f"asestiff {__version__}: {sweep!r}", flush=True)
+    _note_compiling(args)
+    sweep.run()
+    _report_counts(sweep, sweep.db, what="tasks (sample branches)")
+    curves = analysis.rheology_curves(sweep.rows())
+    if curves:
+        method = analysis.protocol_of(curves[0]).get("method", ["finite-difference"])
+        method = method if isinstance(method, str) else method[0]
+        print(_rheology_table(curves, method))
+    _report_unsaved(args, sweep, sweep.db)
+    return sweep
+
+
+def _rheology(args):
+    """Fiber composite G(eps) under compression and extension, over phi0, z, kappa and
+    seeds, into a results database (resumes)."""
+    _check_composite(args)
+    if len(set(args.method)) != len(args.method):
+        raise _UsageError(f"argument --method: {' '.join(args.method)} names a method twice")
+    sweep = _rheology_sweep(args)
+    return _sweep_exit_code(_run_rheology(args, sweep))
+
+
+# -- figures ---------------------------------------------------------------------------------
+
+def _minor(row):
+    """(major, minor) of the version that wrote a row; (0, 0) for one asestiff did not write."""
+    match = re.match(r"(\d+)\.(\d+)", str(row.get("version", "0.0")))
+    return (int(match[1]), int(match[2])) if match else (0, 0)
+
+
+def _one_version(rows, what=""):
+    """The rows of the newest minor version (older ones, other algorithms, left out, said);
+    mixed protocols are named."""
+    from .store import unique_rows
+
+    rows, duplicates = unique_rows(rows)
     if duplicates:
-        print(f"note: {duplicates} duplicate rows (a sample stored twice) counted once")
+        print(f"note: {duplicates} duplicate {what}rows (a sample stored twice) counted once")
+    if not rows:
+        return rows
+    newest = max(_minor(r) for r in rows)
+    old = [r for r in rows if _minor(r) != newest]
+    if old:
+        print(f"note: {len(old)} {what}rows of asestiff < {newest[0]}.{newest[1]} left out "
+              f"(plotting the {len(rows) - len(old)} rows of {newest[0]}.{newest[1]})")
+        rows = [r for r in rows if _minor(r) == newest]
+    protocols = sorted({r.get("protocol", "{}") for r in rows})
+    if len(protocols) > 1:
+        print(f"note: the {what}rows come from {len(protocols)} protocols, plotted "
+              "together: " + "; ".join(protocols))
+    return rows
 
-    # One figure, one code version and one protocol: rows of older minor
-    # versions (other algorithms) are left out, mixed protocols are named.
-    def minor(row):  # (major, minor); (0, 0) for a version asestiff did not write
-        match = re.match(r"(\d+)\.(\d+)", str(row.get("version", "0.0")))
-        return (int(match[1]), int(match[2])) if match else (0, 0)
-    if rows:
-        newest = max(minor(r) for r in rows)
-        old = [r for r in rows if minor(r) != newest]
-        if old:
-            print(f"note: {len(old)} rows of asestiff < {newest[0]}.{newest[1]} left out "
-                  f"(plotting the {len(rows) - len(old)} rows of {newest[0]}.{newest[1]})")
-            rows = [r for r in rows if minor(r) == newest]
-        protocols = sorted({r.get("protocol", "{}") for r in rows})
-        if len(protocols) > 1:
-            print(f"note: the rows come from {len(protocols)} protocols, plotted together: "
-                  + "; ".join(protocols))
+
+def _rope_rows(rows):
+    # Rope-model rows: rows of another model, or of another program, lack the rope
+    # parameters (rows of asestiff <= 0.3 have no 'model' key).
+    from .store import PARAMETER_KEYS
+
+    return [r for r in rows if r.get("model", "rope") == "rope" and "task" in r
+            and all(isinstance(r.get(k), (int, float)) for k in PARAMETER_KEYS)]
+
+
+def _fiber_rows(rows):
+    from .store import FIBER_SCHEMA
+
+    return [r for r in rows if r.get("model") == "fiber" and "task" in r
+            and "steps" in r.get("data", {}) and all(k in r for k in FIBER_SCHEMA.names)]
+
+
+def _measured_eps_c_ext(curves):
+    """eps_c,ext of the phi0 = 0 extension curves, means over seeds, as
+    ``plot.rheology_figures`` takes it (``used``: the inflection of log G, the
+    paper's definition); None with a note if there is none or several networks."""
+    from . import analysis
+
+    empty = [c for c in curves if c["phi0"] == 0 and _has(c, "extension")]
+    if not empty:
+        return None
+    groups = {(c["dim"], c["L"], c["z"], c["kappa"], c["attached"]) for c in empty}
+    if len(groups) > 1:
+        print(f"note: phi0 = 0 extension curves of {len(groups)} networks (dim, L, z, kappa, "
+              "attached) in the database: eps_c,ext not measured (pass --eps-c-ext)")
+        return None
+    values = [analysis.critical_extension_strain(c["eps"], c["G"], c.get("stretch_fraction"))
+              for c in empty]
+    out = dict(inflection=_mean([v["inflection"] for v in values]),
+               half_stretch=_mean([v["half_stretch"] for v in values]), used="inflection")
+    if not math.isfinite(out["inflection"]):
+        print("note: eps_c,ext not resolved by the phi0 = 0 extension curves (fewer than "
+              "three strains)")
+        return None
+    print(f"eps_c,ext = {out['inflection']:.4f} (inflection of log G at phi0 = 0, mean of "
+          f"{len(values)} seeds; H_S/H = 1/2 at {out['half_stretch']:.4f})")
+    return out
+
+
+def _predicted_eps_c(curves, rope_db, eps_c_ext):
+    """{phi0: {'mean', 'sd'}} of the rope model's eps_c(phi0, lambda_c = 1 + eps_c,ext)
+    from ``rope_db`` (eps_c,ext as the inflection of log G), or None with a note."""
+    from . import analysis
+    from .store import read_rows
+
+    if eps_c_ext is None:
+        print("note: no eps_c,ext (no phi0 = 0 extension curve; pass --eps-c-ext): no "
+              "predicted eps_c, no collapse figure")
+        return None
+    rows = _one_version(_rope_rows(read_rows(rope_db)), what="rope-model ")
+    dims = {c["dim"] for c in curves}
+    if len(dims) > 1:
+        print("note: composite curves of 2D and 3D: no predicted eps_c, no collapse figure")
+        return None
+    (dim,) = dims
+    sizes = sorted({r["n"] for r in rows if r.get("dim") == dim})
+    n = sizes[-1] if sizes else None
+    if len(sizes) > 1:
+        print(f"note: the rope-model database holds N = {sizes} in {dim}D; using N = {n}")
+    lambda_c = 1.0 + eps_c_ext["inflection"]
+    eps_c = {}
+    for phi0 in sorted({c["phi0"] for c in curves if c["phi0"] > 0}):
+        try:
+            found = analysis.rope_critical_strain(rows, phi0, lambda_c, dim=dim, n=n)
+        except ValueError as exc:
+            print(f"note: no predicted eps_c at phi0 = {phi0:g}: {exc}")
+            continue
+        eps_c[phi0] = dict(mean=found["mean"], sd=found["sd"])
+    if not eps_c:
+        print("note: no predicted eps_c: no collapse figure")
+        return None
+    print(f"predicted eps_c(phi0, lambda_c = {lambda_c:.4f}) of the {dim}D rope model "
+          f"(N = {n}): " + ", ".join(f"{p:g}: {e['mean']:.4f}" for p, e in eps_c.items()))
+    return eps_c
+
+
+def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None):
+    """The composite's figures (``plot.rheology_figures``) of fiber rows; list of paths.
+
+    ``eps_c_ext``: a given eps_c,ext (float) instead of the one measured from the
+    phi0 = 0 extension curves.
+    """
+    from . import analysis, plot
+
+    rows = _one_version(rows, what="composite ")
+    if not rows:
+        return []
+    figures = getattr(plot, "rheology_figures", None)
+    if figures is None:
+        print(f"note: this asestiff.plot has no rheology_figures: the {len(rows)} composite "
+              "rows are not plotted")
+        return []
+    curves = analysis.rheology_curves(rows)
+    if eps_c_ext is None:
+        eps_c_ext = _measured_eps_c_ext(curves)
+    else:
+        print(f"eps_c,ext = {eps_c_ext:g} (given)")
+        eps_c_ext = dict(inflection=eps_c_ext, half_stretch=float("nan"), used="inflection")
+    eps_c = None if rope_db is None else _predicted_eps_c(curves, rope_db, eps_c_ext)
+    paths = figures(rows, outdir, eps_c=eps_c, eps_c_ext=eps_c_ext)
+    for path in paths:
+        print(f"wrote {path}")
+    return paths
+
+
+def _rope_figures(rows, outdir):
+    from . import plot
+
+    rows = _one_version(rows)
     if not rows:
         return []
     paths = plot.paper_figures(rows, outdir)
@@ -305,16 +570,50 @@ def _figures(db, outdir, prefix=""):
     return paths
 
 
+def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=None):
+    """The figures of a results database: rope-model and composite rows, each by its own
+    functions. Returns ``(paths, composite rows found)``."""
+    from .store import read_rows
+
+    rows = read_rows(db)
+    ropes, fibers = _rope_rows(rows), _fiber_rows(rows)
+    foreign = len(rows) - len(ropes) - len(fibers)
+    if foreign:
+        print(f"note: {foreign} rows are not asestiff rope-model results and are left out")
+    paths = _rope_figures(ropes, outdir) if rope else []
+    if composite:
+        paths += _composite_figures(fibers, outdir, rope_db=rope_db, eps_c_ext=eps_c_ext)
+    return paths, bool(fibers)
+
+
+# -- commands --------------------------------------------------------------------------------
+
+#: The composite of ``asestiff demo``: with and without inclusions, both branches.
+DEMO_COMPOSITE = dict(phi0=[0.0, 0.4], dim=3, z=4.0, kappa=1e-4,
+                      branches=("compression", "extension"),
+                      protocol=dict(d_eps=0.05, eps_min=-0.3, eps_max=0.3, method=["hessian"]))
+
+
 def _demo(args):
-    """A 2D rope-model phase diagram at reduced size: database and figure (a few minutes)."""
+    """A 2D rope-model phase diagram at reduced size, then a small 3D fiber composite's
+    G(eps) with and without inclusions: database and figures (a few minutes)."""
+    from .protocols import RheologySweep
+
     args.dim = 2
     args.seed0 = 0
     _check_phi0(args)
     _check_outdir(args.outdir)
     sweep = _run_sweep(args, args.phi0, [args.lambda_c], args.samples, args.db,
                        _protocol(args), args.workers)
-    _figures(args.db, args.outdir)
-    return _sweep_exit_code(sweep)
+    _figures(args.db, args.outdir, composite=False)
+    code = _sweep_exit_code(sweep)
+    if args.no_composite:
+        return code
+    composite = RheologySweep(L=args.composite_L, samples=1, db=args.db, workers=args.workers,
+                              **DEMO_COMPOSITE)
+    _run_rheology(args, composite)
+    _composite_figures(composite.rows(), args.outdir)
+    return max(code, _sweep_exit_code(composite))
 
 
 def _rope(args):
@@ -375,21 +674,26 @@ def _phase_diagram(args):
 
 
 def _plot(args):
-    """Figures (phase diagrams, lambda_c diagrams, eps_c families) from a results database."""
+    """Figures from a results database: rope-model phase diagrams, lambda_c diagrams and
+    eps_c families; the composite's G(eps) figures."""
     _check_db(args.db, write=False)
+    if args.rope_db is not None:
+        _check_db(args.rope_db, write=False, flag="--rope-db")
     _check_outdir(args.outdir)
-    paths = _figures(args.db, args.outdir)
-    if not paths:
-        raise _UsageError(f"argument --db: {args.db!r} holds no asestiff rope-model rows "
-                          "that make a figure")
-    return 0
+    paths, composite = _figures(args.db, args.outdir, rope_db=args.rope_db,
+                                eps_c_ext=args.eps_c_ext)
+    if not paths and not composite:
+        raise _UsageError(f"argument --db: {args.db!r} holds no asestiff rope-model or "
+                          "composite rows that make a figure")
+    return 0 if paths else 1
 
 
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="asestiff",
         description="Mechanics of stiff particles in fibrous networks (Shivers et al.): "
-                    "rope-model samples, compression protocols, phase diagrams.")
+                    "rope-model samples, compression protocols, phase diagrams; the "
+                    "fiber composite's shear modulus under uniaxial strain.")
     parser.add_argument("--version", action="version", version=f"asestiff {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -403,7 +707,8 @@ def build_parser():
     n_help = f"particles per sample, >= {_N_MIN} (default: 1000 in 3D, 900 in 2D)"
     lambda_help = "rope slack extension lambda_c, > 0"
 
-    demo = command("demo", _demo, "2D phase diagram at reduced size (db + PNG)")
+    demo = command("demo", _demo, "2D phase diagram and a small composite G(eps) "
+                                  "(db + PNGs)")
     demo.add_argument("--n", type=_particles, default=200, help=f"disks per sample, >= {_N_MIN}")
     demo.add_argument("--phi0", type=_fraction, nargs="+", default=[0.5, 0.6, 0.7, 0.8],
                       metavar="X", help="initial area fractions, in (0, 0.82]")
@@ -417,6 +722,11 @@ def build_parser():
     demo.add_argument("--outdir", default="asestiff-demo-figures", metavar="DIR",
                       help="folder for the PNGs (created)")
     _add_protocol_flags(demo, d_eps=-0.02, refine=4, coarsen=2)
+    demo.add_argument("--no-composite", action="store_true",
+                      help="skip the fiber composite (3D, z = 4, phi0 = 0 and 0.4, "
+                           "G(eps) from -0.3 to 0.3 in steps of 0.05)")
+    demo.add_argument("--composite-L", type=_int_type(_L_MIN), default=8, metavar="L",
+                      help=f"box side of the demo composite in node spacings, >= {_L_MIN}")
     demo.set_defaults(func=_demo)
 
     rope = command("rope", _rope, "one sample: eps_c, eps_j, trajectory, db row")
@@ -454,10 +764,68 @@ def build_parser():
     _add_protocol_flags(pd)
     pd.set_defaults(func=_phase_diagram)
 
+    rh = command("rheology", _rheology, "fiber composite G(eps) over phi0 and seeds into a db")
+    rh.add_argument("--dim", type=int, choices=(2, 3), default=3,
+                    help="dimension: 2 (disk inclusions) or 3 (spheres)")
+    rh.add_argument("--L", type=_int_type(_L_MIN), default=15, metavar="L",
+                    help=f"box side in node spacings (L^dim nodes), >= {_L_MIN}")
+    rh.add_argument("--z", type=_connectivity, nargs="+", default=[4.0], metavar="X",
+                    help="network connectivities, each in (2, z0): z0 = 8 in 3D, 5.5 in 2D")
+    rh.add_argument("--phi0", type=_inclusion_fraction, nargs="+", required=True, metavar="X",
+                    help="inclusion volume (area) fractions, each in [0, 0.5] in 3D and "
+                         "[0, 0.7) in 2D; 0 is the network alone")
+    rh.add_argument("--kappa", type=_positive, nargs="+", default=[1e-4], metavar="X",
+                    help="bending moduli kappa, each > 0 (stretching modulus mu = 1)")
+    rh.add_argument("--detached", action="store_true",
+                    help="inclusions not attached to the network (Fig. S12; default: "
+                         "attached by free joints)")
+    rh.add_argument("--branches", nargs="+", choices=("compression", "extension", "both"),
+                    default=["compression", "extension"],
+                    help="one task per branch: compression (to --eps-min or jamming), "
+                         "extension (to --eps-max), or both in one task")
+    rh.add_argument("--samples", type=_positive_int, required=True, metavar="K",
+                    help="seeds per (phi0, z, kappa) point")
+    rh.add_argument("--seed0", type=_seed, default=0, metavar="S", help="first seed, >= 0")
+    rh.add_argument("--db", required=True, metavar="FILE",
+                    help="results database (file or ase.db URL; resumed if it exists)")
+    rh.add_argument("--workers", type=_positive_int, default=None, metavar="W",
+                    help="local processes (default: all CPUs)")
+    rh.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="dask.distributed scheduler address, e.g. tcp://host:8786 "
+                         "(needs asestiff[dask]; default: local processes)")
+    rh.add_argument("--d-eps", type=_magnitude, default=0.01, metavar="X",
+                    help="strain step magnitude, in (0, 1), both branches (the paper's 0.01)")
+    rh.add_argument("--eps-min", type=_compression, default=-0.4, metavar="X",
+                    help="last compression strain, in (-1, 0); compression also stops "
+                         "after the first jammed step")
+    rh.add_argument("--eps-max", type=_positive, default=0.5, metavar="X",
+                    help="last extension strain, > 0")
+    rh.add_argument("--method", nargs="+", choices=("finite-difference", "hessian"),
+                    default=["finite-difference", "hessian"],
+                    help="shear modulus method(s) at every step: the paper's +-dgamma "
+                         "finite differences, the exact linear response; the first gives "
+                         "the G column")
+    rh.add_argument("--dgamma", type=_positive, default=RHEOLOGY_DEFAULTS["dgamma"],
+                    metavar="X", help="shear step of the finite differences, > 0")
+    rh.add_argument("--fmax", type=_positive, default=RHEOLOGY_DEFAULTS["fmax"], metavar="F",
+                    help="force tolerance of every relaxation, > 0")
+    rh.add_argument("--steps", type=_positive_int, default=RHEOLOGY_DEFAULTS["steps"],
+                    metavar="K", help="iteration limit of every relaxation")
+    rh.add_argument("--jam-fraction", type=_unit_fraction,
+                    default=RHEOLOGY_DEFAULTS["jam_fraction"], metavar="F",
+                    help="compression stops after the first step with H_R/H > F, in (0, 1]")
+    rh.set_defaults(func=_rheology)
+
     pl = command("plot", _plot, "figures from a results database")
     pl.add_argument("--db", required=True, metavar="FILE", help="results database to read")
     pl.add_argument("--outdir", default="figures", metavar="DIR",
                     help="folder for the PNGs (created)")
+    pl.add_argument("--rope-db", default=None, metavar="FILE",
+                    help="a rope-model database: the composite's predicted eps_c(phi0, "
+                         "lambda_c = 1 + eps_c,ext) for the collapse figure (default: none)")
+    pl.add_argument("--eps-c-ext", type=_positive, default=None, metavar="X",
+                    help="critical extensional strain of the empty network, > 0 (default: "
+                         "measured from the phi0 = 0 extension curves; the paper's is 0.3)")
     pl.set_defaults(func=_plot)
     return parser
 

@@ -18,7 +18,7 @@ import ase.db
 import pytest
 
 import sweep_tasks
-from asestiff import __version__, cli, store
+from asestiff import __version__, cli, plot, store
 from asestiff.cli import main
 
 
@@ -108,7 +108,7 @@ def test_help_lists_every_command(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     out = capsys.readouterr().out
-    for command in ("demo", "rope", "phase-diagram", "plot"):
+    for command in ("demo", "rope", "phase-diagram", "rheology", "plot"):
         assert command in out
 
 
@@ -120,12 +120,29 @@ def test_version(capsys):
 
 
 def test_demo_small(tmp_path, capsys):
+    """Both models: the rope phase diagram, then the composite with and without inclusions."""
+    db = tmp_path / "demo.db"
     argv = ["demo", "--n", "30", "--phi0", "0.7", "0.8", "--samples", "1", "--workers", "1",
-            "--db", str(tmp_path / "demo.db"), "--outdir", str(tmp_path / "figs")]
+            "--composite-L", "6", "--db", str(db), "--outdir", str(tmp_path / "figs")]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert __version__ in out and "2 samples computed" in out
+    assert "RheologySweep(phi0=(0.0, 0.4), dim=3, L=6" in out
+    assert "4 tasks (sample branches) computed" in out and "eps_c,ext" in out
     assert (tmp_path / "figs" / "phase_diagram_2d_n30.png").stat().st_size > 0
+    fiber = store.read_rows(str(db), model="fiber")
+    assert sorted((r["phi0"], r["branch"], r["L"]) for r in fiber) == [
+        (0.0, "compression", 6), (0.0, "extension", 6), (0.4, "compression", 6),
+        (0.4, "extension", 6)]
+    assert {r["protocol"] for r in fiber} == {store.canonical_json(cli.DEMO_COMPOSITE["protocol"])}
+    if getattr(plot, "rheology_figures", None) is None:
+        assert "has no rheology_figures" in out
+    else:
+        assert (tmp_path / "figs" / "fig4a_G.png").stat().st_size > 0
+    assert "rows are not asestiff rope-model results" not in out
+    assert main(argv + ["--no-composite"]) == 0                   # resumes; no composite
+    out = capsys.readouterr().out
+    assert "0 samples computed, 2 already" in out and "RheologySweep" not in out
 
 
 # -- shared helpers of the tests below ----------------------------------------------------------
@@ -169,8 +186,14 @@ def test_every_flag_has_help_and_shows_its_default(capsys, monkeypatch):
     for name, sub in commands.items():
         for action in sub._actions:
             assert action.help, f"{name} {action.option_strings} has no help text"
-    for argv, defaults in [(["demo"], ["asestiff-demo.db", "asestiff-demo-figures", "-0.02"]),
+    for argv, defaults in [(["demo"], ["asestiff-demo.db", "asestiff-demo-figures", "-0.02",
+                                       "(default: 0.5 0.6 0.7 0.8)", "(default: 8)"]),
                            (["plot"], ["(default: figures)"]),
+                           (["rheology"], ["(default: 0.01)", "(default: -0.4)",
+                                           "(default: 0.5)", "(default: 1e-10)",
+                                           "(default: 15)", "(default: 4.0)",
+                                           "(default: finite-difference hessian)",
+                                           "(default: compression extension)"]),
                            (["rope"], ["(default: 1e-09)", "(default: 0)", "0.82", "0.62"])]:
         with pytest.raises(SystemExit):
             main(argv + ["--help"])
@@ -360,7 +383,8 @@ def test_a_read_only_folder_is_reported_before_any_work(tmp_path, capsys, fake_s
 def test_outdir_is_created_before_the_sweep(tmp_path, capsys, fake_sample):
     outdir = tmp_path / "new" / "figs"
     assert main(["demo", "--n", "30", "--phi0", "0.7", "0.8", "--samples", "1", "--workers",
-                 "1", "--db", str(tmp_path / "d.db"), "--outdir", str(outdir)]) == 0
+                 "1", "--no-composite", "--db", str(tmp_path / "d.db"),
+                 "--outdir", str(outdir)]) == 0
     assert list(outdir.glob("*.png"))
 
 
@@ -396,7 +420,8 @@ def test_plot_a_database_of_another_program(tmp_path, capsys):
         con.write(Atoms("H2", positions=[[0, 0, 0], [0, 0, 0.7]]), version=7)
     assert main(["plot", "--db", str(db), "--outdir", str(tmp_path / "figs")]) == 2
     captured = capsys.readouterr()
-    assert "no asestiff rope-model rows" in captured.err and "Traceback" not in captured.err
+    assert "no asestiff rope-model or composite rows" in captured.err
+    assert "Traceback" not in captured.err
     assert "3 rows are not asestiff rope-model results" in captured.out
     # Mixed with real rows (and one foreign row shaped like them, of version 7):
     # the figure is drawn from the asestiff rows.
@@ -471,3 +496,365 @@ def test_sigterm_stops_the_command_cleanly(tmp_path):
     while any(os.path.exists(f"/proc/{pid}") for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any(os.path.exists(f"/proc/{pid}") for pid in workers), "workers left running"
+
+
+# -- the fiber composite: asestiff rheology, plot, demo ----------------------------------------
+
+#: A whole real run at small size (a few seconds): L = 6, two strains per branch.
+RH = ["rheology", "--L", "6", "--phi0", "0", "0.3", "--samples", "1", "--workers", "1",
+      "--d-eps", "0.1", "--eps-min", "-0.2", "--eps-max", "0.2"]
+
+#: The production sweep being written now (results/fiber3d_fig4.db, never opened here).
+PRODUCTION = ["rheology", "--phi0", "0", "0.4", "0.5", "0.3", "0.2", "0.1", "--samples", "1",
+              "--d-eps", "0.025", "--eps-min", "-0.35", "--eps-max", "0.4",
+              "--db", "results/fiber3d_fig4.db", "--workers", "2"]
+
+#: What the stand-in rheology task was called with, per call.
+RHEOLOGY_CALLS = []
+
+
+def fake_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", **protocol):
+    """Stands in for run_rheology: records its arguments, returns a curve at once.
+
+    G = 1e-3 (1 + 20 (ε + 0.1)²) under compression (G0 = 1.2e-3, a minimum 1e-3 at
+    ε = −0.1) and log G = log G0 + 3 (tanh((ε − 0.15)/0.1) + tanh 1.5) under extension
+    (the steepest rise at ε = 0.15); H_S/H = ε/0.2 there (½ at ε = 0.1).
+    """
+    RHEOLOGY_CALLS.append(dict(dim=dim, L=L, z=z, phi0=phi0, kappa=kappa, attached=attached,
+                               seed=seed, branch=branch, **protocol))
+    import numpy as np
+    from ase import Atoms
+
+    eps = {"compression": [-0.3, -0.2, -0.1, 0.0], "extension": [0.0, 0.1, 0.2, 0.3],
+           "both": [-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3]}[branch]
+    eps = np.array(eps)
+    G = np.where(eps <= 0, 1e-3 * (1 + 20 * (eps + 0.1) ** 2),
+                 1.2e-3 * np.exp(3 * (np.tanh((eps - 0.15) / 0.1) + np.tanh(1.5))))
+    steps = dict(eps=eps, G=G, G_converged=np.ones(len(eps), bool),
+                 converged=np.ones(len(eps), bool),
+                 stretch_fraction=np.clip(eps / 0.2, 0, 1), nonaffinity=np.zeros(len(eps)))
+    atoms = Atoms("C", positions=[[0, 0, 0]], cell=[L] * 3, pbc=True)
+    return dict(atoms=atoms, key_value_pairs=dict(G0=1e-3, converged=True, seconds=0.0),
+                data=dict(steps=steps))
+
+
+@pytest.fixture
+def fake_rheo(monkeypatch):
+    """run_rheology replaced by fake_rheology (the default task of RheologySweep)."""
+    from asestiff.protocols import rheology
+
+    RHEOLOGY_CALLS.clear()
+    monkeypatch.setattr(rheology, "run_rheology", fake_rheology)
+    return RHEOLOGY_CALLS
+
+
+def _keys(sweep):
+    return [key for key, _ in sweep.tasks()]
+
+
+def test_rheology_flags_give_the_task_keys_of_the_production_sweep():
+    """Resuming results/fiber3d_fig4.db: the command's tasks are those of the sweep that
+    Python started with this protocol (the keys hash every protocol entry)."""
+    from asestiff import RheologySweep
+
+    args = cli.build_parser().parse_args(PRODUCTION)
+    sweep = cli._rheology_sweep(args)
+    protocol = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.4,
+                    method=["finite-difference", "hessian"])
+    direct = RheologySweep([0.0, 0.4, 0.5, 0.3, 0.2, 0.1], L=15, z=4.0, kappa=1e-4,
+                           samples=1, db="results/fiber3d_fig4.db", protocol=protocol,
+                           workers=2)
+    assert sweep.protocol == protocol
+    assert len(_keys(sweep)) == 12 and _keys(sweep) == _keys(direct)
+    assert [p for _, p in sweep.tasks()] == [p for _, p in direct.tasks()]
+    assert (sweep.dim, sweep.attached, sweep.branches, sweep.workers) == (
+        3, True, ("compression", "extension"), 2)
+
+
+def test_rheology_defaults_are_those_of_the_protocol():
+    """A flag left at its default is left out of the key only if Rheology means the same."""
+    import inspect
+
+    from asestiff import Rheology
+
+    signature = inspect.signature(Rheology).parameters
+    for name, value in cli.RHEOLOGY_DEFAULTS.items():
+        assert signature[name].default == value, name
+    args = cli.build_parser().parse_args(["rheology", "--phi0", "0", "--samples", "1",
+                                          "--db", "x.db"])
+    assert (args.d_eps, args.eps_min, args.eps_max) == tuple(
+        signature[k].default for k in ("d_eps", "eps_min", "eps_max"))
+    assert cli._rheology_protocol(args) == dict(d_eps=0.01, eps_min=-0.4, eps_max=0.5,
+                                                method=["finite-difference", "hessian"])
+
+
+@pytest.mark.parametrize("flags, changed", [
+    ([], {}),
+    (["--dgamma", "0.02"], dict(dgamma=0.02)),
+    (["--fmax", "1e-9"], dict(fmax=1e-9)),
+    (["--steps", "500"], dict(steps=500)),
+    (["--jam-fraction", "0.4"], dict(jam_fraction=0.4)),
+    (["--fmax", "1e-10", "--dgamma", "0.01"], {}),              # defaults given explicitly
+    (["--method", "hessian"], dict(method=["hessian"])),
+    (["--method", "hessian", "finite-difference"], dict(method=["hessian",
+                                                                "finite-difference"])),
+])
+def test_each_rheology_protocol_flag_reaches_the_task_and_the_row(flags, changed, tmp_path,
+                                                                  capsys, fake_rheo):
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db] + flags) == 0, capsys.readouterr().err
+    expected = {**dict(d_eps=0.1, eps_min=-0.2, eps_max=0.2,
+                       method=["finite-difference", "hessian"]), **changed}
+    assert len(fake_rheo) == 4
+    for call in fake_rheo:
+        assert {k: v for k, v in call.items()
+                if k not in store.FIBER_SCHEMA.names} == expected
+    for row in store.read_rows(db):
+        assert json.loads(row["protocol"]) == expected
+
+
+def test_rheology_sample_flags_reach_the_tasks(tmp_path, capsys, fake_rheo):
+    db = str(tmp_path / "x.db")
+    assert main(["rheology", "--dim", "2", "--L", "7", "--z", "3.5", "4", "--phi0", "0.2",
+                 "--kappa", "1e-3", "--detached", "--branches", "both", "--samples", "2",
+                 "--seed0", "3", "--workers", "1", "--db", db]) == 0
+    assert sorted((c["z"], c["seed"]) for c in fake_rheo) == [(3.5, 3), (3.5, 4), (4.0, 3),
+                                                              (4.0, 4)]
+    assert {(c["dim"], c["L"], c["phi0"], c["kappa"], c["attached"], c["branch"])
+            for c in fake_rheo} == {(2, 7, 0.2, 1e-3, False, "both")}
+    assert len(store.read_rows(db, model="fiber")) == 4
+
+
+def test_rheology_summary_table(tmp_path, capsys, fake_rheo):
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db, "--samples", "2"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"asestiff {__version__}: RheologySweep(phi0=(0.0, 0.3)")
+    assert "8 tasks (sample branches) computed, 0 already" in out
+    lines = out.splitlines()
+    head = next(i for i, line in enumerate(lines) if "eps(G_min)" in line)
+    for line, phi0 in zip(lines[head + 1:head + 3], ("0.000", "0.300")):
+        # phi0, n, G0, G_min and its (interior) strain, eps_c,ext by both definitions
+        assert line.split() == ["4.00", "1e-04", phi0, "2", "1.200e-03", "1.000e-03",
+                                "-0.100", "0.150", "0.100", "0"], line
+    assert "G by finite-difference" in out
+    assert main(RH + ["--db", db, "--samples", "2"]) == 0         # resumes
+    assert "0 tasks (sample branches) computed, 8 already" in capsys.readouterr().out
+    assert len(fake_rheo) == 8
+
+
+def test_rheology_real_run_resume_and_plot(tmp_path, capsys):
+    db = str(tmp_path / "fiber.db")
+    assert main(RH + ["--db", db]) == 0
+    out = capsys.readouterr().out
+    assert __version__ in out and "4 tasks (sample branches) computed" in out
+    assert "RheologySweep(phi0=(0.0, 0.3), dim=3, L=6" in out
+    rows = store.read_rows(db)
+    assert len(rows) == 4 and all(r["model"] == "fiber" for r in rows)
+    assert main(RH + ["--db", db]) == 0
+    assert "0 tasks (sample branches) computed, 4 already" in capsys.readouterr().out
+    if getattr(plot, "rheology_figures", None) is None:
+        pytest.skip("asestiff.plot.rheology_figures is not written yet")
+    figs = tmp_path / "figs"
+    assert main(["plot", "--db", db, "--outdir", str(figs)]) == 0
+    out = capsys.readouterr().out
+    assert "eps_c,ext = " in out and (figs / "fig4a_G.png").stat().st_size > 0
+    assert "not asestiff rope-model" not in out
+
+
+def _rope_db(path, phi0s=(0.3,), lambdas=(1.0, 1.4), dim=3, n=20):
+    for seed in range(2):
+        for phi0 in phi0s:
+            for lambda_c in lambdas:
+                store.write_result(str(path), sweep_tasks.rope_result(dim, n, phi0, lambda_c,
+                                                                      seed),
+                                   dict(dim=dim, n=n, phi0=phi0, lambda_c=lambda_c, seed=seed))
+    return str(path)
+
+
+@pytest.fixture
+def fake_figures(monkeypatch):
+    """plot.rheology_figures replaced by a recorder (writes one empty PNG)."""
+    calls = []
+
+    def figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix=""):
+        calls.append(dict(rows=list(rows), eps_c=eps_c, eps_c_ext=eps_c_ext))
+        path = os.path.join(outdir, f"{prefix}fig4a_G.png")
+        open(path, "wb").close()
+        return [path]
+
+    monkeypatch.setattr(plot, "rheology_figures", figures, raising=False)
+    return calls
+
+
+def test_plot_passes_the_measured_eps_c_ext_and_the_rope_prediction(tmp_path, capsys,
+                                                                    fake_rheo, fake_figures):
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db, "--samples", "2"]) == 0
+    figs = str(tmp_path / "figs")
+    assert main(["plot", "--db", db, "--outdir", figs]) == 0
+    (call,) = fake_figures
+    assert len(call["rows"]) == 8 and call["eps_c"] is None
+    # the fake's steepest log G between its strains is interpolated at its centre, 0.15
+    assert call["eps_c_ext"] == dict(inflection=pytest.approx(0.15),
+                                     half_stretch=pytest.approx(0.1), used="inflection")
+    assert "eps_c,ext = 0.1500 (inflection of log G at phi0 = 0, mean of 2 seeds" in (
+        capsys.readouterr().out)
+
+    # lambda_c = 1 + 0.15 lies between the stored 1.0 and 1.4; phi0 = 0 needs none
+    rope = _rope_db(tmp_path / "rope.db")
+    fake_figures.clear()
+    assert main(["plot", "--db", db, "--outdir", figs, "--rope-db", rope]) == 0
+    (call,) = fake_figures
+    expected = -0.1 * 1.15 - 0.005 + 0.05 * 0.3       # sweep_tasks.rope_result's eps_c
+    assert list(call["eps_c"]) == [0.3]
+    assert call["eps_c"][0.3]["mean"] == pytest.approx(expected)
+    out = capsys.readouterr().out
+    assert "predicted eps_c(phi0, lambda_c = 1.1500) of the 3D rope model (N = 20)" in out
+
+    # the paper's value instead of the measured one: lambda_c = 1.3
+    fake_figures.clear()
+    assert main(["plot", "--db", db, "--outdir", figs, "--rope-db", rope,
+                 "--eps-c-ext", "0.3"]) == 0
+    (call,) = fake_figures
+    assert call["eps_c_ext"]["inflection"] == 0.3 and call["eps_c_ext"]["used"] == "inflection"
+    assert call["eps_c"][0.3]["mean"] == pytest.approx(-0.1 * 1.3 - 0.005 + 0.015)
+    assert "eps_c,ext = 0.3 (given)" in capsys.readouterr().out
+
+
+def test_plot_without_a_rope_prediction_says_why(tmp_path, capsys, fake_rheo, fake_figures):
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db]) == 0
+    rope = _rope_db(tmp_path / "rope.db", lambdas=(1.2, 1.4))     # 1.15 is outside
+    capsys.readouterr()
+    assert main(["plot", "--db", db, "--outdir", str(tmp_path / "f"), "--rope-db", rope]) == 0
+    out = capsys.readouterr().out
+    assert "note: no predicted eps_c at phi0 = 0.3: lambda_c = 1.15" in out
+    assert "no collapse figure" in out and fake_figures[-1]["eps_c"] is None
+    assert main(["plot", "--db", db, "--outdir", str(tmp_path / "f"),
+                 "--rope-db", str(tmp_path / "none.db")]) == 2
+    err = capsys.readouterr().err
+    assert "argument --rope-db" in err and "Traceback" not in err
+
+
+def test_plot_a_mixed_database_draws_both_models(tmp_path, capsys, fake_rheo, fake_figures):
+    db = str(tmp_path / "mixed.db")
+    assert main(RH + ["--db", db, "--phi0", "0.3"]) == 0           # no phi0 = 0: no eps_c,ext
+    for seed, phi0 in enumerate((0.65, 0.75)):
+        store.write_result(db, sweep_tasks.rope_result(2, 30, phi0, 1.0, seed),
+                           dict(dim=2, n=30, phi0=phi0, lambda_c=1.0, seed=seed))
+    capsys.readouterr()
+    figs = tmp_path / "figs"
+    assert main(["plot", "--db", db, "--outdir", str(figs)]) == 0
+    out = capsys.readouterr().out
+    assert (figs / "phase_diagram_2d_n30.png").exists() and (figs / "fig4a_G.png").exists()
+    assert "not asestiff rope-model" not in out
+    (call,) = fake_figures
+    assert len(call["rows"]) == 2 and call["eps_c_ext"] is None
+
+
+def test_plot_composite_rows_without_rheology_figures(tmp_path, capsys, fake_rheo,
+                                                      monkeypatch):
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db]) == 0
+    monkeypatch.delattr(plot, "rheology_figures", raising=False)
+    capsys.readouterr()
+    assert main(["plot", "--db", db, "--outdir", str(tmp_path / "f")]) == 1
+    assert "has no rheology_figures" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("flags, flag", [
+    (["--phi0", "0.7"], "--phi0"), (["--phi0", "-0.1"], "--phi0"),
+    (["--phi0", "nan"], "--phi0"), (["--d-eps", "0"], "--d-eps"),
+    (["--d-eps", "-0.01"], "--d-eps"), (["--d-eps", "1"], "--d-eps"),
+    (["--d-eps", "inf"], "--d-eps"), (["--eps-min", "0.1"], "--eps-min"),
+    (["--eps-min", "-1"], "--eps-min"), (["--eps-max", "0"], "--eps-max"),
+    (["--eps-max", "nan"], "--eps-max"), (["--L", "4"], "--L"), (["--L", "6.5"], "--L"),
+    (["--z", "2"], "--z"), (["--z", "4", "inf"], "--z"), (["--kappa", "0"], "--kappa"),
+    (["--samples", "0"], "--samples"), (["--seed0", "-1"], "--seed0"),
+    (["--method", "secant"], "--method"), (["--branches", "sideways"], "--branches"),
+    (["--jam-fraction", "1.5"], "--jam-fraction"), (["--jam-fraction", "0"], "--jam-fraction"),
+    (["--fmax", "0"], "--fmax"), (["--steps", "0"], "--steps"), (["--dgamma", "-1"], "--dgamma"),
+    (["--dim", "4"], "--dim"), (["--workers", "0"], "--workers"),
+])
+def test_rheology_flags_must_be_in_range(flags, flag, tmp_path, capsys, fake_rheo):
+    with pytest.raises(SystemExit) as info:
+        main(RH + ["--db", str(tmp_path / "x.db")] + flags)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}" in err and "Traceback" not in err
+    assert not fake_rheo and not (tmp_path / "x.db").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["rheology", "--phi0", "0", "--samples", "1"],
+    ["rheology", "--phi0", "0", "--db", "x.db"],
+    ["rheology", "--samples", "1", "--db", "x.db"],
+    ["rheology", "--phi0", "0", "--samples", "1", "--db", "x.db", "--workers", "2",
+     "--scheduler", "tcp://localhost:1"],
+])
+def test_rheology_required_and_exclusive_flags(argv, capsys, fake_rheo):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    assert "error" in capsys.readouterr().err and not fake_rheo
+
+
+@pytest.mark.parametrize("flags, flag, text", [
+    (["--phi0", "0.6"], "--phi0", "largest inclusion fraction of the 3D composite"),
+    (["--z", "8"], "--z", "z0 = 8"),
+    (["--dim", "2", "--z", "5.5"], "--z", "z0 = 5.5"),
+    (["--method", "hessian", "hessian"], "--method", "names a method twice"),
+    (["--db", "{tmp}/missing/x.db"], "--db", "does not exist"),
+])
+def test_rheology_inputs_are_checked_before_any_work(flags, flag, text, tmp_path, capsys,
+                                                     fake_rheo):
+    argv = RH + ["--db", str(tmp_path / "x.db")] + [f.replace("{tmp}", str(tmp_path))
+                                                    for f in flags]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}" in err and text in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert not fake_rheo and not (tmp_path / "x.db").exists()
+
+
+def test_rheology_on_a_broken_database_fails_before_any_work(tmp_path, capsys, fake_rheo):
+    db = tmp_path / "bad.db"
+    db.write_bytes(bytes(range(256)) * 8)
+    assert main(RH + ["--db", str(db)]) == 2
+    err = capsys.readouterr().err
+    assert "--db" in err and "cannot be read as an ase.db database" in err
+    assert not fake_rheo
+
+
+def _failing_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", **protocol):
+    if phi0 > 0:
+        raise RuntimeError("no room for the inclusions")
+    return fake_rheology(dim, L, z, phi0, kappa, attached, seed, branch, **protocol)
+
+
+def test_rheology_failed_tasks_exit_1(tmp_path, capsys, monkeypatch):
+    from asestiff.protocols import rheology
+
+    monkeypatch.setattr(rheology, "run_rheology", _failing_rheology)
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db]) == 1
+    out = capsys.readouterr().out
+    assert "2 tasks (sample branches) computed, 0 already in" in out and "2 failed" in out
+    assert len(store.read_rows(db)) == 2
+
+
+def test_rheology_failed_write_keeps_the_results(tmp_path, capsys, fake_rheo, monkeypatch):
+    from ase.db.sqlite import SQLite3Database
+
+    def full_disk(self, *args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(SQLite3Database, "write", full_disk)
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db]) == 1
+    err = capsys.readouterr().err
+    fallback = db + ".unsaved.json"
+    assert fallback in err and "--insert-into" in err and "Traceback" not in err
+    monkeypatch.undo()
+    assert len(store.read_rows(fallback)) == 4 and store.read_rows(db) == []
