@@ -1,10 +1,14 @@
-"""Figures: rope-model phase diagrams, compression curves, snapshots; fiber networks (Fig. 3).
+"""Figures: rope-model phase diagrams, compression curves, snapshots; fiber networks (Fig. 3);
+the composite's rheology (Fig. 4).
 
 Every plotting function takes ``ax=None`` (a new figure is made when it is
 None) and returns the :class:`matplotlib.axes.Axes` it drew on; nothing here
 calls ``plt.show()``. Conventions (strain sign, cells, rope vectors) are those
 of :mod:`asestiff.cell`: ε < 0 is compression, and every strain axis below is
-drawn with ε = 0 at the top and compression increasing downwards.
+drawn with ε = 0 at the top and compression increasing downwards. The
+composite's G(ε) curves (Fig. 4) are the exception the paper makes: ε runs
+along the horizontal axis, compression to the left of ε = 0, extension to its
+right.
 
 Input rows
 ----------
@@ -18,22 +22,29 @@ arrays (``eps``, ``energy_density`` = H/V, ``rope_fraction`` = H_rope/H,
 ``repulsion_fraction`` = H_rep/H, ``n_taut``, ``n_contacts``,
 ``max_stretch``, ``converged``).
 
+The composite's figures (:func:`rheology_curve_plot`, :func:`rheology_figures`)
+read rows of :data:`asestiff.store.FIBER_SCHEMA` instead, one per strain
+branch, joined into curves by :func:`asestiff.analysis.rheology_curves`.
+
 Means and error bars are over the samples that reached a strain; the count
 that did not is reported by :func:`group_stats` (a mean over the samples that
 got there is biased towards small |ε| when some did not).
 """
 
+import inspect
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 from matplotlib import pyplot as plt
 from matplotlib.axes import Axes
-from matplotlib.collections import EllipseCollection, LineCollection
+from matplotlib.collections import EllipseCollection, LineCollection, PolyCollection
 from matplotlib.colors import ListedColormap, Normalize, to_rgba
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from .cell import system_dimension
 
@@ -49,6 +60,8 @@ __all__ = [
     "network_snapshots",
     "paper_figures",
     "phase_diagram",
+    "rheology_curve_plot",
+    "rheology_figures",
     "save_figure",
     "snapshot",
     "snapshot_atoms",
@@ -1271,3 +1284,900 @@ def _network_key(thresholds, linewidth, inclusions=True):
     handles.append(Line2D([], [], color="none"))
     texts.append(rf"width $\propto |f|/\langle|f|\rangle$ in [{lo:g}, {hi:g}]")
     return handles, texts
+
+
+# -- composite rheology (Fig. 4; Figs. S6-S8, S12) ------------------------------------
+
+#: Axis labels of the per-step quantities of :func:`asestiff.analysis.rheology_curves`.
+_RHEOLOGY_LABELS = {
+    "G": r"shear modulus $G$",
+    "G_fd": r"$G_\mathrm{fd}$ (finite differences)",
+    "G_hessian": r"$G_\mathrm{hessian}$ (linear response)",
+    "stretch_fraction": r"stretching energy fraction $\mathcal{H}_S/\mathcal{H}$",
+    "bend_fraction": r"bending energy fraction $\mathcal{H}_B/\mathcal{H}$",
+    "repulsion_fraction": r"repulsion energy fraction $\mathcal{H}_R/\mathcal{H}$",
+    "nonaffinity": r"nonaffinity $\Gamma$",
+    "max_stretch": r"$\max\,\ell/\ell_0$",
+    "energy_density": r"$\mathcal{H}/V$",
+    "G_methods": r"$G_\mathrm{fd}/G_\mathrm{hessian} - 1$",
+}
+#: Their normalised forms (``normalize='G0'``: divided by the value at ε = 0).
+_RHEOLOGY_NORMALIZED = {
+    "G": r"$G/G_0$",
+    "G_fd": r"$G_\mathrm{fd}/G_\mathrm{fd}(0)$",
+    "G_hessian": r"$G_\mathrm{hessian}/G_\mathrm{hessian}(0)$",
+}
+#: Moduli: log y by default, and the only quantities ``normalize='G0'`` accepts.
+_MODULI = ("G", "G_fd", "G_hessian")
+#: Energy shares, undefined (0/0) where H = 0: left out there.
+_SHARES = ("stretch_fraction", "bend_fraction", "repulsion_fraction")
+#: H/V at or below this fraction of a curve's largest H/V is zero to rounding (the
+#: stress-free state at ε = 0 relaxes to H/V = 0 or ~1e-38): its shares are noise.
+_SHARE_FLOOR = 1e-15
+#: The parameters of a composite sample apart from its seed (a curve's identity
+#: is these, the seed, the protocol and the version).
+_SAMPLE_KEYS = ("dim", "L", "z", "phi0", "kappa", "attached")
+_SYMBOLS = {"dim": "d", "L": "L", "z": "z", "phi0": r"\phi_0", "kappa": r"\kappa",
+            "seed": r"\mathrm{seed}"}
+_X_MODES = ("eps", "eps/eps_c")
+#: More distinct values than this get a colour bar instead of a legend.
+_MAX_LEGEND_ENTRIES = 10
+#: On a log axis the lower edge of a ±1 sd band is clipped at mean / this.
+_BAND_CLIP = 100.0
+#: Strain grids are matched at this many decimals (ε from i·dε in floats).
+_EPS_DECIMALS = 10
+
+
+def _token(value):
+    """A hashable, sortable parameter value: floats rounded, bools and None kept."""
+    if value is None or isinstance(value, (bool, np.bool_)):
+        return value if value is None else bool(value)
+    try:
+        return _key(value)
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def _param_text(name, value):
+    """``'$\\phi_0 = 0.3$'``, ``'$\\kappa = 10^{-4}$'``, ``'attached'`` for a legend."""
+    if name == "attached":
+        return "attached" if value else "detached"
+    if name == "dim":
+        return f"{int(value)}D"
+    number = _latex_power(value) if name == "kappa" else _fmt(value)
+    return f"${_SYMBOLS.get(name, name)} = {number}$"
+
+
+def _latex_power(value):
+    """``1e-4`` as ``10^{-4}``, ``3e-4`` as ``3 \\times 10^{-4}``, 0.5 as ``0.5`` (math text)."""
+    value = float(value)
+    if value == 0 or not np.isfinite(value) or -2 <= np.floor(np.log10(abs(value))) < 4:
+        return _fmt(value)
+    exponent = int(np.floor(np.log10(abs(value))))
+    mantissa = float(f"{value / 10.0**exponent:.3g}")
+    if mantissa in (10.0, -10.0):
+        mantissa, exponent = mantissa / 10, exponent + 1
+    power = f"10^{{{exponent}}}"
+    return power if mantissa == 1 else rf"{mantissa:g} \times {power}"
+
+
+def _label_colors(values, cmap):
+    """Colour of each distinct value: evenly spaced along the map up to
+    :data:`_MAX_LEGEND_ENTRIES` values, proportional to the value beyond (then a
+    colour bar explains them). Returns ``(colors, norm)``; ``norm`` is None for
+    the evenly spaced case. The map's last 15 % (near-white for viridis) is unused.
+    """
+    values = sorted(set(values), key=lambda v: (v is None, v))
+    cmap = plt.get_cmap(cmap)
+    if len(values) <= _MAX_LEGEND_ENTRIES or not all(isinstance(v, float) for v in values):
+        where = np.linspace(0.0, 0.85, len(values)) if len(values) > 1 else [0.45]
+        return {v: cmap(w) for v, w in zip(values, where)}, None
+    norm = Normalize(min(values), max(values))
+    return {v: cmap(0.85 * norm(v)) for v in values}, norm
+
+
+def _eps_c_table(eps_c):
+    """``{φ0 token: (ε_c, sd)}`` of the finite entries of ``eps_c``.
+
+    Values may be floats or mappings with ``'mean'`` (and ``'sd'``), such as
+    :func:`asestiff.analysis.rope_critical_strain` returns. NaN entries are left
+    out; a finite ε_c ≥ 0 is an error (the prediction is a compression).
+    """
+    if not isinstance(eps_c, dict):
+        raise ValueError(f"eps_c must be a dict {{phi0: predicted eps_c < 0}}, got {eps_c!r}")
+    table = {}
+    for phi, value in eps_c.items():
+        sd = float("nan")
+        if isinstance(value, dict):
+            if "mean" not in value:
+                raise ValueError(f"eps_c[{phi!r}]: a mapping needs 'mean', got {value!r}")
+            sd = value.get("sd")
+            sd, value = float("nan") if sd is None else float(sd), value["mean"]
+        try:
+            phi_key, mean = _key(phi), float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"eps_c: entry {phi!r}: {value!r} is not phi0 -> float") from None
+        if not np.isfinite(mean):
+            continue
+        if mean >= 0:
+            raise ValueError(f"eps_c[{phi!r}] = {mean:g}: a predicted compression strain "
+                             "must be < 0")
+        table[phi_key] = (mean, sd)
+    return table
+
+
+def _seed_mean(pieces):
+    """Mean, sample sd and count over curves on a shared strain grid.
+
+    ``pieces`` is a list of (eps, y) pairs; each ε is matched at
+    :data:`_EPS_DECIMALS` decimals, NaN values count as missing. Returns
+    ``(eps, mean, sd, n)`` on the union of the grids; sd is NaN where n < 2.
+    """
+    grid = sorted({round(float(e), _EPS_DECIMALS) for eps, _ in pieces for e in eps})
+    where = {e: k for k, e in enumerate(grid)}
+    table = np.full((len(pieces), len(grid)), np.nan)
+    for i, (eps, y) in enumerate(pieces):
+        for e, v in zip(eps, y):
+            table[i, where[round(float(e), _EPS_DECIMALS)]] = v
+    n = np.isfinite(table).sum(axis=0)
+    mean = np.full(len(grid), np.nan)
+    sd = np.full(len(grid), np.nan)
+    some = n > 0
+    mean[some] = np.nanmean(table[:, some], axis=0)
+    two = n > 1
+    sd[two] = np.nanstd(table[:, two], axis=0, ddof=1)
+    return np.array(grid, dtype=float), mean, sd, n
+
+
+def _curve_values(curve, quantity, normalize, log):
+    """(eps, y, hidden) of one curve: y normalised, undefined shares and, on a log
+    axis, values ≤ 0 set to NaN; ``hidden`` marks the latter (a bool array)."""
+    eps = np.asarray(curve["eps"], dtype=float)
+    y = np.array(curve[quantity], dtype=float)
+    if y.shape != eps.shape:
+        raise ValueError(f"curves: a curve has eps {eps.shape} and {quantity} {y.shape}, "
+                         "not two equal 1D arrays")
+    if quantity in _SHARES and "energy_density" in curve:
+        density = np.abs(np.asarray(curve["energy_density"], dtype=float))
+        top = np.nanmax(density) if np.isfinite(density).any() else 0.0
+        y[~(density > _SHARE_FLOOR * top)] = np.nan  # 0/0: H = 0 to rounding
+    if normalize:
+        at_zero = y[eps == 0.0]
+        y = y / at_zero[0] if len(at_zero) and np.isfinite(at_zero[0]) and at_zero[0] != 0 \
+            else np.full_like(y, np.nan)
+    hidden = np.zeros(len(y), dtype=bool)
+    if log:
+        hidden = np.isfinite(y) & (y <= 0)
+        y[hidden] = np.nan
+    return eps, y, hidden
+
+
+def _curve_plot(curves, ax=None, quantity="G", *, x="eps", eps_c=None, normalize=None,
+                log=None, cmap="viridis", label="phi0", colors=None, side=None, style=None,
+                legend=True, band=True):
+    """:func:`rheology_curve_plot` with the figure-building options.
+
+    ``colors`` maps label tokens to colours (so that an inset or a second panel
+    matches the first), ``side`` keeps ``'compression'`` (ε ≤ 0) or
+    ``'extension'`` (ε ≥ 0) only, ``style`` overrides the line style,
+    ``legend=False`` draws none and ``band=False`` no ±1 sd bands.
+    """
+    curves = list(curves)
+    if not curves:
+        raise ValueError("curves: no curves to plot")
+    if x not in _X_MODES:
+        raise ValueError(f"x must be one of {_X_MODES}, got {x!r}")
+    have = sum(quantity in c for c in curves)
+    if have < len(curves):
+        raise ValueError(f"quantity={quantity!r}: {len(curves) - have} of {len(curves)} curves "
+                         f"lack it (curve quantities: "
+                         f"{sorted(k for k, v in curves[0].items() if isinstance(v, np.ndarray))})")
+    if normalize not in (None, "G0"):
+        raise ValueError(f"normalize must be None or 'G0', got {normalize!r}")
+    if normalize and quantity not in _MODULI:
+        raise ValueError(f"normalize='G0' divides a modulus ({', '.join(_MODULI)}) by its "
+                         f"value at eps = 0; quantity={quantity!r} is not one")
+    if log not in (None, True, False):
+        raise ValueError(f"log must be None, True or False, got {log!r}")
+    keys = _SAMPLE_KEYS + ("seed",) if label == "seed" else _SAMPLE_KEYS
+    if label is not None and label not in keys + ("seed",):
+        raise ValueError(f"label must be None or one of {_SAMPLE_KEYS + ('seed',)}, "
+                         f"got {label!r}")
+    if side not in (None, "compression", "extension"):
+        raise ValueError(f"side must be None, 'compression' or 'extension', got {side!r}")
+    table = None
+    if x == "eps/eps_c":
+        if eps_c is None:
+            raise ValueError("eps_c: x='eps/eps_c' needs the predicted eps_c, a dict "
+                             "{phi0: eps_c < 0}")
+        table = _eps_c_table(eps_c)
+        curves = [c for c in curves if _key(c["phi0"]) in table]
+        if not curves:
+            raise ValueError(f"eps_c: no entry for any phi0 of the curves (eps_c has "
+                             f"{sorted(table)})")
+        side = "compression"  # the prediction is for compression (Fig. 4c)
+    if log is None:
+        log = quantity in _MODULI
+    ax = _new_ax(ax, figsize=(6.0, 4.2))
+
+    groups = defaultdict(list)
+    for c in curves:
+        groups[tuple(_token(c.get(k)) for k in keys)].append(c)
+    order = sorted(groups, key=lambda g: tuple((v is None, v) for v in g))
+    varying = [k for i, k in enumerate(keys) if k != label
+               and k != "seed" and len({g[i] for g in order}) > 1]
+    label_values = [g[keys.index(label)] for g in order] if label is not None else []
+    norm = None
+    if colors is None and label is not None:
+        colors, norm = _label_colors(label_values, cmap)
+    line = dict(linestyle="-", marker="o", markersize=3.5, linewidth=1.3)
+    line.update(style or {})
+    hidden, drawn = 0, 0
+    for i, g in enumerate(order):
+        members = groups[g]
+        pieces = []
+        for c in members:
+            eps, y, h = _curve_values(c, quantity, normalize, log)
+            keep = np.ones(len(eps), dtype=bool)
+            if side == "compression":
+                keep &= eps <= 0
+            elif side == "extension":
+                keep &= eps >= 0
+            hidden += int((h & keep).sum())
+            pieces.append((eps[keep], y[keep]))
+        eps, mean, sd, n = _seed_mean(pieces)
+        ok = np.isfinite(mean)
+        if not ok.any():
+            continue
+        if table is not None:
+            xv = eps / table[_key(members[0]["phi0"])][0]
+        else:
+            xv = eps
+        if label is not None:
+            color = colors[label_values[i]]
+            parts = [_param_text(label, label_values[i])]
+            parts += [_param_text(k, g[keys.index(k)]) for k in varying]
+            text = ", ".join(parts)
+            if len(members) > 1:
+                text += f" ({len(members)} samples)"
+        else:
+            color, text = (colors or {}).get(None, f"C{i % 10}"), None
+        ax.plot(xv[ok], mean[ok], color=color, label=text, gid="curve", **line)
+        shade = ok & (n >= 2) & np.isfinite(sd)
+        if band and shade.sum() >= 2:
+            lo, hi = mean - sd, mean + sd
+            if log:
+                lo = np.maximum(lo, mean / _BAND_CLIP)
+            ax.fill_between(xv, lo, hi, where=shade, color=color, alpha=0.2, linewidth=0,
+                            gid="band")
+        drawn += 1
+    if not drawn:
+        raise ValueError(f"quantity={quantity!r}: no finite value to plot in these curves"
+                         + (" (log axis: none > 0)" if log else ""))
+    if log:
+        ax.set_yscale("log")
+        _narrow_log_ticks(ax)
+    note = None
+    if hidden:
+        if normalize:
+            what = _RHEOLOGY_NORMALIZED[quantity]
+        else:
+            what = {"G": "$G$", "G_fd": r"$G_\mathrm{fd}$",
+                    "G_hessian": r"$G_\mathrm{hessian}$"}.get(quantity, quantity)
+        (note,) = ax.plot([], [], color="none", gid="nonpositive_note",
+                          label=f"{hidden} point{'s' if hidden > 1 else ''} with {what} "
+                                r"$\leq 0$ not shown")
+    if x == "eps":
+        ax.axvline(0.0, color="0.75", linewidth=0.8, zorder=0, gid="zero")
+        ax.set_xlabel(_EPS_LABEL)
+    else:
+        ax.axvline(1.0, color="0.5", linestyle="--", linewidth=0.9, zorder=0, gid="eps_c")
+        ax.set_xlabel(r"$\varepsilon/\varepsilon_c(\phi_0, z)$ (compression $> 0$)")
+    ax.set_ylabel(_RHEOLOGY_NORMALIZED[quantity] if normalize
+                  else _RHEOLOGY_LABELS.get(quantity, quantity))
+    if legend and label is not None:
+        if norm is not None:
+            sm = plt.cm.ScalarMappable(norm=norm, cmap=ListedColormap(
+                plt.get_cmap(cmap)(np.linspace(0.0, 0.85, 256))))
+            ax.figure.colorbar(sm, ax=ax, label=f"${_SYMBOLS.get(label, label)}$")
+            if note is not None:
+                ax.legend(handles=[note], fontsize="x-small", loc="best")
+        else:
+            ax.legend(fontsize="small", loc="best")
+    return ax
+
+
+def _narrow_log_ticks(ax):
+    """Plain labels (0.5, 1, 2) on a log y axis whose data span less than a decade,
+    where the default labels minor ticks as 2×10^0 or leaves no label at all."""
+    values = np.concatenate([np.asarray(line.get_ydata(), float) for line in ax.lines
+                             if line.get_gid() == "curve"] or [np.zeros(0)])
+    values = values[np.isfinite(values) & (values > 0)]
+    if len(values) and values.max() / values.min() < 10:
+        subs = (1.0, 1.5, 2.0, 3.0, 5.0, 7.0) if values.max() / values.min() < 3 else \
+            (1.0, 2.0, 5.0)
+        ax.yaxis.set_major_locator(LogLocator(base=10, subs=subs))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def rheology_curve_plot(curves, ax=None, quantity="G", *, x="eps", eps_c=None, normalize=None,
+                        log=None, cmap="viridis", label="phi0"):
+    r"""A per-step quantity of the composite's rheology against ε, one line per sample.
+
+    Curves of one sample at several seeds (equal dim, L, z, φ0, κ and
+    ``attached``) are drawn as their mean at each strain, with a shaded ±1
+    sample sd band where at least two seeds were measured at that strain; a
+    seed that stopped early (jammed) leaves the mean over the others. Curves
+    that differ only in protocol or code version are averaged too: select
+    the curves of one protocol first.
+
+    Parameters
+    ----------
+    curves : list of dict
+        Curves of :func:`asestiff.analysis.rheology_curves` (1D arrays ``eps``,
+        ``G``, ``stretch_fraction``, ... per curve, dimensionless).
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; a new figure if None.
+    quantity : str
+        The per-step array to plot: ``'G'`` (the first method of the protocol),
+        ``'G_fd'``, ``'G_hessian'``, ``'stretch_fraction'`` (H_S/H),
+        ``'bend_fraction'``, ``'repulsion_fraction'``, ``'nonaffinity'`` (Γ),
+        ``'max_stretch'``, ... Every curve must have it. Energy shares are left
+        out where H = 0 to rounding (H/V ≤ 1e-15 of the curve's largest: they
+        are 0/0 there, stored as 0 or as the share of rounding errors).
+    x : {'eps', 'eps/eps_c'}
+        Abscissa: the strain ε (compression < 0), or ε/ε_c(φ0) on the
+        compression side only (ε ≤ 0; Fig. 4c), which needs ``eps_c``.
+    eps_c : dict, optional
+        ``{phi0: predicted ε_c < 0}`` (a float, or a mapping with ``'mean'``);
+        curves without a finite entry are skipped.
+    normalize : {None, 'G0'}
+        ``'G0'`` divides each curve of a modulus by its value at ε = 0 (G/G0)
+        before the mean over seeds.
+    log : bool, optional
+        Log y axis (values ≤ 0 are left out and counted in the legend; the
+        lower edge of a band is clipped at mean/100). Default True for moduli.
+    cmap : str or matplotlib.colors.Colormap
+        Colours the lines by ``label``.
+    label : str or None
+        The parameter that colours and labels the lines (``'phi0'``,
+        ``'kappa'``, ``'z'``, ``'attached'``, ...; ``'seed'`` draws every
+        seed on its own). A legend lists it, and any other parameter that
+        differs between the lines; beyond 10 values a colour bar replaces the
+        legend. None: default colours, no legend.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        One line per sample (gid ``'curve'``), bands (gid ``'band'``), and a
+        reference line at ε = 0 (``x='eps'``, gid ``'zero'``) or at
+        ε/ε_c = 1 (gid ``'eps_c'``).
+    """
+    return _curve_plot(curves, ax, quantity, x=x, eps_c=eps_c, normalize=normalize, log=log,
+                       cmap=cmap, label=label)
+
+
+def _method_text(curves):
+    """How G was measured, from the protocol of the curves (its first method)."""
+    from .analysis import protocol_of
+    from .protocols.rheology import Rheology
+
+    defaults = inspect.signature(Rheology).parameters
+    seen = set()
+    for c in curves:
+        protocol = protocol_of(c)
+        method = protocol.get("method", defaults["method"].default)
+        method = method if isinstance(method, str) else method[0]
+        dgamma = float(protocol.get("dgamma", defaults["dgamma"].default))
+        seen.add((method, dgamma))
+    if len(seen) > 1:
+        return "G: mixed methods " + ", ".join(sorted(f"{m} (dγ = {d:g})" for m, d in seen))
+    method, dgamma = seen.pop()
+    if method == "finite-difference":
+        return rf"$G$: finite differences, $d\gamma = {dgamma:g}$"
+    return r"$G$: linear response (Hessian)"
+
+
+def _rheology_title(curves, extra=None):
+    """Two lines: the model parameters and samples per φ0; how G was measured."""
+    first = curves[0]
+    parts = [f"{int(first['dim'])}D composite", f"$L = {_fmt(first['L'])}$",
+             f"$z = {_fmt(first['z'])}$", rf"$\kappa = {_latex_power(first['kappa'])}$",
+             "attached" if first["attached"] else "detached inclusions"]
+    counts = defaultdict(int)
+    for c in curves:
+        counts[_key(c["phi0"])] += 1
+    lo, hi = min(counts.values()), max(counts.values())
+    samples = f"{lo}" if lo == hi else f"{lo}–{hi}"
+    second = f"{samples} sample{'s' if hi > 1 else ''} per $\\phi_0$; {_method_text(curves)}"
+    lines = [", ".join(parts), second] + ([extra] if extra else [])
+    return "\n".join(lines)
+
+
+def _legend_outside(ax, extra=()):
+    """Move the axes' legend to the right of the axes, with extra (handle, text) pairs."""
+    handles, texts = ax.get_legend_handles_labels()
+    for handle, text in extra:
+        handles.append(handle)
+        texts.append(text)
+    if ax.get_legend() is not None:
+        ax.get_legend().remove()
+    if handles:
+        ax.legend(handles, texts, fontsize="small", loc="upper left",
+                  bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+
+
+#: Candidate boxes of an inset, in axes fractions (left, bottom, width, height): a
+#: grid of positions at two sizes, larger and upper ones first (they win ties),
+#: leaving room for the inset's own tick labels inside the parent axes.
+_INSET_BOXES = tuple((x0, y0, size, size) for size in (0.36, 0.3)
+                     for y0 in np.round(np.arange(0.96 - size, 0.14, -0.02), 3)
+                     for x0 in np.round(np.arange(0.13, 0.98 - size, 0.02), 3))
+
+
+def _inset(ax):
+    """An inset axes where it covers the fewest of the parent's curves (then the
+    fewest points along them); the curves must be drawn already."""
+    ax.autoscale_view()
+    to_axes = ax.transData + ax.transAxes.inverted()
+    t = np.linspace(0.0, 1.0, 25)[:, None, None]
+    lines = []
+    for line in ax.lines:
+        if line.get_gid() != "curve" or len(line.get_xdata()) == 0:
+            continue
+        xy = to_axes.transform(np.column_stack(line.get_data()).astype(float))
+        # points along each segment too: a line crossing the box crowds it
+        if len(xy) > 1:
+            xy = np.vstack([xy[:1], (xy[:-1] + t * (xy[1:] - xy[:-1])).reshape(-1, 2)])
+        lines.append(xy[np.isfinite(xy).all(axis=1)])
+
+    def crowd(box):
+        x0, y0, w, h = box
+        hit_lines = hit_points = 0
+        for xy in lines:
+            # the inset's tick labels and axis labels sit left of and below the box
+            inside = ((xy[:, 0] > x0 - 0.12) & (xy[:, 0] < x0 + w + 0.02)
+                      & (xy[:, 1] > y0 - 0.12) & (xy[:, 1] < y0 + h + 0.02))
+            hit_lines += bool(inside.any())
+            hit_points += int(inside.sum())
+        return hit_lines, hit_points
+
+    def rank(k):
+        n_lines, n_points = crowd(_INSET_BOXES[k])
+        return n_lines, -_INSET_BOXES[k][2], n_points, k
+
+    best = min(range(len(_INSET_BOXES)), key=rank)
+    box = _INSET_BOXES[best]
+    if rank(best)[0] > 0:
+        box = _below_legend(ax) or box  # no free corner: beside the axes if there is room
+    inset = ax.inset_axes(box)
+    inset.tick_params(labelsize=7)
+    return inset
+
+
+def _below_legend(ax):
+    """A box right of the axes under a legend placed there (:func:`_legend_outside`),
+    in axes fractions, or None when the legend leaves too little room."""
+    legend = ax.get_legend()
+    if legend is None:
+        return None
+    ax.figure.canvas.draw()
+    box = legend.get_window_extent().transformed(ax.transAxes.inverted())
+    height = box.y0 - 0.12 - 0.1  # the panel's x label below it, a gap above
+    if box.x0 < 1.0 or height < 0.3:
+        return None
+    return (box.x0 + 0.1, 0.12, max(box.width - 0.1, 0.28), min(height, 0.4))
+
+
+def _main_group(curves):
+    """The curves of the (dim, L, z, κ, attached) group with the most curves."""
+    groups = defaultdict(list)
+    for c in curves:
+        groups[tuple(_token(c[k]) for k in ("dim", "L", "z", "kappa", "attached"))].append(c)
+    best = max(sorted(groups), key=lambda g: len(groups[g]))
+    return groups[best]
+
+
+def _phi0_colors(curves, cmap):
+    return _label_colors([_token(c["phi0"]) for c in curves], cmap)[0]
+
+
+def _jamming_ticks(ax, curves, colors, phi_j):
+    """A short tick on the ε axis at ε_j = φ0/φ_j − 1 of each φ0 > 0 within the data."""
+    eps = np.concatenate([np.asarray(c["eps"], float) for c in curves])
+    lo, hi = np.nanmin(eps), np.nanmax(eps)
+    drawn = False
+    for phi in sorted({_token(c["phi0"]) for c in curves}):
+        eps_j = phi / phi_j - 1.0
+        if phi > 0 and lo <= eps_j <= hi:
+            ax.plot([eps_j, eps_j], [0.0, 0.07], transform=ax.get_xaxis_transform(),
+                    color=colors[phi], linewidth=2.5, solid_capstyle="butt", gid="eps_j",
+                    clip_on=False)
+            drawn = True
+    if drawn:
+        return [(Line2D([], [], color="k", marker="|", linestyle="none", markersize=9,
+                        markeredgewidth=2),
+                 rf"$\varepsilon_j = \phi_0/{phi_j:g} - 1$")]
+    return []
+
+
+def _eps_c_ext_text(eps_c_ext):
+    if not eps_c_ext:
+        return r"$\varepsilon_{c,\mathrm{ext}}$: not given"
+    used = eps_c_ext.get("used")
+    values = []
+    for name, text in (("inflection", "inflection of log G"),
+                       ("half_stretch", r"$\mathcal{H}_S/\mathcal{H} = 1/2$")):
+        v = eps_c_ext.get(name)
+        if v is not None and np.isfinite(float(v)) and (used is None or used == name):
+            values.append(f"{float(v):.3g} ({text})")
+    if not values:
+        return r"$\varepsilon_{c,\mathrm{ext}}$: not measured"
+    return r"$\varepsilon_{c,\mathrm{ext}}$ = " + ", ".join(values)
+
+
+def _check_eps_c_ext(eps_c_ext):
+    if eps_c_ext is None:
+        return None
+    if not isinstance(eps_c_ext, dict) or not {"inflection", "half_stretch"} <= set(eps_c_ext):
+        raise ValueError("eps_c_ext must be a dict with 'inflection' and 'half_stretch' "
+                         f"(floats, NaN allowed), got {eps_c_ext!r}")
+    for name in ("inflection", "half_stretch"):
+        try:
+            float(eps_c_ext[name])
+        except (TypeError, ValueError):
+            raise ValueError(f"eps_c_ext[{name!r}] must be a float, got "
+                             f"{eps_c_ext[name]!r}") from None
+    if eps_c_ext.get("used") not in (None, "inflection", "half_stretch"):
+        raise ValueError(f"eps_c_ext['used'] must be 'inflection' or 'half_stretch', got "
+                         f"{eps_c_ext['used']!r}")
+    return eps_c_ext
+
+
+def _cell_edges(values):
+    """Edges of cells centred on sorted ``values``: halfway to each neighbour, the
+    ends as far out as the nearest neighbour (±0.005 for a single value)."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 1:
+        return values - 0.005, values + 0.005
+    mid = 0.5 * (values[1:] + values[:-1])
+    lo = np.concatenate([[values[0] - (mid[0] - values[0])], mid])
+    hi = np.concatenate([mid, [values[-1] + (values[-1] - mid[-1])]])
+    return lo, hi
+
+
+def _modulus_map(ax, curves, table, phi_j, cmap):
+    """Fig. S8: every measured (φ0, ε) of the curves as a cell coloured by log10 G.
+
+    Each cell spans its strain step (halfway to the neighbouring strains) and
+    70 % of the φ0 spacing (of 0.1 at most); points with G ≤ 0 are crosses.
+    """
+    by_phi = defaultdict(list)
+    for c in curves:
+        by_phi[_token(c["phi0"])].append(c)
+    phi_values = np.array(sorted(by_phi), dtype=float)
+    # the paper's φ0 step 0.1 at most, so that sparse φ0 give narrow columns
+    spacing = 0.1 if len(phi_values) < 2 else min(0.1, float(np.min(np.diff(phi_values))))
+    half_width = 0.35 * spacing
+    cells, logg, bad, eps_seen = [], [], [], []
+    for phi, members in sorted(by_phi.items()):
+        eps, mean, _, _ = _seed_mean([(np.asarray(c["eps"], float), np.asarray(c["G"], float))
+                                      for c in members])
+        finite = np.isfinite(mean)
+        eps, mean = eps[finite], mean[finite]
+        if not len(eps):
+            continue
+        eps_seen.extend(eps)
+        lo, hi = _cell_edges(eps)
+        for e0, e1, g, e in zip(lo, hi, mean, eps):
+            if g > 0:
+                cells.append([(phi - half_width, e0), (phi + half_width, e0),
+                              (phi + half_width, e1), (phi - half_width, e1)])
+                logg.append(np.log10(g))
+            else:
+                bad.append((phi, e))
+    if not eps_seen:
+        raise ValueError("rows: no finite G to map")
+    if cells:
+        coll = PolyCollection(cells, array=np.asarray(logg), cmap=cmap, edgecolors="face",
+                              linewidths=0.2, zorder=3, gid="G_points")
+        ax.add_collection(coll)
+        ax.figure.colorbar(coll, ax=ax, label=r"$\log_{10} G$ (mean over samples)")
+    if bad:
+        b = np.array(bad, dtype=float)
+        ax.plot(b[:, 0], b[:, 1], "x", color="0.35", ms=6, zorder=4, gid="G_nonpositive",
+                label=r"$G \leq 0$")
+    pad = 0.5 * spacing
+    xlim = (phi_values.min() - pad, phi_values.max() + pad)
+    ylo, yhi = min(eps_seen), max(eps_seen)
+    lines_lo = []
+    xs = np.linspace(max(xlim[0], 0.0), xlim[1], 100)
+    ax.plot(xs, xs / phi_j - 1.0, "k--", lw=1.2, zorder=2, gid="pred_j",
+            label=rf"$\varepsilon_j = \phi_0/\phi_j - 1$, $\phi_j = {phi_j:g}$")
+    if table:
+        pts = sorted(table.items())
+        px = np.array([p for p, _ in pts])
+        py = np.array([m for _, (m, _) in pts])
+        sd = np.array([s for _, (_, s) in pts])
+        ax.errorbar(px, py, yerr=np.where(np.isfinite(sd), sd, 0.0), color="tab:red",
+                    marker="o", ms=5, lw=1.3, capsize=3, zorder=5, gid="pred_c",
+                    label=r"predicted $\varepsilon_c(\phi_0, z)$")
+        inside = (px >= xlim[0]) & (px <= xlim[1])
+        lines_lo.extend(py[inside])
+    # the jamming line must show: down to its value at the largest φ0
+    lines_lo.append(max(-1.0, phi_values.max() / phi_j - 1.0))
+    bottom = min([ylo] + lines_lo)
+    span = yhi - bottom
+    ax.set_xlim(*xlim)
+    ax.set_ylim(max(-1.0, bottom - 0.06 * span - 0.01), yhi + 0.06 * span + 0.01)
+    ax.axhline(0.0, color="0.75", lw=0.8, zorder=0)
+    ax.set_xlabel(r"initial volume fraction $\phi_0$")
+    ax.set_ylabel(_EPS_LABEL)
+    return ax
+
+
+def _series(curves, name):
+    """Sets of curves that differ in ``name`` only (besides the seed); each set with
+    more than one value of it, keyed by the fixed parameters."""
+    others = [k for k in _SAMPLE_KEYS if k != name]
+    sets = defaultdict(list)
+    for c in curves:
+        sets[tuple((k, _token(c[k])) for k in others)].append(c)
+    return {fixed: members for fixed, members in sorted(sets.items(), key=lambda s: str(s[0]))
+            if len({_token(c[name]) for c in members}) > 1}
+
+
+def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix=""):
+    r"""Write the composite's rheology figures (Fig. 4; Figs. S6-S8, S12) as PNG files.
+
+    The rows are joined into curves by :func:`asestiff.analysis.rheology_curves`
+    (rows of other models are ignored). The curves are grouped by (dim, L, z,
+    κ, attached); the standard figures show the group with the most curves:
+
+    - ``{prefix}fig4a_G.png``: G against ε (log), compression and extension,
+      one line per φ0 (mean ± 1 sd over samples), with a tick on the ε axis at
+      the jamming strain ε_j = φ0/φ_j − 1 (φ_j = :data:`PHI_J`) where it lies
+      within the data; the title gives the parameters, samples per φ0 and how
+      G was measured (the protocol's first method).
+    - ``{prefix}fig4b_HS.png``: H_S/H against ε; inset the nonaffinity Γ of
+      the inclusions against ε < 0 (log where positive), when measured.
+    - ``{prefix}fig4c_collapse.png`` (with ``eps_c``): G/G0 against ε/ε_c(φ0)
+      under compression; inset H_S/H against ε/ε_c; the title states ε_c,ext
+      and the ε_c used. Not written (a warning says so) when no curve at the
+      φ0 of ``eps_c`` reached ε < 0.
+    - ``{prefix}fig4d_map.png``: the (φ0, ε) plane, each measured point
+      coloured by log10 G (Fig. S8), with the jamming line ε_j = φ0/φ_j − 1
+      and, with ``eps_c``, the predicted ε_c(φ0).
+    - ``{prefix}G_methods.png`` (when curves have both ``G_fd`` and
+      ``G_hessian``): G_fd/G_hessian − 1 against ε (symlog), where the paper's
+      secant and the linear-response modulus differ.
+    - ``{prefix}extension_G.png`` (with ``eps_c_ext``): G (log) of the φ0 = 0
+      curves against ε ≥ 0 with both ε_c,ext definitions as vertical lines,
+      and H_S/H on a twin axis.
+    - ``{prefix}series_{name}.png`` for each name of z, kappa, attached that takes
+      several values among curves otherwise equal (Figs. S6, S7, S12): G
+      against ε coloured by it, one panel per set of fixed parameters.
+
+    Parameters
+    ----------
+    rows : iterable of mapping
+        Rows of :func:`asestiff.store.read_rows` (any models).
+    outdir : str or path-like
+        Folder to write into (created if needed).
+    eps_c : dict, optional
+        ``{phi0: predicted ε_c(φ0, z) < 0}`` (floats, or mappings with
+        ``'mean'`` and ``'sd'`` as :func:`asestiff.analysis.rope_critical_strain`
+        returns); NaN entries are skipped.
+    eps_c_ext : dict, optional
+        ``{'inflection': float, 'half_stretch': float}`` (NaN allowed), ε_c,ext of
+        the φ0 = 0 curves (:func:`asestiff.analysis.critical_extension_strain`);
+        an optional ``'used'`` names the definition behind ``eps_c``.
+    dpi : int
+        Resolution of the PNG files.
+    prefix : str
+        Prepended to every file name.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, in the order above; empty when no row is a composite
+        (fiber) row.
+    """
+    from .analysis import rheology_curves
+
+    table = _eps_c_table(eps_c) if eps_c is not None else None
+    eps_c_ext = _check_eps_c_ext(eps_c_ext)
+    curves = rheology_curves(list(rows))
+    if not curves:
+        return []
+    outdir = Path(outdir)
+    written = []
+
+    def write(fig, name):
+        written.append(save_figure(fig, outdir / f"{prefix}{name}", dpi=dpi, close=True))
+
+    def figure(figsize=(8.2, 4.6)):
+        return plt.subplots(figsize=figsize)
+
+    main = _main_group(curves)
+    dim = int(main[0]["dim"])
+    phi_j = PHI_J[dim]
+    colors = _phi0_colors(main, "viridis")
+    title = _rheology_title(main)
+    # inputs checked before anything is written
+    if table is not None and not any(_key(c["phi0"]) in table for c in main):
+        raise ValueError(f"eps_c: no entry for any phi0 of the curves (eps_c has "
+                         f"{sorted(table)}, the curves {sorted({_key(c['phi0']) for c in main})})")
+    empty = [c for c in main if _key(c["phi0"]) == 0.0]
+    if eps_c_ext is not None and not any((np.asarray(c["eps"], float) > 0).any() for c in empty):
+        raise ValueError("eps_c_ext: the curves have no phi0 = 0 sample under extension "
+                         "(eps > 0) to mark it on")
+    figs = []
+    try:
+        # Fig. 4a
+        fig, ax = figure()
+        figs.append(fig)
+        _curve_plot(main, ax, "G", colors=colors)
+        _legend_outside(ax, _jamming_ticks(ax, main, colors, phi_j))
+        ax.set_title(title, fontsize="medium")
+        write(fig, "fig4a_G.png")
+
+        # Fig. 4b
+        fig, ax = figure()
+        figs.append(fig)
+        _curve_plot(main, ax, "stretch_fraction", log=False, colors=colors)
+        ax.set_ylim(-0.02, 1.02)
+        _legend_outside(ax)
+        with_gamma = [c for c in main if "nonaffinity" in c and np.isfinite(
+            np.asarray(c["nonaffinity"], float)[np.asarray(c["eps"], float) < 0]).any()]
+        if with_gamma:
+            gamma = np.concatenate([np.asarray(c["nonaffinity"], float)[
+                np.asarray(c["eps"], float) < 0] for c in with_gamma])
+            inset = _inset(ax)
+            gamma = gamma[np.isfinite(gamma)]
+            # log only where it helps: Γ > 0 over more than a decade
+            log_gamma = bool(gamma.min() > 0 and gamma.max() / gamma.min() > 10)
+            _curve_plot(with_gamma, inset, "nonaffinity", log=log_gamma,
+                        colors=colors, side="compression", legend=False,
+                        style=dict(markersize=2.5, linewidth=1.0))
+            inset.set_xlabel(r"$\varepsilon$", fontsize=8, labelpad=1)
+            inset.set_ylabel(r"$\Gamma$", fontsize=8, labelpad=1)
+            for line in inset.lines:
+                if line.get_gid() == "zero":
+                    line.remove()
+        ax.set_title(title, fontsize="medium")
+        write(fig, "fig4b_HS.png")
+
+        # Fig. 4c
+        collapse = table is not None
+        if collapse:
+            matched = [c for c in main if _key(c["phi0"]) in table]
+            compressed = [c for c in matched if np.isfinite(np.asarray(c["G"], float)[
+                np.asarray(c["eps"], float) < 0]).any()]
+            if not compressed:
+                warnings.warn("rheology_figures: fig4c_collapse.png not written: no curve "
+                              "at the phi0 of eps_c has a compressed state (eps < 0)",
+                              RuntimeWarning, stacklevel=2)
+                collapse = False
+        if collapse:
+            fig, ax = figure()
+            figs.append(fig)
+            _curve_plot(main, ax, "G", x="eps/eps_c", eps_c=eps_c, normalize="G0",
+                        colors=colors)
+            _legend_outside(ax, [(Line2D([], [], color="0.5", ls="--", lw=0.9),
+                                  r"$\varepsilon = \varepsilon_c(\phi_0, z)$")])
+            inset = _inset(ax)
+            _curve_plot(main, inset, "stretch_fraction", x="eps/eps_c", eps_c=eps_c,
+                        log=False, colors=colors, legend=False,
+                        style=dict(markersize=2.5, linewidth=1.0))
+            inset.set_ylim(-0.02, 1.02)
+            inset.set_xlabel(r"$\varepsilon/\varepsilon_c$", fontsize=8, labelpad=1)
+            inset.set_ylabel(r"$\mathcal{H}_S/\mathcal{H}$", fontsize=8, labelpad=1)
+            used = [(p, m) for p, (m, _) in sorted(table.items())
+                    if any(_key(c["phi0"]) == p for c in main)]
+            listed = ", ".join(f"{p:g}: {m:.3g}" for p, m in used)
+            ax.set_title(_rheology_title(main, _eps_c_ext_text(eps_c_ext)
+                                         + rf"; $\varepsilon_c(\phi_0)$ = {listed}"),
+                         fontsize="medium")
+            write(fig, "fig4c_collapse.png")
+
+        # Fig. 4d / S8
+        fig, ax = figure((7.4, 4.8))
+        figs.append(fig)
+        _modulus_map(ax, main, table, phi_j, "viridis")
+        ax.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3,
+                  frameon=False)
+        ax.set_title(title, fontsize="medium")
+        write(fig, "fig4d_map.png")
+
+        # G_fd against G_hessian
+        both = [c for c in main if "G_fd" in c and "G_hessian" in c]
+        if both:
+            derived = []
+            for c in both:
+                d = dict(c)
+                fd, h = np.asarray(c["G_fd"], float), np.asarray(c["G_hessian"], float)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    d["G_methods"] = np.where(h != 0, fd / h - 1.0, np.nan)
+                derived.append(d)
+            fig, ax = figure()
+            figs.append(fig)
+            # no bands: the sign of the difference varies between samples
+            _curve_plot(derived, ax, "G_methods", log=False, colors=colors, band=False)
+            values = np.concatenate([np.abs(d["G_methods"]) for d in derived])
+            values = values[np.isfinite(values) & (values > 0)]
+            linthresh = float(10 ** np.floor(np.log10(np.percentile(values, 10)))) \
+                if len(values) else 1e-3
+            ax.set_yscale("symlog", linthresh=linthresh)
+            ax.margins(y=0.08)
+            ax.axhline(0.0, color="0.5", lw=0.8, zorder=0)
+            _legend_outside(ax)
+            ax.set_title(title.split("\n")[0] + "\n" + r"secant $G_\mathrm{fd}$ against "
+                         r"linear response $G_\mathrm{hessian}$ "
+                         f"(symlog, linear within ±{linthresh:.0e})", fontsize="medium")
+            write(fig, "G_methods.png")
+
+        # ε_c,ext of the empty networks
+        if eps_c_ext is not None:
+            fig, ax = figure()
+            figs.append(fig)
+            _curve_plot(empty, ax, "G", side="extension", label=None, legend=False,
+                        colors={None: "tab:blue"})
+            next(ln for ln in ax.lines if ln.get_gid() == "curve").set_label(r"$G$ (left)")
+            twin = ax.twinx()
+            _curve_plot(empty, twin, "stretch_fraction", side="extension", log=False,
+                        label=None, legend=False, colors={None: "tab:orange"},
+                        style=dict(linestyle="--", marker="s", markersize=3))
+            next(ln for ln in twin.lines if ln.get_gid() == "curve").set_label(
+                r"$\mathcal{H}_S/\mathcal{H}$ (right)")
+            for line in twin.lines:
+                if line.get_gid() == "zero":
+                    line.remove()
+            twin.set_ylim(-0.02, 1.02)
+            twin.axhline(0.5, color="tab:orange", lw=0.7, ls=":", zorder=0)
+            twin.set_ylabel(_RHEOLOGY_LABELS["stretch_fraction"], color="tab:orange")
+            ax.set_ylabel(_RHEOLOGY_LABELS["G"], color="tab:blue")
+            for name, ls, text in (("inflection", "-.", "inflection of $\\log G$"),
+                                   ("half_stretch", ":",
+                                    r"$\mathcal{H}_S/\mathcal{H} = 1/2$")):
+                v = float(eps_c_ext[name])
+                if np.isfinite(v):
+                    ax.axvline(v, color="k", ls=ls, lw=1.1, gid=f"eps_c_ext_{name}",
+                               label=rf"$\varepsilon_{{c,\mathrm{{ext}}}} = {v:.3g}$ ({text})")
+            handles, texts = [], []
+            for a in (ax, twin):
+                h, t = a.get_legend_handles_labels()
+                handles += h
+                texts += t
+            ax.legend(handles, texts, fontsize="small", loc="upper left", framealpha=0.9)
+            ax.set_title(_rheology_title(empty).replace("per $\\phi_0$", "at $\\phi_0 = 0$"),
+                         fontsize="medium")
+            write(fig, "extension_G.png")
+
+        # κ, z and attached series (Figs. S6, S7, S12)
+        for name in ("z", "kappa", "attached"):
+            sets = _series(curves, name)
+            if not sets:
+                continue
+            n = len(sets)
+            ncols = min(n, 3)
+            nrows = -(-n // ncols)
+            fig, axes = plt.subplots(nrows, ncols, figsize=(5.6 * ncols, 4.4 * nrows),
+                                     squeeze=False)
+            figs.append(fig)
+            for ax, (fixed, members) in zip(axes.flat, sets.items()):
+                _curve_plot(members, ax, "G", label=name)
+                ax.set_title(", ".join(_param_text(k, v) for k, v in fixed), fontsize="medium")
+            for ax in list(axes.flat)[n:]:
+                ax.set_visible(False)
+            symbol = {"attached": "attached or detached inclusions"}.get(
+                name, f"${_SYMBOLS[name]}$")
+            first = next(iter(sets.values()))
+            fig.suptitle(f"$G(\\varepsilon)$ against {symbol}; {_method_text(first)}")
+            fig.tight_layout()
+            write(fig, f"series_{name}.png")
+    finally:
+        for fig in figs:
+            plt.close(fig)
+    return written
