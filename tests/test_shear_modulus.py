@@ -105,7 +105,7 @@ def test_zero_modes_are_removed_exactly():
     atoms.calc = FiberCalculator(bonds, np.append(calc.rest_lengths, 0.5), shifts, mu=1.0)
     res = ShearModulus(atoms, method="hessian").run()
     assert res.G == pytest.approx(np.sqrt(3) / 4, rel=LATTICE_RTOL)
-    assert res.details["zero_modes"] == dict(translations=2, empty_rows=2, pivots=1)
+    assert res.details["zero_modes"] == dict(translations=2, empty_rows=2, pivots=1, marginal=0)
     assert res.details["n_zero_modes"] == 5
     assert res.details["residual"] < 1e-12 and res.converged
     fd = ShearModulus(atoms, dgamma=1e-3).run()
@@ -303,3 +303,19 @@ def test_cell_must_be_a_protocol_strain():
     with pytest.raises(ValueError, match="reference_cell"):
         ShearModulus(atoms, reference_cell=ref)
     assert strain_of_cell(ref, ref, 2) == (0.0, 0.0)
+
+
+def test_marginal_mode_is_pinned_not_called_unstable():
+    # L = 6, φ0 = 0.3 at ε = 0.1: one node between two collinear bonds has a transverse
+    # curvature of −2e-9 (quartic energy along it): a marginal mode, pinned; G unchanged.
+    atoms = fiber_network(z=4.0, phi0=0.3, L=6, seed=0)
+    path = QuasistaticPath(atoms)
+    path.relax(1e-10, 100000)
+    path.strain(0.1)
+    assert path.relax(1e-10, 100000).converged
+    hess = ShearModulus(path, method="hessian").run()
+    assert hess.converged and hess.details["n_negative_pivots"] == 0
+    assert hess.details["zero_modes"]["marginal"] >= 1
+    assert hess.details["residual"] < 1e-8
+    fd = ShearModulus(path, dgamma=1e-4, fmax=FMAX).run()
+    assert fd.G == pytest.approx(hess.G, rel=1e-3)

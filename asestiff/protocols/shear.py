@@ -145,15 +145,19 @@ def _factor(h, keep, shift=0.0):
                     options=dict(SymmetricMode=True))
 
 
-def _tiny_pivots(lu, diag_keep, pivot_tol):
-    """Positions (into ``keep``) of pivots below ``pivot_tol`` times their own diagonal."""
+def _tiny_pivots(lu, diag_keep, pivot_tol, marginal_tol=0.0):
+    """Positions (into ``keep``) of pivots below ``pivot_tol`` times their own diagonal,
+    and of negative ones above −``marginal_tol`` times it; the pivots; the column of each
+    pivot; the number of those marginal negative ones."""
     d = lu.U.diagonal()
     col = np.argsort(lu.perm_c)  # pivot k eliminates column col[k]
     tiny = np.abs(d) < pivot_tol * diag_keep[col]
-    return col[tiny], d, col
+    marginal = (d < 0) & ~tiny & (-d < marginal_tol * diag_keep[col])
+    return col[tiny | marginal], d, col, int(marginal.sum())
 
 
-def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max_passes=8):
+def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max_passes=8,
+                         marginal_tol=1e-6):
     r"""G = (born − Ξᵀ H⁺ Ξ) / V with the zero modes of H removed exactly.
 
     Parameters
@@ -172,13 +176,20 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         Pivots below ``pivot_tol · H_kk`` (the dof's own diagonal) are zero modes.
     max_passes : int
         Factorisations at most (each pins the dofs of the zero pivots found).
+    marginal_tol : float
+        Negative pivots above ``−marginal_tol · H_kk`` are *marginal* modes, pinned
+        like zero modes: a node between two collinear bonds under a compression of
+        round-off size has a transverse curvature of −1e-11 relative, held by
+        bending at quartic order (measured: energy ∝ s⁴ along it), and a
+        relaxation to fmax = 1e-10 stops at that quadratic saddle. Pinning is
+        exact when Ξ does not load the mode, which the all-dof residual checks.
 
     Returns
     -------
     G : float
     info : dict
-        ``n_zero_modes`` (translations + empty rows + zero pivots, and each
-        of them), ``n_negative_pivots``, ``min_pivot`` (relative to its diagonal), ``residual``
+        ``n_zero_modes`` (translations + empty rows + zero pivots + marginal
+        modes, and each of them in ``zero_modes``), ``n_negative_pivots``, ``min_pivot`` (relative to its diagonal), ``residual``
         (‖H u − Ξ‖∞ / ‖Ξ‖∞ on all dofs), ``xi_total`` (relative), ``passes``,
         ``symmetric_pivoting``, ``pinned`` (dof indices), ``u`` (the solution of
         H u = Ξ: the relaxation under a shear dγ is −u dγ).
@@ -199,28 +210,30 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     # Pin the translation row with the stiffest diagonal: it belongs to the rigid backbone.
     row = int(np.argmax(diag[translations].sum(axis=1)))
     pinned[translations[row]] = True
-    n_pivot_zero = 0
+    n_pivot_zero = n_marginal = 0
     for passes in range(1, max_passes + 1):
         keep = np.flatnonzero(~pinned)
         # Detection on H + s diag(H), s = pivot_tol / 1000: no pivot is then exactly
         # zero, so SuperLU keeps to diagonal (symmetric) pivots, and a zero mode's pivot
         # is ~s H_kk, far below pivot_tol H_kk, while a soft mode's is unchanged.
         lu = _factor(h, keep, shift=1e-3 * pivot_tol)
-        found, _, _ = _tiny_pivots(lu, diag[keep], pivot_tol)
+        found, _, _, marginal = _tiny_pivots(lu, diag[keep], pivot_tol, marginal_tol)
+        n_marginal += marginal
         if not np.array_equal(lu.perm_r, lu.perm_c):
             raise RuntimeError("linear_shear_modulus: SuperLU left the diagonal pivots; "
                                "the zero-mode detection needs a symmetric elimination")
         pinned[keep[found]] = True
-        n_pivot_zero += len(found)
+        n_pivot_zero += len(found) - marginal
         keep = np.flatnonzero(~pinned)
         lu = _factor(h, keep)
-        again, d, _ = _tiny_pivots(lu, diag[keep], pivot_tol)
+        again, d, _, marginal = _tiny_pivots(lu, diag[keep], pivot_tol, marginal_tol)
         if not len(again):
             break
         # A zero mode's tiny pivot lands on whichever of its dofs is eliminated last,
         # which depends on the ordering: pin what this factorisation found as well.
         pinned[keep[again]] = True
-        n_pivot_zero += len(again)
+        n_pivot_zero += len(again) - marginal
+        n_marginal += marginal
     else:
         raise RuntimeError(f"linear_shear_modulus: zero pivots remain after {max_passes} "
                            "factorisations")
@@ -239,8 +252,9 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     residual = float(np.abs(h @ u - xi).max()) / max(xi_scale, 1e-6 * scale * spacing, 1e-300)
     g = (born - float(xi @ u)) / volume
     info = dict(
-        n_zero_modes=int(dim + empty.sum() + n_pivot_zero),
-        zero_modes=dict(translations=dim, empty_rows=int(empty.sum()), pivots=n_pivot_zero),
+        n_zero_modes=int(dim + empty.sum() + n_pivot_zero + n_marginal),
+        zero_modes=dict(translations=dim, empty_rows=int(empty.sum()), pivots=n_pivot_zero,
+                        marginal=n_marginal),
         n_negative_pivots=n_negative,
         min_pivot=min_pivot,
         residual=residual,
