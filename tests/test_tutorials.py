@@ -57,3 +57,26 @@ def test_fiber_composite_tutorial_quick(tmp_path, capsys):
     again = tutorial.main(["--quick", "--outdir", str(tmp_path)])
     assert again["steps"] == steps
     assert "resuming after eps = -0.050" in capsys.readouterr().out
+
+
+def test_rheology_tutorial_quick(tmp_path, capsys):
+    """Fig. 4 pipeline at L = 6: sweeps, ε_c,ext, rope prediction, collapse, figures, resume."""
+    pytest.importorskip("matplotlib")
+    tutorial = _load("03_rheology")
+    argv = ["--quick", "--outdir", str(tmp_path), "--workers", "1",
+            "--parts", "fig4", "ext", "rope", "kappa"]
+    written = tutorial.main(argv)
+    out = capsys.readouterr().out
+    assert "Fig. 4: 4 computed" in out and "eps_c,ext: 1 computed, 1 resumed" in out
+    assert "rope model: 2 computed" in out and "kappa series: 6 computed" in out
+    assert "eps_c,ext (phi0 = 0, 2 seeds): inflection of log G" in out
+    assert "predicted eps_c(phi0, z = 4)" in out
+    names = {p.name for p in written}
+    for name in ("quick_fiber3d_L6_fig4a_G.png", "quick_fiber3d_L6_fig4b_HS.png",
+                 "quick_fiber3d_L6_fig4c_collapse.png", "quick_fiber3d_L6_fig4d_map.png",
+                 "quick_fiber3d_L6_series_kappa.png"):
+        assert name in names
+    assert all(p.stat().st_size > 0 for p in written)
+    tutorial.main(argv)
+    again = capsys.readouterr().out
+    assert "Fig. 4: 0 computed, 4 resumed" in again and "kappa series: 0 computed, 6 resumed" in again

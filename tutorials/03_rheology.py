@@ -1,0 +1,213 @@
+"""Tutorial 3: rheology of the composite, G(ε), and the rope-model collapse (Fig. 4, S6-S12).
+
+Every result goes into a resumable ``ase.db`` database (one row per sample and
+strain branch, :class:`asestiff.RheologySweep`), so a rerun continues where the
+last one stopped; the figures are made from the databases at the end.
+
+1. Fig. 4 (paper size): 3D packing-derived networks, L = 15, z = 4, κ = 1e-4,
+   φ0 ∈ {0, 0.1, ..., 0.5}; compression (stopped at jamming, H_R/H > ½) and
+   extension; G at every step by the paper's ±dγ = 0.01 finite differences
+   (the ``G`` column) and by exact linear response (``G_hessian``).
+2. ε_c,ext: the φ0 = 0 networks under extension, over several seeds; both
+   definitions (inflection of log G; H_S/H = ½).
+3. The rope model at λ_c = 1 + ε_c,ext over the same φ0 (3D, N = 1000), for the
+   predicted ε_c(φ0, z) and the collapse of Fig. 4c.
+4. Beyond the paper's main figures, at L = 10 (stated on each figure): κ
+   dependence (S6), z dependence (S7), detached inclusions (S12); 2D z = 3
+   networks (S10).
+
+    python tutorials/03_rheology.py --quick          # small sizes, a minute or two
+    python tutorials/03_rheology.py --parts fig4 ext rope --workers 2
+    python tutorials/03_rheology.py                  # everything (many CPU-hours)
+
+Strain step: dε = 0.025 (the paper's is 0.01; 2.5× fewer relaxations, measured cost
+below). The ``asestiff rheology`` command with the same flags resumes the same
+tasks.
+"""
+
+import argparse
+import json
+import math
+import os
+
+import numpy as np
+
+import asestiff
+from asestiff import PhaseDiagram, RheologySweep, analysis, store
+
+#: The Fig. 4 protocol (passed whole, so the task keys record it).
+PROTOCOL = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.4, method=["finite-difference", "hessian"])
+#: The rope model's protocol: tutorial 1's (the CLI default).
+ROPE_PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4,
+                     decide_safety=1.0, floppy_fraction=0.5, refine_search="bisect")
+PHI0 = (0.0, 0.4, 0.5, 0.3, 0.2, 0.1)
+PARTS = ("fig4", "ext", "rope", "kappa", "z", "detached", "2d")
+
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="small sizes (tests)")
+    p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
+    p.add_argument("--samples", type=int, default=1, help="seeds per phi0 for Fig. 4")
+    p.add_argument("--ext-samples", type=int, default=4, help="seeds of the phi0 = 0 extension")
+    p.add_argument("--rope-samples", type=int, default=4, help="rope-model seeds per point")
+    p.add_argument("--lambda-c", type=float, nargs="+", default=[1.2, 1.3],
+                   help="rope-model lambda_c values (1 + eps_c,ext is interpolated)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    p.add_argument("--outdir", default="results", help="databases")
+    p.add_argument("--figures", default="docs/figures", help="PNGs")
+    args = p.parse_args(argv)
+    args.L, args.L_series, args.n_rope, args.L_2d = 15, 10, 1000, 40
+    args.phi0, args.protocol = PHI0, dict(PROTOCOL)
+    args.prefix = ""
+    if args.quick:
+        args.L, args.L_series, args.n_rope, args.L_2d = 6, 6, 60, 12
+        args.phi0 = (0.0, 0.3)
+        args.protocol = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.3, method=["hessian"])
+        args.ext_samples, args.rope_samples, args.lambda_c = 2, 1, [1.1, 1.3]
+        args.outdir = args.figures = os.path.join(args.outdir, "quick_rheology")
+        args.prefix = "quick_"
+    return args
+
+
+def run(sweep, label):
+    sweep.run()
+    print(f"{label}: {sweep.n_done} computed, {sweep.n_skipped} resumed, "
+          f"{sweep.n_failed} failed, {sweep.seconds:.0f} s", flush=True)
+    return sweep
+
+
+def main(argv=None):
+    args = parse(argv)
+    os.makedirs(args.outdir, exist_ok=True)
+    os.makedirs(args.figures, exist_ok=True)
+    fig4_db = os.path.join(args.outdir, "fiber3d_fig4.db")
+    series_db = os.path.join(args.outdir, "fiber3d_series.db")
+    fiber2d_db = os.path.join(args.outdir, "fiber2d_z3.db")
+    rope_db = os.path.join(args.outdir, "rope3d_collapse.db")
+    common = dict(protocol=args.protocol, workers=args.workers, progress=False)
+    print(f"asestiff {asestiff.__version__}: {json.dumps(args.protocol)}")
+    parts = set(args.parts)
+    if "fig4" in parts:
+        run(RheologySweep(args.phi0, L=args.L, samples=args.samples, db=fig4_db, **common),
+            "Fig. 4")
+    if "ext" in parts:
+        run(RheologySweep([0.0], L=args.L, branches=("extension",), samples=args.ext_samples,
+                          db=fig4_db, **common), "eps_c,ext")
+    ext = critical_extension(fig4_db, args.L)
+    if "rope" in parts:
+        phi_rope = sorted(v for v in args.phi0 if v > 0)
+        run(PhaseDiagram(3, args.n_rope, phi_rope, lambda_c=args.lambda_c,
+                         samples=args.rope_samples, db=rope_db, protocol=ROPE_PROTOCOL,
+                         workers=args.workers, progress=False), "rope model")
+    if "kappa" in parts:
+        run(RheologySweep([0.4], L=args.L_series, kappa=(1e-3, 1e-4, 1e-5), db=series_db,
+                          **common), "kappa series")
+    if "z" in parts:
+        run(RheologySweep([0.4], L=args.L_series, z=(3.5, 4.0, 4.5), db=series_db, **common),
+            "z series")
+    if "detached" in parts:
+        run(RheologySweep([0.0, 0.2, 0.4], L=args.L_series, attached=False, db=series_db,
+                          **common), "detached inclusions")
+    if "2d" in parts:
+        run(RheologySweep([0.0, 0.4, 0.6], dim=2, L=args.L_2d, z=3.0, db=fiber2d_db,
+                          **common), "2D z = 3")
+    return figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext)
+
+
+def critical_extension(db, L):
+    """ε_c,ext of the φ0 = 0 extension curves in ``db``: per seed and mean ± sd."""
+    if not os.path.exists(db):
+        return None
+    curves = [c for c in analysis.rheology_curves(store.read_rows(db, model="fiber", L=L))
+              if c["phi0"] == 0.0 and "extension" in c["branches"]]
+    if not curves:
+        return None
+    per_seed = {c["seed"]: analysis.critical_extension_strain(c["eps"], c["G"],
+                                                              c["stretch_fraction"])
+                for c in curves}
+    out = dict(per_seed=per_seed, n=len(per_seed))
+    for name in ("inflection", "half_stretch"):
+        values = np.array([v[name] for v in per_seed.values()], dtype=float)
+        values = values[np.isfinite(values)]
+        out[name] = float(values.mean()) if len(values) else float("nan")
+        out[name + "_sd"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
+    print(f"eps_c,ext (phi0 = 0, {out['n']} seeds): inflection of log G "
+          f"{out['inflection']:.3f} ± {out['inflection_sd']:.3f}; H_S/H = 1/2 at "
+          f"{out['half_stretch']:.3f} ± {out['half_stretch_sd']:.3f} (paper: ~0.3)")
+    return out
+
+
+def predicted_critical_strains(rope_db, phi0_values, eps_c_ext):
+    """{φ0: ε_c(φ0, λ_c = 1 + ε_c,ext)} from the rope rows (φ0 without rows left out)."""
+    if eps_c_ext is None or not math.isfinite(eps_c_ext) or not os.path.exists(rope_db):
+        return {}
+    rows = store.read_rows(rope_db)
+    out = {}
+    for phi0 in phi0_values:
+        if phi0 <= 0:
+            continue
+        try:
+            out[phi0] = analysis.rope_critical_strain(rows, phi0, 1.0 + eps_c_ext)["mean"]
+        except ValueError as exc:
+            print(f"note: no prediction at phi0 = {phi0}: {exc}")
+    return out
+
+
+def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
+    from asestiff import plot
+
+    written = []
+    if not os.path.exists(fig4_db):
+        return written
+    rows = store.read_rows(fig4_db, model="fiber", L=args.L)
+    curves = analysis.rheology_curves(rows)
+    table(curves)
+    eps_c_ext = ext["inflection"] if ext else None
+    eps_c = predicted_critical_strains(rope_db, args.phi0, eps_c_ext)
+    if eps_c:
+        # The minimum of each curve with inclusions that has one, against its φ0's ε_c.
+        found = [(analysis.softening_minimum(c["eps"], c["G"]), c["phi0"]) for c in curves
+                 if c["phi0"] in eps_c]
+        pairs = [(m[0], eps_c[phi0]) for m, phi0 in found if m[2]]
+        spread = analysis.collapse_spread([p[0] for p in pairs], [p[1] for p in pairs])
+        print("predicted eps_c(phi0, z = 4) at lambda_c = 1 + %.3f: %s" % (
+            eps_c_ext, ", ".join(f"{k:g}: {v:.3f}" for k, v in sorted(eps_c.items()))))
+        print(f"collapse of the minima of G: relative spread {spread['spread_eps']:.2f} in eps, "
+              f"{spread['spread_scaled']:.2f} in eps/eps_c ({spread['n_curves']} curves)")
+    rheology_figures = getattr(plot, "rheology_figures", None)
+    if rheology_figures is None:
+        print("note: asestiff.plot.rheology_figures is not available; no figures")
+        return written
+    ext_lines = None if not ext else dict(inflection=ext["inflection"],
+                                          half_stretch=ext["half_stretch"])
+    written += rheology_figures(rows, args.figures, eps_c=eps_c or None, eps_c_ext=ext_lines,
+                                prefix=args.prefix + f"fiber3d_L{args.L}_")
+    for db, prefix in ((series_db, f"fiber3d_L{args.L_series}_"),
+                       (fiber2d_db, f"fiber2d_L{args.L_2d}_")):
+        if os.path.exists(db):
+            written += rheology_figures(store.read_rows(db, model="fiber"), args.figures,
+                                        prefix=args.prefix + prefix)
+    for path in written:
+        print(f"wrote {path}")
+    return written
+
+
+def table(curves):
+    """Per curve: G0, the softening minimum, ε_c,ext (extension), convergence."""
+    print(f"{'phi0':>5} {'seed':>4} {'G0':>10} {'eps_min':>8} {'G_min':>10} {'eps_jam':>8} "
+          f"{'inflect':>8} {'HS=1/2':>7} {'max l/l0':>8} {'conv':>5}")
+    for c in curves:
+        e_min, g_min, interior = analysis.softening_minimum(c["eps"], c["G"])
+        ext = analysis.critical_extension_strain(c["eps"], c["G"], c["stretch_fraction"])
+        jam = "-" if c["eps_jam"] is None else f"{c['eps_jam']:.3f}"
+        conv = bool(np.all(c["converged"]) and np.all(c["G_converged"]))
+        print(f"{c['phi0']:5.2f} {c['seed']:4d} {c['G0']:10.3e} "
+              f"{(f'{e_min:.3f}' if interior else 'none'):>8} {g_min:10.3e} {jam:>8} "
+              f"{ext['inflection']:8.3f} {ext['half_stretch']:7.3f} "
+              f"{np.nanmax(c['max_stretch']):8.3f} {str(conv):>5}")
+
+
+if __name__ == "__main__":
+    main()
