@@ -12,9 +12,9 @@ last one stopped; the figures are made from the databases at the end.
    definitions (inflection of log G; H_S/H = ½).
 3. The rope model at λ_c = 1 + ε_c,ext over the same φ0 (3D, N = 1000), for the
    predicted ε_c(φ0, z) and the collapse of Fig. 4c.
-4. Beyond the paper's main figures, at L = 10 (stated on each figure): κ
-   dependence (S6), z dependence (S7), detached inclusions (S12); 2D z = 3
-   networks (S10).
+4. Beyond the paper's main figures, at L = 10 (stated on each figure), with
+   dε = 0.05 and the linear-response G only: κ dependence (S6), z dependence
+   (S7), detached inclusions (S12); 2D z = 3 networks at L = 40 (S10).
 
     python tutorials/03_rheology.py --quick          # small sizes, a minute or two
     python tutorials/03_rheology.py --parts fig4 ext rope --workers 2
@@ -37,6 +37,12 @@ from asestiff import PhaseDiagram, RheologySweep, analysis, store
 
 #: The Fig. 4 protocol (passed whole, so the task keys record it).
 PROTOCOL = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.4, method=["finite-difference", "hessian"])
+#: The φ0 = 0 extension of the further seeds for ε_c,ext (seed 0 is Fig. 4's): the same
+#: strains, linear-response G only (ε_c,ext is measured on G_hessian for every seed).
+EXT_PROTOCOL = dict(PROTOCOL, method=["hessian"])
+#: The series beyond Fig. 4 (κ, z, detached, 2D) at L = 10: linear-response G only and
+#: dε = 0.05, for the trends (the finite differences cost as much as the relaxations).
+SERIES_PROTOCOL = dict(d_eps=0.05, eps_min=-0.35, eps_max=0.4, method=["hessian"])
 #: The rope model's protocol: tutorial 1's (the CLI default).
 ROPE_PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4,
                      decide_safety=1.0, floppy_fraction=0.5, refine_search="bisect")
@@ -59,12 +65,14 @@ def parse(argv=None):
     p.add_argument("--figures", default="docs/figures", help="PNGs")
     args = p.parse_args(argv)
     args.L, args.L_series, args.n_rope, args.L_2d = 15, 10, 1000, 40
-    args.phi0, args.protocol = PHI0, dict(PROTOCOL)
+    args.phi0, args.protocol, args.series_protocol = PHI0, dict(PROTOCOL), dict(SERIES_PROTOCOL)
+    args.ext_protocol = dict(EXT_PROTOCOL)
     args.prefix = ""
     if args.quick:
         args.L, args.L_series, args.n_rope, args.L_2d = 6, 6, 60, 12
         args.phi0 = (0.0, 0.3)
         args.protocol = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.3, method=["hessian"])
+        args.series_protocol = args.ext_protocol = dict(args.protocol)
         args.ext_samples, args.rope_samples, args.lambda_c = 2, 1, [1.1, 1.3]
         args.outdir = args.figures = os.path.join(args.outdir, "quick_rheology")
         args.prefix = "quick_"
@@ -87,14 +95,16 @@ def main(argv=None):
     fiber2d_db = os.path.join(args.outdir, "fiber2d_z3.db")
     rope_db = os.path.join(args.outdir, "rope3d_collapse.db")
     common = dict(protocol=args.protocol, workers=args.workers, progress=False)
+    series = dict(common, protocol=args.series_protocol)
     print(f"asestiff {asestiff.__version__}: {json.dumps(args.protocol)}")
     parts = set(args.parts)
     if "fig4" in parts:
         run(RheologySweep(args.phi0, L=args.L, samples=args.samples, db=fig4_db, **common),
             "Fig. 4")
     if "ext" in parts:
-        run(RheologySweep([0.0], L=args.L, branches=("extension",), samples=args.ext_samples,
-                          db=fig4_db, **common), "eps_c,ext")
+        run(RheologySweep([0.0], L=args.L, branches=("extension",),
+                          samples=args.ext_samples - 1, seed0=1, db=fig4_db,
+                          **dict(common, protocol=args.ext_protocol)), "eps_c,ext")
     ext = critical_extension(fig4_db, args.L)
     if "rope" in parts:
         phi_rope = sorted(v for v in args.phi0 if v > 0)
@@ -103,16 +113,16 @@ def main(argv=None):
                          workers=args.workers, progress=False), "rope model")
     if "kappa" in parts:
         run(RheologySweep([0.4], L=args.L_series, kappa=(1e-3, 1e-4, 1e-5), db=series_db,
-                          **common), "kappa series")
+                          **series), "kappa series")
     if "z" in parts:
-        run(RheologySweep([0.4], L=args.L_series, z=(3.5, 4.0, 4.5), db=series_db, **common),
+        run(RheologySweep([0.4], L=args.L_series, z=(3.5, 4.0, 4.5), db=series_db, **series),
             "z series")
     if "detached" in parts:
         run(RheologySweep([0.0, 0.2, 0.4], L=args.L_series, attached=False, db=series_db,
-                          **common), "detached inclusions")
+                          **series), "detached inclusions")
     if "2d" in parts:
         run(RheologySweep([0.0, 0.4, 0.6], dim=2, L=args.L_2d, z=3.0, db=fiber2d_db,
-                          **common), "2D z = 3")
+                          **series), "2D z = 3")
     return figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext)
 
 
@@ -124,10 +134,17 @@ def critical_extension(db, L):
               if c["phi0"] == 0.0 and "extension" in c["branches"]]
     if not curves:
         return None
-    per_seed = {c["seed"]: analysis.critical_extension_strain(c["eps"], c["G"],
+    # G_hessian: every protocol records it (the further seeds have no G_fd).
+    per_seed = {c["seed"]: analysis.critical_extension_strain(c["eps"], c["G_hessian"],
                                                               c["stretch_fraction"])
                 for c in curves}
     out = dict(per_seed=per_seed, n=len(per_seed))
+    for c in curves:
+        if "G_fd" in c:
+            fd = analysis.critical_extension_strain(c["eps"], c["G_fd"])
+            print(f"eps_c,ext of seed {c['seed']} from the finite-difference G: inflection "
+                  f"{fd['inflection']:.3f} (linear response: "
+                  f"{per_seed[c['seed']]['inflection']:.3f})")
     for name in ("inflection", "half_stretch"):
         values = np.array([v[name] for v in per_seed.values()], dtype=float)
         values = values[np.isfinite(values)]
