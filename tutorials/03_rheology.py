@@ -206,8 +206,39 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
         if os.path.exists(db):
             written += rheology_figures(store.read_rows(db, model="fiber"), args.figures,
                                         prefix=args.prefix + prefix)
+    written += snapshots(fig4_db, args)
     for path in written:
         print(f"wrote {path}")
+    return written
+
+
+def snapshots(db, args, phi0_values=(0.4, 0.5)):
+    """Fig. 3-style pictures from the stored states: the network as built and at the
+    last compression step (whole cell and a middle slab), rebuilt from the row's seed."""
+    from asestiff import fiber_network, plot
+
+    written = []
+    for phi0 in phi0_values:
+        rows = [r for r in store.read_rows(db, model="fiber", L=args.L, branch="compression",
+                                           seed=0) if r["phi0"] == phi0]
+        finals = [a for a in store.read_atoms(db, model="fiber", L=args.L,
+                                              branch="compression", seed=0)
+                  if a.info["phi0"] == phi0]
+        if not rows or not finals:
+            continue
+        row, final = rows[-1], finals[-1]
+        built = fiber_network(z=row["z"], phi0=phi0, L=args.L, dim=row["dim"], seed=0,
+                              kappa=row["kappa"], attached=row["attached"])
+        built.calc.set_reference(built)  # the shifts belong to the built positions
+        frame = built.copy()
+        frame.calc = built.calc
+        frame.set_cell(final.cell, scale_atoms=False)
+        frame.positions[:] = final.positions
+        eps_last = float(np.min(row["data"]["steps"]["eps"]))
+        stem = os.path.join(args.figures, f"{args.prefix}fiber3d_L{args.L}_phi{phi0:g}_fig3")
+        written.append(plot.network_snapshots([built, frame], [0.0, eps_last], stem + ".png"))
+        written.append(plot.network_snapshots([built, frame], [0.0, eps_last],
+                                              stem + "_slab.png", slab=(0.35, 0.65)))
     return written
 
 
