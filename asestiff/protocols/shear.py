@@ -222,6 +222,11 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         if not np.array_equal(lu.perm_r, lu.perm_c):
             raise RuntimeError("linear_shear_modulus: SuperLU left the diagonal pivots; "
                                "the zero-mode detection needs a symmetric elimination")
+        if not len(found):
+            # Nothing to pin: the shifted factors serve the solve (the iterative
+            # refinement below is against H itself, so the 1e-13 shift leaves no trace).
+            _, d, _, _ = _tiny_pivots(lu, diag[keep], pivot_tol, marginal_tol)
+            break
         pinned[keep[found]] = True
         n_pivot_zero += len(found) - marginal
         keep = np.flatnonzero(~pinned)
