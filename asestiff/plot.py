@@ -1669,6 +1669,9 @@ def _method_text(curves):
         protocol = protocol_of(c)
         method = protocol.get("method", defaults["method"].default)
         method = method if isinstance(method, str) else method[0]
+        # A column chosen by rheology_figures(modulus=...) overrides the first method.
+        method = {"G_fd": "finite-difference", "G_hessian": "hessian"}.get(
+            c.get("modulus"), method)
         dgamma = float(protocol.get("dgamma", defaults["dgamma"].default))
         seen.add((method, dgamma))
     if len(seen) > 1:
@@ -1928,7 +1931,18 @@ def _series(curves, name):
             if len({_token(c[name]) for c in members}) > 1}
 
 
-def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix=""):
+def _with_modulus(curve, modulus):
+    """A copy of ``curve`` whose ``G`` (and ``G0``) is its ``modulus`` column."""
+    out = dict(curve)
+    out["G"] = np.asarray(curve[modulus], dtype=float)
+    zero = np.flatnonzero(np.asarray(curve["eps"], dtype=float) == 0.0)
+    out["G0"] = float(out["G"][zero[0]]) if len(zero) else float("nan")
+    out["modulus"] = modulus
+    return out
+
+
+def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix="",
+                     modulus="G"):
     r"""Write the composite's rheology figures (Fig. 4; Figs. S6-S8, S12) as PNG files.
 
     The rows are joined into curves by :func:`asestiff.analysis.rheology_curves`
@@ -1977,6 +1991,11 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
         Resolution of the PNG files.
     prefix : str
         Prepended to every file name.
+    modulus : {'G', 'G_fd', 'G_hessian'}
+        The modulus drawn as G: ``'G'`` each protocol's first method (titles say
+        "mixed methods" when the curves differ in it), or one column for every
+        curve that has it (curves without it are left out), e.g. ``'G_hessian'``
+        for sweeps of which some ran the finite differences and some not.
 
     Returns
     -------
@@ -1986,9 +2005,13 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
     """
     from .analysis import rheology_curves
 
+    if modulus not in ("G", "G_fd", "G_hessian"):
+        raise ValueError(f"modulus must be 'G', 'G_fd' or 'G_hessian', got {modulus!r}")
     table = _eps_c_table(eps_c) if eps_c is not None else None
     eps_c_ext = _check_eps_c_ext(eps_c_ext)
     curves = rheology_curves(list(rows))
+    if modulus != "G":
+        curves = [_with_modulus(c, modulus) for c in curves if modulus in c]
     if not curves:
         return []
     outdir = Path(outdir)

@@ -342,3 +342,13 @@ def test_curve_plot_bad_arguments(curves):
     with pytest.raises(ValueError, match="quantity='nonaffinity'"):
         plot.rheology_curve_plot(curves[:1], quantity="nonaffinity")  # φ0 = 0: all NaN
     plt.close("all")
+
+
+def test_modulus_column_is_drawn_and_named(tmp_path, rows):
+    # G_hessian for every curve: the title names the linear response.
+    import matplotlib.image as mpimg
+    paths = plot.rheology_figures(rows, tmp_path, modulus="G_hessian", prefix="h_")
+    assert any(p.name == "h_fig4a_G.png" for p in paths)
+    assert mpimg.imread(paths[0]).size > 0
+    with pytest.raises(ValueError, match="modulus"):
+        plot.rheology_figures(rows, tmp_path, modulus="G_secant")

@@ -60,6 +60,7 @@ def test_fiber_composite_tutorial_quick(tmp_path, capsys):
 
 
 def test_rheology_tutorial_quick(tmp_path, capsys):
+    # (fig4-linear, z, detached and 2d are the same sweep with other parameters)
     """Fig. 4 pipeline at L = 6: sweeps, ε_c,ext, rope prediction, collapse, figures, resume."""
     pytest.importorskip("matplotlib")
     tutorial = _load("03_rheology")
@@ -72,10 +73,12 @@ def test_rheology_tutorial_quick(tmp_path, capsys):
     assert "eps_c,ext (phi0 = 0, 2 seeds): inflection of log G" in out
     assert "predicted eps_c(phi0, z = 4)" in out
     names = {p.name for p in written}
-    for name in ("quick_fiber3d_L6_fig4a_G.png", "quick_fiber3d_L6_fig4b_HS.png",
-                 "quick_fiber3d_L6_fig4c_collapse.png", "quick_fiber3d_L6_fig4d_map.png",
-                 "quick_fiber3d_L6_series_kappa.png"):
-        assert name in names
+    for name in ("fig4a_G.png", "fig4b_HS.png", "fig4c_collapse.png", "fig4d_map.png",
+                 "G_methods.png", "linear_fig4a_G.png", "linear_fig4c_collapse.png",
+                 "phi0.3_fig3.png"):
+        assert "quick_fiber3d_L6_" + name in names
+    assert "quick_fiber3d_L6_series_kappa.png" in names
+    assert "eps_c,ext of seed 0 from the finite-difference G" in out
     assert all(p.stat().st_size > 0 for p in written)
     tutorial.main(argv)
     again = capsys.readouterr().out

@@ -17,7 +17,7 @@ last one stopped; the figures are made from the databases at the end.
    (S7), detached inclusions (S12); 2D z = 3 networks at L = 40 (S10).
 
     python tutorials/03_rheology.py --quick          # small sizes, a minute or two
-    python tutorials/03_rheology.py --parts fig4 ext rope --workers 2
+    python tutorials/03_rheology.py --parts fig4 fig4-linear ext rope --workers 2
     python tutorials/03_rheology.py                  # everything (many CPU-hours)
 
 Strain step: dε = 0.025 (the paper's is 0.01; 2.5× fewer relaxations, measured cost
@@ -37,9 +37,12 @@ from asestiff import PhaseDiagram, RheologySweep, analysis, store
 
 #: The Fig. 4 protocol (passed whole, so the task keys record it).
 PROTOCOL = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.4, method=["finite-difference", "hessian"])
-#: The φ0 = 0 extension of the further seeds for ε_c,ext (seed 0 is Fig. 4's): the same
-#: strains, linear-response G only (ε_c,ext is measured on G_hessian for every seed).
-EXT_PROTOCOL = dict(PROTOCOL, method=["hessian"])
+#: The same strains with the linear-response G only (a third of the cost): the φ0 = 0
+#: extension of the further seeds for ε_c,ext (seed 0 is Fig. 4's; ε_c,ext is measured on
+#: G_hessian for every seed), and the φ0 of :data:`LINEAR_PHI0` when the machine's
+#: budget leaves no time for their finite differences.
+LINEAR_PROTOCOL = dict(PROTOCOL, method=["hessian"])
+LINEAR_PHI0 = (0.2, 0.1)
 #: The series beyond Fig. 4 (κ, z, detached, 2D) at L = 10: linear-response G only and
 #: dε = 0.05, for the trends (the finite differences cost as much as the relaxations).
 SERIES_PROTOCOL = dict(d_eps=0.05, eps_min=-0.35, eps_max=0.4, method=["hessian"])
@@ -47,7 +50,7 @@ SERIES_PROTOCOL = dict(d_eps=0.05, eps_min=-0.35, eps_max=0.4, method=["hessian"
 ROPE_PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4,
                      decide_safety=1.0, floppy_fraction=0.5, refine_search="bisect")
 PHI0 = (0.0, 0.4, 0.5, 0.3, 0.2, 0.1)
-PARTS = ("fig4", "ext", "rope", "kappa", "z", "detached", "2d")
+PARTS = ("fig4", "fig4-linear", "ext", "rope", "kappa", "z", "detached", "2d")
 
 
 def parse(argv=None):
@@ -66,13 +69,14 @@ def parse(argv=None):
     args = p.parse_args(argv)
     args.L, args.L_series, args.n_rope, args.L_2d = 15, 10, 1000, 40
     args.phi0, args.protocol, args.series_protocol = PHI0, dict(PROTOCOL), dict(SERIES_PROTOCOL)
-    args.ext_protocol = dict(EXT_PROTOCOL)
+    args.ext_protocol = dict(LINEAR_PROTOCOL)
     args.prefix = ""
     if args.quick:
         args.L, args.L_series, args.n_rope, args.L_2d = 6, 6, 60, 12
         args.phi0 = (0.0, 0.3)
-        args.protocol = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.3, method=["hessian"])
-        args.series_protocol = args.ext_protocol = dict(args.protocol)
+        args.protocol = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.3,
+                             method=["finite-difference", "hessian"])
+        args.series_protocol = args.ext_protocol = dict(args.protocol, method=["hessian"])
         args.ext_samples, args.rope_samples, args.lambda_c = 2, 1, [1.1, 1.3]
         args.outdir = args.figures = os.path.join(args.outdir, "quick_rheology")
         args.prefix = "quick_"
@@ -101,6 +105,10 @@ def main(argv=None):
     if "fig4" in parts:
         run(RheologySweep(args.phi0, L=args.L, samples=args.samples, db=fig4_db, **common),
             "Fig. 4")
+    if "fig4-linear" in parts:
+        run(RheologySweep(LINEAR_PHI0 if not args.quick else args.phi0[1:], L=args.L,
+                          samples=args.samples, db=fig4_db,
+                          **dict(common, protocol=args.ext_protocol)), "Fig. 4 (linear G)")
     if "ext" in parts:
         run(RheologySweep([0.0], L=args.L, branches=("extension",),
                           samples=args.ext_samples - 1, seed0=1, db=fig4_db,
@@ -199,8 +207,15 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
         return written
     ext_lines = None if not ext else dict(inflection=ext["inflection"],
                                           half_stretch=ext["half_stretch"])
+    # The paper's G (finite differences) where it was measured; the linear-response G
+    # of every curve (all protocols record it) in a second set.
+    paper = [r for r in rows if str(r.get("method", "")).startswith("finite-difference")]
+    if paper:
+        written += rheology_figures(paper, args.figures, eps_c=eps_c or None,
+                                    eps_c_ext=ext_lines, prefix=args.prefix + f"fiber3d_L{args.L}_")
     written += rheology_figures(rows, args.figures, eps_c=eps_c or None, eps_c_ext=ext_lines,
-                                prefix=args.prefix + f"fiber3d_L{args.L}_")
+                                modulus="G_hessian",
+                                prefix=args.prefix + f"fiber3d_L{args.L}_linear_")
     for db, prefix in ((series_db, f"fiber3d_L{args.L_series}_"),
                        (fiber2d_db, f"fiber2d_L{args.L_2d}_")):
         if os.path.exists(db):
@@ -212,13 +227,14 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
     return written
 
 
-def snapshots(db, args, phi0_values=(0.4, 0.5)):
-    """Fig. 3-style pictures from the stored states: the network as built and at the
-    last compression step (whole cell and a middle slab), rebuilt from the row's seed."""
+def snapshots(db, args):
+    """Fig. 3-style pictures from the stored states of the two largest φ0: the network as
+    built and at the last compression step (whole cell and a middle slab), rebuilt from
+    the row's seed."""
     from asestiff import fiber_network, plot
 
     written = []
-    for phi0 in phi0_values:
+    for phi0 in sorted(v for v in args.phi0 if v > 0)[-2:]:
         rows = [r for r in store.read_rows(db, model="fiber", L=args.L, branch="compression",
                                            seed=0) if r["phi0"] == phi0]
         finals = [a for a in store.read_atoms(db, model="fiber", L=args.L,
