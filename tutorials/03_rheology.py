@@ -61,7 +61,7 @@ def parse(argv=None):
     p.add_argument("--samples", type=int, default=1, help="seeds per phi0 for Fig. 4")
     p.add_argument("--ext-samples", type=int, default=4, help="seeds of the phi0 = 0 extension")
     p.add_argument("--rope-samples", type=int, default=4, help="rope-model seeds per point")
-    p.add_argument("--lambda-c", type=float, nargs="+", default=[1.2, 1.3],
+    p.add_argument("--lambda-c", type=float, nargs="+", default=[1.15, 1.2, 1.3],
                    help="rope-model lambda_c values (1 + eps_c,ext is interpolated)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     p.add_argument("--outdir", default="results", help="databases")
