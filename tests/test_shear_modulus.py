@@ -6,6 +6,7 @@ Tolerances are named and justified where they are defined.
 import numpy as np
 import pytest
 import scipy.linalg as la
+import scipy.sparse as sp
 from ase import Atoms
 from ase.build import bulk
 from ase.neighborlist import neighbor_list
@@ -305,6 +306,44 @@ def test_cell_must_be_a_protocol_strain():
     assert strain_of_cell(ref, ref, 2) == (0.0, 0.0)
 
 
+def _triangle_with_a_collinear_node(delta):
+    """2D Hessian (8 dofs) of springs k = 1 at zero tension: a rigid triangle A, B, C and a
+    node M halfway on A-B, whose transverse direction t is a zero mode; −δ t tᵀ added."""
+    x = np.array([[0.0, 0.0], [2.0, 2.0], [2.0, -1.0], [1.0, 1.0]])  # A, B, C, M
+    bonds = [(0, 2), (1, 2), (0, 3), (3, 1)]
+    h = np.zeros((8, 8))
+    for i, j in bonds:
+        n = (x[j] - x[i]) / np.linalg.norm(x[j] - x[i])
+        block = np.outer(n, n)
+        for a, b, sign in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            h[2 * a:2 * a + 2, 2 * b:2 * b + 2] += sign * block
+    t = np.zeros(8)
+    t[6:8] = np.array([1.0, -1.0]) / np.sqrt(2)
+    return h, h - delta * np.outer(t, t)
+
+
+@pytest.mark.parametrize("delta, marginal, negative", [
+    (1e-15, 0, 0),   # a zero pivot
+    (1e-13, 0, 0),   # cancelled exactly by the detection shift: still a zero pivot
+    (1e-8, 1, 0),    # a marginal mode: pinned, counted
+    (1e-3, 0, 1),    # a real negative curvature: the state is not a minimum
+])
+def test_marginal_modes_are_pinned_and_real_negative_ones_reported(delta, marginal, negative):
+    from asestiff.protocols.shear import linear_shear_modulus
+    h0, h = _triangle_with_a_collinear_node(delta)
+    w = np.random.default_rng(3).normal(size=8)
+    xi = h0 @ w                                   # orthogonal to every zero mode of h0
+    translations = np.arange(8).reshape(4, 2)
+    g, info = linear_shear_modulus(sp.csr_matrix(h), xi, 10.0, 1.0, translations)
+    assert info["zero_modes"]["marginal"] == marginal
+    assert info["n_negative_pivots"] == negative
+    if not negative:
+        # Pinning a dof of a zero mode is exact; of a marginal mode (curvature −δ) it
+        # leaves a residual and an error in G of order δ (here 1e-8 of the diagonal).
+        assert info["residual"] < max(1e-12, 10 * delta)
+        assert g == pytest.approx(10.0 - w @ h0 @ w, rel=max(1e-12, 10 * delta))
+
+
 def test_marginal_mode_is_pinned_not_called_unstable():
     # L = 6, φ0 = 0.3 at ε = 0.1: one node between two collinear bonds has a transverse
     # curvature of −2e-9 (quartic energy along it): a marginal mode, pinned; G unchanged.
@@ -314,8 +353,9 @@ def test_marginal_mode_is_pinned_not_called_unstable():
     path.strain(0.1)
     assert path.relax(1e-10, 100000).converged
     hess = ShearModulus(path, method="hessian").run()
+    # Whether the mode comes out marginal or a zero pivot depends on round-off (other
+    # BLAS builds relax to another last digit); neither is an instability.
     assert hess.converged and hess.details["n_negative_pivots"] == 0
-    assert hess.details["zero_modes"]["marginal"] >= 1
     assert hess.details["residual"] < 1e-8
     fd = ShearModulus(path, dgamma=1e-4, fmax=FMAX).run()
     assert fd.G == pytest.approx(hess.G, rel=1e-3)

@@ -139,10 +139,16 @@ def _translation_dofs(n_rows, dim):
 
 def _factor(h, keep, shift=0.0):
     a = sp.csc_matrix(h[keep][:, keep])
-    if shift:
-        a = (a + sp.diags(shift * a.diagonal())).tocsc()
-    return sla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                    options=dict(SymmetricMode=True))
+    for _ in range(4):
+        shifted = (a + sp.diags(shift * a.diagonal())).tocsc() if shift else a
+        try:
+            return sla.splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                            options=dict(SymmetricMode=True))
+        except RuntimeError as exc:  # "Factor is exactly singular": the shift cancelled a
+            if "singular" not in str(exc) or not shift:  # negative curvature exactly
+                raise
+            shift *= 10.0
+    raise RuntimeError("linear_shear_modulus: the shifted Hessian stays exactly singular")
 
 
 def _tiny_pivots(lu, diag_keep, pivot_tol, marginal_tol=0.0):
@@ -181,8 +187,10 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         like zero modes: a node between two collinear bonds under a compression of
         round-off size has a transverse curvature of −1e-11 relative, held by
         bending at quartic order (measured: energy ∝ s⁴ along it), and a
-        relaxation to fmax = 1e-10 stops at that quadratic saddle. Pinning is
-        exact when Ξ does not load the mode, which the all-dof residual checks.
+        relaxation to fmax = 1e-10 stops at that quadratic saddle. Pinning a
+        marginal mode's dof leaves a residual and an error in G of the order of
+        its curvature (below ``marginal_tol`` of its diagonal; exact for a zero
+        mode that Ξ does not load); the all-dof residual reports it.
 
     Returns
     -------
@@ -230,7 +238,10 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         pinned[keep[found]] = True
         n_pivot_zero += len(found) - marginal
         keep = np.flatnonzero(~pinned)
-        lu = _factor(h, keep)
+        # Shifted as well: after pinning, an exactly singular rest (a zero mode whose
+        # last dof is eliminated exactly to 0, as in small exact lattices) is found as a
+        # tiny pivot, not raised by SuperLU; the refinement below removes the shift.
+        lu = _factor(h, keep, shift=1e-3 * pivot_tol)
         again, d, _, marginal = _tiny_pivots(lu, diag[keep], pivot_tol, marginal_tol)
         if not len(again):
             break
