@@ -38,13 +38,27 @@ def _minor(version):
     return ".".join(parts[:2])
 
 
-def rheology_curves(rows):
+def _protocol_key(text, merge):
+    """The protocol JSON without the keys in ``merge`` (canonical, for grouping)."""
+    if not merge:
+        return text
+    protocol = {k: v for k, v in json.loads(text or "{}").items() if k not in merge}
+    return json.dumps(protocol, sort_keys=True)
+
+
+def rheology_curves(rows, merge=()):
     """Join the branch rows of each composite sample into one curve ordered by ε.
 
     Parameters
     ----------
     rows : list of dict
         Rows of :func:`asestiff.store.read_rows`; rows of other models are skipped.
+    merge : sequence of str
+        Protocol keys that do not separate curves: rows whose protocols differ only
+        in them are joined into one curve (e.g. ``('jam_fraction', 'eps_min')`` for a
+        compression branch rerun further than the first one). At a strain present in
+        several rows the row of the protocol listed first in sorted order is used;
+        ``protocol`` of the curve is that of its first row.
 
     Returns
     -------
@@ -59,19 +73,24 @@ def rheology_curves(rows):
     for row in rows:
         if row.get("model") != "fiber" or "data" not in row:
             continue
-        key = tuple(_minor(row.get(k)) if k == "version" else row.get(k) for k in CURVE_KEYS)
+        key = tuple(_minor(row.get(k)) if k == "version"
+                    else _protocol_key(row.get(k), merge) if k == "protocol" else row.get(k)
+                    for k in CURVE_KEYS)
         groups[key].append(row)
     curves = []
     for key, members in groups.items():
         steps = defaultdict(list)
         seen = set()
         branches = []
-        eps_jam = None
-        for row in sorted(members, key=lambda r: str(r.get("branch"))):
+        eps_jam, deepest = None, np.inf
+        members = sorted(members, key=lambda r: (str(r.get("branch")), str(r.get("protocol"))))
+        for row in members:
             branches.append(str(row.get("branch")))
-            if row.get("eps_jam") is not None:
-                eps_jam = row["eps_jam"]
             data = row["data"]["steps"]
+            # ε_jam of the row that went furthest in compression (merged reruns).
+            lowest = float(np.min(data["eps"]))
+            if lowest < deepest:
+                deepest, eps_jam = lowest, row.get("eps_jam")
             for k, eps in enumerate(np.asarray(data["eps"], dtype=float)):
                 token = round(float(eps), 12)
                 if token in seen:
@@ -81,7 +100,9 @@ def rheology_curves(rows):
                     steps[name].append(np.asarray(values)[k])
         order = np.argsort(steps["eps"])
         curve = dict(zip(CURVE_KEYS, key))
-        curve.update(branches=",".join(branches), eps_jam=eps_jam, n_rows=len(members))
+        curve["protocol"] = members[0].get("protocol")
+        curve.update(branches=",".join(dict.fromkeys(branches)), eps_jam=eps_jam,
+                     n_rows=len(members))
         for name, values in steps.items():
             curve[name] = np.asarray(values)[order]
         zero = np.flatnonzero(curve["eps"] == 0.0)

@@ -1942,7 +1942,7 @@ def _with_modulus(curve, modulus):
 
 
 def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix="",
-                     modulus="G"):
+                     modulus="G", merge=()):
     r"""Write the composite's rheology figures (Fig. 4; Figs. S6-S8, S12) as PNG files.
 
     The rows are joined into curves by :func:`asestiff.analysis.rheology_curves`
@@ -1996,6 +1996,9 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
         "mixed methods" when the curves differ in it), or one column for every
         curve that has it (curves without it are left out), e.g. ``'G_hessian'``
         for sweeps of which some ran the finite differences and some not.
+    merge : sequence of str
+        Protocol keys that do not separate curves
+        (:func:`asestiff.analysis.rheology_curves`).
 
     Returns
     -------
@@ -2009,7 +2012,7 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
         raise ValueError(f"modulus must be 'G', 'G_fd' or 'G_hessian', got {modulus!r}")
     table = _eps_c_table(eps_c) if eps_c is not None else None
     eps_c_ext = _check_eps_c_ext(eps_c_ext)
-    curves = rheology_curves(list(rows))
+    curves = rheology_curves(list(rows), merge=merge)
     if modulus != "G":
         curves = [_with_modulus(c, modulus) for c in curves if modulus in c]
     if not curves:

@@ -280,3 +280,23 @@ def test_collapse_spread():
     assert perfect["spread_eps"] == pytest.approx(0.5)
     assert perfect["ratio"] == pytest.approx(0.0, abs=1e-15)
     assert math.isnan(analysis.collapse_spread([-0.1], [-0.2])["ratio"])
+
+
+def test_curves_merge_reruns_that_differ_in_chosen_protocol_keys():
+    def row(branch, eps, protocol, eps_jam=None):
+        steps = dict(eps=np.array(eps), G=np.array(eps) + 1.0)
+        r = dict(model="fiber", dim=3, L=15, z=4.0, phi0=0.5, kappa=1e-4, attached=True,
+                 seed=0, version="0.3.1", branch=branch, protocol=protocol,
+                 data=dict(steps=steps))
+        if eps_jam is not None:
+            r["eps_jam"] = eps_jam
+        return r
+    a, b = '{"d_eps":0.025}', '{"d_eps":0.025,"jam_fraction":0.95}'
+    rows = [row("compression", [-0.05, -0.025, 0.0], a, eps_jam=-0.05),
+            row("extension", [0.0, 0.025], a),
+            row("compression", [-0.1, -0.075, -0.05, -0.025, 0.0], b)]
+    assert len(analysis.rheology_curves(rows)) == 2
+    (curve,) = analysis.rheology_curves(rows, merge=("jam_fraction",))
+    np.testing.assert_allclose(curve["eps"], [-0.1, -0.075, -0.05, -0.025, 0.0, 0.025])
+    assert curve["eps_jam"] is None  # the rerun that went further did not jam
+    assert curve["branches"] == "compression,extension" and curve["n_rows"] == 3

@@ -65,11 +65,12 @@ def test_rheology_tutorial_quick(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     tutorial = _load("03_rheology")
     argv = ["--quick", "--outdir", str(tmp_path), "--workers", "1",
-            "--parts", "fig4", "ext", "rope", "kappa"]
+            "--parts", "fig4", "fig4-jam", "ext", "rope", "kappa"]
     written = tutorial.main(argv)
     out = capsys.readouterr().out
     assert "Fig. 4: 4 computed" in out and "eps_c,ext: 1 computed, 0 resumed" in out
     assert "rope model: 2 computed" in out and "kappa series: 6 computed" in out
+    assert "Fig. 4 (to jamming): 1 computed" in out
     assert "eps_c,ext (phi0 = 0, 2 seeds): inflection of log G" in out
     assert "predicted eps_c(phi0, z = 4)" in out
     names = {p.name for p in written}

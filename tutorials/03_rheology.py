@@ -17,7 +17,7 @@ last one stopped; the figures are made from the databases at the end.
    (S7), detached inclusions (S12); 2D z = 3 networks at L = 40 (S10).
 
     python tutorials/03_rheology.py --quick          # small sizes, a minute or two
-    python tutorials/03_rheology.py --parts fig4 fig4-linear ext rope --workers 2
+    python tutorials/03_rheology.py --parts fig4 fig4-jam fig4-linear ext rope --workers 2
     python tutorials/03_rheology.py                  # everything (many CPU-hours)
 
 Strain step: dε = 0.025 (the paper's is 0.01; 2.5× fewer relaxations, measured cost
@@ -43,6 +43,13 @@ PROTOCOL = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.4, method=["finite-differe
 #: budget leaves no time for their finite differences.
 LINEAR_PROTOCOL = dict(PROTOCOL, method=["hessian"])
 LINEAR_PHI0 = (0.2, 0.1)
+#: Compression of φ0 = 0.5 to its jamming strain φ0/0.64 − 1 = −0.22. The default jamming
+#: stop, H_R/H > ½, came at ε = −0.075 there: with μ = 1 (not the rope model's 1e-5)
+#: the inclusions' contacts hold half of a still small energy long before they jam.
+JAM_PROTOCOL = dict(PROTOCOL, eps_min=-0.25, jam_fraction=0.95)
+JAM_PHI0 = (0.5,)
+#: Protocol keys that do not separate the curves of one sample (the rerun above).
+MERGE = ("eps_min", "jam_fraction")
 #: The series beyond Fig. 4 (κ, z, detached, 2D) at L = 10: linear-response G only and
 #: dε = 0.05, for the trends (the finite differences cost as much as the relaxations).
 SERIES_PROTOCOL = dict(d_eps=0.05, eps_min=-0.35, eps_max=0.4, method=["hessian"])
@@ -50,7 +57,7 @@ SERIES_PROTOCOL = dict(d_eps=0.05, eps_min=-0.35, eps_max=0.4, method=["hessian"
 ROPE_PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4,
                      decide_safety=1.0, floppy_fraction=0.5, refine_search="bisect")
 PHI0 = (0.0, 0.4, 0.5, 0.3, 0.2, 0.1)
-PARTS = ("fig4", "fig4-linear", "ext", "rope", "kappa", "z", "detached", "2d")
+PARTS = ("fig4", "fig4-jam", "fig4-linear", "ext", "rope", "kappa", "z", "detached", "2d")
 
 
 def parse(argv=None):
@@ -70,6 +77,7 @@ def parse(argv=None):
     args.L, args.L_series, args.n_rope, args.L_2d = 15, 10, 1000, 40
     args.phi0, args.protocol, args.series_protocol = PHI0, dict(PROTOCOL), dict(SERIES_PROTOCOL)
     args.ext_protocol = dict(LINEAR_PROTOCOL)
+    args.jam_protocol = dict(JAM_PROTOCOL)
     args.prefix = ""
     if args.quick:
         args.L, args.L_series, args.n_rope, args.L_2d = 6, 6, 60, 12
@@ -77,6 +85,7 @@ def parse(argv=None):
         args.protocol = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.3,
                              method=["finite-difference", "hessian"])
         args.series_protocol = args.ext_protocol = dict(args.protocol, method=["hessian"])
+        args.jam_protocol = dict(args.protocol, jam_fraction=0.95)
         args.ext_samples, args.rope_samples, args.lambda_c = 2, 1, [1.1, 1.3]
         args.outdir = args.figures = os.path.join(args.outdir, "quick_rheology")
         args.prefix = "quick_"
@@ -105,6 +114,10 @@ def main(argv=None):
     if "fig4" in parts:
         run(RheologySweep(args.phi0, L=args.L, samples=args.samples, db=fig4_db, **common),
             "Fig. 4")
+    if "fig4-jam" in parts:
+        run(RheologySweep(JAM_PHI0 if not args.quick else args.phi0[1:], L=args.L,
+                          branches=("compression",), samples=args.samples, db=fig4_db,
+                          **dict(common, protocol=args.jam_protocol)), "Fig. 4 (to jamming)")
     if "fig4-linear" in parts:
         run(RheologySweep(LINEAR_PHI0 if not args.quick else args.phi0[1:], L=args.L,
                           samples=args.samples, db=fig4_db,
@@ -138,7 +151,8 @@ def critical_extension(db, L):
     """ε_c,ext of the φ0 = 0 extension curves in ``db``: per seed and mean ± sd."""
     if not os.path.exists(db):
         return None
-    curves = [c for c in analysis.rheology_curves(store.read_rows(db, model="fiber", L=L))
+    curves = [c for c in analysis.rheology_curves(store.read_rows(db, model="fiber", L=L),
+                                                  merge=MERGE)
               if c["phi0"] == 0.0 and "extension" in c["branches"]]
     if not curves:
         return None
@@ -187,7 +201,7 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
     if not os.path.exists(fig4_db):
         return written
     rows = store.read_rows(fig4_db, model="fiber", L=args.L)
-    curves = analysis.rheology_curves(rows)
+    curves = analysis.rheology_curves(rows, merge=MERGE)
     table(curves)
     eps_c_ext = ext["inflection"] if ext else None
     eps_c = predicted_critical_strains(rope_db, args.phi0, eps_c_ext)
@@ -212,9 +226,10 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
     paper = [r for r in rows if str(r.get("method", "")).startswith("finite-difference")]
     if paper:
         written += rheology_figures(paper, args.figures, eps_c=eps_c or None,
-                                    eps_c_ext=ext_lines, prefix=args.prefix + f"fiber3d_L{args.L}_")
+                                    eps_c_ext=ext_lines, merge=MERGE,
+                                    prefix=args.prefix + f"fiber3d_L{args.L}_")
     written += rheology_figures(rows, args.figures, eps_c=eps_c or None, eps_c_ext=ext_lines,
-                                modulus="G_hessian",
+                                modulus="G_hessian", merge=MERGE,
                                 prefix=args.prefix + f"fiber3d_L{args.L}_linear_")
     for db, prefix in ((series_db, f"fiber3d_L{args.L_series}_"),
                        (fiber2d_db, f"fiber2d_L{args.L_2d}_")):
