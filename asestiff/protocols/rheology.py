@@ -16,7 +16,12 @@ linear-response modulus) together with
 Compression goes from 0 to ``eps_min`` and stops after the first *jammed*
 step, H_R/H > ``jam_fraction`` (the rope model's criterion, with the
 inclusions' repulsion in the role of the particles'); extension goes from 0
-to ``eps_max``. The two branches start from the same relaxed ε = 0 state
+to ``eps_max``. The default ½ is the rope model's, where the ropes are soft
+(μ = 1e-5 against μ_p = 1); in the composite (μ = 1, μ_R = 100) the contacts
+of nearly touching inclusions can hold half of a still small energy well
+before the inclusions jam (3D L = 15, φ0 = 0.5: H_R/H = 0.53 at ε = −0.075,
+ε_j = φ0/0.64 − 1 = −0.22), so pass ``jam_fraction=0.95`` (or a strain range)
+to compress dense composites to jamming. The two branches start from the same relaxed ε = 0 state
 and are independent, so a sweep runs them as separate tasks
 (``branch='compression'`` or ``'extension'``) and either can be rerun alone.
 
