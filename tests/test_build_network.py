@@ -328,3 +328,30 @@ def test_composite_bad_input(kwargs, name):
     args = dict(z=4.0, phi0=0.3, L=6, dim=3) | kwargs
     with pytest.raises(ValueError, match=name):
         fiber_network(**args)
+
+
+def test_equilibrated_placement_leaves_no_touching_inclusions():
+    # Radius growth ends with spheres touching; hard-sphere Monte Carlo moves them apart
+    # without overlap (3D, φ0 = 0.5, 50 spheres of radius 2 in a box of side 15).
+    from asestiff.build.inclusions import _min_image, place_inclusions
+
+    cell = np.diag([15.0, 15.0, 15.0])
+    inv = np.linalg.inv(cell)
+
+    def gaps(c):
+        out = []
+        for k in range(len(c)):
+            d, _ = _min_image(np.delete(c, k, axis=0) - c[k], cell, inv)
+            out.append(np.sqrt((d**2).sum(axis=1)).min() - 4.0)
+        return np.array(out)
+
+    grown, m1 = place_inclusions(cell, 3, 50, 2.0, np.random.default_rng(0), placement="growth")
+    eq, m2 = place_inclusions(cell, 3, 50, 2.0, np.random.default_rng(0),
+                              placement="equilibrated")
+    assert (m1, m2) == ("growth", "equilibrated")
+    g1, g2 = gaps(grown[:, :3]), gaps(eq[:, :3])
+    assert g2.min() >= 0 and np.all((eq[:, :3] >= 0) & (eq[:, :3] < 15.0))
+    assert (g1 < 4e-3).sum() > 20 and (g2 < 4e-3).sum() < 10
+    again, _ = place_inclusions(cell, 3, 50, 2.0, np.random.default_rng(0),
+                                placement="equilibrated")
+    np.testing.assert_array_equal(again, eq)  # reproducible by seed

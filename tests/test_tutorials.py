@@ -65,18 +65,18 @@ def test_rheology_tutorial_quick(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     tutorial = _load("03_rheology")
     argv = ["--quick", "--outdir", str(tmp_path), "--workers", "1",
-            "--parts", "fig4", "fig4-jam", "ext", "rope", "kappa"]
+            "--parts", "fig4", "fig4-eq", "ext", "rope", "kappa"]
     written = tutorial.main(argv)
     out = capsys.readouterr().out
     assert "Fig. 4: 4 computed" in out and "eps_c,ext: 1 computed, 0 resumed" in out
     assert "rope model: 2 computed" in out and "kappa series: 6 computed" in out
-    assert "Fig. 4 (to jamming): 1 computed" in out
+    assert "Fig. 4 (phi0 = 0.45, equilibrated inclusions): 1 computed" in out
     assert "eps_c,ext (phi0 = 0, 2 seeds): inflection of log G" in out
     assert "predicted eps_c(phi0, z = 4)" in out
     names = {p.name for p in written}
     for name in ("fig4a_G.png", "fig4b_HS.png", "fig4c_collapse.png", "fig4d_map.png",
                  "G_methods.png", "linear_fig4a_G.png", "linear_fig4c_collapse.png",
-                 "phi0.3_fig3.png"):
+                 "phi0.3_fig3.png", "phi0.45_fig3.png"):
         assert "quick_fiber3d_L6_" + name in names
     assert "quick_fiber3d_L6_series_kappa.png" in names
     assert "eps_c,ext of seed 0 from the finite-difference G" in out

@@ -17,7 +17,7 @@ last one stopped; the figures are made from the databases at the end.
    (S7), detached inclusions (S12); 2D z = 3 networks at L = 40 (S10).
 
     python tutorials/03_rheology.py --quick          # small sizes, a minute or two
-    python tutorials/03_rheology.py --parts fig4 fig4-jam fig4-linear ext rope --workers 2
+    python tutorials/03_rheology.py --parts fig4 fig4-eq fig4-linear ext rope --workers 2
     python tutorials/03_rheology.py                  # everything (many CPU-hours)
 
 Strain step: dε = 0.025 (the paper's is 0.01; 2.5× fewer relaxations, measured cost
@@ -43,12 +43,16 @@ PROTOCOL = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.4, method=["finite-differe
 #: budget leaves no time for their finite differences.
 LINEAR_PROTOCOL = dict(PROTOCOL, method=["hessian"])
 LINEAR_PHI0 = (0.2, 0.1)
-#: Compression of φ0 = 0.5 to its jamming strain φ0/0.64 − 1 = −0.22. The default jamming
-#: stop, H_R/H > ½, came at ε = −0.075 there: with μ = 1 (not the rope model's 1e-5)
-#: the inclusions' contacts hold half of a still small energy long before they jam.
-JAM_PROTOCOL = dict(PROTOCOL, eps_min=-0.25, jam_fraction=0.95)
-JAM_PHI0 = (0.5,)
-#: Protocol keys that do not separate the curves of one sample (the rerun above).
+#: Above the RSA limit (φ0 > 0.3) the builder's default grows the inclusions, which
+#: leaves them nearly touching (φ0 = 0.5: 40 of 50 within a gap of 1e-3 σ); the
+#: paper places them at random without intersection, which 'equilibrated' (growth,
+#: then hard-sphere Monte Carlo) reproduces. Compressed to jamming: the default stop,
+#: H_R/H > ½, came at ε = −0.075 for φ0 = 0.5 (grown), where with μ = 1 (not the rope
+#: model's 1e-5) the contacts hold half of a still small energy long before jamming
+#: (ε_j = φ0/0.64 − 1 = −0.22).
+EQ_PROTOCOLS = {0.4: dict(PROTOCOL, placement="equilibrated", jam_fraction=0.95),
+                0.5: dict(PROTOCOL, placement="equilibrated", jam_fraction=0.95, eps_min=-0.25)}
+#: Protocol keys that do not separate the curves of one sample.
 MERGE = ("eps_min", "jam_fraction")
 #: The series beyond Fig. 4 (κ, z, detached, 2D) at L = 10: linear-response G only and
 #: dε = 0.05, for the trends (the finite differences cost as much as the relaxations).
@@ -57,7 +61,7 @@ SERIES_PROTOCOL = dict(d_eps=0.05, eps_min=-0.35, eps_max=0.4, method=["hessian"
 ROPE_PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4,
                      decide_safety=1.0, floppy_fraction=0.5, refine_search="bisect")
 PHI0 = (0.0, 0.4, 0.5, 0.3, 0.2, 0.1)
-PARTS = ("fig4", "fig4-jam", "fig4-linear", "ext", "rope", "kappa", "z", "detached", "2d")
+PARTS = ("fig4", "fig4-eq", "fig4-linear", "ext", "rope", "kappa", "z", "detached", "2d")
 
 
 def parse(argv=None):
@@ -77,7 +81,7 @@ def parse(argv=None):
     args.L, args.L_series, args.n_rope, args.L_2d = 15, 10, 1000, 40
     args.phi0, args.protocol, args.series_protocol = PHI0, dict(PROTOCOL), dict(SERIES_PROTOCOL)
     args.ext_protocol = dict(LINEAR_PROTOCOL)
-    args.jam_protocol = dict(JAM_PROTOCOL)
+    args.eq_protocols = {k: dict(v) for k, v in EQ_PROTOCOLS.items()}
     args.prefix = ""
     if args.quick:
         args.L, args.L_series, args.n_rope, args.L_2d = 6, 6, 60, 12
@@ -85,7 +89,8 @@ def parse(argv=None):
         args.protocol = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.3,
                              method=["finite-difference", "hessian"])
         args.series_protocol = args.ext_protocol = dict(args.protocol, method=["hessian"])
-        args.jam_protocol = dict(args.protocol, jam_fraction=0.95)
+        args.eq_protocols = {0.45: dict(args.protocol, placement="equilibrated",
+                                        jam_fraction=0.95)}
         args.ext_samples, args.rope_samples, args.lambda_c = 2, 1, [1.1, 1.3]
         args.outdir = args.figures = os.path.join(args.outdir, "quick_rheology")
         args.prefix = "quick_"
@@ -114,10 +119,12 @@ def main(argv=None):
     if "fig4" in parts:
         run(RheologySweep(args.phi0, L=args.L, samples=args.samples, db=fig4_db, **common),
             "Fig. 4")
-    if "fig4-jam" in parts:
-        run(RheologySweep(JAM_PHI0 if not args.quick else args.phi0[1:], L=args.L,
-                          branches=("compression",), samples=args.samples, db=fig4_db,
-                          **dict(common, protocol=args.jam_protocol)), "Fig. 4 (to jamming)")
+    if "fig4-eq" in parts:
+        for phi0, protocol in args.eq_protocols.items():
+            run(RheologySweep([phi0], L=args.L, branches=("compression",),
+                              samples=args.samples, db=fig4_db,
+                              **dict(common, protocol=protocol)),
+                f"Fig. 4 (phi0 = {phi0:g}, equilibrated inclusions)")
     if "fig4-linear" in parts:
         run(RheologySweep(LINEAR_PHI0 if not args.quick else args.phi0[1:], L=args.L,
                           samples=args.samples, db=fig4_db,
@@ -200,7 +207,9 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
     written = []
     if not os.path.exists(fig4_db):
         return written
-    rows = store.read_rows(fig4_db, model="fiber", L=args.L)
+    every = store.read_rows(fig4_db, model="fiber", L=args.L)
+    rows = [r for r in every if placement_of(r) != "growth"]
+    grown = [r for r in every if placement_of(r) == "growth"]
     curves = analysis.rheology_curves(rows, merge=MERGE)
     table(curves)
     eps_c_ext = ext["inflection"] if ext else None
@@ -231,6 +240,9 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
     written += rheology_figures(rows, args.figures, eps_c=eps_c or None, eps_c_ext=ext_lines,
                                 modulus="G_hessian", merge=MERGE,
                                 prefix=args.prefix + f"fiber3d_L{args.L}_linear_")
+    if grown:  # the builder's default above φ0 = 0.3, for comparison
+        written += rheology_figures(grown, args.figures, merge=MERGE,
+                                    prefix=args.prefix + f"fiber3d_L{args.L}_grown_")
     for db, prefix in ((series_db, f"fiber3d_L{args.L_series}_"),
                        (fiber2d_db, f"fiber2d_L{args.L_2d}_")):
         if os.path.exists(db):
@@ -249,17 +261,19 @@ def snapshots(db, args):
     from asestiff import fiber_network, plot
 
     written = []
-    for phi0 in sorted(v for v in args.phi0 if v > 0)[-2:]:
-        rows = [r for r in store.read_rows(db, model="fiber", L=args.L, branch="compression",
-                                           seed=0) if r["phi0"] == phi0]
-        finals = [a for a in store.read_atoms(db, model="fiber", L=args.L,
-                                              branch="compression", seed=0)
-                  if a.info["phi0"] == phi0]
-        if not rows or not finals:
+    # The same rows in the same order from both reads; the equilibrated placement
+    # where there is one (it is the one in the figures).
+    rows = store.read_rows(db, model="fiber", L=args.L, branch="compression", seed=0)
+    finals = store.read_atoms(db, model="fiber", L=args.L, branch="compression", seed=0)
+    for phi0 in sorted({r["phi0"] for r in rows if r["phi0"] > 0})[-2:]:
+        chosen = [(r, a) for r, a in zip(rows, finals) if r["phi0"] == phi0]
+        chosen.sort(key=lambda pair: placement_of(pair[0]) == "equilibrated")
+        if not chosen:
             continue
-        row, final = rows[-1], finals[-1]
+        row, final = chosen[-1]
         built = fiber_network(z=row["z"], phi0=phi0, L=args.L, dim=row["dim"], seed=0,
-                              kappa=row["kappa"], attached=row["attached"])
+                              kappa=row["kappa"], attached=row["attached"],
+                              placement=placement_of(row))
         built.calc.set_reference(built)  # the shifts belong to the built positions
         frame = built.copy()
         frame.calc = built.calc
@@ -271,6 +285,15 @@ def snapshots(db, args):
         written.append(plot.network_snapshots([built, frame], [0.0, eps_last],
                                               stem + "_slab.png", slab=(0.35, 0.65)))
     return written
+
+
+def placement_of(row):
+    """How a row's inclusions were placed (rows before the key existed: the 'auto' rule)."""
+    from asestiff.build.inclusions import PHI_RSA
+
+    if "placement" in row:
+        return row["placement"]
+    return "rsa" if row["phi0"] <= PHI_RSA[row["dim"]] else "growth"
 
 
 def table(curves):

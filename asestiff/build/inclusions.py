@@ -15,7 +15,8 @@ from ase import Atoms
 from .network import (NODE_SYMBOL, _check_common, _streams, attach_fiber_calculator,
                       network_arrays, prune)
 
-__all__ = ["fiber_network", "place_inclusions", "cut_network", "PHI_MAX", "PHI_RSA",
+__all__ = ["fiber_network", "place_inclusions", "hard_sphere_mc", "cut_network", "PHI_MAX", "PHI_RSA",
+           "PLACEMENTS",
            "ANCHOR_SYMBOL", "CENTRE_SYMBOL"]
 
 #: Largest inclusion volume (area) fraction φ0. Radius growth reaches an
@@ -28,6 +29,12 @@ PHI_MAX = {3: 0.5, 2: 0.7}
 #: place non-intersecting inclusions") up to these φ0 and radius growth above:
 #: RSA saturates at φ ≈ 0.38 (3D) and 0.547 (2D) and slows down well before.
 PHI_RSA = {3: 0.3, 2: 0.45}
+
+#: Inclusion placements (:func:`place_inclusions`).
+PLACEMENTS = ("auto", "rsa", "growth", "equilibrated")
+
+#: Hard-sphere Monte Carlo sweeps of ``placement='equilibrated'``.
+MC_SWEEPS = 200
 
 #: Symbols of the three kinds of atom (distinct, so that ase gui colours them):
 #: network nodes ``'C'``, anchors ``'O'``, inclusion centres ``'Au'``.
@@ -68,13 +75,16 @@ def place_inclusions(cell, dim, count, radius, rng, placement="auto", phi0=None,
     count : int
     radius : float
     rng : numpy.random.Generator
-    placement : {'auto', 'rsa', 'growth'}
+    placement : {'auto', 'rsa', 'growth', 'equilibrated'}
         ``'rsa'``: random sequential addition (uniform trial centres, kept if
         no overlap; at most ``max_attempts`` trials per sphere). ``'growth'``:
         uniform centres, radii grown from 0 with a relaxation of their
         harmonic repulsion after each step
         (:func:`asestiff.build.rope_packing.grow_packing`), as the rope
-        model's packings. ``'auto'``: RSA for φ0 ≤ :data:`PHI_RSA`, growth above.
+        model's packings: the spheres end touching. ``'equilibrated'``: growth,
+        then :func:`hard_sphere_mc` (no touching pairs left; above the RSA limit
+        the closest to the paper's random non-intersecting placement).
+        ``'auto'``: RSA for φ0 ≤ :data:`PHI_RSA`, growth above.
     phi0 : float, optional
         Only for ``'auto'``.
 
@@ -86,8 +96,8 @@ def place_inclusions(cell, dim, count, radius, rng, placement="auto", phi0=None,
     method : str
         ``'rsa'`` or ``'growth'``.
     """
-    if placement not in ("auto", "rsa", "growth"):
-        raise ValueError(f"placement must be 'auto', 'rsa' or 'growth', got {placement!r}")
+    if placement not in PLACEMENTS:
+        raise ValueError(f"placement must be one of {PLACEMENTS}, got {placement!r}")
     h = np.asarray(cell, dtype=float)[:dim, :dim]
     inv = np.linalg.inv(h)
     if placement == "auto":
@@ -120,10 +130,53 @@ def place_inclusions(cell, dim, count, radius, rng, placement="auto", phi0=None,
         grow_packing(atoms, np.full(count, radius * (1.0 + _GROWTH_MARGIN)))
         frac = atoms.positions[:, :dim] @ inv
         centres[:, :dim] = (frac - np.floor(frac)) @ h
+        if placement == "equilibrated":
+            centres[:, :dim] = hard_sphere_mc(centres[:, :dim], h, radius, rng)
     gap = _min_centre_distance(centres[:, :dim], h, inv) - 2.0 * radius
     if gap < 0:
         raise RuntimeError(f"inclusions overlap by {-gap:.3e} after {placement} placement")
     return centres, placement
+
+
+def hard_sphere_mc(x, h, radius, rng, sweeps=MC_SWEEPS, acceptance=0.4):
+    """Equilibrate non-overlapping spheres (disks) of one radius by hard-sphere Monte Carlo.
+
+    Radius growth leaves its spheres touching (gaps down to ~1e-8 σ at φ0 = 0.4 in
+    3D: two dozen pairs within 1e-3 σ), which a strain of 1e-3 closes; random
+    non-intersecting placement, the paper's rule, has no such contacts. ``sweeps``
+    sweeps of single-sphere trial displacements, uniform in a cube (square) of side
+    2δ, rejected on any overlap (periodic images included); δ is adapted during the
+    first half towards the ``acceptance`` rate and then kept fixed (detailed balance).
+
+    Parameters
+    ----------
+    x : (K, dim) float
+        Centres without overlap, in the orthogonal cell ``h`` (rows, (dim, dim)).
+    radius : float
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    (K, dim) float
+        The centres, wrapped into the cell, every distance ≥ 2 ``radius``.
+    """
+    x = np.array(x, dtype=float)
+    count, dim = x.shape
+    inv = np.linalg.inv(h)
+    diameter_sq = (2.0 * radius) ** 2
+    step = 0.1 * radius
+    for sweep in range(sweeps):
+        accepted = 0
+        for k in rng.permutation(count):
+            trial = x[k] + rng.uniform(-step, step, size=dim)
+            d, _ = _min_image(np.delete(x, k, axis=0) - trial, h, inv)
+            if np.all(np.einsum("kc,kc->k", d, d) >= diameter_sq):
+                x[k] = trial
+                accepted += 1
+        if sweep < sweeps // 2:
+            step *= float(np.clip((accepted / count + 0.05) / (acceptance + 0.05), 0.5, 1.5))
+    frac = x @ inv
+    return (frac - np.floor(frac)) @ h
 
 
 def _min_centre_distance(x, h, inv):
@@ -478,7 +531,7 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
     min_segment : float, optional
         Default 0.1 × the network's mean bond length
         (``atoms.info['min_segment']`` records the value used).
-    placement : {'auto', 'rsa', 'growth'}
+    placement : {'auto', 'rsa', 'growth', 'equilibrated'}
         See :func:`place_inclusions`.
     z0_target, **network_options
         Passed to :func:`asestiff.build.network.network_arrays`.

@@ -346,11 +346,12 @@ class Rheology:
 
 
 def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, mu_R=100.0,
-                 radius=2.0, **protocol):
+                 radius=2.0, placement="auto", **protocol):
     """Build one composite, run :class:`Rheology` on it, and return a record for
     :mod:`asestiff.store` (the task function of :class:`RheologySweep`).
 
-    ``protocol`` goes to :class:`Rheology`. Returns ``{'atoms': final state of the
+    ``placement`` goes to :func:`asestiff.fiber_network` (how the inclusions are
+    placed), ``protocol`` to :class:`Rheology`. Returns ``{'atoms': final state of the
     last branch run (no calculator), 'key_value_pairs': {...}, 'data': {...}}``:
     key-value pairs of the parameters, the construction (``n_atoms``,
     ``n_inclusions``, ``phi0_actual``, ``z_actual``, ``z0``, ``n_merged``), and the
@@ -361,7 +362,7 @@ def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, 
 
     start = time.perf_counter()
     atoms = fiber_network(z=z, phi0=phi0, L=L, dim=dim, seed=seed, radius=radius,
-                          kappa=kappa, mu=mu, mu_R=mu_R, attached=attached)
+                          kappa=kappa, mu=mu, mu_R=mu_R, attached=attached, placement=placement)
     seconds_build = time.perf_counter() - start
     rheo = Rheology(atoms, branch=branch, **protocol).run()
     result = rheo.to_dict()
@@ -373,6 +374,7 @@ def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, 
                n_inclusions=int(info.get("n_inclusions", 0)),
                phi0_actual=float(info.get("phi0", 0.0)), z_actual=float(info.get("z", z)),
                z0=float(info.get("z0", np.nan)), n_merged=int(info.get("n_merged", 0)),
+               placement=str(info.get("placement", placement)),
                seconds_build=seconds_build)
     kvp.update(result)
     kvp["seconds"] = time.perf_counter() - start
