@@ -68,7 +68,8 @@ def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--quick", action="store_true", help="small sizes (tests)")
-    p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
+    p.add_argument("--parts", nargs="+", choices=PARTS + ("figures",), default=list(PARTS),
+                   help="sweeps to run ('figures': none, only the figures from the databases)")
     p.add_argument("--samples", type=int, default=1, help="seeds per phi0 for Fig. 4")
     p.add_argument("--ext-samples", type=int, default=4, help="seeds of the phi0 = 0 extension")
     p.add_argument("--rope-samples", type=int, default=4, help="rope-model seeds per point")
