@@ -75,6 +75,8 @@ def parse(argv=None):
     p.add_argument("--rope-samples", type=int, default=4, help="rope-model seeds per point")
     p.add_argument("--lambda-c", type=float, nargs="+", default=[1.15, 1.2, 1.3],
                    help="rope-model lambda_c values (1 + eps_c,ext is interpolated)")
+    p.add_argument("--eps-c-ext", type=float, default=None,
+                   help="eps_c,ext for the predicted eps_c (default: the measured inflection)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     p.add_argument("--outdir", default="results", help="databases")
     p.add_argument("--figures", default="docs/figures", help="PNGs")
@@ -214,17 +216,14 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
     curves = analysis.rheology_curves(rows, merge=MERGE)
     table(curves)
     eps_c_ext = ext["inflection"] if ext else None
+    if args.eps_c_ext is not None:
+        print(f"eps_c,ext for the prediction: {args.eps_c_ext} (--eps-c-ext; measured: "
+              f"{eps_c_ext if eps_c_ext is None else round(eps_c_ext, 3)})")
+        eps_c_ext = args.eps_c_ext
     eps_c = predicted_critical_strains(rope_db, args.phi0, eps_c_ext)
-    if eps_c:
-        # The minimum of each curve with inclusions that has one, against its φ0's ε_c.
-        found = [(analysis.softening_minimum(c["eps"], c["G"]), c["phi0"]) for c in curves
-                 if c["phi0"] in eps_c]
-        pairs = [(m[0], eps_c[phi0]) for m, phi0 in found if m[2]]
-        spread = analysis.collapse_spread([p[0] for p in pairs], [p[1] for p in pairs])
-        print("predicted eps_c(phi0, z = 4) at lambda_c = 1 + %.3f: %s" % (
-            eps_c_ext, ", ".join(f"{k:g}: {v:.3f}" for k, v in sorted(eps_c.items()))))
-        print(f"collapse of the minima of G: relative spread {spread['spread_eps']:.2f} in eps, "
-              f"{spread['spread_scaled']:.2f} in eps/eps_c ({spread['n_curves']} curves)")
+    collapse_report(curves, eps_c, eps_c_ext)
+    paper_eps_c = predicted_critical_strains(rope_db, args.phi0, 0.3)
+    collapse_report(curves, paper_eps_c, 0.3)
     rheology_figures = getattr(plot, "rheology_figures", None)
     if rheology_figures is None:
         print("note: asestiff.plot.rheology_figures is not available; no figures")
@@ -286,6 +285,33 @@ def snapshots(db, args):
         written.append(plot.network_snapshots([built, frame], [0.0, eps_last],
                                               stem + "_slab.png", slab=(0.35, 0.65)))
     return written
+
+
+def collapse_report(curves, eps_c, eps_c_ext):
+    """How well ε/ε_c(φ0) collapses two features of the compression curves: the minimum
+    of G (where there is one) and the first strain with H_S/H ≥ ½ (linear interpolation)."""
+    if not eps_c:
+        return
+    print("predicted eps_c(phi0, z = 4) at lambda_c = 1 + %.3f: %s" % (
+        eps_c_ext, ", ".join(f"{k:g}: {v:.3f}" for k, v in sorted(eps_c.items()))))
+    minima, halves = [], []
+    for c in curves:
+        if c["phi0"] not in eps_c:
+            continue
+        e_min, _, interior = analysis.softening_minimum(c["eps"], c["G"])
+        if interior:
+            minima.append((e_min, eps_c[c["phi0"]]))
+        # H_S/H = ½ under compression: the extension routine on the mirrored branch.
+        back = c["eps"] <= 0
+        half = analysis.critical_extension_strain(-c["eps"][back], np.ones(back.sum()),
+                                                  c["stretch_fraction"][back])["half_stretch"]
+        if math.isfinite(half):
+            halves.append((-half, eps_c[c["phi0"]]))
+    for name, pairs in (("minimum of G", minima), ("H_S/H = 1/2", halves)):
+        spread = analysis.collapse_spread([p[0] for p in pairs], [p[1] for p in pairs])
+        values = ", ".join(f"{e:.3f} ({e / c:.2f})" for e, c in pairs)
+        print(f"  {name}: eps (eps/eps_c) = {values}; relative spread "
+              f"{spread['spread_eps']:.2f} in eps, {spread['spread_scaled']:.2f} in eps/eps_c")
 
 
 def placement_of(row):
