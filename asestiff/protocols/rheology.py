@@ -40,7 +40,7 @@ from ..cell import deformation_gradient
 from ..calculators.base import finite_float, integer_at_least
 from .quasistatic import QuasistaticPath
 from .shear import METHODS, ShearModulus
-from .sweep import (SweepRunner, _SweepResults, as_tuple, check_db, check_protocol, check_task,
+from .sweep import (SweepRunner, _ModelSweep, as_tuple, check_db, check_protocol, check_task,
                     check_executor)
 
 __all__ = ["Rheology", "RheologySweep", "nonaffinity", "run_rheology", "BRANCHES",
@@ -384,7 +384,7 @@ def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, 
     return dict(atoms=final, key_value_pairs=kvp, data=dict(steps=steps))
 
 
-class RheologySweep(_SweepResults):
+class RheologySweep(_ModelSweep):
     """G(ε) curves over φ0, z, κ, branches and seeds, stored in an ``ase.db`` database.
 
     The composite's sweep: its tasks (:data:`asestiff.store.FIBER_SCHEMA`) run on
@@ -493,16 +493,3 @@ class RheologySweep(_SweepResults):
                            store.FIBER_SCHEMA, workers=self.workers, scheduler=self.scheduler,
                            progress=self.progress, name="RheologySweep")
 
-    def check(self):
-        """The database is usable, before any work."""
-        return store.check_store(self.db, write=True)
-
-    def run(self):
-        """Run every task not yet stored; write each result as it finishes. Returns self."""
-        runner = self.runner()
-        try:
-            runner.run()
-        finally:
-            if runner.results() is not None:
-                self._results = runner.results()
-        return self

@@ -348,6 +348,26 @@ class _SweepResults:
                         doc="Per failed task: params, key, error, traceback.")
 
 
+class _ModelSweep(_SweepResults):
+    """A model's sweep over parameter products, run on :meth:`runner` (a
+    :class:`SweepRunner`): the checks and the run that :class:`PhaseDiagram` and
+    :class:`~asestiff.RheologySweep` share."""
+
+    def check(self):
+        """:meth:`SweepRunner.check`: the database is usable, before any work."""
+        return store.check_store(self.db, write=True)
+
+    def run(self):
+        """Run every task not yet stored; write each result as it finishes. Returns self."""
+        runner = self.runner()
+        try:
+            runner.run()
+        finally:
+            if runner.results() is not None:
+                self._results = runner.results()
+        return self
+
+
 class SweepRunner(_SweepResults):
     """Run the tasks of one model into a results database, each task stored once.
 
@@ -696,7 +716,7 @@ def _check_picklable(task):
                          f"(use a module-level function, or workers=1): {exc}") from None
 
 
-class PhaseDiagram(_SweepResults):
+class PhaseDiagram(_ModelSweep):
     """Critical strains over (φ0, λ_c) and seeds, stored in an ``ase.db`` database.
 
     The rope model's sweep: its tasks (:data:`asestiff.store.ROPE_SCHEMA`) run
@@ -858,19 +878,6 @@ class PhaseDiagram(_SweepResults):
                            scheduler=self.scheduler, progress=self.progress,
                            name="PhaseDiagram")
 
-    def check(self):
-        """:meth:`SweepRunner.check`: the database is usable, before any work."""
-        return store.check_store(self.db, write=True)
-
-    def run(self):
-        """Run every task not yet stored; write each result as it finishes. Returns self."""
-        runner = self.runner()
-        try:
-            runner.run()
-        finally:
-            if runner.results() is not None:
-                self._results = runner.results()
-        return self
 
 
 def check_protocol(protocol, schema):
