@@ -128,6 +128,12 @@ def main(argv=None):
                               samples=args.samples, db=fig4_db,
                               **dict(common, protocol=protocol)),
                 f"Fig. 4 (phi0 = {phi0:g}, equilibrated inclusions)")
+        # Their extension: the same samples (placement and seed), the plain Fig. 4 strains;
+        # joined with the compression rows into one curve (MERGE).
+        run(RheologySweep(sorted(args.eq_protocols), L=args.L, branches=("extension",),
+                          samples=args.samples, db=fig4_db,
+                          **dict(common, protocol=dict(args.protocol, placement="equilibrated"))),
+            "Fig. 4 (equilibrated inclusions, extension)")
     if "fig4-linear" in parts:
         run(RheologySweep(LINEAR_PHI0 if not args.quick else args.phi0[1:], L=args.L,
                           samples=args.samples, db=fig4_db,
