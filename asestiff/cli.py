@@ -540,11 +540,7 @@ def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None):
     rows = _one_version(rows, what="composite ")
     if not rows:
         return []
-    figures = getattr(plot, "rheology_figures", None)
-    if figures is None:
-        print(f"note: this asestiff.plot has no rheology_figures: the {len(rows)} composite "
-              "rows are not plotted")
-        return []
+    figures = plot.rheology_figures
     curves = analysis.rheology_curves(rows)
     if eps_c_ext is None:
         eps_c_ext = _measured_eps_c_ext(curves)

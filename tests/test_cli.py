@@ -135,10 +135,7 @@ def test_demo_small(tmp_path, capsys):
         (0.0, "compression", 6), (0.0, "extension", 6), (0.4, "compression", 6),
         (0.4, "extension", 6)]
     assert {r["protocol"] for r in fiber} == {store.canonical_json(cli.DEMO_COMPOSITE["protocol"])}
-    if getattr(plot, "rheology_figures", None) is None:
-        assert "has no rheology_figures" in out
-    else:
-        assert (tmp_path / "figs" / "fig4a_G.png").stat().st_size > 0
+    assert (tmp_path / "figs" / "fig4a_G.png").stat().st_size > 0
     assert "rows are not asestiff rope-model results" not in out
     assert main(argv + ["--no-composite"]) == 0                   # resumes; no composite
     out = capsys.readouterr().out
@@ -653,8 +650,6 @@ def test_rheology_real_run_resume_and_plot(tmp_path, capsys):
     assert len(rows) == 4 and all(r["model"] == "fiber" for r in rows)
     assert main(RH + ["--db", db]) == 0
     assert "0 tasks (sample branches) computed, 4 already" in capsys.readouterr().out
-    if getattr(plot, "rheology_figures", None) is None:
-        pytest.skip("asestiff.plot.rheology_figures is not written yet")
     figs = tmp_path / "figs"
     assert main(["plot", "--db", db, "--outdir", str(figs)]) == 0
     out = capsys.readouterr().out
@@ -751,16 +746,6 @@ def test_plot_a_mixed_database_draws_both_models(tmp_path, capsys, fake_rheo, fa
     assert "not asestiff rope-model" not in out
     (call,) = fake_figures
     assert len(call["rows"]) == 2 and call["eps_c_ext"] is None
-
-
-def test_plot_composite_rows_without_rheology_figures(tmp_path, capsys, fake_rheo,
-                                                      monkeypatch):
-    db = str(tmp_path / "x.db")
-    assert main(RH + ["--db", db]) == 0
-    monkeypatch.delattr(plot, "rheology_figures", raising=False)
-    capsys.readouterr()
-    assert main(["plot", "--db", db, "--outdir", str(tmp_path / "f")]) == 1
-    assert "has no rheology_figures" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("flags, flag", [

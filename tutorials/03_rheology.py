@@ -230,10 +230,7 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
     collapse_report(curves, eps_c, eps_c_ext)
     paper_eps_c = predicted_critical_strains(rope_db, args.phi0, 0.3)
     collapse_report(curves, paper_eps_c, 0.3)
-    rheology_figures = getattr(plot, "rheology_figures", None)
-    if rheology_figures is None:
-        print("note: asestiff.plot.rheology_figures is not available; no figures")
-        return written
+    rheology_figures = plot.rheology_figures
     ext_lines = None if not ext else dict(inflection=ext["inflection"],
                                           half_stretch=ext["half_stretch"])
     # The paper's G (finite differences) where it was measured; the linear-response G
