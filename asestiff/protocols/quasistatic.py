@@ -18,7 +18,18 @@ import numpy as np
 from ..cell import apply_strain, cell_volume, system_dimension
 from ..optimize import LBFGS, OptimizeResult
 
-__all__ = ["QuasistaticPath", "has_rigid_bodies"]
+__all__ = ["QuasistaticPath", "has_rigid_bodies", "reference_cell_of"]
+
+
+def reference_cell_of(atoms, reference_cell=None):
+    """The cell of zero strain, (3, 3) float: ``reference_cell``, else
+    ``atoms.info['reference_cell']``, else the current cell; checked as a cell of
+    ``atoms``' periodicity (:func:`asestiff.cell.system_dimension`)."""
+    if reference_cell is None:
+        reference_cell = atoms.info.get("reference_cell", atoms.cell.array)
+    reference_cell = np.array(reference_cell, dtype=float)
+    system_dimension(reference_cell, atoms.pbc)
+    return reference_cell
 
 
 def has_rigid_bodies(atoms):
@@ -71,10 +82,7 @@ class QuasistaticPath:
                  warmup_fmax=1e-4, precon_max_age=50):
         self.atoms = atoms
         self.dim = system_dimension(atoms.cell.array, atoms.pbc)
-        if reference_cell is None:
-            reference_cell = atoms.info.get("reference_cell", atoms.cell.array)
-        self.reference_cell = np.array(reference_cell, dtype=float)
-        system_dimension(self.reference_cell, atoms.pbc)
+        self.reference_cell = reference_cell_of(atoms, reference_cell)
         self.memory = int(memory)
         if self.memory < 1:
             raise ValueError(f"memory must be >= 1, got {memory}")

@@ -72,7 +72,7 @@ import scipy.sparse.linalg as sla
 
 from ..cell import cell_volume, deformation_gradient, system_dimension
 from ..calculators.base import finite_float
-from .quasistatic import QuasistaticPath
+from .quasistatic import QuasistaticPath, reference_cell_of
 
 __all__ = ["ShearModulus", "shear_stress", "strain_of_cell", "linear_shear_modulus"]
 
@@ -375,10 +375,7 @@ class ShearModulus:
             raise ValueError("atoms: no calculator attached")
         self.atoms = atoms
         self.dim = system_dimension(atoms.cell.array, atoms.pbc)
-        if reference_cell is None:
-            reference_cell = atoms.info.get("reference_cell", atoms.cell.array)
-        self.reference_cell = np.array(reference_cell, dtype=float)
-        system_dimension(self.reference_cell, atoms.pbc)
+        self.reference_cell = reference_cell_of(atoms, reference_cell)
         self.eps, self.gamma = strain_of_cell(atoms.cell.array, self.reference_cell, self.dim)
         self.method = method
         self.dgamma = dgamma
