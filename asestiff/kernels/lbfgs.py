@@ -9,10 +9,16 @@ their slots from oldest to newest.
 import numpy as np
 from numba import njit
 
+#: Reductions may be reassociated so that numba vectorizes them (4-8 lanes): the
+#: dots of the two-loop recursion are then no longer the cost of an iteration
+#: (m = 20 pairs of N = 3000 vectors: 40 serial dots, as much as an evaluation).
+#: No 'nnan'/'ninf': callers test the results for finiteness.
+REDUCE = {"reassoc", "contract"}
+
 __all__ = ["two_loop_first", "two_loop_second"]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REDUCE)
 def two_loop_first(g_n, s_kn, y_kn, rho_k, order_k, alpha_k):
     """First loop: q = g − Σ α_k y_k (newest to oldest); fills ``alpha_k``."""
     q = g_n.copy()
@@ -29,7 +35,7 @@ def two_loop_first(g_n, s_kn, y_kn, rho_k, order_k, alpha_k):
     return q
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REDUCE)
 def two_loop_second(r_n, s_kn, y_kn, rho_k, order_k, alpha_k):
     """Second loop (oldest to newest) on r = H0 q, in place; returns −r (the direction)."""
     n = r_n.shape[0]

@@ -170,36 +170,69 @@ def pair_search(x_nc, cell, cutoff_n, skin):
 
 @njit(cache=True)
 def _pair_search(x_nc, cell, cutoff_n, skin, nb, reach):
-    """The cell-list kernel of :func:`pair_search` (bins ``nb``, scan ``reach`` per side)."""
+    """The cell-list kernel of :func:`pair_search` (bins ``nb``, scan ``reach`` per side).
+
+    Pairs come ordered by i, then by scanned bin offset, then by j's place
+    in its bin: the order of asestiff ≤ 0.3's search, kept because network
+    builders draw from contact lists by index (same seed, same network).
+    The search itself runs bin by bin (each pair met once, from its first
+    particle in bin order) and a counting sort restores the order.
+    """
+    n, dim = x_nc.shape
+    order, count, bin_n, w_nc, img_nc = _bin_particles(x_nc, cell, nb)
+    table_bin, table_shift = _bin_table(nb, reach)
+    # The fill kernel never reallocates (a buffer swap inside its loop costs numba
+    # 3x the search); it counts past a full buffer, and one refill sizes it exactly.
+    cap = 8 * n + 16
+    while True:
+        owner_p = np.empty(cap, np.int64)
+        other_p = np.empty(cap, np.int64)
+        key_p = np.empty(cap, np.int64)
+        shift_pc = np.empty((cap, dim), np.int64)
+        npairs = _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell,
+                             cutoff_n, skin, owner_p, other_p, key_p, shift_pc)
+        if npairs <= cap:
+            return _order_pairs(owner_p, other_p, key_p, shift_pc, npairs, n)
+        cap = npairs
+
+
+@njit(cache=True)
+def _bin_particles(x_nc, cell, nb):
+    """Bins of the wrapped positions, counting-sorted.
+
+    Returns ``order`` (particles by bin, stable), ``count`` (bin b holds
+    ``order[count[b]:count[b + 1]]``), ``bin_n``, the wrapped Cartesian
+    positions ``w_nc`` and the image ``img_nc`` each came from
+    (x = w + img @ cell).
+    """
     n, dim = x_nc.shape
     inv = np.linalg.inv(cell)
-    # Wrapped fractional coordinates and the image each particle came from.
-    s_nc = x_nc @ inv
     img_nc = np.empty((n, dim), np.int64)
     w_nc = np.empty((n, dim))
     bin_n = np.empty(n, np.int64)
+    s = np.empty(dim)
     for i in range(n):
         b = 0
         for k in range(dim):
-            f = np.floor(s_nc[i, k])
+            acc = 0.0
+            for c in range(dim):
+                acc += x_nc[i, c] * inv[c, k]
+            f = np.floor(acc)
             img_nc[i, k] = int(f)
-            s = s_nc[i, k] - f
-            bk = int(s * nb[k])
+            s[k] = acc - f
+            bk = int(s[k] * nb[k])
             if bk >= nb[k]:
                 bk = nb[k] - 1
             b = b * nb[k] + bk
-            s_nc[i, k] = s
         bin_n[i] = b
-    for i in range(n):
         for c in range(dim):
             acc = 0.0
             for k in range(dim):
-                acc += s_nc[i, k] * cell[k, c]
+                acc += s[k] * cell[k, c]
             w_nc[i, c] = acc
     nbins = 1
     for k in range(dim):
         nbins *= nb[k]
-    # Linked cells as counting-sorted arrays.
     count = np.zeros(nbins + 1, np.int64)
     for i in range(n):
         count[bin_n[i] + 1] += 1
@@ -210,84 +243,198 @@ def _pair_search(x_nc, cell, cutoff_n, skin, nb, reach):
     for i in range(n):
         order[fill[bin_n[i]]] = i
         fill[bin_n[i]] += 1
+    return order, count, bin_n, w_nc, img_nc
 
-    cap = 16 * n + 16
-    i_p = np.empty(cap, np.int64)
-    j_p = np.empty(cap, np.int64)
-    shift_pc = np.empty((cap, dim), np.int64)
-    npairs = 0
-    bidx = np.empty(dim, np.int64)
-    off = np.empty(dim, np.int64)
-    nshift = np.empty(dim, np.int64)
-    dvec = np.empty(dim)
+
+@njit(cache=True)
+def _bin_table(nb, reach):
+    """Neighbour bins and their lattice shifts: ``table_bin[b, t]``, ``table_shift[b, t]``.
+
+    t runs over the (2 reach_k + 1) offsets per axis, last axis fastest.
+    Built from per-axis tables with odometer counters: no integer division
+    per entry (the divisions cost as much as the search).
+    """
+    dim = nb.shape[0]
     span = np.empty(dim, np.int64)
     total = 1
+    nbins = 1
+    smax = 1
+    nmax = 1
     for k in range(dim):
         span[k] = 2 * reach[k] + 1
         total *= span[k]
-    # Neighbour bins and their lattice shifts, tabulated once per bin: the
-    # integer divisions of the bin arithmetic then leave the particle loop.
+        nbins *= nb[k]
+        smax = max(smax, span[k])
+        nmax = max(nmax, nb[k])
+    # Axis k: coordinate bk scanned at offset o -> wrapped coordinate and shift
+    # (floor division: negative coordinates map to shift -1).
+    axis_bin = np.empty((dim, nmax, smax), np.int64)
+    axis_shift = np.empty((dim, nmax, smax), np.int64)
+    for k in range(dim):
+        for bk in range(nb[k]):
+            for o in range(span[k]):
+                bb = bk + o - reach[k]
+                q = bb // nb[k]
+                axis_shift[k, bk, o] = q
+                axis_bin[k, bk, o] = bb - q * nb[k]
+    stride = np.empty(dim, np.int64)
+    st = 1
+    for k in range(dim - 1, -1, -1):
+        stride[k] = st
+        st *= nb[k]
     table_bin = np.empty((nbins, total), np.int64)
     table_shift = np.empty((nbins, total, dim), np.int64)
+    bidx = np.zeros(dim, np.int64)
+    off = np.zeros(dim, np.int64)
     for b0 in range(nbins):
-        b = b0
-        for k in range(dim - 1, -1, -1):
-            bidx[k] = b % nb[k]
-            b //= nb[k]
+        if b0 > 0:
+            _odometer(bidx, nb)
+        off[:] = 0
         for t in range(total):
-            tt = t
-            for k in range(dim - 1, -1, -1):
-                off[k] = tt % span[k] - reach[k]
-                tt //= span[k]
+            if t > 0:
+                _odometer(off, span)
             nbin = 0
             for k in range(dim):
-                bb = bidx[k] + off[k]
-                q = bb // nb[k]  # floor division: negative bins map to shift -1
-                table_shift[b0, t, k] = q
-                nbin = nbin * nb[k] + (bb - q * nb[k])
+                table_shift[b0, t, k] = axis_shift[k, bidx[k], off[k]]
+                nbin += axis_bin[k, bidx[k], off[k]] * stride[k]
             table_bin[b0, t] = nbin
-    for i in range(n):
-        b = bin_n[i]
+    return table_bin, table_shift
+
+
+@njit(cache=True)
+def _odometer(digits, base):
+    """Advance mixed-radix ``digits`` by one, last digit fastest."""
+    k = digits.shape[0] - 1
+    digits[k] += 1
+    while k > 0 and digits[k] == base[k]:
+        digits[k] = 0
+        k -= 1
+        digits[k] += 1
+
+
+@njit(cache=True)
+def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff_n, skin,
+                owner_p, other_p, key_p, shift_pc):
+    """Pairs into the buffers while they fit; returns how many there are.
+
+    Each pair is met once, from the particle earlier in bin order (sorted
+    index a < c, or a == c for a particle's own images), and stored for its
+    owner, the smaller particle index (as the pair vector's origin), with
+    ``key_p`` = (owner's scan offset) × N + (other's sorted index): the
+    order the owner's own scan would have met it in (:func:`_order_pairs`).
+    """
+    n, dim = w_nc.shape
+    cap = owner_p.shape[0]
+    nbins, total = table_bin.shape
+    nshift = np.empty(dim, np.int64)
+    toff = np.empty((total, dim))
+    ws_nc = np.empty((n, dim))  # wrapped positions in bin order: the scans read them in sequence
+    for a in range(n):
+        for c in range(dim):
+            ws_nc[a, c] = w_nc[order[a], c]
+    npairs = 0
+    for b0 in range(nbins):
+        first, last = count[b0], count[b0 + 1]
+        if first == last:
+            continue
         for t in range(total):
-            nbin = table_bin[b, t]
-            for k in range(dim):
-                nshift[k] = table_shift[b, t, k]
-            for jj in range(count[nbin], count[nbin + 1]):
-                j = order[jj]
-                if j < i:
+            for c in range(dim):
+                acc = 0.0
+                for k in range(dim):
+                    acc += table_shift[b0, t, k] * cell[k, c]
+                toff[t, c] = acc
+        for a in range(first, last):
+            i = order[a]
+            ri = cutoff_n[i] + skin
+            for t in range(total):
+                nbin = table_bin[b0, t]
+                lo, hi = count[nbin], count[nbin + 1]
+                if hi <= a:
                     continue
-                if j == i:
-                    # A particle meets its own images only for a positive shift,
-                    # so each self-image pair is counted once.
-                    positive = False
-                    zero = True
-                    for k in range(dim):
-                        if zero and nshift[k] != 0:
-                            zero = False
-                            positive = nshift[k] > 0
-                    if not positive:
-                        continue
-                r2 = 0.0
-                for c in range(dim):
-                    acc = w_nc[j, c] - w_nc[i, c]
-                    for k in range(dim):
-                        acc += nshift[k] * cell[k, c]
-                    dvec[c] = acc
-                    r2 += acc * acc
-                rcut = cutoff_n[i] + cutoff_n[j] + skin
-                if r2 < rcut * rcut:
-                    if npairs == cap:
-                        cap *= 2
-                        i_p = _grow1(i_p, cap)
-                        j_p = _grow1(j_p, cap)
-                        shift_pc = _grow2(shift_pc, cap)
-                    i_p[npairs] = i
-                    j_p[npairs] = j
-                    # Back to unwrapped positions: w = x - img @ cell.
-                    for k in range(dim):
-                        shift_pc[npairs, k] = nshift[k] - img_nc[j, k] + img_nc[i, k]
-                    npairs += 1
-    return i_p[:npairs].copy(), j_p[:npairs].copy(), shift_pc[:npairs].copy()
+                for k in range(dim):
+                    nshift[k] = table_shift[b0, t, k]
+                for cc in range(max(lo, a), hi):
+                    if cc == a:
+                        # A particle meets its own images only for a positive shift,
+                        # so each self-image pair is counted once.
+                        positive = False
+                        zero = True
+                        for k in range(dim):
+                            if zero and nshift[k] != 0:
+                                zero = False
+                                positive = nshift[k] > 0
+                        if not positive:
+                            continue
+                    if dim == 3:  # spelled out: the loop over c costs as much as the test
+                        d0 = ws_nc[cc, 0] - ws_nc[a, 0] + toff[t, 0]
+                        d1 = ws_nc[cc, 1] - ws_nc[a, 1] + toff[t, 1]
+                        d2 = ws_nc[cc, 2] - ws_nc[a, 2] + toff[t, 2]
+                        r2 = d0 * d0 + d1 * d1 + d2 * d2
+                    else:
+                        r2 = 0.0
+                        for c in range(dim):
+                            d = ws_nc[cc, c] - ws_nc[a, c] + toff[t, c]
+                            r2 += d * d
+                    j = order[cc]
+                    rcut = ri + cutoff_n[j]
+                    if r2 < rcut * rcut:
+                        if npairs < cap:
+                            # Back to unwrapped positions: w = x - img @ cell.
+                            if i <= j:
+                                owner_p[npairs] = i
+                                other_p[npairs] = j
+                                key_p[npairs] = t * n + cc
+                                for k in range(dim):
+                                    shift_pc[npairs, k] = nshift[k] - img_nc[j, k] + img_nc[i, k]
+                            else:  # seen from j: the mirrored offset, shift negated
+                                owner_p[npairs] = j
+                                other_p[npairs] = i
+                                key_p[npairs] = (total - 1 - t) * n + a
+                                for k in range(dim):
+                                    shift_pc[npairs, k] = -nshift[k] - img_nc[i, k] + img_nc[j, k]
+                        npairs += 1
+    return npairs
+
+
+@njit(cache=True)
+def _order_pairs(owner_p, other_p, key_p, shift_pc, npairs, n):
+    """The first ``npairs`` pairs sorted by owner, then key (counting sort, then insertion)."""
+    dim = shift_pc.shape[1]
+    start = np.zeros(n + 1, np.int64)
+    for p in range(npairs):
+        start[owner_p[p] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    i_p = np.empty(npairs, np.int64)
+    j_p = np.empty(npairs, np.int64)
+    key = np.empty(npairs, np.int64)
+    out_pc = np.empty((npairs, dim), np.int64)
+    for p in range(npairs):
+        q = fill[owner_p[p]]
+        fill[owner_p[p]] += 1
+        i_p[q] = owner_p[p]
+        j_p[q] = other_p[p]
+        key[q] = key_p[p]
+        for k in range(dim):
+            out_pc[q, k] = shift_pc[p, k]
+    for i in range(n):  # a few pairs per particle: insertion sort
+        for q in range(start[i] + 1, start[i + 1]):
+            kq = key[q]
+            jq = j_p[q]
+            r = q - 1
+            while r >= start[i] and key[r] > kq:
+                r -= 1
+            if r + 1 < q:
+                sq = out_pc[q].copy()
+                for u in range(q, r + 1, -1):
+                    key[u] = key[u - 1]
+                    j_p[u] = j_p[u - 1]
+                    out_pc[u] = out_pc[u - 1]
+                key[r + 1] = kq
+                j_p[r + 1] = jq
+                out_pc[r + 1] = sq
+    return i_p, j_p, out_pc
 
 
 @njit(cache=True)

@@ -25,7 +25,7 @@ this module only removes the per-iteration Python overhead (~300 µs on a
 import numpy as np
 from numba import njit
 
-from .lbfgs import two_loop_first, two_loop_second
+from .lbfgs import REDUCE, two_loop_first, two_loop_second
 from .rigid import generalized_forces, rigid_positions
 from .bend import bend_terms_2d, bend_terms_3d
 from .central import pair_terms_2d, pair_terms_3d
@@ -126,12 +126,29 @@ def _displacement_max(x, x_ref, dim):
     return np.sqrt(best)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REDUCE)
 def _dot(a, b):
     acc = 0.0
     for k in range(a.shape[0]):
         acc += a[k] * b[k]
     return acc
+
+
+@njit(cache=True, fastmath=REDUCE)
+def _store_pair(xt, x, gt, g, s_n, y_n):
+    """s = xt − x, y = gt − g into ``s_n``, ``y_n``; returns s·y, s·s, y·y."""
+    sy = 0.0
+    ss = 0.0
+    yy = 0.0
+    for a in range(x.shape[0]):
+        s = xt[a] - x[a]
+        y = gt[a] - g[a]
+        s_n[a] = s
+        y_n[a] = y
+        sy += s * y
+        ss += s * s
+        yy += y * y
+    return sy, ss, yy
 
 
 @njit(cache=True)
@@ -311,17 +328,7 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
         counters[2] = 0
         # -- memory update (curvature condition) ----------------------------------
         k = ring[1]
-        sy = 0.0
-        ss = 0.0
-        yy = 0.0
-        for a in range(ndof):
-            s = xt[a] - x[a]
-            y = gt[a] - g[a]
-            s_kn[k, a] = s
-            y_kn[k, a] = y
-            sy += s * y
-            ss += s * s
-            yy += y * y
+        sy, ss, yy = _store_pair(xt, x, gt, g, s_kn[k], y_kn[k])
         if sy > 1e-300 and sy > 1e-14 * np.sqrt(ss) * np.sqrt(yy):
             rho_k[k] = 1.0 / sy
             ring[1] = (k + 1) % m

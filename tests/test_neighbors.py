@@ -1,0 +1,99 @@
+"""The cell-list pair search against a brute-force search and a reference of its order."""
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from asestiff.kernels.neighbors import bin_layout, pair_search
+
+
+def reference_pairs(x, cell, cutoff, skin):
+    """The documented result, written the slow way: for each i, each scanned bin offset
+    (last axis fastest), each j of that bin in index order, j ≥ i (self-images: first
+    nonzero shift component positive)."""
+    n, dim = x.shape
+    if n == 0:
+        return []
+    rc = 2.0 * cutoff.max() + skin
+    nb, reach = bin_layout(cell, rc, n)
+    s = x @ np.linalg.inv(cell)
+    img = np.floor(s).astype(int)
+    frac = s - img
+    bins = np.minimum((frac * nb).astype(int), nb - 1)
+    w = frac @ cell
+    members = {}
+    for i in range(n):
+        members.setdefault(tuple(bins[i]), []).append(i)
+    out = []
+    for i in range(n):
+        for off in itertools.product(*[range(-r, r + 1) for r in reach]):
+            bb = bins[i] + np.array(off)
+            shift = bb // nb
+            for j in members.get(tuple(bb - shift * nb), []):
+                if j < i:
+                    continue
+                if j == i:
+                    nz = shift[shift != 0]
+                    if not (nz.size and nz[0] > 0):
+                        continue
+                d = w[j] - w[i] + shift @ cell
+                if d @ d < (cutoff[i] + cutoff[j] + skin) ** 2:
+                    out.append((i, j) + tuple(shift - img[j] + img[i]))
+    return out
+
+
+def brute_force_set(x, cell, cutoff, skin, images=3):
+    """Every (i, j, shift) with |x_j − x_i + shift @ cell| < cutoff, each pair once."""
+    n, dim = x.shape
+    out = set()
+    for shift in itertools.product(range(-images, images + 1), repeat=dim):
+        shift = np.array(shift)
+        d = x[None, :, :] - x[:, None, :] + shift @ cell
+        r2 = np.einsum("ijc,ijc->ij", d, d)
+        rc = cutoff[:, None] + cutoff[None, :] + skin
+        for i, j in zip(*np.nonzero(r2 < rc**2)):
+            if i == j and not shift.any():
+                continue
+            key = (i, j) + tuple(shift)
+            mirror = (j, i) + tuple(-shift)
+            if mirror not in out:
+                out.add(key)
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(dim=st.sampled_from([2, 3]), n=st.integers(0, 40), seed=st.integers(0, 2**31 - 1),
+       tilt=st.floats(0.0, 0.4), skin=st.sampled_from([0.0, 0.3]))
+def test_pairs_in_the_documented_order_and_complete(dim, n, seed, tilt, skin):
+    rng = np.random.default_rng(seed)
+    length = rng.uniform(2.5, 6.0)
+    cell = np.eye(dim) * length
+    cell[1, 0] = tilt * length  # a sheared (Lees-Edwards) cell
+    x = rng.uniform(-length, 2 * length, (n, dim))  # unwrapped
+    cutoff = rng.uniform(0.2, 0.6, n)
+    i, j, shift = pair_search(x, cell, cutoff, skin)
+    found = [(a, b) + tuple(s) for a, b, s in zip(i, j, shift)]
+    assert found == reference_pairs(x, cell, cutoff, skin)
+    canon = set()
+    for a, b, *s in found:
+        key, mirror = (a, b) + tuple(s), (b, a) + tuple(-np.array(s))
+        canon.add(min(key, mirror) if a == b else key)
+    brute = {min(k, (k[1], k[0]) + tuple(-np.array(k[2:]))) if k[0] == k[1] else
+             (k if k[0] < k[1] else (k[1], k[0]) + tuple(-np.array(k[2:])))
+             for k in brute_force_set(x, cell, cutoff, skin)}
+    assert canon == brute
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_buffer_overflow_is_refilled(dim):
+    # Dense overlapping particles: far more pairs than the first buffer (8 N + 16) holds.
+    rng = np.random.default_rng(0)
+    cell = np.eye(dim) * 3.0
+    x = rng.uniform(0, 3.0, (60, dim))
+    cutoff = np.full(60, 1.2)
+    i, j, shift = pair_search(x, cell, cutoff, 0.0)
+    assert len(i) > 8 * 60 + 16
+    assert [(a, b) + tuple(s) for a, b, s in zip(i, j, shift)] == reference_pairs(
+        x, cell, cutoff, 0.0)
