@@ -52,12 +52,12 @@ import scipy.sparse as sp
 from ase.calculators.calculator import Calculator, all_changes
 from ase.stress import full_3x3_to_voigt_6_stress
 
-from ..cell import cell_volume, system_dimension
+from ..cell import cell_volume, reduced_cell, system_dimension
 from ..kernels.bend import bend_terms, bend_terms_affine, bend_terms_hessian
 from ..kernels.central import pair_terms, pair_terms_affine, pair_terms_hessian
-from ..kernels.neighbors import max_displacement_sq
+from ..kernels.neighbors import _bin_table, bin_layout, check_cell, max_displacement_sq
 
-__all__ = ["StiffCalculator", "VerletList", "empty_central", "empty_bends", "as_float_array",
+__all__ = ["StiffCalculator", "VerletList", "CellGeometry", "empty_central", "empty_bends", "as_float_array",
            "finite_float", "integer_at_least",
            "positive_scalar", "as_index_array", "as_shift_array", "image_shifts",
            "perpendicular_widths"]
@@ -177,6 +177,87 @@ def empty_bends(dim):
             np.zeros((0, dim)), np.zeros((0, dim)), np.zeros(0), np.zeros(0))
 
 
+class CellGeometry:
+    """What the builders of term lists need of one cell, computed once for it.
+
+    An optimizer run rebuilds its lists tens of times in one cell; the lattice
+    reduction (spglib, which also emits and filters a DeprecationWarning on
+    every call), the inverse, the widths and the bin layout of the pair search
+    do not change with the positions, so they are worked out when the cell
+    changes (:meth:`StiffCalculator.geometry`), not at every build.
+
+    Parameters
+    ----------
+    cell : (3, 3) float
+        Lattice vectors as rows (validated by the caller).
+    dim : int
+        2 or 3.
+
+    Attributes
+    ----------
+    cell : (3, 3) float
+        A copy of the cell.
+    h, inv : (dim, dim) float
+        ``cell[:dim, :dim]`` and its inverse (contiguous).
+    widths : (dim,) float
+        Perpendicular widths of ``h`` (:func:`perpendicular_widths`).
+    """
+
+    def __init__(self, cell, dim):
+        self.cell = np.array(cell, dtype=float)
+        self.dim = int(dim)
+        self.h = np.ascontiguousarray(self.cell[:dim, :dim])
+        self.inv = np.linalg.inv(self.h)
+        self.widths = perpendicular_widths(self.h)
+        self._reduced = None
+        self._layouts = {}
+
+    def matches(self, cell, dim):
+        """True if this is the geometry of ``cell`` in ``dim`` dimensions."""
+        return dim == self.dim and np.array_equal(cell, self.cell)
+
+    @property
+    def reduced(self):
+        """``(reduced, transform, identity, reduced_inv, reduced_widths)`` of the lattice.
+
+        :func:`asestiff.cell.reduced_cell` (``reduced = transform @ h``),
+        ``identity`` true when the transform is the identity; the reduced
+        cell passed the pair search's singularity test
+        (:func:`asestiff.kernels.neighbors.check_cell`).
+        """
+        if self._reduced is None:
+            reduced, transform = reduced_cell(self.cell, self.dim)
+            reduced = np.ascontiguousarray(reduced, dtype=float)
+            check_cell(reduced)
+            transform = np.ascontiguousarray(transform, dtype=np.int64)
+            identity = bool(np.array_equal(transform, np.eye(self.dim, dtype=np.int64)))
+            self._reduced = (reduced, transform, identity, np.linalg.inv(reduced),
+                             perpendicular_widths(reduced))
+        return self._reduced
+
+    def layout(self, rc, n):
+        """Bin layout of a search with cutoff ``rc`` over ``n`` particles in the reduced cell.
+
+        Returns ``(nb, table_bin, table_shift)``: the bins per axis of
+        :func:`asestiff.kernels.neighbors.bin_layout` (which raises for a cell
+        too thin for ``rc``) and the neighbour-bin table of
+        :func:`asestiff.kernels.neighbors._bin_table`, kept for the few
+        cutoffs one cell sees (a table over 2^18 entries, 8 MiB, is rebuilt
+        each time instead).
+        """
+        key = (float(rc), int(n))
+        out = self._layouts.get(key)
+        if out is None:
+            nb, reach = bin_layout(self.reduced[0], rc, n)
+            table_bin, table_shift = _bin_table(nb, reach)
+            out = (nb, table_bin, table_shift)
+            if table_bin.size <= 1 << 18:
+                if len(self._layouts) >= 8:
+                    self._layouts.clear()
+                self._layouts[key] = out
+        return out
+
+
 class VerletList:
     """Term lists valid near the positions and in the cell they were built for.
 
@@ -269,6 +350,8 @@ class StiffCalculator(Calculator):
         # Before Calculator.__init__, which may call set().
         self.verlet = VerletList(self._build_terms_checked, 0.3)
         self._s_ref = None
+        self._geometry = None  # CellGeometry of the last cell a list was built in
+        self._checked_cell = None  # (cell, dim) that last passed _check_arrays
         #: (N, dim) int64 image flags of the last build of the term lists (module docstring).
         self.image_flags = None
         Calculator.__init__(self, **kwargs)
@@ -359,7 +442,11 @@ class StiffCalculator(Calculator):
         if x_nc.ndim != 2 or x_nc.shape[0] != self.n_atoms or x_nc.shape[1] not in (2, 3):
             raise ValueError(f"x_nc must have shape ({self.n_atoms}, dim), got {x_nc.shape}")
         dim = x_nc.shape[1]
-        s_nc = x_nc @ np.linalg.inv(np.asarray(cell, dtype=float)[:dim, :dim])
+        return self._image_flags(x_nc, np.linalg.inv(np.asarray(cell, dtype=float)[:dim, :dim]))
+
+    def _image_flags(self, x_nc, inv):
+        """:meth:`image_flags_at` for checked positions, given ``inv`` = cell[:dim, :dim]⁻¹."""
+        s_nc = x_nc @ inv
         if self._s_ref is None:
             self._s_ref = s_nc
         elif self._s_ref.shape != s_nc.shape:
@@ -379,11 +466,22 @@ class StiffCalculator(Calculator):
     # -- arrays --------------------------------------------------------------------
 
     def _build_terms_checked(self, x_nc, cell, skin):
-        # verlet.ensure / rebuild are public too: check before any kernel sees the arrays.
+        # verlet.ensure / rebuild are public too: check before any kernel sees the arrays
+        # (build_terms may then call the unchecked kernels).
         x_nc, cell = self._check_arrays(x_nc, cell)
         dim = x_nc.shape[1]
+        skin = float(skin)
+        if not (np.isfinite(skin) and skin >= 0):
+            raise ValueError(f"skin must be finite and >= 0, got {skin}")
         self.check_geometry(x_nc, cell, skin)
         return self.build_terms(x_nc, cell, dim, skin)
+
+    def geometry(self, cell, dim):
+        """The :class:`CellGeometry` of ``cell`` (a (3, 3) array), kept while the cell stays."""
+        geometry = self._geometry
+        if geometry is None or not geometry.matches(cell, dim):
+            geometry = self._geometry = CellGeometry(cell, dim)
+        return geometry
 
     def check_geometry(self, x_nc, cell, skin=None):
         """Reject cells in which these positions cannot be evaluated correctly.
@@ -400,11 +498,12 @@ class StiffCalculator(Calculator):
           periodic physics and are counted by the pair search.
         """
         dim = x_nc.shape[1]
-        h = np.asarray(cell, dtype=float)[:dim, :dim]
-        width = perpendicular_widths(h)
+        geometry = self.geometry(cell, dim)
+        width = geometry.widths
         reach = self.contact_range()
-        if dim == 3 and reach > 0 and len(x_nc) >= 3:
-            s_nc = x_nc @ np.linalg.inv(h)
+        # The sheet test below can only fail across a width below the contact range.
+        if dim == 3 and reach > 0 and len(x_nc) >= 3 and width.min() < reach:
+            s_nc = x_nc @ geometry.inv
             spread = np.ptp(s_nc, axis=0) > 1e-9
             for k in range(3):
                 # Flat along k but spread along both other axes: a sheet, not a
@@ -468,6 +567,12 @@ class StiffCalculator(Calculator):
                              + ("; pass x[:, :2] of a 2D system" if ref == 2 else ""))
         if not np.all(np.isfinite(x_nc)):
             raise ValueError("x_nc contains NaN or inf")
+        if not x_nc.flags.c_contiguous:
+            x_nc = np.ascontiguousarray(x_nc)
+        checked = self._checked_cell
+        if (checked is not None and checked[1] == dim and isinstance(cell, np.ndarray)
+                and cell.shape == (3, 3) and np.array_equal(cell, checked[0])):
+            return x_nc, checked[0]  # the cell that passed last time (lists are built often)
         try:
             cell = np.asarray(cell, dtype=float)
         except (TypeError, ValueError):
@@ -479,8 +584,7 @@ class StiffCalculator(Calculator):
             raise ValueError("cell: (N, 2) positions need a 2D cell (cell[2] = (0, 0, 1))")
         if cell_volume(cell, dim) <= 1e-300:
             raise ValueError(f"cell: degenerate cell (zero volume): {cell.tolist()}")
-        if not x_nc.flags.c_contiguous:
-            x_nc = np.ascontiguousarray(x_nc)
+        self._checked_cell = (cell.copy(), dim)
         return x_nc, cell
 
     def evaluate(self, x_nc, cell, forces=True, stress=False):

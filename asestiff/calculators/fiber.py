@@ -16,12 +16,12 @@ anchors and centres are ordinary atoms here, and
 
 import numpy as np
 
-from ..cell import reduced_cell
 from ..kernels.bend import bend_angles
 from ..kernels.central import REPULSIVE, SPRING
-from ..kernels.neighbors import centre_pairs, shift_offsets
+from ..kernels.neighbors import (_centre_pairs, _image_offsets, _shift_offsets,
+                                 check_fractional_range)
 from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_array,
-                   empty_bends, empty_central, image_shifts, perpendicular_widths)
+                   empty_bends, empty_central, image_shifts)
 
 __all__ = ["FiberCalculator", "rest_geometry", "bend_triples"]
 
@@ -273,9 +273,11 @@ class FiberCalculator(StiffCalculator):
         """Bonds and bends (all active) and the inclusion pairs within contact + skin.
 
         Bond and bend-segment shifts are corrected by the image flags of
-        ``x_nc`` (:attr:`image_flags`).
+        ``x_nc`` (:attr:`image_flags`). ``x_nc``, ``cell`` and ``skin`` are
+        those checked by the Verlet list's build, so the unchecked kernels run
+        on them; what depends only on the cell is kept in
+        :meth:`StiffCalculator.geometry`.
         """
-        h = np.ascontiguousarray(cell[:dim, :dim])
         params = self.parameters
         with np.errstate(over="ignore", divide="ignore"):
             k_b = params["mu"] / self.rest_lengths
@@ -284,32 +286,34 @@ class FiberCalculator(StiffCalculator):
                              ("rest_lengths: kappa / (mean rest length at a bend)", kb_t)):
             if not np.all(np.isfinite(values)):
                 raise ValueError(f"{name} overflows (a rest length too short for the moduli)")
-        flags = self.image_flags_at(x_nc, cell)
+        geometry = self.geometry(cell, dim)
+        h = geometry.h
+        flags = self._image_flags(x_nc, geometry.inv)
         self.image_flags = flags
-        i_m, j_m = self.bonds[:, 0], self.bonds[:, 1]
-        bonds = (np.ascontiguousarray(i_m), np.ascontiguousarray(j_m),
-                 shift_offsets(image_shifts(self.shifts, i_m, j_m, flags), h),
+        i_m, j_m = np.ascontiguousarray(self.bonds[:, 0]), np.ascontiguousarray(self.bonds[:, 1])
+        bonds = (i_m, j_m, _image_offsets(self.shifts, i_m, j_m, flags, h),
                  self.rest_lengths, k_b, SPRING)
         if len(self.bend_pairs):
             c, a, b, sa, sb = self._triples
             # u = x_a − x_c + sa @ cell: a term from c to a, and likewise to b.
-            bends = (c, a, b, shift_offsets(image_shifts(sa, c, a, flags), h),
-                     shift_offsets(image_shifts(sb, c, b, flags), h), self.rest_angles, kb_t)
+            bends = (c, a, b, _image_offsets(sa, c, a, flags, h),
+                     _image_offsets(sb, c, b, flags, h), self.rest_angles, kb_t)
         else:
             bends = empty_bends(dim)
         inc = self.inclusions
         if inc is None or len(inc["centres"]) == 0:
             return empty_central(dim, REPULSIVE), bonds, bends
-        reduced, _ = reduced_cell(cell, dim)
-        widths = perpendicular_widths(reduced)
+        reduced, _, _, reduced_inv, widths = geometry.reduced
         reach = 2.0 * float(inc["radii"].max()) + skin
         if reach >= widths.min():
             raise ValueError(f"cell: its narrowest width {widths.min():.4g} is below the "
                              f"inclusion contact range {reach:.4g} (2 r + skin): an inclusion "
                              "would meet its own image")
-        i_p, j_p, shift_red, thr_p = centre_pairs(x_nc, inc["centres"], inc["radii"], inc["body"],
-                                                  reduced, skin, reach > 0.5 * widths.min())
-        off_pc = shift_offsets(np.ascontiguousarray(shift_red), reduced)
+        check_fractional_range(x_nc, reduced_inv)
+        i_p, j_p, shift_red, thr_p = _centre_pairs(x_nc, inc["centres"], inc["radii"],
+                                                   inc["body"], reduced, skin,
+                                                   bool(reach > 0.5 * widths.min()))
+        off_pc = _shift_offsets(shift_red, reduced)
         pairs = (i_p, j_p, off_pc, thr_p, params["mu_R"] / thr_p**2, REPULSIVE)
         return pairs, bonds, bends
 

@@ -12,9 +12,9 @@ expressions in :mod:`asestiff.kernels.central`; conventions are in
 
 import numpy as np
 
-from ..cell import reduced_cell
-from ..kernels.central import REPULSIVE, ROPE, filter_ropes
-from ..kernels.neighbors import pair_search, shift_offsets
+from ..kernels.central import REPULSIVE, ROPE, select_ropes
+from ..kernels.neighbors import (_basis_shift_offsets, _pair_search_table, _shift_offsets,
+                                 check_fractional_range)
 from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_array,
                    empty_bends, image_shifts)
 
@@ -145,15 +145,14 @@ class RopeCalculator(StiffCalculator):
 
     # -- term lists --------------------------------------------------------------
 
-    def build_terms(self, x_nc, cell, dim, skin):
-        """Pairs within r_i + r_j + skin (repulsion) and the ropes that may turn taut.
-
-        Ropes shorter than λ_c ℓ_0 − skin stay slack until the next rebuild
-        (no particle moves more than skin/2), so they are left out. Rope
-        shifts are corrected by the image flags of ``x_nc``
-        (:attr:`image_flags`).
-        """
+    def _rope_constants(self):
+        """Rope thresholds λ_c ℓ_0 and stiffnesses μ / (λ_c ℓ_0), checked; kept per parameters."""
         params = self.parameters
+        key = (params["lambda_c"], params["mu"], params["mu_p"])
+        cached = getattr(self, "_constants", None)
+        if (cached is not None and cached[0] == key and cached[1] is self.rest_lengths
+                and cached[2] is self.radii):
+            return cached[3]
         with np.errstate(over="ignore", divide="ignore", invalid="ignore", under="ignore"):
             rope_thr = params["lambda_c"] * self.rest_lengths
             rope_k = params["mu"] / rope_thr if len(rope_thr) else rope_thr
@@ -169,21 +168,42 @@ class RopeCalculator(StiffCalculator):
         if not np.isfinite(k_max):
             raise ValueError(f"radii: mu_p / (r_i + r_j)^2 overflows for radii "
                              f"{0.5 * sigma_min:.3g}")
-        flags = self.image_flags_at(x_nc, cell)
+        ropes = np.ascontiguousarray(self.ropes)
+        values = (rope_thr, np.ascontiguousarray(rope_k), np.ascontiguousarray(ropes[:, 0]),
+                  np.ascontiguousarray(ropes[:, 1]), 2.0 * float(self.radii.max()))
+        self._constants = (key, self.rest_lengths, self.radii, values)
+        return values
+
+    def build_terms(self, x_nc, cell, dim, skin):
+        """Pairs within r_i + r_j + skin (repulsion) and the ropes that may turn taut.
+
+        Ropes shorter than λ_c ℓ_0 − skin stay slack until the next rebuild
+        (no particle moves more than skin/2), so they are left out. Rope
+        shifts are corrected by the image flags of ``x_nc``
+        (:attr:`image_flags`).
+
+        ``x_nc``, ``cell`` and ``skin`` are those checked by the Verlet list's
+        build (:meth:`StiffCalculator.check_geometry`), so the unchecked
+        kernels run on them; what depends only on the cell is kept in
+        :meth:`StiffCalculator.geometry`.
+        """
+        rope_thr, rope_k, i_m, j_m, sigma_max = self._rope_constants()
+        geometry = self.geometry(cell, dim)
+        flags = self._image_flags(x_nc, geometry.inv)
         self.image_flags = flags
-        reduced, transform = reduced_cell(cell, dim)
-        i_p, j_p, shift_red = pair_search(x_nc, reduced, self.radii, skin)
-        shift_pc = shift_red @ transform
-        h = np.ascontiguousarray(cell[:dim, :dim])
-        off_pc = shift_offsets(np.ascontiguousarray(shift_pc), h)
+        reduced, transform, identity, reduced_inv, _ = geometry.reduced
+        check_fractional_range(x_nc, reduced_inv)
+        nb, table_bin, table_shift = geometry.layout(sigma_max + skin, len(x_nc))
+        i_p, j_p, shift_red = _pair_search_table(x_nc, reduced, self.radii, skin, nb,
+                                                 table_bin, table_shift)
+        if identity:
+            off_pc = _shift_offsets(shift_red, geometry.h)
+        else:
+            off_pc = _basis_shift_offsets(shift_red, transform, geometry.h)
         sigma_p = self.radii[i_p] + self.radii[j_p]
-        i_m, j_m = self.ropes[:, 0], self.ropes[:, 1]
-        rope_off = shift_offsets(image_shifts(self.shifts, i_m, j_m, flags), h)
-        keep = filter_ropes(x_nc, i_m, j_m, rope_off, rope_thr, skin)
-        pairs = (i_p, j_p, off_pc, sigma_p, params["mu_p"] / sigma_p**2, REPULSIVE)
-        ropes = (np.ascontiguousarray(i_m[keep]), np.ascontiguousarray(j_m[keep]),
-                 np.ascontiguousarray(rope_off[keep]), np.ascontiguousarray(rope_thr[keep]),
-                 np.ascontiguousarray(rope_k[keep]), ROPE)
+        pairs = (i_p, j_p, off_pc, sigma_p, self.parameters["mu_p"] / sigma_p**2, REPULSIVE)
+        ropes = select_ropes(x_nc, i_m, j_m, self.shifts, flags, geometry.h, rope_thr, rope_k,
+                             skin) + (ROPE,)
         return pairs, ropes, empty_bends(dim)
 
     def evaluate(self, x_nc, cell, forces=True, stress=False):

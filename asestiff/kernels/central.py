@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["pair_terms", "pair_terms_2d", "pair_terms_3d", "pair_terms_hessian", "pair_terms_affine",
-           "filter_ropes", "SPRING", "REPULSIVE", "ROPE"]
+           "filter_ropes", "select_ropes", "SPRING", "REPULSIVE", "ROPE"]
 
 #: List modes: which branch of φ is active.
 SPRING, REPULSIVE, ROPE = 0, 1, 2
@@ -273,6 +273,53 @@ def filter_ropes(x_nc, i_p, j_p, off_pc, thr_p, skin):
             keep[m] = a
             m += 1
     return keep[:m].copy()
+
+
+@njit(cache=True)
+def select_ropes(x_nc, i_m, j_m, shift_mc, flags_nc, cell, thr_m, k_m, skin):
+    """The rope list of one Verlet build: image offsets and :func:`filter_ropes` in one pass.
+
+    Offsets are ``(shift − n_j + n_i) @ cell`` for the image flags ``flags_nc``
+    (:mod:`asestiff.calculators.base`); ropes shorter than ``thr − skin`` are
+    dropped, as by :func:`filter_ropes`. Returns contiguous
+    ``(i, j, off, thr, k)`` of the kept ropes, in their order: bit for bit the
+    arrays of the image-shift, offset, filter and gather steps done apart,
+    without their five temporaries.
+    """
+    dim = x_nc.shape[1]
+    m = i_m.shape[0]
+    keep = np.empty(m, np.int64)
+    off_mc = np.empty((m, dim))
+    s = np.empty(dim, np.int64)
+    n_keep = 0
+    for a in range(m):
+        i = i_m[a]
+        j = j_m[a]
+        for k in range(dim):
+            s[k] = shift_mc[a, k] - flags_nc[j, k] + flags_nc[i, k]
+        r2 = 0.0
+        for c in range(dim):
+            acc = 0.0
+            for k in range(dim):
+                acc += s[k] * cell[k, c]
+            off_mc[n_keep, c] = acc
+            dc = x_nc[j, c] - x_nc[i, c] + acc
+            r2 += dc * dc
+        lim = thr_m[a] - skin
+        if lim <= 0.0 or r2 > lim * lim:
+            keep[n_keep] = a
+            n_keep += 1
+    i_out = np.empty(n_keep, np.int64)
+    j_out = np.empty(n_keep, np.int64)
+    thr_out = np.empty(n_keep)
+    k_out = np.empty(n_keep)
+    for b in range(n_keep):
+        a = keep[b]
+        i_out[b] = i_m[a]
+        j_out[b] = j_m[a]
+        thr_out[b] = thr_m[a]
+        k_out[b] = k_m[a]
+    return i_out, j_out, off_mc[:n_keep].copy(), thr_out, k_out
 
 
 @njit(cache=True)

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["pair_search", "centre_pairs", "max_displacement_sq", "shift_offsets",
-           "bin_layout", "MAX_SCAN", "MAX_TABLE"]
+           "bin_layout", "check_cell", "check_fractional_range", "MAX_SCAN", "MAX_TABLE"]
 
 #: Most bins (periodic images included) that the search scans around one bin,
 #: ∏ (2 reach_k + 1). A cell narrower than the cutoff needs ~ (cutoff / width)
@@ -46,6 +46,15 @@ def _float_array(value, name, ndim):
     return arr
 
 
+def check_cell(cell):
+    """``ValueError`` for a singular or nearly singular (dim, dim) cell (the search's test)."""
+    volume = abs(float(np.linalg.det(cell)))
+    scale = float(np.prod(np.linalg.norm(cell, axis=1)))
+    if not volume > 1e-14 * scale:
+        raise ValueError(f"cell is singular or nearly so (|det| = {volume:.3g}, product of "
+                         f"the row lengths {scale:.3g}): {cell.tolist()}")
+
+
 def _check_positions_and_cell(x_nc, cell):
     """Validated contiguous ``x_nc`` (N, dim), ``cell`` (dim, dim) and its inverse."""
     x_nc = _float_array(x_nc, "x_nc", 2)
@@ -56,11 +65,7 @@ def _check_positions_and_cell(x_nc, cell):
     if cell.shape != (dim, dim):
         raise ValueError(f"cell must have shape ({dim}, {dim}) for (N, {dim}) positions, "
                          f"got {cell.shape}")
-    volume = abs(float(np.linalg.det(cell)))
-    scale = float(np.prod(np.linalg.norm(cell, axis=1)))
-    if not volume > 1e-14 * scale:
-        raise ValueError(f"cell is singular or nearly so (|det| = {volume:.3g}, product of "
-                         f"the row lengths {scale:.3g}): {cell.tolist()}")
+    check_cell(cell)
     inv = np.linalg.inv(cell)
     if n and np.max(np.abs(x_nc @ inv)) >= _MAX_FRACTIONAL:
         raise ValueError("x_nc: positions more than 2^52 cells away from the origin lose "
@@ -178,9 +183,19 @@ def _pair_search(x_nc, cell, cutoff_n, skin, nb, reach):
     The search itself runs bin by bin (each pair met once, from its first
     particle in bin order) and a counting sort restores the order.
     """
+    table_bin, table_shift = _bin_table(nb, reach)
+    return _pair_search_table(x_nc, cell, cutoff_n, skin, nb, table_bin, table_shift)
+
+
+@njit(cache=True)
+def _pair_search_table(x_nc, cell, cutoff_n, skin, nb, table_bin, table_shift):
+    """:func:`_pair_search` with the neighbour-bin table of :func:`_bin_table` given.
+
+    The table depends on the bin layout only, so a caller that searches one
+    cell many times (the Verlet list) builds it once.
+    """
     n, dim = x_nc.shape
     order, count, bin_n, w_nc, img_nc = _bin_particles(x_nc, cell, nb)
-    table_bin, table_shift = _bin_table(nb, reach)
     # The fill kernel never reallocates (a buffer swap inside its loop costs numba
     # 3x the search); it counts past a full buffer, and one refill sizes it exactly.
     cap = 8 * n + 16
@@ -329,9 +344,11 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
     nshift = np.empty(dim, np.int64)
     toff = np.empty((total, dim))
     ws_nc = np.empty((n, dim))  # wrapped positions in bin order: the scans read them in sequence
+    cs_n = np.empty(n)  # cutoffs in bin order likewise
     for a in range(n):
         for c in range(dim):
             ws_nc[a, c] = w_nc[order[a], c]
+        cs_n[a] = cutoff_n[order[a]]
     npairs = 0
     for b0 in range(nbins):
         first, last = count[b0], count[b0 + 1]
@@ -353,18 +370,19 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
                     continue
                 for k in range(dim):
                     nshift[k] = table_shift[b0, t, k]
-                for cc in range(max(lo, a), hi):
-                    if cc == a:
-                        # A particle meets its own images only for a positive shift,
-                        # so each self-image pair is counted once.
-                        positive = False
-                        zero = True
-                        for k in range(dim):
-                            if zero and nshift[k] != 0:
-                                zero = False
-                                positive = nshift[k] > 0
-                        if not positive:
-                            continue
+                start = max(lo, a)
+                if start == a:
+                    # A particle meets its own images only for a positive shift,
+                    # so each self-image pair is counted once.
+                    positive = False
+                    zero = True
+                    for k in range(dim):
+                        if zero and nshift[k] != 0:
+                            zero = False
+                            positive = nshift[k] > 0
+                    if not positive:
+                        start = a + 1
+                for cc in range(start, hi):
                     if dim == 3:  # spelled out: the loop over c costs as much as the test
                         d0 = ws_nc[cc, 0] - ws_nc[a, 0] + toff[t, 0]
                         d1 = ws_nc[cc, 1] - ws_nc[a, 1] + toff[t, 1]
@@ -375,9 +393,9 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
                         for c in range(dim):
                             d = ws_nc[cc, c] - ws_nc[a, c] + toff[t, c]
                             r2 += d * d
-                    j = order[cc]
-                    rcut = ri + cutoff_n[j]
+                    rcut = ri + cs_n[cc]
                     if r2 < rcut * rcut:
+                        j = order[cc]
                         if npairs < cap:
                             # Back to unwrapped positions: w = x - img @ cell.
                             if i <= j:
@@ -418,6 +436,7 @@ def _order_pairs(owner_p, other_p, key_p, shift_pc, npairs, n):
         key[q] = key_p[p]
         for k in range(dim):
             out_pc[q, k] = shift_pc[p, k]
+    sq = np.empty(dim, np.int64)
     for i in range(n):  # a few pairs per particle: insertion sort
         for q in range(start[i] + 1, start[i + 1]):
             kq = key[q]
@@ -426,14 +445,17 @@ def _order_pairs(owner_p, other_p, key_p, shift_pc, npairs, n):
             while r >= start[i] and key[r] > kq:
                 r -= 1
             if r + 1 < q:
-                sq = out_pc[q].copy()
+                for k in range(dim):
+                    sq[k] = out_pc[q, k]
                 for u in range(q, r + 1, -1):
                     key[u] = key[u - 1]
                     j_p[u] = j_p[u - 1]
-                    out_pc[u] = out_pc[u - 1]
+                    for k in range(dim):
+                        out_pc[u, k] = out_pc[u - 1, k]
                 key[r + 1] = kq
                 j_p[r + 1] = jq
-                out_pc[r + 1] = sq
+                for k in range(dim):
+                    out_pc[r + 1, k] = sq[k]
     return i_p, j_p, out_pc
 
 
@@ -504,6 +526,79 @@ def _shift_offsets(shift_pc, cell):
                 acc += shift_pc[a, k] * cell[k, c]
             out[a, c] = acc
     return out
+
+
+@njit(cache=True)
+def _basis_shift_offsets(shift_pc, transform, cell):
+    """``(shift_pc @ transform) @ cell``: offsets of shifts found in a reduced basis.
+
+    The integer product is exact, and the offsets are summed in the order of
+    :func:`_shift_offsets`, so the result is bit for bit that of
+    ``shift_offsets(shift_pc @ transform, cell)``.
+    """
+    p, dim = shift_pc.shape
+    out = np.zeros((p, dim))
+    s = np.empty(dim, np.int64)
+    for a in range(p):
+        for k in range(dim):
+            acc = 0
+            for e in range(dim):
+                acc += shift_pc[a, e] * transform[e, k]
+            s[k] = acc
+        for c in range(dim):
+            acc = 0.0
+            for k in range(dim):
+                acc += s[k] * cell[k, c]
+            out[a, c] = acc
+    return out
+
+
+@njit(cache=True)
+def _image_offsets(shift_mc, i_m, j_m, flags_nc, cell):
+    """Offsets ``(shift − n_j + n_i) @ cell`` of fixed terms i → j for image flags ``flags_nc``.
+
+    ``shift_mc`` (M, ≥ dim) int64, ``flags_nc`` (N, dim) int64, ``cell``
+    (dim, dim): bit for bit ``shift_offsets(image_shifts(...), cell)``
+    (:func:`asestiff.calculators.base.image_shifts`), without its temporaries.
+    """
+    m = i_m.shape[0]
+    dim = cell.shape[0]
+    out = np.zeros((m, dim))
+    s = np.empty(dim, np.int64)
+    for a in range(m):
+        i = i_m[a]
+        j = j_m[a]
+        for k in range(dim):
+            s[k] = shift_mc[a, k] - flags_nc[j, k] + flags_nc[i, k]
+        for c in range(dim):
+            acc = 0.0
+            for k in range(dim):
+                acc += s[k] * cell[k, c]
+            out[a, c] = acc
+    return out
+
+
+@njit(cache=True)
+def _fractional_abs_max(x_nc, inv):
+    """``max |x_nc @ inv|`` (0 for no particles): how far from the origin, in cells."""
+    n, dim = x_nc.shape
+    best = 0.0
+    for i in range(n):
+        for k in range(dim):
+            acc = 0.0
+            for c in range(dim):
+                acc += x_nc[i, c] * inv[c, k]
+            acc = abs(acc)
+            if acc > best:
+                best = acc
+    return best
+
+
+def check_fractional_range(x_nc, inv):
+    """``ValueError`` if a position lies 2^52 cells or more from the origin (``inv`` = cell⁻¹)."""
+    if _fractional_abs_max(x_nc, inv) >= _MAX_FRACTIONAL:
+        raise ValueError("x_nc: positions more than 2^52 cells away from the origin lose "
+                         "their place inside the cell")
 
 
 def centre_pairs(x_nc, centres_k, radii_k, body_n, cell, skin, all_images):
