@@ -223,7 +223,8 @@ def _protocol(args):
     """
     return dict(d_eps=args.d_eps, fmax=args.fmax, refine=args.refine, decide=not args.no_decide,
                 coarsen=args.coarsen, decide_safety=args.decide_safety,
-                floppy_fraction=args.floppy_fraction, refine_search=args.refine_search)
+                floppy_fraction=args.floppy_fraction, refine_search=args.refine_search,
+                certain=not args.uncertain, settle_iter=args.settle_iter)
 
 
 def _add_protocol_flags(parser, d_eps=-0.01, refine=0, coarsen=4):
@@ -248,6 +249,13 @@ def _add_protocol_flags(parser, d_eps=-0.01, refine=0, coarsen=4):
     parser.add_argument("--refine-search", choices=("bisect", "scan"), default="bisect",
                         help="find the first refined sub-step past a transition by bisection "
                              "or by a scan from the step before")
+    parser.add_argument("--uncertain", action="store_true",
+                        help="do not relax the states that decide eps_c and eps_j on past "
+                             "max_iter or the decided-state estimate (asestiff 0.3; each row "
+                             "still says whether its transitions are certain)")
+    parser.add_argument("--settle-iter", type=_int_type(200_000, 10**9), default=2_000_000,
+                        metavar="K",
+                        help="iterations, in all, a state deciding a transition may take")
     parser.add_argument("--no-decide", action="store_true",
                         help="relax every stressed state fully instead of stopping once its "
                              "classification is decided (slower; the reference)")

@@ -273,7 +273,7 @@ def test_numeric_flags_must_be_finite_and_in_range(argv, flag, capsys, fake_samp
 # -- every flag reaches the protocol and the row (issue 11, item 14) ---------------------------
 
 DEFAULTS = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide_safety=1.0,
-                floppy_fraction=0.5, refine_search="bisect")
+                floppy_fraction=0.5, refine_search="bisect", certain=True, settle_iter=2_000_000)
 
 
 @pytest.mark.parametrize("flags, changed", [
@@ -285,6 +285,8 @@ DEFAULTS = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide
     (["--floppy-fraction", "0.25"], dict(floppy_fraction=0.25)),
     (["--refine-search", "scan"], dict(refine_search="scan")),
     (["--no-decide"], dict(decide=False)),
+    (["--uncertain"], dict(certain=False)),
+    (["--settle-iter", "500000"], dict(settle_iter=500_000)),
 ])
 @pytest.mark.parametrize("command", ["rope", "phase-diagram"])
 def test_each_protocol_flag_reaches_the_task_and_the_row(command, flags, changed, tmp_path,
@@ -325,8 +327,9 @@ def test_non_default_flags_in_a_real_row(tmp_path, capsys):
     (row,) = store.read_rows(db)
     assert json.loads(row["protocol"]) == dict(
         d_eps=-0.04, fmax=5e-10, refine=2, decide=True, coarsen=2, decide_safety=1.5,
-        floppy_fraction=0.4, refine_search="scan")
+        floppy_fraction=0.4, refine_search="scan", certain=True, settle_iter=2_000_000)
     assert (row["seed"], row["d_eps"], row["refine"], row["force_tol"]) == (1, -0.04, 2, 5e-10)
+    assert row["certain"] and row["eps_c_certain"] in (True, None)
     assert main(ROPE + ["--d-eps", "-0.04", "--refine", "2", "--coarsen", "2", "--fmax",
                         "5e-10", "--floppy-fraction", "0.4", "--refine-search", "scan",
                         "--decide-safety", "1.5", "--seed", "1", "--db", str(db)]) == 0

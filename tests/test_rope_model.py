@@ -341,3 +341,44 @@ def test_no_decided_stops_before_eps_c():
     for key in ("energy_density", "nit", "n_taut"):
         assert np.array_equal(fast.steps[key][:k], tight.steps[key][:k]), key
     assert fast.steps["nit"][k:].sum() <= tight.steps["nit"][k:].sum()
+
+
+def test_certain_transitions_match_full_relaxation():
+    # 2D N = 100, lambda_c = 1.1: with 300 iterations per state the eps_c state is capped
+    # at 1.3x the threshold (eps_c one step early) and the eps_j states are capped or ended
+    # by the estimate; certain=True relaxes exactly those on and recovers the transitions
+    # of relaxing every state fully.
+    def run(**kwargs):
+        atoms = rope_packing(2, 100, 0.6, 3, lambda_c=1.1)
+        return UniaxialCompression(atoms, **kwargs).run()
+
+    full = run(decide=False)
+    capped = run(max_iter=300)
+    settled = run(max_iter=300, certain=True)
+    assert full.eps_c_certain and full.eps_j_certain and not full.eps_c_reason
+    assert capped.eps_c != full.eps_c
+    assert not capped.eps_c_certain and "capped at 300 iterations" in capped.eps_c_reason
+    assert not capped.eps_j_certain and capped.eps_j_reason
+    assert settled.eps_c_certain and settled.eps_j_certain
+    assert (settled.eps_c, settled.eps_j) == pytest.approx((full.eps_c, full.eps_j))
+    record = settled.to_dict()
+    assert record["eps_c_certain"] and record["eps_j_reason"] == ""
+    assert record["steps"]["certain"].dtype == bool
+
+
+def test_decided_state_estimate_is_not_certain_for_eps_j():
+    atoms = rope_packing(2, 100, 0.6, 3, lambda_c=1.1)
+    comp = UniaxialCompression(atoms).run()  # decide=True, certain=False
+    # The state before eps_j was called unjammed by the estimate; relaxed fully it is
+    # jammed (eps_j = -0.29, not -0.30): the row says so instead of passing it off.
+    assert not comp.eps_j_certain
+    assert "decided-state estimate" in comp.eps_j_reason
+    settled = UniaxialCompression(rope_packing(2, 100, 0.6, 3, lambda_c=1.1), certain=True).run()
+    assert settled.eps_j_certain and settled.eps_j == pytest.approx(-0.29)
+
+
+@pytest.mark.parametrize("kwargs, name", [(dict(settle_iter=10, max_iter=100), "settle_iter"),
+                                          (dict(certain="yes"), "certain")])
+def test_bad_certainty_arguments(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        UniaxialCompression(rope_packing(2, 30, 0.6, seed=0), **kwargs)

@@ -35,9 +35,11 @@ PHI0_LAMBDA_2D = (0.8, 0.7, 0.6)
 # CLI's defaults (same dict → same task keys → `asestiff phase-diagram` resumes it).
 # Chosen with benchmarks/rope_sweep.py: paper resolution dε = 0.01 for both ε_c and
 # ε_j, steps of 4 dε between them (ε_j refined back to dε by bisection), decided-state
-# stops (C = 1) once ε_c is known, floppy relaxations ended at H/V ≤ 0.5 × 1e-11.
+# stops (C = 1) once ε_c is known, floppy relaxations ended at H/V ≤ 0.5 × 1e-11; the
+# states that decide ε_c and ε_j relaxed until their classification is certain.
 PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide_safety=1.0,
-                floppy_fraction=0.5, refine_search="bisect")
+                floppy_fraction=0.5, refine_search="bisect",
+                certain=True, settle_iter=2_000_000)
 
 
 def main(argv=None):

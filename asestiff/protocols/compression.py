@@ -40,6 +40,20 @@ Work the result does not need is skipped:
   0.03. So until ε_c is found every state that the floppy stop does not end
   is relaxed to ``fmax``, as in the paper.
 
+Certain transitions (beyond the paper). A state's classification is
+*certain* when relaxing further cannot change it: the relaxation converged
+(fmax), or H/V is at or below the threshold (every L-BFGS step lowers H, so a
+floppy-looking state stays floppy). A state ended above the threshold by
+``max_iter`` or by the decided-state estimate is not: it might still fall
+below the threshold (ε_c one step early) or change its H_rep/H (ε_j off by a
+step). With ``certain=True`` every state that can decide a transition (each
+state until ε_c is found, the first jammed state, the state before it, every
+refinement trial) is relaxed on, without the estimate, until it is certain or
+``settle_iter`` iterations are spent; each row says per transition whether it
+is certain (``eps_c_certain``, ``eps_j_certain``) and why not
+(``eps_c_reason``, ``eps_j_reason``). Only those states pay: the others keep
+``max_iter`` and the estimate.
+
 Refinement (beyond the paper): when a transition is first seen at step k, the
 state of step k−1 is restored and the first point past the criterion on the
 grid of ``refine`` sub-steps of dε/refine up to ε_k is found by bisection: each
@@ -144,6 +158,13 @@ class UniaxialCompression:
         then refined with ``coarsen × max(refine, 1)`` sub-steps, so ε_j keeps
         the resolution |d_eps| (or |d_eps|/refine). ``eps_j_coarse`` is on the
         coarsened grid.
+    certain : bool
+        Relax every state that decides ε_c or ε_j until its classification
+        is certain (module docstring, "Certain transitions"); default False
+        (asestiff 0.3's protocol; the CLI and tutorials turn it on).
+    settle_iter : int
+        Iterations, in all, such a state may take (≥ ``max_iter``); past
+        them the transition is reported as not certain.
     refine_search : {'bisect', 'scan'}
         How a refinement finds the first sub-step past a transition: bisection
         (default, ⌈log2 K⌉ relaxations) or a scan of the K sub-steps from the
@@ -175,6 +196,9 @@ class UniaxialCompression:
         Best estimates (refined when ``refine`` > 0); None if not reached.
     eps_c_coarse, eps_j_coarse : float or None
         The values on the coarse grid of steps.
+    eps_c_certain, eps_j_certain : bool or None
+        Whether the transition is certain (None if not reached), and
+        ``eps_c_reason``, ``eps_j_reason``: why not ('' if it is).
     converged : bool
         Every relaxation met its stopping test.
     """
@@ -182,7 +206,8 @@ class UniaxialCompression:
     def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
-                 memory=5, coarsen=4, refine_search="bisect", trajectory=None, logfile=None):
+                 memory=5, coarsen=4, refine_search="bisect", certain=False,
+                 settle_iter=2_000_000, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         d_eps = finite_float(d_eps, "d_eps")
@@ -206,6 +231,11 @@ class UniaxialCompression:
         max_iter = integer_at_least(max_iter, "max_iter", 1)
         memory = integer_at_least(memory, "memory", 1)
         coarsen = integer_at_least(coarsen, "coarsen", 1)
+        settle_iter = integer_at_least(settle_iter, "settle_iter", 1)
+        if settle_iter < max_iter:
+            raise ValueError(f"settle_iter must be >= max_iter ({max_iter}), got {settle_iter}")
+        if not isinstance(certain, (bool, np.bool_)):
+            raise ValueError(f"certain must be True or False, got {certain!r}")
         if not finite_float(decide_safety, "decide_safety") >= 1:
             raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
         if not (isinstance(decide, (bool, np.bool_))
@@ -229,6 +259,8 @@ class UniaxialCompression:
         self.refine_search = refine_search
         self.coarsen = int(coarsen)
         self.decide_safety = float(decide_safety)
+        self.certain = bool(certain)
+        self.settle_iter = int(settle_iter)
         calc = atoms.calc
         longest = float(np.max(calc.lambda_c * calc.rest_lengths)) if len(calc.rest_lengths) else 1.0
         self._k_min = calc.mu / longest
@@ -238,6 +270,8 @@ class UniaxialCompression:
         self.path = QuasistaticPath(atoms, self.reference_cell, memory=self.memory)
         self.steps = None
         self.eps_c = self.eps_j = self.eps_c_coarse = self.eps_j_coarse = None
+        self.eps_c_certain = self.eps_j_certain = None
+        self.eps_c_reason = self.eps_j_reason = ""
         self.converged = None
         self._seeking_eps_c = True
         self.seconds = None
@@ -247,20 +281,47 @@ class UniaxialCompression:
                 f"eps_max={self.eps_max}, energy_threshold={self.energy_threshold}, "
                 f"fmax={self.fmax}, refine={self.refine}, coarsen={self.coarsen}, "
                 f"decide={self.decide}, decide_safety={self.decide_safety}, "
-                f"floppy_fraction={self.floppy_fraction}, refine_search={self.refine_search!r})")
+                f"floppy_fraction={self.floppy_fraction}, refine_search={self.refine_search!r}, "
+                f"certain={self.certain}, settle_iter={self.settle_iter})")
 
     # -- one state -------------------------------------------------------------------
 
-    def _relax(self, eps):
-        """Strain to ε (from the current state), relax, and measure."""
+    def _relax(self, eps, settle=False):
+        """Strain to ε (from the current state), relax, and measure (:meth:`_measure`)."""
+        self.path.strain(eps)
+        return self._measure(eps, self._relax_here(decide=True), settle)
+
+    def _relax_here(self, decide=True, steps=None, start=None):
+        """Relax the current state (the decided-state stop only with ``decide``)."""
         path = self.path
-        path.strain(eps)
         volume = path.volume
-        start = time.perf_counter()
         target = self.floppy_fraction * self.energy_threshold * volume
-        decide = self.decide and self._k_min > 0 and not self._seeking_eps_c
+        decide = decide and self.decide and self._k_min > 0 and not self._seeking_eps_c
         stop = self._decision(volume) if decide else None
-        res = path.relax(self.fmax, self.max_iter, energy_target=target, stop=stop)
+        res = path.relax(self.fmax, self.max_iter if steps is None else steps,
+                         energy_target=target, stop=stop)
+        return res
+
+    def _measure(self, eps, res, settle, nit=0, seconds=0.0):
+        """The record of the relaxed current state; with ``settle``, first make it certain.
+
+        A record is *certain* when its classification cannot change by
+        relaxing further: it converged (fmax), or its H/V is at or below the
+        threshold (L-BFGS only lowers H, so it stays floppy). A state stopped
+        by the decided-state estimate or by ``max_iter`` above the threshold
+        is not; ``settle`` relaxes it on, without the estimate, until it is
+        or ``settle_iter`` iterations are spent in all.
+        """
+        path = self.path
+        volume = path.volume
+        nit += res.nit
+        seconds += res.seconds
+        kind = self._stop_kind(res)
+        energy = path.evaluate()["energy"]
+        certain = kind in ("converged", "floppy") or energy <= self.energy_threshold * volume
+        if settle and not certain and nit < self.settle_iter:
+            res = self._relax_here(decide=False, steps=self.settle_iter - nit)
+            return self._measure(eps, res, False, nit, seconds)
         out = path.evaluate()
         energy = out["energy"]
         stretch, _, _ = rope_tensions(path.atoms)
@@ -270,8 +331,36 @@ class UniaxialCompression:
                     repulsion_fraction=share(out["energy_repulsion"]),
                     max_stretch=float(stretch.max()) if stretch.size else 1.0,
                     n_taut=out["n_taut"], n_contacts=out["n_contacts"],
-                    converged=res.converged, nit=res.nit, fmax=res.fmax,
-                    seconds=time.perf_counter() - start)
+                    converged=res.converged, nit=nit, fmax=res.fmax, seconds=seconds,
+                    certain=bool(certain), stop=kind)
+
+    @staticmethod
+    def _stop_kind(res):
+        """How a relaxation ended: 'converged', 'floppy' (energy target), 'decided' or 'capped'."""
+        if not res.converged:
+            return "capped"
+        if res.message == "converged":
+            return "converged"
+        if res.message.startswith("decided"):
+            return "decided"
+        return "floppy"
+
+    def _settle(self, rec):
+        """``rec`` of the current state, made certain if it is not (:meth:`_measure`)."""
+        if rec["certain"] or not self.certain:
+            return rec
+        res = self._relax_here(decide=False, steps=self.settle_iter - rec["nit"])
+        return self._measure(rec["eps"], res, True, rec["nit"], rec["seconds"])
+
+    def _reason(self, rec, what):
+        """Why a transition decided at ``rec`` is not certain ('' if it is)."""
+        if rec["certain"]:
+            return ""
+        ratio = rec["energy_density"] / self.energy_threshold
+        how = (f"capped at {rec['nit']} iterations (fmax {rec['fmax']:.2g})"
+               if rec["stop"] == "capped" else "stopped by the decided-state estimate")
+        return (f"{what}: the state at eps = {rec['eps']:.4g} {how}, "
+                f"H/V = {rec['energy_density']:.3g} ({ratio:.3g} x threshold)")
 
     def _decision(self, volume):
         """The ``stop`` test of :meth:`LBFGS.run` for ``decide=True``.
@@ -306,7 +395,7 @@ class UniaxialCompression:
 
     # -- refinement --------------------------------------------------------------------
 
-    def _refine(self, saved, eps_lo, eps_hi, test, n_sub):
+    def _refine(self, saved, eps_lo, eps_hi, test, n_sub, lo_rec=None, what="transition"):
         """First point of the grid ε_lo + (ε_hi − ε_lo) k/n_sub, k = 1..n_sub, passing ``test``.
 
         From ``saved`` (the state at ε_lo, which does not pass); ε_hi is taken
@@ -314,19 +403,37 @@ class UniaxialCompression:
         from the most compressed state known not to pass; ``'scan'``: sub-steps
         k = 1, 2, ... from ε_lo. Runs on a copy of the atoms with its own
         calculator, so the coarse run (positions, Verlet lists) is untouched.
+
+        With ``certain=True`` every trial is made certain, and so is the
+        state at ε_lo first when its record ``lo_rec`` is not (it was ended by
+        the decided-state estimate). Returns the value, the records, and why
+        the value is not certain ('' if it is).
         """
         main = self.path
         sub = main.copy()
         sub.restore(saved)
         records = []
+        reasons = []
         lo, hi = 0, n_sub
         self.path = sub
         try:
+            if lo_rec is not None and not lo_rec["certain"] and self.certain:
+                rec = self._settle(lo_rec)
+                records.append(rec)
+                if test(rec):
+                    return eps_lo, records, (f"{what}: the state at eps = {eps_lo:.4g} before "
+                                             "it passes once relaxed further (the transition "
+                                             "is at or before it)")
+                lo_rec = rec
+            if lo_rec is not None:
+                reasons.append(self._reason(lo_rec, what))
             while hi - lo > 1:
                 k = (lo + hi) // 2 if self.refine_search == "bisect" else lo + 1
                 before = sub.save()
-                rec = self._relax(eps_lo + (eps_hi - eps_lo) * k / n_sub)
+                # Every trial decides the refined value: made certain (certain=True).
+                rec = self._relax(eps_lo + (eps_hi - eps_lo) * k / n_sub, settle=self.certain)
                 records.append(rec)
+                reasons.append(self._reason(rec, what))
                 if test(rec):
                     hi = k
                     sub.restore(before)  # back to the state at lo
@@ -334,7 +441,7 @@ class UniaxialCompression:
                     lo = k
         finally:
             self.path = main
-        return eps_lo + (eps_hi - eps_lo) * hi / n_sub, records
+        return eps_lo + (eps_hi - eps_lo) * hi / n_sub, records, "; ".join(r for r in reasons if r)
 
     # -- the run -------------------------------------------------------------------------
 
@@ -357,7 +464,11 @@ class UniaxialCompression:
                 break
             factor, k = k_new - k, k_new
             eps = k * self.d_eps
-            rec = self._relax(eps)
+            # With certain=True a state that may be ε_c (every state until it is
+            # found) is relaxed until its classification is certain.
+            rec = self._relax(eps, settle=self.certain and self._seeking_eps_c)
+            if self.eps_j_coarse is None and self._jammed(rec):
+                rec = self._settle(rec)  # the first jammed state decides ε_j
             records.append(rec)
             self._log(rec)
             if writer is not None:
@@ -365,17 +476,32 @@ class UniaxialCompression:
             if self.eps_c_coarse is None and self._stressed(rec):
                 self.eps_c_coarse = eps
                 self.eps_c = eps
+                reason = self._reason(rec, "eps_c")
                 if self.refine:
-                    self.eps_c, sub = self._refine(prev_state, prev_eps, eps, self._stressed,
-                                                   self.refine)
+                    self.eps_c, sub, why = self._refine(prev_state, prev_eps, eps, self._stressed,
+                                                        self.refine, what="eps_c")
                     self.refinements.extend(sub)
+                    reason = "; ".join(r for r in (reason, why) if r)
+                self.eps_c_certain, self.eps_c_reason = not reason, reason
                 self._seeking_eps_c = False
             if self.eps_j_coarse is None and self._jammed(rec):
                 self.eps_j = eps
+                reason = self._reason(rec, "eps_j")
                 n_sub = max(self.refine, 1) * factor
-                if n_sub > 1:  # before eps_j_coarse is set: sub-steps settle H_rep/H
-                    self.eps_j, sub = self._refine(prev_state, prev_eps, eps, self._jammed, n_sub)
+                # The state before decides too: it was not jammed, but perhaps only by
+                # the decided-state estimate (records[-2] is its record).
+                lo_rec = records[-2] if len(records) > 1 else None
+                if n_sub > 1 or (self.certain and lo_rec is not None and not lo_rec["certain"]):
+                    # before eps_j_coarse is set: sub-steps settle H_rep/H
+                    self.eps_j, sub, why = self._refine(prev_state, prev_eps, eps, self._jammed,
+                                                        n_sub, lo_rec=lo_rec, what="eps_j")
                     self.refinements.extend(sub)
+                elif lo_rec is not None:
+                    why = self._reason(lo_rec, "eps_j")
+                else:
+                    why = ""
+                reason = "; ".join(r for r in (reason, why) if r)
+                self.eps_j_certain, self.eps_j_reason = not reason, reason
                 self.eps_j_coarse = eps
                 after_jam = 0
             elif after_jam is not None:
@@ -384,7 +510,8 @@ class UniaxialCompression:
                 break
             prev_state = self.path.save()
             prev_eps = eps
-        keys = records[0].keys() if records else ()
+        # 'stop' (how each relaxation ended) stays in the log: string arrays do not store.
+        keys = [key for key in records[0] if key != "stop"] if records else ()
         self.steps = {key: np.array([r[key] for r in records]) for key in keys}
         self.converged = bool(all(r["converged"] for r in records + self.refinements))
         self.seconds = time.perf_counter() - start
@@ -397,7 +524,9 @@ class UniaxialCompression:
         if self.steps is None:
             raise RuntimeError("call run() first")
         return dict(eps_c=self.eps_c, eps_j=self.eps_j, eps_c_coarse=self.eps_c_coarse,
-                    eps_j_coarse=self.eps_j_coarse, converged=self.converged,
+                    eps_j_coarse=self.eps_j_coarse, eps_c_certain=self.eps_c_certain,
+                    eps_j_certain=self.eps_j_certain, eps_c_reason=self.eps_c_reason,
+                    eps_j_reason=self.eps_j_reason, converged=self.converged,
                     n_unconverged=int(np.sum(~self.steps["converged"]))
                     + sum(not r["converged"] for r in self.refinements),
                     seconds=self.seconds, steps=dict(self.steps))
@@ -486,6 +615,7 @@ def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_ste
     kvp = dict(dim=int(dim), n=int(n), phi0=float(phi0), lambda_c=float(lambda_c),
                seed=int(seed), mu=float(mu), mu_p=float(mu_p), n_ropes=len(atoms.calc.ropes),
                d_eps=comp.d_eps, force_tol=comp.fmax, refine=comp.refine, decide=comp.decide,
+               certain=comp.certain,
                energy_threshold=comp.energy_threshold, seconds_packing=seconds_packing,
                sample=digest)
     kvp.update(result)
