@@ -15,7 +15,7 @@ from numba import njit
 #: No 'nnan'/'ninf': callers test the results for finiteness.
 REDUCE = {"reassoc", "contract"}
 
-__all__ = ["two_loop_first", "two_loop_second"]
+__all__ = ["two_loop_first", "two_loop_second", "two_loop_direction"]
 
 
 @njit(cache=True, fastmath=REDUCE)
@@ -51,3 +51,61 @@ def two_loop_second(r_n, s_kn, y_kn, rho_k, order_k, alpha_k):
     for a in range(n):
         r_n[a] = -r_n[a]
     return r_n
+
+
+@njit(cache=True, fastmath=REDUCE)
+def two_loop_direction(g_n, s_kn, y_kn, rho_k, order_k, alpha_k, p_n):
+    """The direction −H g into ``p_n``, H0 = (s·y / y·y) I of the newest pair (``order_k[-1]``).
+
+    :func:`two_loop_first`, the scaling and :func:`two_loop_second` in one
+    buffer and 2m + 1 passes instead of 4m + 2: each pass applies one pair's
+    update and takes the next pair's dot product with the updated vector (the
+    compiled optimizer loop calls it every iteration; at N·dim = 3000 the
+    two-loop of m = 5 pairs costs a quarter of an energy evaluation).
+    """
+    n = g_n.shape[0]
+    count = order_k.shape[0]
+    k = order_k[count - 1]
+    acc = 0.0
+    for a in range(n):
+        p_n[a] = g_n[a]
+        acc += s_kn[k, a] * g_n[a]
+    for idx in range(count - 1, -1, -1):
+        k = order_k[idx]
+        alpha = rho_k[k] * acc
+        alpha_k[k] = alpha
+        acc = 0.0
+        if idx > 0:
+            kn = order_k[idx - 1]
+            for a in range(n):
+                q = p_n[a] - alpha * y_kn[k, a]
+                p_n[a] = q
+                acc += s_kn[kn, a] * q
+        else:
+            kn = order_k[count - 1]  # newest: y·y and y·q for the scaled second loop
+            yy = 0.0
+            for a in range(n):
+                q = p_n[a] - alpha * y_kn[k, a]
+                p_n[a] = q
+                yy += y_kn[kn, a] * y_kn[kn, a]
+    newest = order_k[count - 1]
+    scale = 1.0 / (rho_k[newest] * yy)
+    k = order_k[0]
+    acc = 0.0
+    for a in range(n):
+        q = p_n[a] * scale
+        p_n[a] = q
+        acc += y_kn[k, a] * q
+    for idx in range(count):
+        k = order_k[idx]
+        coef = alpha_k[k] - rho_k[k] * acc
+        acc = 0.0
+        if idx < count - 1:
+            kn = order_k[idx + 1]
+            for a in range(n):
+                r = p_n[a] + coef * s_kn[k, a]
+                p_n[a] = r
+                acc += y_kn[kn, a] * r
+        else:
+            for a in range(n):
+                p_n[a] = -(p_n[a] + coef * s_kn[k, a])

@@ -25,7 +25,7 @@ this module only removes the per-iteration Python overhead (~300 µs on a
 import numpy as np
 from numba import njit
 
-from .lbfgs import REDUCE, two_loop_first, two_loop_second
+from .lbfgs import REDUCE, two_loop_direction
 from .rigid import generalized_forces, rigid_positions
 from .bend import bend_terms_2d, bend_terms_3d
 from .central import pair_terms_2d, pair_terms_3d
@@ -41,7 +41,9 @@ def energy_gradient(x, dim, pairs, bonds, bends, g):
     """Total energy at flat ``x``; the gradient (= −forces, flat) is written to ``g``."""
     n = x.shape[0] // dim
     xn = x.reshape((n, dim))
-    f = np.zeros((n, dim))
+    # Forces accumulate in g itself (one pass to zero, one to negate; no temporary).
+    f = g.reshape((n, dim))
+    f[:] = 0.0
     vir = np.zeros((dim, dim))
     if dim == 2:
         e = pair_terms_2d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
@@ -59,9 +61,8 @@ def energy_gradient(x, dim, pairs, bonds, bends, g):
         if bends[0].shape[0] > 0:
             e += bend_terms_3d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
                                bends[6], True, f, vir)
-    fl = f.reshape(n * dim)
     for a in range(n * dim):
-        g[a] = -fl[a]
+        g[a] = -g[a]
     return e
 
 
@@ -97,12 +98,18 @@ def row_norm_max(v, dim, head):
     """Largest row norm of ``v``: rows of ``dim`` entries up to ``head``, then rows of
     3 (3D) or 1 (2D) entries (the rotations of rigid bodies)."""
     best = 0.0
-    for i in range(head // dim):
-        acc = 0.0
-        for c in range(dim):
-            acc += v[dim * i + c] ** 2
-        if acc > best:
-            best = acc
+    if dim == 3:  # spelled out: a loop over c costs a third more
+        for i in range(head // 3):
+            acc = v[3 * i] * v[3 * i] + v[3 * i + 1] * v[3 * i + 1] + v[3 * i + 2] * v[3 * i + 2]
+            if acc > best:
+                best = acc
+    else:
+        for i in range(head // dim):
+            acc = 0.0
+            for c in range(dim):
+                acc += v[dim * i + c] ** 2
+            if acc > best:
+                best = acc
     width = 3 if dim == 3 else 1
     for i in range((v.shape[0] - head) // width):
         acc = 0.0
@@ -117,6 +124,15 @@ def row_norm_max(v, dim, head):
 def _displacement_max(x, x_ref, dim):
     best = 0.0
     n = x.shape[0] // dim
+    if dim == 3:
+        for i in range(n):
+            d0 = x[3 * i] - x_ref[3 * i]
+            d1 = x[3 * i + 1] - x_ref[3 * i + 1]
+            d2 = x[3 * i + 2] - x_ref[3 * i + 2]
+            acc = d0 * d0 + d1 * d1 + d2 * d2
+            if acc > best:
+                best = acc
+        return np.sqrt(best)
     for i in range(n):
         acc = 0.0
         for c in range(dim):
@@ -168,11 +184,18 @@ def _interpolate(a0, f0, d0, a1, f1, d1, use_energy):
 
 
 @njit(cache=True)
-def _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid, pairs, bonds, bends):
-    """Energy f, slope df at x + α p (into xt, gt; atoms into xat); round-off flag; descent test."""
+def _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid, pairs, bonds, bends,
+           identity):
+    """Energy f, slope df at x + α p (into xt, gt; atoms into xat); round-off flag; descent test.
+
+    ``identity``: the rigid map is the identity and ``xat`` is ``xt`` itself.
+    """
     for a in range(x.shape[0]):
         xt[a] = x[a] + alpha * p[a]
-    f = objective(xt, dim, rigid, pairs, bonds, bends, xat, gt)
+    if identity:  # the coordinates are the atom positions
+        f = energy_gradient(xt, dim, pairs, bonds, bends, gt)
+    else:
+        f = objective(xt, dim, rigid, pairs, bonds, bends, xat, gt)
     df = _dot(gt, p)
     rnd = abs(f - f0) <= tol_f
     desc = np.isfinite(f) and (f <= f0 + c1 * alpha * df0 or (rnd and df <= (2 * c1 - 1) * df0))
@@ -195,52 +218,56 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
     ring buffer ``s_kn``, ``y_kn``, ``rho_k`` (kept across calls);
     ``counters`` = [nit, nfev, failures] (accumulated); ``out`` =
     [energy, fmax] on return. Returns the status.
+
+    The current, trial and best points live in three sets of buffers whose
+    roles are swapped, not copied, when a point is accepted or kept as the
+    best; ``x``, ``g``, ``xa`` receive the current point once, on return. For
+    plain atoms (the identity map) the atom positions are the coordinates
+    themselves and are not kept apart.
     """
     ndof = x.shape[0]
     m = s_kn.shape[0]
+    identity = rigid[0].shape[0] == 0 and rigid[1].shape[0] == 0
     p = np.empty(ndof)
-    xt = np.empty(ndof)
-    gt = np.empty(ndof)
-    xb = np.empty(ndof)
-    gb = np.empty(ndof)
-    xat = np.empty(xa.shape[0])
-    xab = np.empty(xa.shape[0])
+    xc, gc = x, g
+    xt, gt = np.empty(ndof), np.empty(ndof)
+    xb, gb = np.empty(ndof), np.empty(ndof)
+    if identity:
+        xac, xat, xab = xc, xt, xb
+    else:
+        xac, xat, xab = xa, np.empty(xa.shape[0]), np.empty(xa.shape[0])
+    order = np.empty(m, np.int64)
     e = e0
     out[0] = e
-    out[1] = row_norm_max(g, dim, head)
-    while True:
+    out[1] = row_norm_max(gc, dim, head)
+    status = -1
+    while status < 0:
         # -- direction: two-loop recursion, H0 = (s·y / y·y) I of the newest pair --
         count = ring[0]
         if count == 0:
             for a in range(ndof):
-                p[a] = -g[a]
+                p[a] = -gc[a]
         else:
-            order = np.empty(count, np.int64)
             for k in range(count):
                 order[k] = (ring[1] - count + k) % m
-            q = two_loop_first(g, s_kn, y_kn, rho_k, order, alpha_k)
-            newest = order[count - 1]
-            yy = _dot(y_kn[newest], y_kn[newest])
-            scale = 1.0 / (rho_k[newest] * yy)
-            for a in range(ndof):
-                q[a] *= scale
-            r = two_loop_second(q, s_kn, y_kn, rho_k, order, alpha_k)
-            for a in range(ndof):
-                p[a] = r[a]
-        slope = _dot(g, p)
+            two_loop_direction(gc, s_kn, y_kn, rho_k, order[:count], alpha_k, p)
+        slope = _dot(gc, p)
         if not (slope < 0 and np.isfinite(slope)):
             ring[0] = 0
             for a in range(ndof):
-                p[a] = -g[a]
-            slope = _dot(g, p)
+                p[a] = -gc[a]
+            slope = _dot(gc, p)
         # -- step cap: maxstep and the Verlet skin ---------------------------------
-        allowed = half_skin - _displacement_max(xa, x_ref, dim)
+        allowed = half_skin - _displacement_max(xac, x_ref, dim)
         if allowed < 0.25 * half_skin:
-            return REBUILD
+            status = REBUILD
+            break
         pnorm = row_norm_max(p, dim, head)
         amax = min(maxstep, allowed / lipschitz) / max(pnorm, 1e-300)
         alpha = amax if ring[0] == 0 else min(1.0, amax)
         # -- strong-Wolfe line search (N&W Alg. 3.5/3.6, round-off safe) -----------
+        # A point kept as the best swaps buffers with the trial point (the next
+        # trial overwrites the old best's buffers): no copies.
         f0, df0 = e, slope
         tol_f = 1e-10 * abs(f0)
         a_prev, f_prev, df_prev = 0.0, f0, df0
@@ -251,8 +278,8 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
         f_acc = 0.0
         f_best = 0.0
         for it in range(max_ls):
-            f, df, rnd, desc = _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid,
-                                      pairs, bonds, bends)
+            f, df, rnd, desc = _trial(xc, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid,
+                                      pairs, bonds, bends, identity)
             counters[1] += 1
             if not desc or (it > 0 and f >= f_prev and not rnd):
                 a_lo, f_lo, df_lo = a_prev, f_prev, df_prev
@@ -263,22 +290,17 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
                 ok = True
                 f_acc = f
                 break
+            xb, xt = xt, xb
+            gb, gt = gt, gb
+            xab, xat = xat, xab
+            f_best = f
+            have_best = True
             if df >= 0:
-                xb[:] = xt
-                gb[:] = gt
-                xab[:] = xat
-                f_best = f
-                have_best = True
                 a_lo, f_lo, df_lo = alpha, f, df
                 a_hi, f_hi, df_hi = a_prev, f_prev, df_prev
                 zoom = True
                 break
             a_prev, f_prev, df_prev = alpha, f, df
-            xb[:] = xt
-            gb[:] = gt
-            xab[:] = xat
-            f_best = f
-            have_best = True
             alpha = min(4.0 * alpha, amax)
         if zoom:
             for _ in range(max_ls):
@@ -292,8 +314,8 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
                 hi_b = max(a_lo + 0.1 * width, a_hi - 0.1 * width)
                 if not (lo_b <= a <= hi_b):
                     a = 0.5 * (a_lo + a_hi)
-                f, df, rnd, desc = _trial(x, p, a, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid,
-                                          pairs, bonds, bends)
+                f, df, rnd, desc = _trial(xc, p, a, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid,
+                                          pairs, bonds, bends, identity)
                 counters[1] += 1
                 if not desc or (f >= f_lo and not rnd and a_lo != 0.0):
                     a_hi, f_hi, df_hi = a, f, df
@@ -305,47 +327,53 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
                     if df * (a_hi - a_lo) >= 0:
                         a_hi, f_hi, df_hi = a_lo, f_lo, df_lo
                     a_lo, f_lo, df_lo = a, f, df
-                    xb[:] = xt
-                    gb[:] = gt
-                    xab[:] = xat
+                    xb, xt = xt, xb
+                    gb, gt = gt, gb
+                    xab, xat = xat, xab
                     f_best = f
                     have_best = True
         if not ok and have_best:
             # No strong-Wolfe point was isolated, but this one decreases the energy.
-            xt[:] = xb
-            gt[:] = gb
-            xat[:] = xab
+            xb, xt = xt, xb
+            gb, gt = gt, gb
+            xab, xat = xat, xab
             f_acc = f_best
             ok = True
         if not ok:
             counters[2] += 1
             ring[0] = 0
             if counters[2] >= 3:
-                return LS_FAILED
-            if not np.isfinite(f_hi):
-                return NONFINITE
+                status = LS_FAILED
+            elif not np.isfinite(f_hi):
+                status = NONFINITE
             continue
         counters[2] = 0
         # -- memory update (curvature condition) ----------------------------------
         k = ring[1]
-        sy, ss, yy = _store_pair(xt, x, gt, g, s_kn[k], y_kn[k])
+        sy, ss, yy = _store_pair(xt, xc, gt, gc, s_kn[k], y_kn[k])
         if sy > 1e-300 and sy > 1e-14 * np.sqrt(ss) * np.sqrt(yy):
             rho_k[k] = 1.0 / sy
             ring[1] = (k + 1) % m
             ring[0] = min(ring[0] + 1, m)
-        x[:] = xt
-        g[:] = gt
-        xa[:] = xat
+        # The trial point becomes the current one; the old current buffers the next trial's.
+        xc, xt = xt, xc
+        gc, gt = gt, gc
+        xac, xat = xat, xac
         e = f_acc
         counters[0] += 1
-        fm = row_norm_max(g, dim, head)
+        fm = row_norm_max(gc, dim, head)
         out[0] = e
         out[1] = fm
         if fm <= fmax:
-            return CONVERGED
-        if e <= target:
-            return TARGET
-        if counters[0] >= max_iter:
-            return MAX_ITER
-        if check_every > 0 and counters[0] % check_every == 0:
-            return CHECK
+            status = CONVERGED
+        elif e <= target:
+            status = TARGET
+        elif counters[0] >= max_iter:
+            status = MAX_ITER
+        elif check_every > 0 and counters[0] % check_every == 0:
+            status = CHECK
+    # Whichever buffers hold the current point now (a self-copy costs one pass per call).
+    x[:] = xc
+    g[:] = gc
+    xa[:] = xac
+    return status
