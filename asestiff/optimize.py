@@ -21,7 +21,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from ase import Atoms
 
-from .calculators.base import StiffCalculator
+from .calculators.base import StiffCalculator, perpendicular_widths
 from .kernels.rigid import rigid_positions
 from .rigid import RigidBodyFilter, rigid_jacobian
 
@@ -548,13 +548,15 @@ class LBFGS:
         ring = np.zeros(2, np.int64)
         counters = np.zeros(3, np.int64)
         out = np.array([e, _relax.row_norm_max(g, dim, head)])
-        # Adaptive skin: every trial point stays within half a skin of the list's
-        # reference, so steps are capped by it. While lists expire within a few
-        # iterations (large moves, e.g. from a random start) they are rebuilt
-        # with a skin of 2 maxstep, so that maxstep, not the skin, limits steps;
-        # once they last, with the calculator's (cheaper lists).
+        # Adaptive skin (_next_skin): every trial point stays within half a skin of
+        # the list's reference, so steps are capped by it, and a rebuild costs
+        # ~15 evaluations. While lists expire fast the skin grows, once they last
+        # it shrinks back to the calculator's (shorter lists, cheaper evaluations).
         skin0 = verlet.default_skin
         wide = max(skin0, 2.0 * self.maxstep * lipschitz)
+        # Never so wide that check_geometry rejects it (half a skin below every width).
+        skin_max = max(skin0, min(_SKIN_CAP * wide, float(perpendicular_widths(
+            np.asarray(cell, dtype=float)[:dim, :dim]).min())))
         last_build = 0
         message = ""
         status = None
@@ -572,8 +574,8 @@ class LBFGS:
                 self.c1, self.c2, self.max_linesearch, out, counters)
             e = float(out[0])
             if status == _relax.REBUILD:
-                short = counters[0] - last_build < 5
-                terms = verlet.rebuild(xa_nc, cell, skin=wide if short else skin0)
+                skin = _next_skin(verlet.skin, counters[0] - last_build, skin0, wide, skin_max)
+                terms = verlet.rebuild(xa_nc, cell, skin=skin)
                 last_build = counters[0]
                 # No re-evaluation: the old lists were still exact at x (every
                 # point evaluated lies within half a skin of their reference).
@@ -785,6 +787,34 @@ class LBFGS:
             # No strong-Wolfe point was isolated, but this one decreases the energy.
             return (True,) + best
         return False, None, np.nan if not np.isfinite(f_hi) else f_lo, None
+
+
+#: Adaptive skin of the compiled loop (:func:`_next_skin`): lists that lasted fewer
+#: iterations than _SKIN_GROW_BELOW are rebuilt with a skin _SKIN_FACTOR wider
+#: (at most _SKIN_CAP × 2 maxstep), lists that lasted more than _SKIN_SHRINK_ABOVE
+#: with one _SKIN_FACTOR narrower (never below the calculator's skin). Measured
+#: (CPU time, 5 seeds, N = 900-1000, benchmarks/minimizers.py cases): 2D jammed
+#: 25-40% less time per iteration (a list lasted 10 iterations, now 40), 3D
+#: jammed 10-15%, unjammed and rope-stretched states unchanged or faster.
+_SKIN_GROW_BELOW, _SKIN_SHRINK_ABOVE, _SKIN_FACTOR, _SKIN_CAP = 20, 60, 1.5, 4.0
+
+
+def _next_skin(skin, lasted, skin0, wide, skin_max):
+    """Skin of the next Verlet build after a list that lasted ``lasted`` iterations.
+
+    ``skin`` of the last build, ``skin0`` the calculator's, ``wide`` = 2 maxstep
+    (so that maxstep, not the skin, limits steps): below 5 iterations at least
+    ``wide`` (large moves, e.g. from a random start), then geometric growth and
+    shrinkage between ``skin0`` and ``skin_max`` (constants above).
+    """
+    if lasted < _SKIN_GROW_BELOW:
+        grown = _SKIN_FACTOR * skin
+        if lasted < 5:
+            grown = max(grown, wide)
+        return min(grown, skin_max)
+    if lasted > _SKIN_SHRINK_ABOVE:
+        return max(skin / _SKIN_FACTOR, skin0)
+    return skin
 
 
 def _check_run_arguments(fmax, steps, energy_target):
