@@ -341,8 +341,6 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
     n, dim = w_nc.shape
     cap = owner_p.shape[0]
     nbins, total = table_bin.shape
-    nshift = np.empty(dim, np.int64)
-    toff = np.empty((total, dim))
     ws_nc = np.empty((n, dim))  # wrapped positions in bin order: the scans read them in sequence
     cs_n = np.empty(n)  # cutoffs in bin order likewise
     for a in range(n):
@@ -350,66 +348,74 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
             ws_nc[a, c] = w_nc[order[a], c]
         cs_n[a] = cutoff_n[order[a]]
     npairs = 0
+    toff = np.empty(dim)
+    # Bin pair by bin pair (the offset's shift and Cartesian offset once per pair of
+    # bins, not per particle); the distances are computed as (w_j − w_i) + offset,
+    # as the search always has, so borderline pairs stay as they were.
     for b0 in range(nbins):
         first, last = count[b0], count[b0 + 1]
         if first == last:
             continue
         for t in range(total):
+            nbin = table_bin[b0, t]
+            lo, hi = count[nbin], count[nbin + 1]
+            if hi <= first or lo == hi:
+                continue
             for c in range(dim):
                 acc = 0.0
                 for k in range(dim):
                     acc += table_shift[b0, t, k] * cell[k, c]
-                toff[t, c] = acc
-        for a in range(first, last):
-            i = order[a]
-            ri = cutoff_n[i] + skin
-            for t in range(total):
-                nbin = table_bin[b0, t]
-                lo, hi = count[nbin], count[nbin + 1]
-                if hi <= a:
-                    continue
-                for k in range(dim):
-                    nshift[k] = table_shift[b0, t, k]
+                toff[c] = acc
+            positive = False
+            zero = True
+            for k in range(dim):
+                if zero and table_shift[b0, t, k] != 0:
+                    zero = False
+                    positive = table_shift[b0, t, k] > 0
+            same = nbin == b0
+            t0 = toff[0]
+            t1 = toff[1]
+            t2 = toff[2] if dim == 3 else 0.0
+            for a in range(first, last):
                 start = max(lo, a)
-                if start == a:
+                if start == a and not positive:
                     # A particle meets its own images only for a positive shift,
                     # so each self-image pair is counted once.
-                    positive = False
-                    zero = True
-                    for k in range(dim):
-                        if zero and nshift[k] != 0:
-                            zero = False
-                            positive = nshift[k] > 0
-                    if not positive:
-                        start = a + 1
+                    start = a + 1
+                if start >= hi:
+                    continue
+                xa0 = ws_nc[a, 0]
+                xa1 = ws_nc[a, 1]
+                xa2 = ws_nc[a, 2] if dim == 3 else 0.0
+                ri = cs_n[a] + skin
                 for cc in range(start, hi):
                     if dim == 3:  # spelled out: the loop over c costs as much as the test
-                        d0 = ws_nc[cc, 0] - ws_nc[a, 0] + toff[t, 0]
-                        d1 = ws_nc[cc, 1] - ws_nc[a, 1] + toff[t, 1]
-                        d2 = ws_nc[cc, 2] - ws_nc[a, 2] + toff[t, 2]
+                        d0 = ws_nc[cc, 0] - xa0 + t0
+                        d1 = ws_nc[cc, 1] - xa1 + t1
+                        d2 = ws_nc[cc, 2] - xa2 + t2
                         r2 = d0 * d0 + d1 * d1 + d2 * d2
                     else:
-                        r2 = 0.0
-                        for c in range(dim):
-                            d = ws_nc[cc, c] - ws_nc[a, c] + toff[t, c]
-                            r2 += d * d
+                        d0 = ws_nc[cc, 0] - xa0 + t0
+                        d1 = ws_nc[cc, 1] - xa1 + t1
+                        r2 = d0 * d0 + d1 * d1
                     rcut = ri + cs_n[cc]
                     if r2 < rcut * rcut:
-                        j = order[cc]
                         if npairs < cap:
                             # Back to unwrapped positions: w = x - img @ cell.
+                            i = order[a]
+                            j = order[cc]
                             if i <= j:
                                 owner_p[npairs] = i
                                 other_p[npairs] = j
                                 key_p[npairs] = t * n + cc
                                 for k in range(dim):
-                                    shift_pc[npairs, k] = nshift[k] - img_nc[j, k] + img_nc[i, k]
+                                    shift_pc[npairs, k] = table_shift[b0, t, k] - img_nc[j, k] + img_nc[i, k]
                             else:  # seen from j: the mirrored offset, shift negated
                                 owner_p[npairs] = j
                                 other_p[npairs] = i
                                 key_p[npairs] = (total - 1 - t) * n + a
                                 for k in range(dim):
-                                    shift_pc[npairs, k] = -nshift[k] - img_nc[i, k] + img_nc[j, k]
+                                    shift_pc[npairs, k] = -table_shift[b0, t, k] - img_nc[i, k] + img_nc[j, k]
                         npairs += 1
     return npairs
 
