@@ -1,10 +1,12 @@
 """Minimizer benchmark: asestiff.LBFGS against a numba FIRE 2.0, ASE, SciPy and JAX-MD.
 
 Same random start, same energy, relaxed to fmax = 1e-10 (per-particle force
-norm). Prints one table per case with wall time (median of --repeat runs;
-slow peers run once, stopped after --budget seconds), the ratio to
-asestiff.LBFGS, evaluations, final energy per particle, final fmax and
-convergence, then the cost of one energy+forces evaluation.
+norm). Prints one table per case with wall and CPU time (median of --repeat
+runs; slow peers run once, stopped after --budget wall seconds), the CPU-time
+ratio to asestiff.LBFGS (CPU time: the machine may be shared), evaluations,
+final energy per particle, final fmax and convergence; then, per asestiff
+row, the CPU time per iteration and per Verlet-list build in units of one
+evaluation; then the cost of one energy+forces evaluation.
 
 Run:  python benchmarks/minimizers.py [--repeat 3] [--budget 120] [--cases ...]
 JAX-MD, vesin and matscipy are not dependencies: the peers live in
@@ -68,20 +70,69 @@ class Budget(Exception):
     pass
 
 
+def evaluation_cpu(atoms, reps=2000):
+    """CPU seconds of one energy+gradient evaluation of the compiled loop at ``atoms``."""
+    from asestiff.kernels.relax import identity_map, objective
+
+    calc = atoms.calc
+    dim = calc.check_atoms(atoms)
+    x = np.ascontiguousarray(atoms.positions[:, :dim]).ravel().copy()
+    terms = calc.verlet.ensure(x.reshape(-1, dim), atoms.cell.array)
+    rigid, xa, g = identity_map(dim), x.copy(), np.empty_like(x)
+    objective(x, dim, rigid, *terms, xa, g)
+    t = time.process_time()
+    for _ in range(reps):
+        objective(x, dim, rigid, *terms, xa, g)
+    return (time.process_time() - t) / reps
+
+
 def run_asestiff(atoms, budget, python_loop=False, **kwargs):
-    """asestiff.LBFGS (compiled loop unless ``python_loop``), stopped at the budget."""
+    """asestiff.LBFGS (compiled loop unless ``python_loop``), stopped at the budget.
+
+    Also the cost profile in CPU time: list builds (timed around the Verlet
+    list's build) and one evaluation at the final state (its lists).
+    """
     opt = LBFGS(atoms, **kwargs)
     if python_loop:
         opt.attach(lambda: None)  # an observer forces the Python loop
+    verlet = atoms.calc.verlet
+    build = verlet._build
+    builds = [0, 0.0]
+
+    def timed_build(*args, **kw):
+        t = time.process_time()
+        try:
+            return build(*args, **kw)
+        finally:
+            builds[0] += 1
+            builds[1] += time.process_time() - t
+
+    verlet._build = timed_build
     start = time.perf_counter()
 
     def stop(energy, gradient, x):
         return "budget" if time.perf_counter() - start > budget else None
 
+    cpu = time.process_time()
     opt.run(fmax=FMAX, steps=10**8, stop=stop)
+    cpu = time.process_time() - cpu
+    verlet._build = build
     r = opt.result
-    return dict(seconds=r.seconds, n_evals=r.nfev, energy=r.energy, fmax=r.fmax,
-                converged=r.converged and r.message != "budget")
+    return dict(seconds=r.seconds, cpu=cpu, n_evals=r.nfev, energy=r.energy, fmax=r.fmax,
+                converged=r.converged and r.message != "budget", nit=r.nit,
+                n_builds=builds[0], build_cpu=builds[1], eval_cpu=evaluation_cpu(atoms))
+
+
+def cost_line(label, r):
+    """CPU time per iteration and per list build of an asestiff row, in evaluations."""
+    ev, nit = r["eval_cpu"], max(r["nit"], 1)
+    nb = max(r["n_builds"], 1)
+    return (f"  {label:32s} {r['cpu'] / nit / ev:5.2f} evaluations per iteration "
+            f"({(r['cpu'] - r['build_cpu']) / nit / ev:4.2f} without list builds, "
+            f"{r['n_evals'] / nit:4.2f} evaluated in the line search); "
+            f"{r['n_builds']} list builds, one per {r['nit'] / nb:5.1f} iterations, "
+            f"{r['build_cpu'] / nb / ev:5.1f} evaluations ({r['build_cpu'] / nb * 1e3:.2f} ms) each; "
+            f"one evaluation {ev * 1e6:.1f} µs")
 
 
 def run_fire2(atoms, budget, dt0s=(0.1, 0.3, 1.0)):
@@ -95,10 +146,12 @@ def run_fire2(atoms, budget, dt0s=(0.1, 0.3, 1.0)):
     for dt0 in dt0s:
         probe = fire_relax(fresh(atoms), fmax=FMAX, steps=200, dt0=dt0)
         steps = max(200, int(budget / (probe["seconds"] / max(probe["nit"], 1))))
+        cpu = time.process_time()
         out = fire_relax(fresh(atoms), fmax=FMAX, steps=steps, dt0=dt0)
-        row = dict(seconds=out["seconds"], n_evals=out["nfev"], energy=out["energy"],
+        cpu = time.process_time() - cpu
+        row = dict(seconds=out["seconds"], cpu=cpu, n_evals=out["nfev"], energy=out["energy"],
                    fmax=out["fmax"], converged=out["converged"], dt0=dt0)
-        if best is None or (row["converged"], -row["seconds"]) > (best["converged"], -best["seconds"]):
+        if best is None or (row["converged"], -row["cpu"]) > (best["converged"], -best["cpu"]):
             best = row
     return best
 
@@ -116,13 +169,15 @@ def run_ase(atoms, budget, optimizer):
 
     opt.attach(count, interval=1)
     converged = False
+    cpu = time.process_time()
     try:
         converged = opt.run(fmax=FMAX, steps=10**8)
     except Budget:
         pass
+    cpu = time.process_time() - cpu
     seconds = time.perf_counter() - start
     forces = atoms.get_forces()
-    return dict(seconds=seconds, n_evals=nev[0], energy=atoms.get_potential_energy(),
+    return dict(seconds=seconds, cpu=cpu, n_evals=nev[0], energy=atoms.get_potential_energy(),
                 fmax=fmax_of(forces), converged=bool(converged))
 
 
@@ -154,6 +209,7 @@ def run_scipy(atoms, budget):
     x0 = atoms.positions[:, :dim].ravel().copy()
     converged = False
     message = ""
+    cpu = time.process_time()
     try:
         res = minimize(fun, x0, jac=True, method="L-BFGS-B",
                        options=dict(ftol=0.0, gtol=0.0, maxiter=10**7, maxfun=10**8, maxcor=20))
@@ -163,7 +219,8 @@ def run_scipy(atoms, budget):
     except Budget:
         message = "budget"
     energy, fm, _ = state["best"]
-    return dict(seconds=time.perf_counter() - start, n_evals=state["nev"], energy=energy,
+    return dict(seconds=time.perf_counter() - start, cpu=time.process_time() - cpu,
+                n_evals=state["nev"], energy=energy,
                 fmax=fm, converged=converged, message=str(message))
 
 
@@ -179,8 +236,9 @@ def run_jaxmd(atoms, budget):
 
 def median_run(fn, atoms, repeat, budget, **kwargs):
     runs = [fn(fresh(atoms), budget, **kwargs) for _ in range(repeat)]
-    best = runs[0]
+    best = runs[-1]  # its counts and cost profile (the last run: no first-call costs)
     best["seconds"] = statistics.median(r["seconds"] for r in runs)
+    best["cpu_median"] = statistics.median(r["cpu"] for r in runs)
     return best
 
 
@@ -249,7 +307,8 @@ def main(argv=None):
     for name in args.cases:
         atoms = CASES[name]()
         n = len(atoms)
-        LBFGS(fresh(atoms)).run(fmax=1e-2, steps=5)  # compile kernels outside timings
+        # Load the compiled kernels (list rebuilds included) outside the timings.
+        LBFGS(fresh(atoms)).run(fmax=1e-2, steps=60)
         repeat = 1 if name.startswith("rope") else args.repeat  # minutes per run there
         rows = [("asestiff.LBFGS", median_run(run_asestiff, atoms, repeat, args.budget))]
         rows.append(("asestiff.LBFGS memory=5",
@@ -274,19 +333,24 @@ def main(argv=None):
                 rows.append((label, fn(fresh(atoms), args.budget)))
             except ImportError as err:
                 rows.append((label, dict(error=str(err))))
-        ref = rows[0][1]["seconds"]
+        ref = rows[0][1].get("cpu_median", rows[0][1]["cpu"])
         print(f"\n## {name} (N = {n})")
-        print(f"| method | seconds | ratio to asestiff | evals | E/N | fmax | converged |")
-        print("|---|---:|---:|---:|---:|---:|---|")
+        print("| method | wall s | CPU s | CPU ratio to asestiff | evals | E/N | fmax | converged |")
+        print("|---|---:|---:|---:|---:|---:|---:|---|")
         for label, r in rows:
             if "error" in r:
-                print(f"| {label} | n/a | | | | | {r['error']} |")
+                print(f"| {label} | n/a | | | | | | {r['error']} |")
                 continue
+            cpu = r.get("cpu_median", r["cpu"])
             flag = "yes" if r["converged"] else ("no (budget)" if r["seconds"] >= args.budget
                                                  else "no")
             bound = ">" if not r["converged"] and r["seconds"] >= args.budget else ""
-            print(f"| {label} | {r['seconds']:.3f} | {bound}{r['seconds'] / ref:.1f} | "
+            print(f"| {label} | {r['seconds']:.3f} | {cpu:.3f} | {bound}{cpu / ref:.2f} | "
                   f"{r['n_evals']} | {r['energy'] / n:.3e} | {r['fmax']:.1e} | {flag} |")
+        print("\ncost in CPU time (last run; in evaluations of the compiled loop at the final state):")
+        for label, r in rows:
+            if label.startswith("asestiff.LBFGS") and "eval_cpu" in r:
+                print(cost_line(label, r))
         print("\nevaluation cost (µs, energy + forces):")
         for label, cost in eval_costs(atoms).items():
             print(f"  {label:32s} {cost if isinstance(cost, str) else f'{cost:9.1f}'}")
