@@ -21,7 +21,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from ase import Atoms
 
-from .calculators.base import StiffCalculator, perpendicular_widths
+from .calculators.base import StiffCalculator
 from .kernels.rigid import rigid_positions
 from .rigid import RigidBodyFilter, rigid_jacobian
 
@@ -554,9 +554,9 @@ class LBFGS:
         # it shrinks back to the calculator's (shorter lists, cheaper evaluations).
         skin0 = verlet.default_skin
         wide = max(skin0, 2.0 * self.maxstep * lipschitz)
-        # Never so wide that check_geometry rejects it (half a skin below every width).
-        skin_max = max(skin0, min(_SKIN_CAP * wide, float(perpendicular_widths(
-            np.asarray(cell, dtype=float)[:dim, :dim]).min())))
+        # Never so wide that the calculator cannot build its lists (a wrap must show as
+        # a move; an inclusion must not meet its own image): 0.9 of its limit.
+        skin_max = max(skin0, min(_SKIN_CAP * wide, 0.9 * calc.skin_limit(cell, dim)))
         last_build = 0
         message = ""
         status = None

@@ -2197,8 +2197,8 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
                 ax.set_title(", ".join(_param_text(k, v) for k, v in fixed), fontsize="medium")
             for ax in list(axes.flat)[n:]:
                 ax.set_visible(False)
-            symbol = {"attached": "attached or detached inclusions"}.get(
-                name, f"${_SYMBOLS[name]}$")
+            symbol = ("attached or detached inclusions" if name == "attached"
+                      else f"${_SYMBOLS[name]}$")
             first = next(iter(sets.values()))
             fig.suptitle(f"$G(\\varepsilon)$ against {symbol}; {_method_text(first)}")
             fig.tight_layout()

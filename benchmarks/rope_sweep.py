@@ -130,12 +130,20 @@ def compare(db_a, db_b):
     """Paired comparison of two sweeps on the same samples (dim, phi0, lambda_c, seed).
 
     Prints, per (dim, φ0), the number of common samples, the mean CPU seconds of
-    each and their ratio, and the mean and largest |Δε_c|, |Δε_j| of b against a.
+    each and their ratio, and the mean and largest |Δε_c|, |Δε_j| of b against a;
+    then, over all samples, the signed mean Δε_j (a bias), whether ε_c agrees
+    where a's transition was certain, and how many transitions each run calls
+    certain (rows of asestiff ≥ 0.4 say so). Rows whose ``sample`` digests
+    differ are other packings (another code version grew them) and are left out.
     """
     def index(db):
         return {(r["dim"], r["phi0"], r["lambda_c"], r["seed"]): r for r in read_rows(db)}
     a, b = index(db_a), index(db_b)
     common = sorted(set(a) & set(b))
+    other = [k for k in common if a[k].get("sample") != b[k].get("sample")]
+    common = [k for k in common if k not in other]
+    if other:
+        print(f"left out {len(other)} pairs grown as other samples (sample digests differ)")
     if not common:
         raise SystemExit(f"no common samples in {db_a} and {db_b}")
     groups = {}
@@ -161,6 +169,32 @@ def compare(db_a, db_b):
           f"(ratio {tot_a / tot_b:.2f}); mean|dεc| {_mean(all_c):.4f} (max {_max(all_c):.4f}), "
           f"mean|dεj| {_mean(all_j):.4f} (max {_max(all_j):.4f}); "
           f"ε_c identical in {sum(d < 1e-9 for d in all_c)}, ε_j in {sum(d < 1e-9 for d in all_j)}")
+    signed = [b[k]["eps_j"] - a[k]["eps_j"] for k in common
+              if a[k].get("eps_j") is not None and b[k].get("eps_j") is not None]
+    if signed:
+        print(f"ε_j of b − a: mean {np.mean(signed):+.4f} over {len(signed)} samples "
+              f"({sum(v > 1e-9 for v in signed)} later/less compressed, "
+              f"{sum(v < -1e-9 for v in signed)} more compressed)")
+    for name, rows in (("a", a), ("b", b)):
+        for which in ("eps_c", "eps_j"):
+            flags = [rows[k].get(which + "_certain") for k in common
+                     if rows[k].get(which) is not None]
+            known = [f for f in flags if f is not None]
+            if known:
+                print(f"{name}: {which} certain in {sum(bool(f) for f in known)} of "
+                      f"{len(flags)} samples")
+    certain_c = [k for k in common if a[k].get("eps_c_certain")]
+    if certain_c:
+        same = sum(_diff(b[k].get("eps_c"), a[k].get("eps_c")) < 1e-9 for k in certain_c)
+        print(f"ε_c identical where a's was certain: {same} of {len(certain_c)}")
+        for k in certain_c:
+            if _diff(b[k].get("eps_c"), a[k].get("eps_c")) >= 1e-9:
+                print(f"  differs: {k}: a {a[k].get('eps_c')} b {b[k].get('eps_c')}")
+    for k in common:
+        for which in ("eps_c", "eps_j"):
+            why = b[k].get(which + "_reason")
+            if why:
+                print(f"b not certain: {k} {why}")
 
 
 def _protocol_json(protocol):

@@ -78,3 +78,20 @@ def test_preconditioned_and_plain_lbfgs_and_fire_reach_one_minimum(dim):
     # above the minimum and within 1e-4 of it.
     assert energies["fire"] >= energies["exact"] * (1 - 1e-12)
     assert energies["fire"] == pytest.approx(energies["exact"], rel=1e-4)
+
+
+def test_adaptive_skin_stays_within_the_inclusions_reach():
+    # L = 6 compressed to eps = -0.25: the narrowest width (4.5) leaves an inclusion of
+    # radius 2 a skin below 0.5; the compiled loop's adaptive skin (which grows to 2
+    # maxstep and beyond while lists expire fast) must stay below it.
+    atoms = fiber_network(z=4.0, phi0=0.4, L=6, dim=3, seed=0)
+    path = QuasistaticPath(atoms, strategy="lbfgs")  # the compiled loop
+    path.strain(-0.25)
+    calc = path.atoms.calc
+    width = float(calc.geometry(path.atoms.cell.array, 3).widths.min())
+    limit = calc.skin_limit(path.atoms.cell.array, 3)
+    assert limit == pytest.approx(width - 2.0 * calc.inclusions["radii"].max())
+    before = path.evaluate()["energy"]
+    res = path.relax(fmax=1e-8, steps=3000)  # raised ValueError (skin 0.54) before the limit
+    assert res.energy < before and res.nit > 0
+    assert calc.verlet.skin < limit

@@ -352,3 +352,13 @@ def test_modulus_column_is_drawn_and_named(tmp_path, rows):
     assert mpimg.imread(paths[0]).size > 0
     with pytest.raises(ValueError, match="modulus"):
         plot.rheology_figures(rows, tmp_path, modulus="G_secant")
+
+
+def test_detached_series_figure(rows, captured, tmp_path):
+    """Attached and detached inclusions (Fig. S12): one line per state of the joints
+    (the attached series raised KeyError: it has no symbol of its own)."""
+    more = list(rows) + _variant(rows, attached=False, G_scale=0.5)
+    names = [p.name for p in plot.rheology_figures(more, tmp_path, dpi=50)]
+    assert "series_attached.png" in names
+    fig = captured["series_attached.png"]
+    assert "attached or detached" in fig._suptitle.get_text()

@@ -483,6 +483,16 @@ class StiffCalculator(Calculator):
             geometry = self._geometry = CellGeometry(cell, dim)
         return geometry
 
+    def skin_limit(self, cell, dim):
+        """Largest Verlet skin (exclusive) whose lists can be built in ``cell``.
+
+        Here: twice the narrowest perpendicular width (:meth:`check_geometry`'s
+        wrap rule). Calculators with a longer-ranged list (the inclusions of
+        :class:`~asestiff.FiberCalculator`) lower it. The optimizer's adaptive
+        skin stays below it.
+        """
+        return 2.0 * float(self.geometry(cell, dim).widths.min())
+
     def check_geometry(self, x_nc, cell, skin=None):
         """Reject cells in which these positions cannot be evaluated correctly.
 

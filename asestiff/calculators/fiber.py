@@ -269,6 +269,16 @@ class FiberCalculator(StiffCalculator):
 
     # -- term lists --------------------------------------------------------------
 
+    def skin_limit(self, cell, dim):
+        """As :meth:`StiffCalculator.skin_limit`, and below width − 2 r_max with inclusions
+        (an inclusion's list must not reach its own image)."""
+        limit = StiffCalculator.skin_limit(self, cell, dim)
+        inc = self.inclusions
+        if inc is not None and len(inc["centres"]):
+            width = float(self.geometry(cell, dim).widths.min())
+            limit = min(limit, width - 2.0 * float(inc["radii"].max()))
+        return limit
+
     def build_terms(self, x_nc, cell, dim, skin):
         """Bonds and bends (all active) and the inclusion pairs within contact + skin.
 
