@@ -278,6 +278,14 @@ def snapshots(db, args):
         built = fiber_network(z=row["z"], phi0=phi0, L=args.L, dim=row["dim"], seed=0,
                               kappa=row["kappa"], attached=row["attached"],
                               placement=placement_of(row))
+        version = ".".join(str(row.get("version", "")).split(".")[:2])
+        if len(built) != len(final) or version != store.code_version():
+            # Rows of another minor version: today's builder grows another network from
+            # the seed (asestiff 0.4 changed the relaxations that grow it).
+            print(f"note: no Fig. 3 pictures for phi0 = {phi0:g}: its stored state "
+                  f"(asestiff {row.get('version', '?')}) is not the network this version "
+                  "builds from the seed")
+            continue
         built.calc.set_reference(built)  # the shifts belong to the built positions
         frame = built.copy()
         frame.calc = built.calc

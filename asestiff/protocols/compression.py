@@ -319,7 +319,8 @@ class UniaxialCompression:
         kind = self._stop_kind(res)
         energy = path.evaluate()["energy"]
         certain = kind in ("converged", "floppy") or energy <= self.energy_threshold * volume
-        if settle and not certain and nit < self.settle_iter:
+        # A failed line search is not retried: more iterations would not help.
+        if settle and not certain and kind != "failed" and nit < self.settle_iter:
             res = self._relax_here(decide=False, steps=self.settle_iter - nit)
             return self._measure(eps, res, False, nit, seconds)
         out = path.evaluate()
@@ -336,9 +337,10 @@ class UniaxialCompression:
 
     @staticmethod
     def _stop_kind(res):
-        """How a relaxation ended: 'converged', 'floppy' (energy target), 'decided' or 'capped'."""
+        """How a relaxation ended: 'converged', 'floppy' (energy target), 'decided',
+        'capped' (``max_iter``) or 'failed' (line search, non-finite energy)."""
         if not res.converged:
-            return "capped"
+            return "capped" if res.message.startswith("not converged after") else "failed"
         if res.message == "converged":
             return "converged"
         if res.message.startswith("decided"):
@@ -347,7 +349,7 @@ class UniaxialCompression:
 
     def _settle(self, rec):
         """``rec`` of the current state, made certain if it is not (:meth:`_measure`)."""
-        if rec["certain"] or not self.certain:
+        if rec["certain"] or not self.certain or rec["stop"] == "failed":
             return rec
         res = self._relax_here(decide=False, steps=self.settle_iter - rec["nit"])
         return self._measure(rec["eps"], res, True, rec["nit"], rec["seconds"])
@@ -357,8 +359,10 @@ class UniaxialCompression:
         if rec["certain"]:
             return ""
         ratio = rec["energy_density"] / self.energy_threshold
-        how = (f"capped at {rec['nit']} iterations (fmax {rec['fmax']:.2g})"
-               if rec["stop"] == "capped" else "stopped by the decided-state estimate")
+        how = {"capped": f"capped at {rec['nit']} iterations (fmax {rec['fmax']:.2g})",
+               "failed": f"ended by a failed line search after {rec['nit']} iterations "
+                         f"(fmax {rec['fmax']:.2g})"}.get(rec["stop"],
+                                                          "stopped by the decided-state estimate")
         return (f"{what}: the state at eps = {rec['eps']:.4g} {how}, "
                 f"H/V = {rec['energy_density']:.3g} ({ratio:.3g} x threshold)")
 
