@@ -20,13 +20,15 @@ BASE = dict(d_eps=-0.02, coarsen=1)
 #: Regression pins, NOT physical references: ε_c and ε_j of
 #: ``rope_packing(2, 80, 0.6, seed)`` under ``UniaxialCompression(d_eps=-0.02,
 #: coarsen=1)`` with all other parameters at their defaults, as computed by this
-#: code (asestiff 0.3, commit 93b4173 plus the image-flag and validation changes
-#: of issue 11) on the 2-core development machine. The values lie on the strain
-#: grid (multiples of 0.02), so they are compared exactly (to 1e-12). A change
-#: means the protocol, the relaxation or the sample builder now gives other
-#: critical strains: find out why before updating them. The paper's physics is
-#: checked elsewhere (tests/test_rope_model.py: jamming law, slack).
-PINS = {0: (-0.06, -0.30), 1: (-0.04, -0.30), 2: (-0.04, -0.30)}
+#: code (asestiff 0.4.0, 2026-12-15) on the 2-core development machine. The values
+#: lie on the strain grid (multiples of 0.02), so they are compared exactly (to
+#: 1e-12). A change means the protocol, the relaxation or the sample builder now
+#: gives other critical strains: find out why before updating them. (0.3 → 0.4:
+#: the compiled L-BFGS's adaptive skin and vectorized reductions grow other packings
+#: from the same seeds; their sample digests differ; seed 1's ε_j moved from −0.30
+#: to −0.28.) The paper's physics is checked elsewhere (tests/test_rope_model.py:
+#: jamming law, slack).
+PINS = {0: (-0.06, -0.30), 1: (-0.04, -0.28), 2: (-0.04, -0.30)}
 
 
 @functools.lru_cache(maxsize=None)
@@ -76,13 +78,14 @@ def test_floppy_fraction_changes_the_relaxations():
 
 
 def test_repulsion_share_moves_eps_j():
-    """H_rep/H rises from ~0.06 to ~0.98 within one step at jamming here: a share
-    of 0.05 puts ε_j one step earlier; ε_c is unchanged."""
-    default, low = _run(), _run(repulsion_share=0.05)
+    """H_rep/H rises from ~0.002 to ~0.97 within one step at jamming here (asestiff
+    0.4's sample; 0.3's rose from ~0.06): a share of 0.001 puts ε_j one step earlier;
+    ε_c is unchanged."""
+    default, low = _run(), _run(repulsion_share=0.001)
     assert low.eps_j == pytest.approx(default.eps_j + 0.02, abs=1e-12)
     assert low.eps_c == default.eps_c
     k = int(np.argmax(np.isclose(low.steps["eps"], low.eps_j)))
-    assert 0.05 < low.steps["repulsion_fraction"][k] <= 0.5
+    assert 0.001 < low.steps["repulsion_fraction"][k] <= 0.5
 
 
 @pytest.mark.parametrize("after", [0, 3])
