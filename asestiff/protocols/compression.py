@@ -291,16 +291,15 @@ class UniaxialCompression:
         self.path.strain(eps)
         return self._measure(eps, self._relax_here(decide=True), settle)
 
-    def _relax_here(self, decide=True, steps=None, start=None):
+    def _relax_here(self, decide=True, steps=None):
         """Relax the current state (the decided-state stop only with ``decide``)."""
         path = self.path
         volume = path.volume
         target = self.floppy_fraction * self.energy_threshold * volume
         decide = decide and self.decide and self._k_min > 0 and not self._seeking_eps_c
         stop = self._decision(volume) if decide else None
-        res = path.relax(self.fmax, self.max_iter if steps is None else steps,
-                         energy_target=target, stop=stop)
-        return res
+        return path.relax(self.fmax, self.max_iter if steps is None else steps,
+                          energy_target=target, stop=stop)
 
     def _measure(self, eps, res, settle, nit=0, seconds=0.0):
         """The record of the relaxed current state; with ``settle``, first make it certain.
@@ -317,14 +316,13 @@ class UniaxialCompression:
         nit += res.nit
         seconds += res.seconds
         kind = self._stop_kind(res)
-        energy = path.evaluate()["energy"]
+        out = path.evaluate()
+        energy = out["energy"]
         certain = kind in ("converged", "floppy") or energy <= self.energy_threshold * volume
         # A failed line search is not retried: more iterations would not help.
         if settle and not certain and kind != "failed" and nit < self.settle_iter:
             res = self._relax_here(decide=False, steps=self.settle_iter - nit)
             return self._measure(eps, res, False, nit, seconds)
-        out = path.evaluate()
-        energy = out["energy"]
         stretch, _, _ = rope_tensions(path.atoms)
         share = (lambda part: part / energy if energy > 0 else 0.0)
         return dict(eps=eps, energy_density=energy / volume,
@@ -349,7 +347,8 @@ class UniaxialCompression:
 
     def _settle(self, rec):
         """``rec`` of the current state, made certain if it is not (:meth:`_measure`)."""
-        if rec["certain"] or not self.certain or rec["stop"] == "failed":
+        if (rec["certain"] or not self.certain or rec["stop"] == "failed"
+                or rec["nit"] >= self.settle_iter):
             return rec
         res = self._relax_here(decide=False, steps=self.settle_iter - rec["nit"])
         return self._measure(rec["eps"], res, True, rec["nit"], rec["seconds"])
