@@ -522,15 +522,23 @@ def shift_offsets(shift_pc, cell):
 
 
 @njit(cache=True)
+def _offset_into(out, a, s, cell):
+    """``out[a] = s @ cell`` for an integer row ``s``, summed over k in order (the one
+    summation every offset kernel here uses, so their results agree bit for bit)."""
+    dim = cell.shape[0]
+    for c in range(dim):
+        acc = 0.0
+        for k in range(dim):
+            acc += s[k] * cell[k, c]
+        out[a, c] = acc
+
+
+@njit(cache=True)
 def _shift_offsets(shift_pc, cell):
     p, dim = shift_pc.shape
     out = np.zeros((p, dim))
     for a in range(p):
-        for c in range(dim):
-            acc = 0.0
-            for k in range(dim):
-                acc += shift_pc[a, k] * cell[k, c]
-            out[a, c] = acc
+        _offset_into(out, a, shift_pc[a], cell)
     return out
 
 
@@ -551,11 +559,7 @@ def _basis_shift_offsets(shift_pc, transform, cell):
             for e in range(dim):
                 acc += shift_pc[a, e] * transform[e, k]
             s[k] = acc
-        for c in range(dim):
-            acc = 0.0
-            for k in range(dim):
-                acc += s[k] * cell[k, c]
-            out[a, c] = acc
+        _offset_into(out, a, s, cell)
     return out
 
 
@@ -576,11 +580,7 @@ def _image_offsets(shift_mc, i_m, j_m, flags_nc, cell):
         j = j_m[a]
         for k in range(dim):
             s[k] = shift_mc[a, k] - flags_nc[j, k] + flags_nc[i, k]
-        for c in range(dim):
-            acc = 0.0
-            for k in range(dim):
-                acc += s[k] * cell[k, c]
-            out[a, c] = acc
+        _offset_into(out, a, s, cell)
     return out
 
 
