@@ -84,3 +84,26 @@ def test_rheology_tutorial_quick(tmp_path, capsys):
     tutorial.main(argv)
     again = capsys.readouterr().out
     assert "Fig. 4: 0 computed, 4 resumed" in again and "kappa series: 0 computed, 6 resumed" in again
+
+
+def test_rheology_tutorial_samples(tmp_path, capsys):
+    """The ``samples`` part adds seed 1 of every φ0 with the linear G only, the equilibrated
+    φ0 with their own compression protocol, and resumes."""
+    tutorial = _load("03_rheology")
+    argv = ["--quick", "--outdir", str(tmp_path), "--workers", "1", "--parts", "samples",
+            "--samples", "2"]
+    tutorial.main(argv)
+    out = capsys.readouterr().out
+    for phi0 in ("0", "0.3", "0.45"):
+        for branch in ("compression", "extension"):
+            assert f"Fig. 4 sample 1 (phi0 = {phi0}, {branch}, linear G): 1 computed" in out
+    from asestiff import store
+
+    rows = store.read_rows(str(tmp_path / "quick_rheology" / "fiber3d_fig4.db"), model="fiber")
+    assert len(rows) == 6 and {r["seed"] for r in rows} == {1}
+    assert all(r["method"] == "hessian" for r in rows)
+    eq = [r for r in rows if r["phi0"] == 0.45]
+    assert {r["placement"] for r in eq} == {"equilibrated"}
+    assert [r["jam_fraction"] for r in eq if r["branch"] == "compression"] == [0.95]
+    tutorial.main(argv)
+    assert "linear G): 0 computed, 1 resumed" in capsys.readouterr().out

@@ -62,7 +62,11 @@ ROPE_PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4,
                      decide_safety=1.0, floppy_fraction=0.5, refine_search="bisect",
                      certain=True, settle_iter=2_000_000)
 PHI0 = (0.0, 0.4, 0.5, 0.3, 0.2, 0.1)
-PARTS = ("fig4", "fig4-eq", "fig4-linear", "ext", "rope", "kappa", "z", "detached", "2d")
+PARTS = ("fig4", "fig4-eq", "fig4-linear", "samples", "ext", "rope", "kappa", "z", "detached",
+         "2d")
+#: The order in which the ``samples`` part adds the seeds of each φ0 (the curves with a
+#: minimum and the stiffening first).
+SAMPLE_PHI0 = (0.4, 0.5, 0.3, 0.0, 0.2, 0.1)
 
 
 def parse(argv=None):
@@ -139,6 +143,16 @@ def main(argv=None):
         run(RheologySweep(LINEAR_PHI0 if not args.quick else args.phi0[1:], L=args.L,
                           samples=args.samples, db=fig4_db,
                           **dict(common, protocol=args.ext_protocol)), "Fig. 4 (linear G)")
+    if "samples" in parts:
+        # Seeds 1, 2, ... of every φ0 with the linear-response G only (seed 0 has both
+        # moduli), one seed of all φ0 before the next, so that a stopped run leaves every
+        # φ0 with about as many samples.
+        for seed in range(1, args.samples):
+            for phi0 in SAMPLE_PHI0 if not args.quick else args.phi0 + tuple(args.eq_protocols):
+                for branch, protocol in linear_protocols(args, phi0):
+                    run(RheologySweep([phi0], L=args.L, branches=(branch,), seed0=seed,
+                                      db=fig4_db, **dict(common, protocol=protocol)),
+                        f"Fig. 4 sample {seed} (phi0 = {phi0:g}, {branch}, linear G)")
     if "ext" in parts:
         run(RheologySweep([0.0], L=args.L, branches=("extension",),
                           samples=args.ext_samples - 1, seed0=1, db=fig4_db,
@@ -162,6 +176,16 @@ def main(argv=None):
         run(RheologySweep([0.0, 0.4, 0.6], dim=2, L=args.L_2d, z=3.0, db=fiber2d_db,
                           **series), "2D z = 3")
     return figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext)
+
+
+def linear_protocols(args, phi0):
+    """[(branch, protocol)] of a further Fig. 4 sample at φ0: the linear-response G, and
+    for the φ0 with equilibrated inclusions their compression and extension protocols."""
+    if phi0 not in args.eq_protocols:
+        return [(branch, dict(args.ext_protocol)) for branch in ("compression", "extension")]
+    method = dict(method=list(args.ext_protocol["method"]))
+    return [("compression", dict(args.eq_protocols[phi0], **method)),
+            ("extension", dict(args.protocol, placement="equilibrated", **method))]
 
 
 def critical_extension(db, L):
