@@ -222,3 +222,48 @@ def test_rope_tensions_do_not_depend_on_wrapping(dim):
     after = rope_tensions(atoms)
     for a, b in zip(before, after):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-15)
+
+
+def _rope_pair(z):
+    """Two small particles tied by one rope (rest length 1) in a cell only 3 thick in z."""
+    from ase import Atoms
+
+    from asestiff import RopeCalculator
+
+    atoms = Atoms("H2", positions=[[0, 0, 0], [1, 0, z]], cell=np.diag([10.0, 10.0, 3.0]),
+                  pbc=True)
+    atoms.calc = RopeCalculator([0.1, 0.1], [[0, 1]], [1.0], mu=1.0, lambda_c=1.0)
+    return atoms
+
+
+def test_rope_followed_past_half_a_thin_cell():
+    """A particle pushed continuously by more than half the cell width (not a wrap) keeps
+    its rope to the same image: the energy is the one of the unwrapped rope vector.
+
+    Image flags counted from the reference, round(s − s_ref), took the move for a wrap
+    once it passed half the width (asestiff 0.4.0: 3D rope samples at ε = −0.91 tied
+    ropes to the wrong image, and their relaxations failed)."""
+    atoms = _rope_pair(0.0)
+    calc = atoms.calc
+    for z in np.arange(0.0, 2.45, 0.05):  # steps below skin/2: the lists are rebuilt on the way
+        atoms.positions[1, 2] = z
+        expected = _rope_pair(z)  # a fresh calculator takes this vector as the reference
+        assert atoms.get_potential_energy() == pytest.approx(
+            expected.get_potential_energy(), rel=ROUNDOFF_RTOL, abs=0), z
+    assert calc.verlet.n_builds > 5
+    np.testing.assert_array_equal(calc.image_flags, 0)
+    # A wrap of the far particle now (z = 2.4 → −0.6) is still a wrap.
+    e = atoms.get_potential_energy()
+    atoms.positions[1, 2] -= 3.0
+    assert atoms.get_potential_energy() == pytest.approx(e, rel=ROUNDOFF_RTOL, abs=0)
+    np.testing.assert_array_equal(calc.image_flags[1], [0, 0, -1])
+
+
+def test_skin_must_stay_below_the_cell_width():
+    atoms = _rope_pair(0.5)
+    calc = atoms.calc
+    assert calc.skin_limit(atoms.cell.array, 3) == pytest.approx(3.0)
+    x = np.ascontiguousarray(atoms.positions)
+    calc.verlet.rebuild(x, atoms.cell.array, skin=2.9)
+    with pytest.raises(ValueError, match="not above the Verlet skin"):
+        calc.verlet.rebuild(x, atoms.cell.array, skin=3.0)

@@ -28,20 +28,31 @@ the topology was set (or those given to :meth:`StiffCalculator.set_reference`).
 Energy, forces, stress, Hessian and Ξ must not depend on which periodic image
 of a particle ``atoms.positions`` holds (``atoms.wrap()``, or any particle
 moved by a lattice vector). So, as LAMMPS does with its image flags, every
-build of the term lists computes per-particle image flags by continuity,
+build of the term lists computes per-particle image flags by continuity
+*from the previous build*,
 
-    n_i = round(s_i − s_i,ref),   s = x @ inv(cell)   (fractional coordinates),
+    n_i = round(s_i − u_i),   s = x @ inv(cell)   (fractional coordinates),
 
-and the lists use the shift ``shift − n_j + n_i`` for a term from i to j
-(its vector ``x_j − x_i + (shift − n_j + n_i) @ cell`` is the one at the
-reference, followed continuously). Fractional coordinates do not change under
+where u_i are the particle's unwrapped fractional coordinates at the previous
+build (at the first, u = s_ref and n = 0), and then sets u_i = s_i − n_i. The
+lists use the shift ``shift − n_j + n_i`` for a term from i to j (its vector
+``x_j − x_i + (shift − n_j + n_i) @ cell`` is the one at the reference,
+followed continuously). Fractional coordinates do not change under
 ``set_cell(..., scale_atoms=True)``, so strain leaves the flags alone. Between
-two builds no particle moves more than skin/2, so no flag can change; a wrap
-moves a particle by a whole lattice vector, which the Verlet list sees as a
-displacement and rebuilds for. The compiled optimizer loop therefore needs no
-flags of its own. **Assumption:** the nonaffine displacement of every particle
-since the reference stays below half a cell width (true in quasistatic
-protocols); a larger jump is taken for a jump to another image. A cell change
+two builds no particle moves more than skin/2, and the skin is kept below the
+narrowest cell width (:meth:`StiffCalculator.check_geometry`,
+:meth:`StiffCalculator.skin_limit`), so the non-lattice part of s − u stays
+below ½ and rounds away; a wrap moves a particle by a whole lattice vector,
+which the Verlet list sees as a displacement and rebuilds for. The compiled
+optimizer loop therefore needs no flags of its own. Following the particles
+from build to build, not from the reference, matters in thin cells: a 3D rope
+sample compressed to ε = −0.91 is 3.9 wide, and particles pushed there by
+more than half of it from their affine places were taken for wraps (asestiff
+0.4.0 and before: a rope tied to the wrong image, energies that depended on
+when the lists were rebuilt, failed line searches). **Assumption:** positions
+evaluated far from the last build's (more than half a cell width, not by a
+lattice vector) are taken for a jump to another image; give an unrelated
+configuration its own :meth:`StiffCalculator.set_reference`. A cell change
 *without* scaling the atoms (``set_cell(..., scale_atoms=False)``) is such a
 displacement in fractional terms: for a particle m cells from the origin it
 moves s by about m times the relative change of the cell.
@@ -350,6 +361,7 @@ class StiffCalculator(Calculator):
         # Before Calculator.__init__, which may call set().
         self.verlet = VerletList(self._build_terms_checked, 0.3)
         self._s_ref = None
+        self._s_unwrapped = None  # u of the module docstring: at the last build
         self._geometry = None  # CellGeometry of the last cell a list was built in
         self._checked_cell = None  # (cell, dim) that last passed _check_arrays
         #: (N, dim) int64 image flags of the last build of the term lists (module docstring).
@@ -361,6 +373,7 @@ class StiffCalculator(Calculator):
         self.reset()
         self.verlet.invalidate()
         self._s_ref = None
+        self._s_unwrapped = None
         self.image_flags = None
 
     @property
@@ -428,15 +441,19 @@ class StiffCalculator(Calculator):
                                             reference=False)
         dim = x_nc.shape[1]
         self._s_ref = x_nc @ np.linalg.inv(cell[:dim, :dim])
+        self._s_unwrapped = self._s_ref.copy()
         self.image_flags = None
         self.reset()
         self.verlet.invalidate()
 
     def image_flags_at(self, x_nc, cell):
-        """Image flags n = round(s − s_ref) (N, dim) int64 of positions ``x_nc`` in ``cell``.
+        """Image flags n = round(s − u) (N, dim) int64 of positions ``x_nc`` in ``cell``.
 
-        The first call after the topology was set (with no
-        :meth:`set_reference`) makes ``x_nc`` the reference and returns zeros.
+        u are the unwrapped fractional coordinates of the last build of the lists
+        (module docstring), so ``x_nc`` must lie within half a cell width of that
+        state, up to lattice vectors (the current state does). The first call after
+        the topology was set (with no :meth:`set_reference`) makes ``x_nc`` the
+        reference and returns zeros. Does not move u (only a build does).
         """
         x_nc = np.asarray(x_nc, dtype=float)
         if x_nc.ndim != 2 or x_nc.shape[0] != self.n_atoms or x_nc.shape[1] not in (2, 3):
@@ -444,15 +461,21 @@ class StiffCalculator(Calculator):
         dim = x_nc.shape[1]
         return self._image_flags(x_nc, np.linalg.inv(np.asarray(cell, dtype=float)[:dim, :dim]))
 
-    def _image_flags(self, x_nc, inv):
-        """:meth:`image_flags_at` for checked positions, given ``inv`` = cell[:dim, :dim]⁻¹."""
+    def _image_flags(self, x_nc, inv, track=False):
+        """:meth:`image_flags_at` for checked positions, given ``inv`` = cell[:dim, :dim]⁻¹;
+        ``track=True`` (a build of the lists) makes ``x_nc`` the new u."""
         s_nc = x_nc @ inv
         if self._s_ref is None:
             self._s_ref = s_nc
         elif self._s_ref.shape != s_nc.shape:
             raise ValueError(f"x_nc: shape {x_nc.shape}, but the reference configuration of this "
                              f"calculator has shape {self._s_ref.shape}")
-        return np.rint(s_nc - self._s_ref).astype(np.int64)
+        if self._s_unwrapped is None:
+            self._s_unwrapped = self._s_ref.copy()
+        flags = np.rint(s_nc - self._s_unwrapped)
+        if track:
+            self._s_unwrapped = s_nc - flags
+        return flags.astype(np.int64)
 
     def contact_range(self):
         """Largest centre distance at which a particle meets another (or its own image)."""
@@ -461,6 +484,7 @@ class StiffCalculator(Calculator):
     def _copy_reference_to(self, other):
         """Give ``other`` (a copy) this calculator's reference configuration."""
         other._s_ref = None if self._s_ref is None else self._s_ref.copy()
+        other._s_unwrapped = None if self._s_unwrapped is None else self._s_unwrapped.copy()
         return other
 
     # -- arrays --------------------------------------------------------------------
@@ -486,19 +510,20 @@ class StiffCalculator(Calculator):
     def skin_limit(self, cell, dim):
         """Largest Verlet skin (exclusive) whose lists can be built in ``cell``.
 
-        Here: twice the narrowest perpendicular width (:meth:`check_geometry`'s
-        wrap rule). Calculators with a longer-ranged list (the inclusions of
+        Here: the narrowest perpendicular width (:meth:`check_geometry`'s
+        image-flag rule). Calculators with a longer-ranged list (the inclusions of
         :class:`~asestiff.FiberCalculator`) lower it. The optimizer's adaptive
         skin stays below it.
         """
-        return 2.0 * float(self.geometry(cell, dim).widths.min())
+        return float(self.geometry(cell, dim).widths.min())
 
     def check_geometry(self, x_nc, cell, skin=None):
         """Reject cells in which these positions cannot be evaluated correctly.
 
-        * ``skin / 2`` must stay below the narrowest perpendicular width of the
-          cell, so that moving a particle by a lattice vector (a wrap) always
-          counts as a displacement that rebuilds the lists (module docstring).
+        * ``skin`` must stay below the narrowest perpendicular width of the
+          cell: between two builds a particle then moves less than half a
+          width, which the image flags tell from a wrap (a move by a lattice
+          vector, which rebuilds the lists; module docstring).
         * A 3D cell in which every particle (three or more, spread over the
           plane) lies in one lattice plane and the cell is thinner across that
           plane than :meth:`contact_range` is a 2D sample given ``pbc = True``: each particle would overlap its own
@@ -526,11 +551,11 @@ class StiffCalculator(Calculator):
                         "This looks like a 2D sample: use pbc=(True, True, False) with "
                         "cell[2] = (0, 0, 1) (see asestiff.cell)")
         skin = self.verlet.default_skin if skin is None else float(skin)
-        if 0.5 * skin >= width.min():
-            raise ValueError(f"cell: its narrowest width {width.min():.4g} is not above half the "
-                             f"Verlet skin ({0.5 * skin:.4g}), so a particle moved by a lattice "
-                             "vector would go unnoticed: the cell is too thin (or the skin too "
-                             "large)")
+        if skin >= width.min():
+            raise ValueError(f"cell: its narrowest width {width.min():.4g} is not above the "
+                             f"Verlet skin ({skin:.4g}), so a particle moving half a skin "
+                             "between two builds could be taken for one wrapped to another "
+                             "image: the cell is too thin (or the skin too large)")
 
     def check_atoms(self, atoms):
         """Validate ``atoms`` against the topology; return its dimension (2 or 3)."""

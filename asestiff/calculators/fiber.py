@@ -298,7 +298,7 @@ class FiberCalculator(StiffCalculator):
                 raise ValueError(f"{name} overflows (a rest length too short for the moduli)")
         geometry = self.geometry(cell, dim)
         h = geometry.h
-        flags = self._image_flags(x_nc, geometry.inv)
+        flags = self._image_flags(x_nc, geometry.inv, track=True)
         self.image_flags = flags
         i_m, j_m = np.ascontiguousarray(self.bonds[:, 0]), np.ascontiguousarray(self.bonds[:, 1])
         bonds = (i_m, j_m, _image_offsets(self.shifts, i_m, j_m, flags, h),

@@ -189,7 +189,7 @@ class RopeCalculator(StiffCalculator):
         """
         rope_thr, rope_k, i_m, j_m, sigma_max = self._rope_constants()
         geometry = self.geometry(cell, dim)
-        flags = self._image_flags(x_nc, geometry.inv)
+        flags = self._image_flags(x_nc, geometry.inv, track=True)
         self.image_flags = flags
         reduced, transform, identity, reduced_inv, _ = geometry.reduced
         check_fractional_range(x_nc, reduced_inv)
