@@ -15,6 +15,7 @@ import pytest
 from asestiff import Rheology, RheologySweep, fiber_network, nonaffinity, store
 from asestiff import analysis
 from asestiff.cell import deformation_gradient
+from asestiff.protocols.rheology import bridging_bonds
 
 
 # -- Γ ---------------------------------------------------------------------------------
@@ -120,6 +121,18 @@ def test_inclusions_give_a_minimum_and_nonaffinity_rises_with_stiffening():
     assert 0 < k_min < len(eps) - 2  # Γ has an interior minimum ...
     assert gamma[0] > gamma[k_min]  # ... and rises again in the stiffening regime
     assert np.all(a["n_contacts"][:-1] >= 1)
+    # max ℓ/ℓ0 without the segments between two inclusions, at the last step, from the
+    # final state's bonds (a loop over them: both ends in bodies, different ones).
+    final = rheo.final_path.atoms
+    body = final.arrays["body"]
+    length, _ = final.calc.bond_tensions(final)
+    stretch = length / final.calc.rest_lengths
+    fibers = [k for k, (i, j) in enumerate(final.calc.bonds)
+              if not (body[i] >= 0 and body[j] >= 0 and body[i] != body[j])]
+    assert a["max_stretch_fibers"][0] == pytest.approx(stretch[fibers].max(), rel=1e-12)
+    assert np.all(a["max_stretch_fibers"] <= a["max_stretch"])
+    np.testing.assert_array_equal(bridging_bonds(final), np.isin(np.arange(len(stretch)),
+                                                                 fibers, invert=True))
 
 
 def test_callback_and_jamming_stop():

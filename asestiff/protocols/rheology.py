@@ -10,7 +10,8 @@ linear-response modulus) together with
 
 - the energy shares H_S/H, H_B/H, H_R/H and the energy density H/V;
 - the nonaffinity Γ of the inclusion centres (:func:`nonaffinity`);
-- the largest bond stretch max ℓ/ℓ0 (Fig. S11);
+- the largest bond stretch max ℓ/ℓ0 (Fig. S11), of all bonds and of the bonds that
+  do not bridge two inclusions (:func:`bridging_bonds`);
 - the relaxation's convergence, iterations and time.
 
 Compression goes from 0 to ``eps_min`` and stops after the first *jammed*
@@ -43,8 +44,8 @@ from .shear import METHODS, ShearModulus
 from .sweep import (SweepRunner, _ModelSweep, as_tuple, check_db, check_protocol, check_task,
                     check_executor)
 
-__all__ = ["Rheology", "RheologySweep", "nonaffinity", "run_rheology", "BRANCHES",
-           "STEP_FIELDS"]
+__all__ = ["Rheology", "RheologySweep", "nonaffinity", "bridging_bonds", "run_rheology",
+           "BRANCHES", "STEP_FIELDS"]
 
 BRANCHES = ("compression", "extension", "both")
 
@@ -59,7 +60,8 @@ ROUNDOFF_ENERGY_DENSITY = 1e-20
 #: failed) and ``G_hessian_residual``.
 STEP_FIELDS = ("eps", "G", "G_converged", "energy_density", "stretch_fraction",
                "bend_fraction", "repulsion_fraction", "nonaffinity", "max_stretch",
-               "n_contacts", "converged", "fmax", "nit", "nfev", "seconds", "seconds_G")
+               "max_stretch_fibers", "n_contacts", "converged", "fmax", "nit", "nfev",
+               "seconds", "seconds_G")
 
 
 def nonaffinity(positions, affine_positions, r, eps):
@@ -98,6 +100,22 @@ def nonaffinity(positions, affine_positions, r, eps):
         return float("nan")
     du = (x - x.mean(axis=0)) - (xa - xa.mean(axis=0))
     return float((du**2).sum(axis=1).mean() / (r * r * eps * eps))
+
+
+def bridging_bonds(atoms):
+    """(M,) bool: the bonds of ``atoms.calc`` whose two ends belong to two different rigid
+    bodies (``atoms.arrays['body']``), i.e. segments bridging the gap between two inclusions.
+
+    Their rest lengths are the gaps (≥ the builder's ``min_segment``), so a small change of
+    a gap stretches them by large factors: ``max_stretch_fibers`` (per step) is max ℓ/ℓ0
+    without them, the network's own stretch (Fig. S11's question).
+    """
+    bonds = np.asarray(atoms.calc.bonds)
+    body = atoms.arrays.get("body")
+    if body is None or not len(bonds):
+        return np.zeros(len(bonds), bool)
+    b0, b1 = np.asarray(body)[bonds[:, 0]], np.asarray(body)[bonds[:, 1]]
+    return (b0 >= 0) & (b1 >= 0) & (b0 != b1)
 
 
 def _methods(method):
@@ -257,11 +275,14 @@ class Rheology:
         else:
             rec["nonaffinity"] = float("nan")
         calc = path.atoms.calc
+        rec["max_stretch"] = rec["max_stretch_fibers"] = float("nan")
         if hasattr(calc, "bond_tensions") and len(getattr(calc, "bonds", ())):
             length, _ = calc.bond_tensions(path.atoms)
-            rec["max_stretch"] = float(np.max(length / calc.rest_lengths))
-        else:
-            rec["max_stretch"] = float("nan")
+            stretch = length / calc.rest_lengths
+            rec["max_stretch"] = float(np.max(stretch))
+            fibers = ~bridging_bonds(path.atoms)
+            if fibers.any():
+                rec["max_stretch_fibers"] = float(np.max(stretch[fibers]))
         # n_active counts (pairs, bonds, bends) with a nonzero term: the contacts first.
         rec["n_contacts"] = int(out["n_active"][0]) if "n_active" in out else 0
         rec.update(converged=bool(res.converged), fmax=float(res.fmax), nit=int(res.nit),
