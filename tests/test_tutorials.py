@@ -86,6 +86,9 @@ def test_rheology_tutorial_quick(tmp_path, capsys):
     assert "Fig. 4: 0 computed, 4 resumed" in again and "kappa series: 0 computed, 6 resumed" in again
 
 
+# At L = 6 one extension step's linear G is flagged unconverged (a tiny cell; the row
+# records it in G_converged); this test is about the sweep, not that step's physics.
+@pytest.mark.filterwarnings("ignore:Rheology. G .hessian. did not converge:RuntimeWarning")
 def test_rheology_tutorial_samples(tmp_path, capsys):
     """The ``samples`` part adds seed 1 of every φ0 with the linear G only, the equilibrated
     φ0 with their own compression protocol, and resumes."""
