@@ -112,6 +112,21 @@ def angles_into(s_t, c_t, theta_t):
                                          else (0.5 * np.pi if s > 0.0 else 0.0))
 
 
+@njit(cache=True, inline="always")
+def _segments_3d(x_nc, c, a, b, offa_tc, offb_tc, t):
+    """Components of u = x_a − x_c + off_a and v = x_b − x_c + off_b of bend t (3D)."""
+    return (x_nc[a, 0] - x_nc[c, 0] + offa_tc[t, 0], x_nc[a, 1] - x_nc[c, 1] + offa_tc[t, 1],
+            x_nc[a, 2] - x_nc[c, 2] + offa_tc[t, 2], x_nc[b, 0] - x_nc[c, 0] + offb_tc[t, 0],
+            x_nc[b, 1] - x_nc[c, 1] + offb_tc[t, 1], x_nc[b, 2] - x_nc[c, 2] + offb_tc[t, 2])
+
+
+@njit(cache=True, inline="always")
+def _segments_2d(x_nc, c, a, b, offa_tc, offb_tc, t):
+    """As :func:`_segments_3d` in 2D."""
+    return (x_nc[a, 0] - x_nc[c, 0] + offa_tc[t, 0], x_nc[a, 1] - x_nc[c, 1] + offa_tc[t, 1],
+            x_nc[b, 0] - x_nc[c, 0] + offb_tc[t, 0], x_nc[b, 1] - x_nc[c, 1] + offb_tc[t, 1])
+
+
 @njit(cache=True)
 def bend_terms_3d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_forces, f_nc,
                   virial_cc):
@@ -146,12 +161,7 @@ def bend_terms_3d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
         c = c_t[t]
         a = a_t[t]
         b = b_t[t]
-        ux = x_nc[a, 0] - x_nc[c, 0] + offa_tc[t, 0]
-        uy = x_nc[a, 1] - x_nc[c, 1] + offa_tc[t, 1]
-        uz = x_nc[a, 2] - x_nc[c, 2] + offa_tc[t, 2]
-        vx = x_nc[b, 0] - x_nc[c, 0] + offb_tc[t, 0]
-        vy = x_nc[b, 1] - x_nc[c, 1] + offb_tc[t, 1]
-        vz = x_nc[b, 2] - x_nc[c, 2] + offb_tc[t, 2]
+        ux, uy, uz, vx, vy, vz = _segments_3d(x_nc, c, a, b, offa_tc, offb_tc, t)
         nx = uy * vz - uz * vy
         ny = uz * vx - ux * vz
         nz = ux * vy - uy * vx
@@ -169,12 +179,7 @@ def bend_terms_3d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
         c = c_t[t]
         a = a_t[t]
         b = b_t[t]
-        ux = x_nc[a, 0] - x_nc[c, 0] + offa_tc[t, 0]
-        uy = x_nc[a, 1] - x_nc[c, 1] + offa_tc[t, 1]
-        uz = x_nc[a, 2] - x_nc[c, 2] + offa_tc[t, 2]
-        vx = x_nc[b, 0] - x_nc[c, 0] + offb_tc[t, 0]
-        vy = x_nc[b, 1] - x_nc[c, 1] + offb_tc[t, 1]
-        vz = x_nc[b, 2] - x_nc[c, 2] + offb_tc[t, 2]
+        ux, uy, uz, vx, vy, vz = _segments_3d(x_nc, c, a, b, offa_tc, offb_tc, t)
         s = s_t[t]
         uv = uv_t[t]
         uu = ux * ux + uy * uy + uz * uz
@@ -239,10 +244,7 @@ def bend_terms_2d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
         c = c_t[t]
         a = a_t[t]
         b = b_t[t]
-        ux = x_nc[a, 0] - x_nc[c, 0] + offa_tc[t, 0]
-        uy = x_nc[a, 1] - x_nc[c, 1] + offa_tc[t, 1]
-        vx = x_nc[b, 0] - x_nc[c, 0] + offb_tc[t, 0]
-        vy = x_nc[b, 1] - x_nc[c, 1] + offb_tc[t, 1]
+        ux, uy, vx, vy = _segments_2d(x_nc, c, a, b, offa_tc, offb_tc, t)
         s_t[t] = abs(ux * vy - uy * vx)
         uv_t[t] = ux * vx + uy * vy
     theta_t = np.empty(nt)
@@ -257,10 +259,7 @@ def bend_terms_2d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
         c = c_t[t]
         a = a_t[t]
         b = b_t[t]
-        ux = x_nc[a, 0] - x_nc[c, 0] + offa_tc[t, 0]
-        uy = x_nc[a, 1] - x_nc[c, 1] + offa_tc[t, 1]
-        vx = x_nc[b, 0] - x_nc[c, 0] + offb_tc[t, 0]
-        vy = x_nc[b, 1] - x_nc[c, 1] + offb_tc[t, 1]
+        ux, uy, vx, vy = _segments_2d(x_nc, c, a, b, offa_tc, offb_tc, t)
         s = s_t[t]
         uv = uv_t[t]
         uu = ux * ux + uy * uy
