@@ -46,7 +46,11 @@ def _protocol_key(text, merge):
     return json.dumps(protocol, sort_keys=True)
 
 
-def rheology_curves(rows, merge=()):
+def _version_tuple(version):
+    return tuple(int(p) if p.isdigit() else 0 for p in str(version).split("."))
+
+
+def rheology_curves(rows, merge=(), versions="latest"):
     """Join the branch rows of each composite sample into one curve ordered by ε.
 
     Parameters
@@ -59,6 +63,11 @@ def rheology_curves(rows, merge=()):
         compression branch rerun further than the first one). At a strain present in
         several rows the row of the protocol listed first in sorted order is used;
         ``protocol`` of the curve is that of its first row.
+    versions : {'latest', 'all'}
+        A sample (equal parameters, seed and protocol) recomputed by a later minor
+        version is one sample: ``'latest'`` keeps only its curve of the newest
+        version (so means over seeds do not count it twice); ``'all'`` keeps one
+        curve per version.
 
     Returns
     -------
@@ -67,8 +76,11 @@ def rheology_curves(rows, merge=()):
         major.minor), sorted by (z, kappa, phi0, seed): those parameters, plus
         ``branches`` (the branch names joined), ``eps_jam`` (or None), ``G0``, and
         one 1D array per per-step field (``eps``, ``G``, ``G_fd``, ``G_hessian``,
-        ``stretch_fraction``, ``nonaffinity``, ...), with ε = 0 once.
+        ``stretch_fraction``, ``nonaffinity``, ...), with ε = 0 once; NaN at the
+        steps of rows that lack the field (written by a version before it).
     """
+    if versions not in ("latest", "all"):
+        raise ValueError(f"versions must be 'latest' or 'all', got {versions!r}")
     groups = defaultdict(list)
     for row in rows:
         if row.get("model") != "fiber" or "data" not in row:
@@ -84,6 +96,8 @@ def rheology_curves(rows, merge=()):
         branches = []
         eps_jam, deepest = None, np.inf
         members = sorted(members, key=lambda r: (str(r.get("branch")), str(r.get("protocol"))))
+        # A field that some rows lack (written before it existed) is NaN at their steps.
+        names = list(dict.fromkeys(n for row in members for n in row["data"]["steps"]))
         for row in members:
             branches.append(str(row.get("branch")))
             data = row["data"]["steps"]
@@ -96,8 +110,9 @@ def rheology_curves(rows, merge=()):
                 if token in seen:
                     continue
                 seen.add(token)
-                for name, values in data.items():
-                    steps[name].append(np.asarray(values)[k])
+                for name in names:
+                    values = data.get(name)
+                    steps[name].append(np.nan if values is None else np.asarray(values)[k])
         order = np.argsort(steps["eps"])
         curve = dict(zip(CURVE_KEYS, key))
         curve["protocol"] = members[0].get("protocol")
@@ -108,6 +123,14 @@ def rheology_curves(rows, merge=()):
         zero = np.flatnonzero(curve["eps"] == 0.0)
         curve["G0"] = float(curve["G"][zero[0]]) if len(zero) else float("nan")
         curves.append(curve)
+    if versions == "latest":
+        identity = [k for k in CURVE_KEYS if k != "version"]
+        newest = {}
+        for c in curves:
+            key = tuple(str(c[k]) if k == "protocol" else c[k] for k in identity)
+            newest[key] = max(newest.get(key, ()), _version_tuple(c["version"]))
+        curves = [c for c in curves if _version_tuple(c["version"]) == newest[
+            tuple(str(c[k]) if k == "protocol" else c[k] for k in identity)]]
     curves.sort(key=lambda c: (c["z"], c["kappa"], c["phi0"], c["seed"]))
     return curves
 

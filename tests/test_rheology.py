@@ -317,3 +317,38 @@ def test_curves_merge_reruns_that_differ_in_chosen_protocol_keys():
     np.testing.assert_allclose(curve["eps"], [-0.1, -0.075, -0.05, -0.025, 0.0, 0.025])
     assert curve["eps_jam"] is None  # the rerun that went further did not jam
     assert curve["branches"] == "compression,extension" and curve["n_rows"] == 3
+
+
+def test_curves_join_rows_that_lack_a_newer_field():
+    """A branch row written before a per-step field existed joins its sample's curve: the
+    field is NaN at its steps (asestiff 0.5 added max_stretch_fibers between two rows)."""
+    def row(branch, eps, **extra):
+        steps = dict(eps=np.array(eps), G=np.array(eps) + 1.0, **extra)
+        return dict(model="fiber", dim=3, L=15, z=4.0, phi0=0.4, kappa=1e-4, attached=True,
+                    seed=1, version="0.5.0", branch=branch, protocol='{"d_eps":0.025}',
+                    data=dict(steps=steps))
+    rows = [row("compression", [-0.05, -0.025, 0.0]),
+            row("extension", [0.0, 0.025, 0.05], max_stretch_fibers=np.array([1.0, 1.1, 1.2]))]
+    (curve,) = analysis.rheology_curves(rows)
+    np.testing.assert_allclose(curve["eps"], [-0.05, -0.025, 0.0, 0.025, 0.05])
+    np.testing.assert_allclose(curve["G"], curve["eps"] + 1.0)
+    # ε = 0 comes from the compression row (sorted first), which lacks the field.
+    np.testing.assert_array_equal(curve["max_stretch_fibers"],
+                                  [np.nan, np.nan, np.nan, 1.1, 1.2])
+
+
+def test_curves_keep_the_newest_version_of_a_sample():
+    """A sample recomputed by a later minor version counts once (its newest curve), unless
+    ``versions='all'``; other seeds of the older version stay."""
+    def row(seed, version, g):
+        steps = dict(eps=np.array([0.0, 0.025]), G=np.array([g, 2 * g]))
+        return dict(model="fiber", dim=3, L=15, z=4.0, phi0=0.4, kappa=1e-4, attached=True,
+                    seed=seed, version=version, branch="extension",
+                    protocol='{"d_eps":0.025}', data=dict(steps=steps))
+    rows = [row(1, "0.4.0", 1.0), row(1, "0.5.0", 1.5), row(0, "0.3.1", 3.0)]
+    curves = analysis.rheology_curves(rows)
+    assert [(c["seed"], c["version"], c["G0"]) for c in curves] == [(0, "0.3", 3.0),
+                                                                    (1, "0.5", 1.5)]
+    assert len(analysis.rheology_curves(rows, versions="all")) == 3
+    with pytest.raises(ValueError, match="versions"):
+        analysis.rheology_curves(rows, versions="newest")
