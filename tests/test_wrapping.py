@@ -267,3 +267,20 @@ def test_skin_must_stay_below_the_cell_width():
     calc.verlet.rebuild(x, atoms.cell.array, skin=2.9)
     with pytest.raises(ValueError, match="not above the Verlet skin"):
         calc.verlet.rebuild(x, atoms.cell.array, skin=3.0)
+
+
+def test_a_restored_state_keeps_its_images():
+    """QuasistaticPath.restore brings the image tracking back with the positions: a state
+    saved before a particle moved on by more than half a thin cell has its old energy."""
+    from asestiff import QuasistaticPath
+
+    atoms = _rope_pair(0.0)
+    path = QuasistaticPath(atoms)
+    e0 = atoms.get_potential_energy()
+    state = path.save()
+    for z in np.arange(0.0, 2.45, 0.05):
+        atoms.positions[1, 2] = z
+        atoms.get_potential_energy()
+    path.restore(state)
+    assert atoms.get_potential_energy() == pytest.approx(e0, rel=ROUNDOFF_RTOL, abs=0)
+    np.testing.assert_array_equal(atoms.calc.image_flags, 0)

@@ -446,6 +446,25 @@ class StiffCalculator(Calculator):
         self.reset()
         self.verlet.invalidate()
 
+    def image_state(self):
+        """The image-flag tracking state (module docstring): a copy of (s_ref, u), or None
+        before the first build. A configuration saved with it can be restored with
+        :meth:`set_image_state` after the particles have moved on by any amount."""
+        if self._s_unwrapped is None:
+            return None
+        return self._s_ref.copy(), self._s_unwrapped.copy()
+
+    def set_image_state(self, state):
+        """Restore :meth:`image_state` (with the positions it was taken at); invalidates
+        the lists and results. ``None`` (no state was taken) leaves the tracking as it is."""
+        if state is None:
+            return
+        s_ref, s_unwrapped = state
+        self._s_ref, self._s_unwrapped = np.array(s_ref, float), np.array(s_unwrapped, float)
+        self.image_flags = None
+        self.reset()
+        self.verlet.invalidate()
+
     def image_flags_at(self, x_nc, cell):
         """Image flags n = round(s − u) (N, dim) int64 of positions ``x_nc`` in ``cell``.
 

@@ -171,14 +171,22 @@ class QuasistaticPath:
     # -- states and branches ------------------------------------------------------
 
     def save(self):
-        """The current state (positions, cell, strain), for :meth:`restore`."""
-        return (self.atoms.positions.copy(), self.atoms.cell.array.copy(), self.eps, self.gamma)
+        """The current state (positions, cell, strain, the calculator's image tracking),
+        for :meth:`restore`."""
+        image = getattr(self.atoms.calc, "image_state", None)
+        return (self.atoms.positions.copy(), self.atoms.cell.array.copy(), self.eps, self.gamma,
+                image() if image is not None else None)
 
     def restore(self, state):
-        """Return to a state from :meth:`save` (of this path or of a copy of it)."""
-        positions, cell, self.eps, self.gamma = state
+        """Return to a state from :meth:`save` (of this path or of a copy of it). The image
+        tracking returns with it: a saved state may lie more than half a cell width from
+        where the particles went since (thin cells), which tracking from there would take
+        for a wrap."""
+        positions, cell, self.eps, self.gamma, image = state
         self.atoms.set_cell(cell, scale_atoms=False)
         self.atoms.positions[:] = positions
+        if image is not None:
+            self.atoms.calc.set_image_state(image)
         self.rigid = self._new_filter()
 
     def copy(self):
