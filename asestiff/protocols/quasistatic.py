@@ -181,8 +181,10 @@ class QuasistaticPath:
         """Return to a state from :meth:`save` (of this path or of a copy of it). The image
         tracking returns with it: a saved state may lie more than half a cell width from
         where the particles went since (thin cells), which tracking from there would take
-        for a wrap."""
-        positions, cell, self.eps, self.gamma, image = state
+        for a wrap. A state without it, ``(positions, cell, eps, gamma)`` (e.g. read back
+        from a file), keeps the calculator's tracking."""
+        positions, cell, self.eps, self.gamma, *rest = state
+        image = rest[0] if rest else None
         self.atoms.set_cell(cell, scale_atoms=False)
         self.atoms.positions[:] = positions
         if image is not None:
