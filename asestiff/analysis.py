@@ -46,6 +46,11 @@ def _protocol_key(text, merge):
     return json.dumps(protocol, sort_keys=True)
 
 
+#: Row keys that tell two constructions of one seed apart (a later version may build
+#: another network from it).
+_CONSTRUCTION_KEYS = ("n_atoms", "n_inclusions", "z0", "phi0_actual")
+
+
 def _version_tuple(version):
     return tuple(int(p) if p.isdigit() else 0 for p in str(version).split("."))
 
@@ -64,10 +69,12 @@ def rheology_curves(rows, merge=(), versions="latest"):
         several rows the row of the protocol listed first in sorted order is used;
         ``protocol`` of the curve is that of its first row.
     versions : {'latest', 'all'}
-        A sample (equal parameters, seed and protocol) recomputed by a later minor
-        version is one sample: ``'latest'`` keeps only its curve of the newest
+        A sample (equal parameters, seed, protocol and construction: ``n_atoms``,
+        ``n_inclusions``, ``z0``, ``phi0_actual`` of its rows) recomputed by a later
+        minor version is one sample: ``'latest'`` keeps only its curve of the newest
         version (so means over seeds do not count it twice); ``'all'`` keeps one
-        curve per version.
+        curve per version. A seed whose network a later version builds differently
+        (another construction) is another sample and is kept in both.
 
     Returns
     -------
@@ -116,6 +123,7 @@ def rheology_curves(rows, merge=(), versions="latest"):
         order = np.argsort(steps["eps"])
         curve = dict(zip(CURVE_KEYS, key))
         curve["protocol"] = members[0].get("protocol")
+        curve["construction"] = tuple(members[0].get(k) for k in _CONSTRUCTION_KEYS)
         curve.update(branches=",".join(dict.fromkeys(branches)), eps_jam=eps_jam,
                      n_rows=len(members))
         for name, values in steps.items():
@@ -124,13 +132,15 @@ def rheology_curves(rows, merge=(), versions="latest"):
         curve["G0"] = float(curve["G"][zero[0]]) if len(zero) else float("nan")
         curves.append(curve)
     if versions == "latest":
-        identity = [k for k in CURVE_KEYS if k != "version"]
+        identity = [k for k in CURVE_KEYS if k != "version"] + ["construction"]
+
+        def sample(c):
+            return tuple(str(c[k]) if k == "protocol" else c[k] for k in identity)
+
         newest = {}
         for c in curves:
-            key = tuple(str(c[k]) if k == "protocol" else c[k] for k in identity)
-            newest[key] = max(newest.get(key, ()), _version_tuple(c["version"]))
-        curves = [c for c in curves if _version_tuple(c["version"]) == newest[
-            tuple(str(c[k]) if k == "protocol" else c[k] for k in identity)]]
+            newest[sample(c)] = max(newest.get(sample(c), ()), _version_tuple(c["version"]))
+        curves = [c for c in curves if _version_tuple(c["version"]) == newest[sample(c)]]
     curves.sort(key=lambda c: (c["z"], c["kappa"], c["phi0"], c["seed"]))
     return curves
 

@@ -350,5 +350,10 @@ def test_curves_keep_the_newest_version_of_a_sample():
     assert [(c["seed"], c["version"], c["G0"]) for c in curves] == [(0, "0.3", 3.0),
                                                                     (1, "0.5", 1.5)]
     assert len(analysis.rheology_curves(rows, versions="all")) == 3
+    # Seed 0 built as another network by a later version (another n_atoms): two samples.
+    rows[2]["n_atoms"] = 3094
+    rows.append(dict(row(0, "0.5.0", 2.0), n_atoms=3124))
+    assert [(c["seed"], c["version"]) for c in analysis.rheology_curves(rows)] == [
+        (0, "0.3"), (0, "0.5"), (1, "0.5")]
     with pytest.raises(ValueError, match="versions"):
         analysis.rheology_curves(rows, versions="newest")

@@ -71,7 +71,7 @@ def test_rheology_tutorial_quick(tmp_path, capsys):
     assert "Fig. 4: 4 computed" in out and "eps_c,ext: 1 computed, 0 resumed" in out
     assert "rope model: 2 computed" in out and "kappa series: 6 computed" in out
     assert "Fig. 4 (phi0 = 0.45, equilibrated inclusions): 1 computed" in out
-    assert "eps_c,ext (phi0 = 0, 2 seeds): inflection of log G" in out
+    assert "eps_c,ext (phi0 = 0, 2 samples): inflection of log G" in out
     assert "predicted eps_c(phi0, z = 4)" in out
     names = {p.name for p in written}
     for name in ("fig4a_G.png", "fig4b_HS.png", "fig4c_collapse.png", "fig4d_map.png",

@@ -198,22 +198,22 @@ def critical_extension(db, L):
     if not curves:
         return None
     # G_hessian: every protocol records it (the further seeds have no G_fd).
-    per_seed = {c["seed"]: analysis.critical_extension_strain(c["eps"], c["G_hessian"],
-                                                              c["stretch_fraction"])
-                for c in curves}
+    # One entry per sample: a seed that two versions built as different networks is two.
+    per_seed = {(c["seed"], c["version"]): analysis.critical_extension_strain(
+                    c["eps"], c["G_hessian"], c["stretch_fraction"]) for c in curves}
     out = dict(per_seed=per_seed, n=len(per_seed))
     for c in curves:
         if "G_fd" in c:
             fd = analysis.critical_extension_strain(c["eps"], c["G_fd"])
             print(f"eps_c,ext of seed {c['seed']} from the finite-difference G: inflection "
                   f"{fd['inflection']:.3f} (linear response: "
-                  f"{per_seed[c['seed']]['inflection']:.3f})")
+                  f"{per_seed[(c['seed'], c['version'])]['inflection']:.3f})")
     for name in ("inflection", "half_stretch"):
         values = np.array([v[name] for v in per_seed.values()], dtype=float)
         values = values[np.isfinite(values)]
         out[name] = float(values.mean()) if len(values) else float("nan")
         out[name + "_sd"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
-    print(f"eps_c,ext (phi0 = 0, {out['n']} seeds): inflection of log G "
+    print(f"eps_c,ext (phi0 = 0, {out['n']} samples): inflection of log G "
           f"{out['inflection']:.3f} ± {out['inflection_sd']:.3f}; H_S/H = 1/2 at "
           f"{out['half_stretch']:.3f} ± {out['half_stretch_sd']:.3f} (paper: ~0.3)")
     return out
