@@ -237,7 +237,7 @@ def softening_minimum(eps, G):
     return e_min, g_min, interior
 
 
-def rope_critical_strain(rows, phi0, lambda_c, dim=3, n=None):
+def rope_critical_strain(rows, phi0, lambda_c, dim=3, n=None, versions="latest"):
     """ε_c(φ0, λ_c) of the rope model from stored rows: mean and sd over seeds.
 
     Rows at the requested φ0 (within 1e-9) are grouped by λ_c; ``lambda_c``
@@ -245,13 +245,23 @@ def rope_critical_strain(rows, phi0, lambda_c, dim=3, n=None):
     outside the stored range it is an error. Samples without ε_c (not reached)
     are left out and counted.
 
+    ``versions='latest'`` (default) uses only the rows of the newest minor
+    version among those at this φ0 (all λ_c alike, so that an interpolation
+    never joins two versions): a minor version grows other samples from the
+    same seeds and may fix what older rows got wrong (0.5 fixed image flags in
+    thin cells), so older rows are neither averaged with newer ones nor used
+    where the newer sweep lacks a λ_c. ``'all'`` pools every row.
+
     Returns
     -------
     dict
         ``mean``, ``sd``, ``n_samples`` (at the bracketing λ_c values, summed),
-        ``lambda_c_values`` (the stored ones used).
+        ``lambda_c_values`` (the stored ones used), ``version`` (the minor
+        version used, or None with ``versions='all'``).
     """
-    by_lambda = defaultdict(list)
+    if versions not in ("latest", "all"):
+        raise ValueError(f"versions must be 'latest' or 'all', got {versions!r}")
+    chosen = []
     for row in rows:
         if row.get("model", "rope") != "rope" or row.get("dim") != dim:
             continue
@@ -259,6 +269,15 @@ def rope_critical_strain(rows, phi0, lambda_c, dim=3, n=None):
             continue
         if not math.isclose(float(row.get("phi0", -1)), float(phi0), abs_tol=1e-9):
             continue
+        chosen.append(row)
+    version = None
+    if versions == "latest" and chosen:
+        newest = max(_version_tuple(_minor(r.get("version", "0.0"))) for r in chosen)
+        chosen = [r for r in chosen
+                  if _version_tuple(_minor(r.get("version", "0.0"))) == newest]
+        version = ".".join(str(v) for v in newest)
+    by_lambda = defaultdict(list)
+    for row in chosen:
         if row.get("eps_c") is None:
             continue
         by_lambda[float(row["lambda_c"])].append(float(row["eps_c"]))
@@ -271,17 +290,18 @@ def rope_critical_strain(rows, phi0, lambda_c, dim=3, n=None):
     for lc in values:
         if math.isclose(lc, lambda_c, abs_tol=1e-9):
             m, s, k = stats[lc]
-            return dict(mean=m, sd=s, n_samples=k, lambda_c_values=[lc])
+            return dict(mean=m, sd=s, n_samples=k, lambda_c_values=[lc], version=version)
     lower = [v for v in values if v < lambda_c]
     upper = [v for v in values if v > lambda_c]
     if not lower or not upper:
-        raise ValueError(f"lambda_c = {lambda_c} is outside the stored rope-model values "
-                         f"{values} at phi0 = {phi0}; run that sweep")
+        where = f" of asestiff {version}" if version else ""
+        raise ValueError(f"lambda_c = {lambda_c} is outside the stored rope-model values"
+                         f"{where} {values} at phi0 = {phi0}; run that sweep")
     a, b = lower[-1], upper[0]
     w = (lambda_c - a) / (b - a)
     (ma, sa, ka), (mb, sb, kb) = stats[a], stats[b]
     return dict(mean=(1 - w) * ma + w * mb, sd=(1 - w) * sa + w * sb, n_samples=ka + kb,
-                lambda_c_values=[a, b])
+                lambda_c_values=[a, b], version=version)
 
 
 def collapse_spread(eps_min, eps_c):

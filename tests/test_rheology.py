@@ -290,6 +290,28 @@ def test_rope_critical_strain_interpolates_in_lambda_c():
         analysis.rope_critical_strain(rows, 0.5, 1.2)
 
 
+def test_rope_critical_strain_uses_the_newest_version():
+    """Rows of an older minor version are not averaged in, nor used where the newer
+    sweep lacks a lambda_c (its samples are other packings, maybe with old bugs)."""
+    def row(version, lc, e):
+        return dict(model="rope", dim=3, n=1000, phi0=0.3, lambda_c=lc, eps_c=e,
+                    version=version)
+    rows = [row("0.3.1", 1.2, -0.50), row("0.3.1", 1.3, -0.60), row("0.5.0", 1.2, -0.20),
+            row("0.5.2", 1.2, -0.22), row("0.10.0", 1.3, -0.9)]
+    # 0.10 > 0.5 (numerically, not as text): only its λ_c = 1.3 is there
+    assert analysis.rope_critical_strain(rows, 0.3, 1.3)["mean"] == pytest.approx(-0.9)
+    with pytest.raises(ValueError, match="of asestiff 0.10"):
+        analysis.rope_critical_strain(rows, 0.3, 1.2)
+    newest = analysis.rope_critical_strain(rows[:4], 0.3, 1.2)
+    assert newest["mean"] == pytest.approx(-0.21) and newest["version"] == "0.5"
+    with pytest.raises(ValueError, match="lambda_c"):
+        analysis.rope_critical_strain(rows[:4], 0.3, 1.25)  # 0.5 has no 1.3
+    pooled = analysis.rope_critical_strain(rows[:4], 0.3, 1.25, versions="all")
+    assert pooled["version"] is None and pooled["n_samples"] == 4
+    with pytest.raises(ValueError, match="versions"):
+        analysis.rope_critical_strain(rows, 0.3, 1.2, versions="newest")
+
+
 def test_collapse_spread():
     eps_c = np.array([-0.1, -0.2, -0.3])
     perfect = analysis.collapse_spread(0.5 * eps_c, eps_c)
