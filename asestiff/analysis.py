@@ -55,7 +55,14 @@ def _version_tuple(version):
     return tuple(int(p) if p.isdigit() else 0 for p in str(version).split("."))
 
 
-def rheology_curves(rows, merge=(), versions="latest"):
+#: The moduli of a composite step and the flag that says whether each was measured
+#: reliably (relaxations converged; for the Hessian G: a positive definite Hessian,
+#: no negative pivot, and a small residual).
+MODULI = (("G", "G_converged"), ("G_fd", "G_fd_converged"),
+          ("G_hessian", "G_hessian_converged"))
+
+
+def rheology_curves(rows, merge=(), versions="latest", unconverged="mask"):
     """Join the branch rows of each composite sample into one curve ordered by ε.
 
     Parameters
@@ -75,6 +82,13 @@ def rheology_curves(rows, merge=(), versions="latest"):
         version (so means over seeds do not count it twice); ``'all'`` keeps one
         curve per version. A seed whose network a later version builds differently
         (another construction) is another sample and is kept in both.
+    unconverged : {'mask', 'keep'}
+        ``'mask'`` (default): a modulus (``G``, ``G_fd``, ``G_hessian``) whose
+        step says it did not converge (``G_converged`` etc. False: a relaxation
+        did not converge, or the Hessian had a negative pivot, i.e. the relaxed
+        state is not a minimum) is NaN in the curve, so it enters no mean,
+        minimum or inflection; ``n_masked`` counts them (of ``G``). ``'keep'``:
+        the stored values as they are. The rows keep them either way.
 
     Returns
     -------
@@ -88,6 +102,8 @@ def rheology_curves(rows, merge=(), versions="latest"):
     """
     if versions not in ("latest", "all"):
         raise ValueError(f"versions must be 'latest' or 'all', got {versions!r}")
+    if unconverged not in ("mask", "keep"):
+        raise ValueError(f"unconverged must be 'mask' or 'keep', got {unconverged!r}")
     groups = defaultdict(list)
     for row in rows:
         if row.get("model") != "fiber" or "data" not in row:
@@ -128,6 +144,16 @@ def rheology_curves(rows, merge=(), versions="latest"):
                      n_rows=len(members))
         for name, values in steps.items():
             curve[name] = np.asarray(values)[order]
+        curve["n_masked"] = 0
+        if unconverged == "mask":
+            for name, flag in MODULI:
+                if name not in curve or flag not in curve:
+                    continue
+                ok = np.asarray(curve[flag], dtype=float)
+                bad = ok == 0.0  # NaN (a row without the flag) is not a failure
+                curve[name] = np.where(bad, np.nan, np.asarray(curve[name], dtype=float))
+                if name == "G":
+                    curve["n_masked"] = int(bad.sum())
         zero = np.flatnonzero(curve["eps"] == 0.0)
         curve["G0"] = float(curve["G"][zero[0]]) if len(zero) else float("nan")
         curves.append(curve)

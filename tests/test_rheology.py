@@ -359,6 +359,33 @@ def test_curves_join_rows_that_lack_a_newer_field():
                                   [np.nan, np.nan, np.nan, 1.1, 1.2])
 
 
+def test_curves_mask_moduli_that_did_not_converge():
+    """A G whose step says it failed (a negative pivot: the state is a saddle) is NaN in the
+    curve, per method, so it enters no mean or minimum; 'keep' gives the stored values."""
+    eps = np.array([-0.05, -0.025, 0.0, 0.025])
+    steps = dict(eps=eps, G=np.array([0.5, 9.0, 1.0, 2.0]),
+                 G_converged=np.array([True, False, True, True]),
+                 G_fd=np.array([0.5, 9.0, 1.0, 2.0]),
+                 G_fd_converged=np.array([True, False, True, True]),
+                 G_hessian=np.array([0.4, 0.3, 0.9, 7.0]),
+                 G_hessian_converged=np.array([True, True, True, False]))
+    row = dict(model="fiber", dim=3, L=15, z=4.0, phi0=0.4, kappa=1e-4, attached=True,
+               seed=0, version="0.5.0", branch="both", protocol='{"d_eps":0.025}',
+               data=dict(steps=steps))
+    (curve,) = analysis.rheology_curves([row])
+    np.testing.assert_array_equal(curve["G"], [0.5, np.nan, 1.0, 2.0])
+    np.testing.assert_array_equal(curve["G_fd"], [0.5, np.nan, 1.0, 2.0])
+    np.testing.assert_array_equal(curve["G_hessian"], [0.4, 0.3, 0.9, np.nan])
+    assert curve["n_masked"] == 1 and curve["G0"] == 1.0
+    # the spurious 9.0 would have been a maximum between two lower values
+    e_min, _, _ = analysis.softening_minimum(curve["eps"], curve["G"])
+    assert e_min == pytest.approx(-0.05)
+    (kept,) = analysis.rheology_curves([row], unconverged="keep")
+    np.testing.assert_array_equal(kept["G"], steps["G"])
+    with pytest.raises(ValueError, match="unconverged"):
+        analysis.rheology_curves([row], unconverged="drop")
+
+
 def test_curves_keep_the_newest_version_of_a_sample():
     """A sample recomputed by a later minor version counts once (its newest curve), unless
     ``versions='all'``; other seeds of the older version stay."""
