@@ -285,30 +285,30 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
 def snapshots(db, args):
     """Fig. 3-style pictures from the stored states of the two largest φ0: the network as
     built and at the last compression step (whole cell and a middle slab), rebuilt from
-    the row's seed."""
+    the row's seed. Per φ0 the lowest seed whose row this version wrote (an older minor
+    version grew another network from the seed), the equilibrated placement first."""
     from asestiff import fiber_network, plot
 
     written = []
-    # The same rows in the same order from both reads; the equilibrated placement
-    # where there is one (it is the one in the figures).
-    rows = store.read_rows(db, model="fiber", L=args.L, branch="compression", seed=0)
-    finals = store.read_atoms(db, model="fiber", L=args.L, branch="compression", seed=0)
+    # The same rows in the same order from both reads.
+    rows = store.read_rows(db, model="fiber", L=args.L, branch="compression")
+    finals = store.read_atoms(db, model="fiber", L=args.L, branch="compression")
+    current = store.code_version()
     for phi0 in sorted({r["phi0"] for r in rows if r["phi0"] > 0})[-2:]:
-        chosen = [(r, a) for r, a in zip(rows, finals) if r["phi0"] == phi0]
-        chosen.sort(key=lambda pair: placement_of(pair[0]) == "equilibrated")
+        chosen = [(r, a) for r, a in zip(rows, finals) if r["phi0"] == phi0
+                  and ".".join(str(r.get("version", "")).split(".")[:2]) == current]
         if not chosen:
+            print(f"note: no Fig. 3 pictures for phi0 = {phi0:g}: no compression row of "
+                  f"asestiff {current} (older versions grew other networks from the seeds)")
             continue
-        row, final = chosen[-1]
-        built = fiber_network(z=row["z"], phi0=phi0, L=args.L, dim=row["dim"], seed=0,
+        chosen.sort(key=lambda pair: (placement_of(pair[0]) != "equilibrated", pair[0]["seed"]))
+        row, final = chosen[0]
+        built = fiber_network(z=row["z"], phi0=phi0, L=args.L, dim=row["dim"], seed=row["seed"],
                               kappa=row["kappa"], attached=row["attached"],
                               placement=placement_of(row))
-        version = ".".join(str(row.get("version", "")).split(".")[:2])
-        if len(built) != len(final) or version != store.code_version():
-            # Rows of another minor version: today's builder grows another network from
-            # the seed (asestiff 0.4 changed the relaxations that grow it).
-            print(f"note: no Fig. 3 pictures for phi0 = {phi0:g}: its stored state "
-                  f"(asestiff {row.get('version', '?')}) is not the network this version "
-                  "builds from the seed")
+        if len(built) != len(final):
+            print(f"note: no Fig. 3 pictures for phi0 = {phi0:g}: seed {row['seed']} rebuilds "
+                  f"{len(built)} atoms, its row has {len(final)}")
             continue
         built.calc.set_reference(built)  # the shifts belong to the built positions
         frame = built.copy()
@@ -317,6 +317,8 @@ def snapshots(db, args):
         frame.positions[:] = final.positions
         eps_last = float(np.min(row["data"]["steps"]["eps"]))
         stem = os.path.join(args.figures, f"{args.prefix}fiber3d_L{args.L}_phi{phi0:g}_fig3")
+        print(f"Fig. 3 pictures for phi0 = {phi0:g}: seed {row['seed']}, asestiff "
+              f"{row.get('version')}, eps = 0 and {eps_last:g}")
         written.append(plot.network_snapshots([built, frame], [0.0, eps_last], stem + ".png"))
         written.append(plot.network_snapshots([built, frame], [0.0, eps_last],
                                               stem + "_slab.png", slab=(0.35, 0.65)))
