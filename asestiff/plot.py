@@ -790,8 +790,10 @@ def paper_figures(rows, outdir, dpi=200):
     """Write the rope-model figures the rows support, as PNG files.
 
     For each dimension and particle number N in the rows: the (φ0, ε) phase
-    diagram at λ_c = 1 (or the single λ_c there is, else the smallest), when
-    that λ_c has several φ0, ``phase_diagram_{dim}d_n{N}.png``; for each φ0 with several λ_c, the
+    diagram of each λ_c that has several φ0, ``phase_diagram_{dim}d_n{N}.png``
+    at λ_c = 1 (Fig. 2b, S1) and ``phase_diagram_{dim}d_n{N}_lambda{λ_c}.png``
+    at any other (so that a sweep at λ_c ≠ 1 written into the same folder never
+    replaces the λ_c = 1 figure); for each φ0 with several λ_c, the
     (λ_c, ε) diagram ``lambda_diagram_{dim}d_n{N}_phi{φ0}.png``; and, when
     several λ_c and several φ0 exist, the ε_c(λ_c) family
     ``eps_c_family_{dim}d_n{N}.png``.
@@ -823,11 +825,12 @@ def paper_figures(rows, outdir, dpi=200):
             sub, _ = _select(dim_rows, "n", n)
             tag = f"{dim}d_n{int(n)}"
             lambdas = _values(sub, "lambda_c")
-            lam = 1.0 if 1.0 in lambdas else lambdas[0]
-            # A phase diagram needs several φ0 (a λ_c sweep at one φ0 must not
-            # overwrite the φ0 sweep's figure in the same folder).
-            if len(_values(_select(sub, "lambda_c", lam)[0], "phi0")) > 1:
-                write(phase_diagram(sub, dim=dim, n=n, lambda_c=lam), f"phase_diagram_{tag}.png")
+            for lam in lambdas:
+                # A phase diagram needs several φ0 (a λ_c sweep at one φ0 must not
+                # overwrite the φ0 sweep's figure in the same folder).
+                if len(_values(_select(sub, "lambda_c", lam)[0], "phi0")) > 1:
+                    name = f"phase_diagram_{tag}" + ("" if lam == 1.0 else f"_lambda{lam:g}")
+                    write(phase_diagram(sub, dim=dim, n=n, lambda_c=lam), name + ".png")
             phis = _values(sub, "phi0")
             for phi in phis:
                 at_phi, _ = _select(sub, "phi0", phi)

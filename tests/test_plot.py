@@ -410,7 +410,8 @@ def test_paper_figures(tmp_path, rows):
     names = [p.name for p in paths]
     expected_names = []
     for dim in (2, 3):
-        expected_names.append(f"phase_diagram_{dim}d_n100.png")
+        expected_names += [f"phase_diagram_{dim}d_n100.png",
+                           f"phase_diagram_{dim}d_n100_lambda1.2.png"]
         expected_names += [f"lambda_diagram_{dim}d_n100_phi{phi:g}.png" for phi in PHIS]
         expected_names.append(f"eps_c_family_{dim}d_n100.png")
     assert names == expected_names
@@ -428,8 +429,13 @@ def test_paper_figures_lambda_sweep_at_one_phi0_draws_no_phase_diagram(tmp_path)
 
 
 def test_paper_figures_single_lambda(tmp_path):
-    """One λ_c: only the phase diagram, for the one dimension present."""
+    """One λ_c: only the phase diagram, for the one dimension present; named by its λ_c
+    when it is not 1, so that it cannot replace Fig. 2b's file in a shared folder
+    (asestiff 0.5.0 wrote the λ_c = 1.15 diagram of a λ_c sweep as
+    ``phase_diagram_3d_n1000.png``)."""
     paths = plot.paper_figures(make_rows(dims=(3,), lambdas=(1.3,)), tmp_path, dpi=40)
+    assert [p.name for p in paths] == ["phase_diagram_3d_n100_lambda1.3.png"]
+    paths = plot.paper_figures(make_rows(dims=(3,), lambdas=(1.0,)), tmp_path, dpi=40)
     assert [p.name for p in paths] == ["phase_diagram_3d_n100.png"]
 
 
