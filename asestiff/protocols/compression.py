@@ -165,6 +165,18 @@ class UniaxialCompression:
     settle_iter : int
         Iterations, in all, such a state may take (≥ ``max_iter``); past
         them the transition is reported as not certain.
+    bracket : bool
+        With ``certain=True``: make the coarse state before the jamming step
+        certain only if it is the lower end of the final bracket of the
+        refinement (every trial jammed), after the bisection, instead of
+        before it (default False, asestiff 0.5's order; module docstring,
+        "Certain transitions"). ε_j is then certain when the two states that
+        bracket it are: the last one found not jammed and the first found
+        jammed, each made certain; the bisection already takes the
+        transition to be crossed once within the coarse step. The trials
+        then start from that state as the coarse run left it (stopped by the
+        decided-state estimate) rather than relaxed on, so a trial may end
+        in another nearby minimum.
     refine_search : {'bisect', 'scan'}
         How a refinement finds the first sub-step past a transition: bisection
         (default, ⌈log2 K⌉ relaxations) or a scan of the K sub-steps from the
@@ -207,7 +219,7 @@ class UniaxialCompression:
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
                  memory=5, coarsen=4, refine_search="bisect", certain=False,
-                 settle_iter=2_000_000, trajectory=None, logfile=None):
+                 settle_iter=2_000_000, bracket=False, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         d_eps = finite_float(d_eps, "d_eps")
@@ -236,6 +248,8 @@ class UniaxialCompression:
             raise ValueError(f"settle_iter must be >= max_iter ({max_iter}), got {settle_iter}")
         if not isinstance(certain, (bool, np.bool_)):
             raise ValueError(f"certain must be True or False, got {certain!r}")
+        if not isinstance(bracket, (bool, np.bool_)):
+            raise ValueError(f"bracket must be True or False, got {bracket!r}")
         if not finite_float(decide_safety, "decide_safety") >= 1:
             raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
         if not (isinstance(decide, (bool, np.bool_))
@@ -261,6 +275,7 @@ class UniaxialCompression:
         self.decide_safety = float(decide_safety)
         self.certain = bool(certain)
         self.settle_iter = int(settle_iter)
+        self.bracket = bool(bracket)
         calc = atoms.calc
         longest = float(np.max(calc.lambda_c * calc.rest_lengths)) if len(calc.rest_lengths) else 1.0
         self._k_min = calc.mu / longest
@@ -282,7 +297,8 @@ class UniaxialCompression:
                 f"fmax={self.fmax}, refine={self.refine}, coarsen={self.coarsen}, "
                 f"decide={self.decide}, decide_safety={self.decide_safety}, "
                 f"floppy_fraction={self.floppy_fraction}, refine_search={self.refine_search!r}, "
-                f"certain={self.certain}, settle_iter={self.settle_iter})")
+                f"certain={self.certain}, settle_iter={self.settle_iter}, "
+                f"bracket={self.bracket})")
 
     # -- one state -------------------------------------------------------------------
 
@@ -408,9 +424,10 @@ class UniaxialCompression:
         calculator, so the coarse run (positions, Verlet lists) is untouched.
 
         With ``certain=True`` every trial is made certain, and so is the
-        state at ε_lo first when its record ``lo_rec`` is not (it was ended by
-        the decided-state estimate). Returns the value, the records, and why
-        the value is not certain ('' if it is).
+        state at ε_lo when its record ``lo_rec`` is not (it was ended by the
+        decided-state estimate): first, or with ``bracket=True`` only if it
+        ends as the lower end of the bracket. Returns the value, the records,
+        and why the value is not certain ('' if it is).
         """
         main = self.path
         sub = main.copy()
@@ -419,16 +436,25 @@ class UniaxialCompression:
         reasons = []
         lo, hi = 0, n_sub
         self.path = sub
+
+        def settle_lower(lo_rec):
+            """``lo_rec`` made certain (the current state is the one at ε_lo), or the
+            reason why the transition is at or before ε_lo."""
+            rec = self._settle(lo_rec)
+            records.append(rec)
+            if test(rec):
+                return rec, (f"{what}: the state at eps = {eps_lo:.4g} before it passes once "
+                             "relaxed further (the transition is at or before it)")
+            return rec, ""
+
+        settle_first = (lo_rec is not None and not lo_rec["certain"] and self.certain
+                        and not self.bracket)
         try:
-            if lo_rec is not None and not lo_rec["certain"] and self.certain:
-                rec = self._settle(lo_rec)
-                records.append(rec)
-                if test(rec):
-                    return eps_lo, records, (f"{what}: the state at eps = {eps_lo:.4g} before "
-                                             "it passes once relaxed further (the transition "
-                                             "is at or before it)")
-                lo_rec = rec
-            if lo_rec is not None:
+            if settle_first:
+                lo_rec, passed = settle_lower(lo_rec)
+                if passed:
+                    return eps_lo, records, passed
+            if lo_rec is not None and not self.bracket:
                 reasons.append(self._reason(lo_rec, what))
             while hi - lo > 1:
                 k = (lo + hi) // 2 if self.refine_search == "bisect" else lo + 1
@@ -442,6 +468,14 @@ class UniaxialCompression:
                     sub.restore(before)  # back to the state at lo
                 else:
                     lo = k
+            if self.bracket and lo == 0 and lo_rec is not None:
+                # The state at ε_lo is the lower end of the bracket: it decides too.
+                if self.certain and not lo_rec["certain"]:
+                    sub.restore(saved)
+                    lo_rec, passed = settle_lower(lo_rec)
+                    if passed:
+                        return eps_lo, records, passed
+                reasons.append(self._reason(lo_rec, what))
         finally:
             self.path = main
         return eps_lo + (eps_hi - eps_lo) * hi / n_sub, records, "; ".join(r for r in reasons if r)
