@@ -253,6 +253,11 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
         eps_c_ext = args.eps_c_ext
     eps_c = predicted_critical_strains(rope_db, args.phi0, eps_c_ext)
     collapse_report(curves, eps_c, eps_c_ext)
+    # The collapse's sensitivity to the definition of ε_c,ext: H_S/H = ½, and the paper's.
+    if ext and args.eps_c_ext is None and math.isfinite(ext["half_stretch"]):
+        collapse_report(curves, predicted_critical_strains(rope_db, args.phi0,
+                                                           ext["half_stretch"]),
+                        ext["half_stretch"])
     paper_eps_c = predicted_critical_strains(rope_db, args.phi0, 0.3)
     collapse_report(curves, paper_eps_c, 0.3)
     rheology_figures = plot.rheology_figures
@@ -337,18 +342,19 @@ def collapse_report(curves, eps_c, eps_c_ext):
         if c["phi0"] not in eps_c:
             continue
         e_min, _, interior = analysis.softening_minimum(c["eps"], c["G"])
+        name = f"{c['phi0']:g}/s{c['seed']}"
         if interior:
-            minima.append((e_min, eps_c[c["phi0"]]))
+            minima.append((e_min, eps_c[c["phi0"]], name))
         # H_S/H = ½ under compression: the extension routine on the mirrored branch.
         back = c["eps"] <= 0
         half = analysis.critical_extension_strain(-c["eps"][back], np.ones(back.sum()),
                                                   c["stretch_fraction"][back])["half_stretch"]
         if math.isfinite(half):
-            halves.append((-half, eps_c[c["phi0"]]))
+            halves.append((-half, eps_c[c["phi0"]], name))
     for name, pairs in (("minimum of G", minima), ("H_S/H = 1/2", halves)):
         spread = analysis.collapse_spread([p[0] for p in pairs], [p[1] for p in pairs])
-        values = ", ".join(f"{e:.3f} ({e / c:.2f})" for e, c in pairs)
-        print(f"  {name}: eps (eps/eps_c) = {values}; relative spread "
+        values = ", ".join(f"{who} {e:.3f} ({e / c:.2f})" for e, c, who in pairs)
+        print(f"  {name}: phi0/seed eps (eps/eps_c) = {values}; relative spread "
               f"{spread['spread_eps']:.2f} in eps, {spread['spread_scaled']:.2f} in eps/eps_c")
 
 
