@@ -287,6 +287,7 @@ DEFAULTS = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide
     (["--no-decide"], dict(decide=False)),
     (["--uncertain"], dict(certain=False)),
     (["--settle-iter", "500000"], dict(settle_iter=500_000)),
+    (["--bracket"], dict(bracket=True)),
 ])
 @pytest.mark.parametrize("command", ["rope", "phase-diagram"])
 def test_each_protocol_flag_reaches_the_task_and_the_row(command, flags, changed, tmp_path,
@@ -295,8 +296,10 @@ def test_each_protocol_flag_reaches_the_task_and_the_row(command, flags, changed
     argv = (ROPE if command == "rope" else PD) + ["--db", db] + flags
     assert main(argv) == 0, capsys.readouterr().err
     expected = dict(DEFAULTS, **changed)
-    assert fake_sample and all({k: call[k] for k in DEFAULTS} == expected
+    assert fake_sample and all({k: call[k] for k in expected} == expected
                                for call in fake_sample)
+    # bracket (0.5.1) is passed only when asked for: the other runs keep 0.5.0's keys
+    assert all(("bracket" in call) == ("bracket" in changed) for call in fake_sample)
     for row in store.read_rows(db):
         assert json.loads(row["protocol"]) == expected
         assert row["task"] == store.task_key(dict(
