@@ -52,7 +52,11 @@ refinement trial) is relaxed on, without the estimate, until it is certain or
 ``settle_iter`` iterations are spent; each row says per transition whether it
 is certain (``eps_c_certain``, ``eps_j_certain``) and why not
 (``eps_c_reason``, ``eps_j_reason``). Only those states pay: the others keep
-``max_iter`` and the estimate.
+``max_iter`` and the estimate. The state before the jamming step is the
+dearest of them (23–61 % of a 3D N = 1000 sample, ``benchmarks/
+RESULTS_rope_sweep.md``), though the bisection's lower bracket is usually a
+trial past it: ``bracket=True`` (opt-in) settles it only when it is that
+lower end, ε_j being certain when both states that bracket it are.
 
 Refinement (beyond the paper): when a transition is first seen at step k, the
 state of step k−1 is restored and the first point past the criterion on the
