@@ -673,7 +673,7 @@ def _rope(args):
             return 1
         if row is None:
             print(f"this task is already stored in {args.db} (same parameters, protocol and "
-                  f"asestiff {store.code_version()}); not written again")
+                  f"asestiff {store.ROPE_SCHEMA.code_version()}); not written again")
         else:
             print(f"row {row} written to {args.db}")
     return code

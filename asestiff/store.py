@@ -95,6 +95,7 @@ import json
 import math
 import numbers
 import os
+import re
 import sqlite3
 import tempfile
 import warnings
@@ -238,6 +239,14 @@ class TaskSchema:
     key_includes_model : bool
         Hash the model name into the task key (default). False only for the rope
         model, whose keys predate schemas and must not change.
+    code : str, optional
+        The code version this model's results depend on, ``'major.minor'``:
+        the asestiff minor version in which they last changed. Default None:
+        the installed minor version (:func:`code_version`), so that every minor
+        release retires every model's rows. Pinned, a minor release that
+        changes one model's results only (and bumps that model's ``code``)
+        leaves the other models' rows in use. The pin must then move with every
+        change to the model's results.
 
     Examples
     --------
@@ -248,7 +257,10 @@ class TaskSchema:
     True
     """
 
-    def __init__(self, model, parameters, *, key_includes_model=True):
+    def __init__(self, model, parameters, *, key_includes_model=True, code=None):
+        if code is not None and not (isinstance(code, str)
+                                     and re.fullmatch(r"\d+\.\d+", code)):
+            raise ValueError(f"code must be None or a 'major.minor' version, got {code!r}")
         if not isinstance(model, str) or not model.isidentifier():
             raise ValueError(f"model must be an identifier, got {model!r}")
         params = tuple(parameters)
@@ -272,19 +284,36 @@ class TaskSchema:
         self.parameters = params
         self.names = tuple(names)
         self.key_includes_model = bool(key_includes_model)
+        self.code = code
 
     def __repr__(self):
         params = ", ".join(f"({n!r}, {k.__name__})" for n, k in self.parameters)
         extra = "" if self.key_includes_model else ", key_includes_model=False"
+        if self.code is not None:
+            extra += f", code={self.code!r}"
         return f"TaskSchema({self.model!r}, [{params}]{extra})"
 
     def __eq__(self, other):
         return (isinstance(other, TaskSchema) and self.model == other.model
                 and self.parameters == other.parameters
-                and self.key_includes_model == other.key_includes_model)
+                and self.key_includes_model == other.key_includes_model
+                and self.code == other.code)
 
     def __hash__(self):
-        return hash((self.model, self.parameters, self.key_includes_model))
+        return hash((self.model, self.parameters, self.key_includes_model, self.code))
+
+    def code_version(self):
+        """The code part of this model's task keys: ``code``, else :func:`code_version`."""
+        return self.code if self.code is not None else code_version()
+
+    def current(self, row):
+        """Whether ``row`` (a dict with ``version``) was computed by this model's current
+        code: written by asestiff at or after :meth:`code_version` (a model's code only
+        moves forward)."""
+        def minor(version):
+            match = re.match(r"(\d+)\.(\d+)", str(version))
+            return (int(match[1]), int(match[2])) if match else (0, 0)
+        return minor(row.get("version", "0.0")) >= minor(self.code_version())
 
     def typed(self, params):
         """Validated, typed copy of a task's ``params`` (parameters and ``protocol``)."""
@@ -518,8 +547,9 @@ def task_key(params, code=_CURRENT, *, schema=None):
         arguments; missing or None means ``{}``). Other keys are an error, so
         that results never leak into the key.
     code : str or None, optional
-        The code version the result depends on; default :func:`code_version`
-        (what a sweep of this installation uses). ``None`` gives the key
+        The code version the result depends on; default the schema's
+        (:meth:`TaskSchema.code_version`: its pinned ``code``, else
+        :func:`code_version`; what a sweep of this installation uses). ``None`` gives the key
         without it, as written by asestiff ≤ 0.2 (those rows are kept but not
         resumed by later versions: their algorithms differ).
     schema : TaskSchema, optional
@@ -540,7 +570,7 @@ def task_key(params, code=_CURRENT, *, schema=None):
     schema = ROPE_SCHEMA if schema is None else schema
     typed = schema.typed(params)
     if code is _CURRENT:
-        code = code_version()
+        code = schema.code_version()
     if code is not None:
         if not isinstance(code, str) or not code:
             raise ValueError(f"code must be a version string or None, got {code!r}")

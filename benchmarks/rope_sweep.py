@@ -23,7 +23,7 @@ import json
 import numpy as np
 
 from asestiff.protocols import PhaseDiagram
-from asestiff.store import code_version, read_rows
+from asestiff.store import ROPE_SCHEMA, read_rows
 
 REFERENCE = dict(d_eps=-0.005, fmax=1e-9, decide=False, floppy_fraction=1e-2, refine=0,
                  coarsen=1, refine_search="scan")
@@ -81,7 +81,7 @@ CASES = {"3d": (3, 1000, (0.2, 0.4)), "2d": (2, 900, (0.4, 0.7))}
 
 
 def run(db, cases, seeds, workers, configs):
-    current = code_version()
+    current = ROPE_SCHEMA.code_version()
     for case in cases:
         dim, n, phi0s = CASES[case]
         for name in configs:

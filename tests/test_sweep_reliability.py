@@ -129,6 +129,28 @@ def test_schema_keys_and_validation():
         SweepRunner(sweep_tasks.toy_task, [], "x.db", schema="toy")
 
 
+def test_a_schema_may_pin_its_code_version(db_path):
+    """A model whose code is pinned keeps its keys (and its rows in use) across minor
+    releases of asestiff; unpinned schemas follow the installed minor version."""
+    params = dict(L=5, z=3.5, seed=1)
+    pinned = store.TaskSchema("toy", sweep_tasks.TOY_PARAMETERS, code="0.4")
+    assert pinned.code_version() == "0.4" and TOY.code_version() == store.code_version()
+    assert pinned.key(params) == store.task_key(params, code="0.4", schema=TOY)
+    assert pinned != TOY and "code='0.4'" in repr(pinned)
+    # rows written by asestiff 0.4 or later were computed by the pinned code
+    assert pinned.current(dict(version="0.4.0")) and pinned.current(dict(version="0.10.1"))
+    assert not pinned.current(dict(version="0.3.9")) and not pinned.current({})
+    # a sweep under the pinned schema resumes rows written under the same pin
+    first = SweepRunner(sweep_tasks.toy_task, [params], db_path, schema=pinned, workers=1,
+                        progress=False).run()
+    again = SweepRunner(sweep_tasks.toy_task, [params], db_path, schema=pinned, workers=1,
+                        progress=False).run()
+    assert (first.n_done, again.n_done, again.n_skipped) == (1, 0, 1)
+    for bad in ("0.4.1", "latest", 0.4):
+        with pytest.raises(ValueError, match="code"):
+            store.TaskSchema("toy", sweep_tasks.TOY_PARAMETERS, code=bad)
+
+
 # -- one row per task (issue 11, item 1) ---------------------------------------------------
 
 def rope_params(seed=0):

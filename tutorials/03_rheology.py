@@ -290,21 +290,23 @@ def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
 def snapshots(db, args):
     """Fig. 3-style pictures from the stored states of the two largest φ0: the network as
     built and at the last compression step (whole cell and a middle slab), rebuilt from
-    the row's seed. Per φ0 the lowest seed whose row this version wrote (an older minor
-    version grew another network from the seed), the equilibrated placement first."""
+    the row's seed. Per φ0 the lowest seed whose row the composite's current code wrote
+    (:meth:`asestiff.store.TaskSchema.current`; an older minor version grew another
+    network from the seed), the equilibrated placement first."""
     from asestiff import fiber_network, plot
 
     written = []
     # The same rows in the same order from both reads.
     rows = store.read_rows(db, model="fiber", L=args.L, branch="compression")
     finals = store.read_atoms(db, model="fiber", L=args.L, branch="compression")
-    current = store.code_version()
+    schema = store.FIBER_SCHEMA
     for phi0 in sorted({r["phi0"] for r in rows if r["phi0"] > 0})[-2:]:
         chosen = [(r, a) for r, a in zip(rows, finals) if r["phi0"] == phi0
-                  and ".".join(str(r.get("version", "")).split(".")[:2]) == current]
+                  and schema.current(r)]
         if not chosen:
-            print(f"note: no Fig. 3 pictures for phi0 = {phi0:g}: no compression row of "
-                  f"asestiff {current} (older versions grew other networks from the seeds)")
+            print(f"note: no Fig. 3 pictures for phi0 = {phi0:g}: no compression row of the "
+                  f"composite's code {schema.code_version()} (older versions grew other "
+                  "networks from the seeds)")
             continue
         chosen.sort(key=lambda pair: (placement_of(pair[0]) != "equilibrated", pair[0]["seed"]))
         row, final = chosen[0]

@@ -522,7 +522,7 @@ class SweepRunner(_SweepResults):
 
     def _log_other_versions(self, db, done, todo, progress):
         """Say when tasks to run have rows from other minor versions (kept, not reused)."""
-        current = store.code_version()
+        current = self.schema.code_version()
         for version in sorted(store.stored_versions(db)):
             code = ".".join(version.split(".")[:2])
             if code == current:
