@@ -219,17 +219,13 @@ def _protocol(args):
     """UniaxialCompression keyword arguments from the common flags.
 
     Every protocol parameter is passed explicitly, so a database row (and the
-    task key a sweep resumes on) records it even if a default changes later;
-    ``bracket`` only when ``--bracket`` is given (it came in 0.5.1: the keys of
-    runs without it stay those of 0.5.0, whose protocol they are).
+    task key a sweep resumes on) records it even if a default changes later.
     """
     protocol = dict(d_eps=args.d_eps, fmax=args.fmax, refine=args.refine,
                     decide=not args.no_decide, coarsen=args.coarsen,
                     decide_safety=args.decide_safety, floppy_fraction=args.floppy_fraction,
                     refine_search=args.refine_search, certain=not args.uncertain,
-                    settle_iter=args.settle_iter)
-    if args.bracket:
-        protocol["bracket"] = True
+                    settle_iter=args.settle_iter, bracket=not args.no_bracket)
     return protocol
 
 
@@ -259,11 +255,11 @@ def _add_protocol_flags(parser, d_eps=-0.01, refine=0, coarsen=4):
                         help="do not relax the states that decide eps_c and eps_j on past "
                              "max_iter or the decided-state estimate (asestiff 0.3; each row "
                              "still says whether its transitions are certain)")
-    parser.add_argument("--bracket", action="store_true",
-                        help="make the state before the jamming step certain only when it is "
-                             "the lower end of the refinement's bracket (1.5x faster in 3D; "
-                             "eps_j may move by one step; UniaxialCompression's bracket)")
-    parser.add_argument("--settle-iter", type=_int_type(200_000, 10**9), default=2_000_000,
+    parser.add_argument("--no-bracket", action="store_true",
+                        help="make the state before the jamming step certain before the "
+                             "refinement, not only when it is the lower end of its bracket "
+                             "(asestiff 0.4-0.5; 1.5x slower in 3D)")
+    parser.add_argument("--settle-iter", type=_int_type(200_000, 10**9), default=5_000_000,
                         metavar="K",
                         help="iterations, in all, a state deciding a transition may take")
     parser.add_argument("--no-decide", action="store_true",

@@ -391,10 +391,12 @@ PARAMETER_KEYS = ROPE_SCHEMA.names
 #: The fiber composite's rheology task (:func:`asestiff.protocols.rheology.run_rheology`):
 #: a ``dim``-dimensional network of L^dim nodes diluted to ``z``, bending ``kappa``,
 #: inclusions at ``phi0`` (attached by free joints or not), one strain ``branch``
-#: (``'compression'``, ``'extension'`` or ``'both'``), seed ``seed``.
+#: (``'compression'``, ``'extension'`` or ``'both'``), seed ``seed``. Its code is pinned
+#: at 0.5: asestiff 0.6 changed the rope model's protocol only. Bump the pin with any
+#: change to the composite's results (builders, calculator, optimizer, Rheology).
 FIBER_SCHEMA = TaskSchema("fiber", [("dim", int), ("L", int), ("z", float), ("phi0", float),
                                     ("kappa", float), ("attached", bool), ("branch", str),
-                                    ("seed", int)])
+                                    ("seed", int)], code="0.5")
 
 
 # -- opening ------------------------------------------------------------------------

@@ -273,7 +273,8 @@ def test_numeric_flags_must_be_finite_and_in_range(argv, flag, capsys, fake_samp
 # -- every flag reaches the protocol and the row (issue 11, item 14) ---------------------------
 
 DEFAULTS = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide_safety=1.0,
-                floppy_fraction=0.5, refine_search="bisect", certain=True, settle_iter=2_000_000)
+                floppy_fraction=0.5, refine_search="bisect", certain=True, settle_iter=5_000_000,
+                bracket=True)
 
 
 @pytest.mark.parametrize("flags, changed", [
@@ -287,7 +288,7 @@ DEFAULTS = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide
     (["--no-decide"], dict(decide=False)),
     (["--uncertain"], dict(certain=False)),
     (["--settle-iter", "500000"], dict(settle_iter=500_000)),
-    (["--bracket"], dict(bracket=True)),
+    (["--no-bracket"], dict(bracket=False)),
 ])
 @pytest.mark.parametrize("command", ["rope", "phase-diagram"])
 def test_each_protocol_flag_reaches_the_task_and_the_row(command, flags, changed, tmp_path,
@@ -296,10 +297,8 @@ def test_each_protocol_flag_reaches_the_task_and_the_row(command, flags, changed
     argv = (ROPE if command == "rope" else PD) + ["--db", db] + flags
     assert main(argv) == 0, capsys.readouterr().err
     expected = dict(DEFAULTS, **changed)
-    assert fake_sample and all({k: call[k] for k in expected} == expected
+    assert fake_sample and all({k: call[k] for k in DEFAULTS} == expected
                                for call in fake_sample)
-    # bracket (0.5.1) is passed only when asked for: the other runs keep 0.5.0's keys
-    assert all(("bracket" in call) == ("bracket" in changed) for call in fake_sample)
     for row in store.read_rows(db):
         assert json.loads(row["protocol"]) == expected
         assert row["task"] == store.task_key(dict(
@@ -330,7 +329,8 @@ def test_non_default_flags_in_a_real_row(tmp_path, capsys):
     (row,) = store.read_rows(db)
     assert json.loads(row["protocol"]) == dict(
         d_eps=-0.04, fmax=5e-10, refine=2, decide=True, coarsen=2, decide_safety=1.5,
-        floppy_fraction=0.4, refine_search="scan", certain=True, settle_iter=2_000_000)
+        floppy_fraction=0.4, refine_search="scan", certain=True, settle_iter=5_000_000,
+        bracket=True)
     assert (row["seed"], row["d_eps"], row["refine"], row["force_tol"]) == (1, -0.04, 2, 5e-10)
     assert row["certain"] and row["eps_c_certain"] in (True, None)
     assert main(ROPE + ["--d-eps", "-0.04", "--refine", "2", "--coarsen", "2", "--fmax",

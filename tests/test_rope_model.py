@@ -383,15 +383,16 @@ def test_decided_state_estimate_is_not_certain_for_eps_j():
 
 
 def test_bracket_settles_the_state_before_only_as_the_lower_bracket():
-    """bracket=True: ε_j certain from its two bracketing states; the coarse state before
-    the jamming step is relaxed on only where it is the lower end (no sub-steps, or every
-    trial jammed), so without sub-steps the run is the same as bracket=False."""
+    """bracket=True (the default since 0.6): ε_j certain from its two bracketing states;
+    the coarse state before the jamming step is relaxed on only where it is the lower end
+    (no sub-steps, or every trial jammed), so without sub-steps the run is the same as
+    bracket=False (0.5's order)."""
     def run(seed, **kwargs):
         atoms = rope_packing(2, 100, 0.6, seed, lambda_c=1.1)
         return UniaxialCompression(atoms, certain=True, **kwargs).run()
 
     for seed in (3, 4):
-        before, bracket = run(seed), run(seed, bracket=True)
+        before, bracket = run(seed, bracket=False), run(seed)
         assert bracket.eps_j_certain and bracket.eps_j_reason == ""
         assert bracket.eps_c == before.eps_c
         # the trials start from the state as the coarse run left it: another path to a
@@ -403,7 +404,7 @@ def test_bracket_settles_the_state_before_only_as_the_lower_bracket():
         assert before.refinements[0]["eps"] == pytest.approx(lo)
         assert all(r["eps"] < lo - 1e-9 for r in bracket.refinements)
         # coarsen=1: the state before is the only lower end and is settled in both
-        one, one_bracket = run(seed, coarsen=1), run(seed, coarsen=1, bracket=True)
+        one, one_bracket = run(seed, coarsen=1, bracket=False), run(seed, coarsen=1)
         assert one_bracket.eps_j == one.eps_j and one_bracket.eps_j_certain
         assert ([r["nit"] for r in one_bracket.refinements]
                 == [r["nit"] for r in one.refinements])

@@ -39,7 +39,7 @@ PHI0_LAMBDA_2D = (0.8, 0.7, 0.6)
 # states that decide ε_c and ε_j relaxed until their classification is certain.
 PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4, decide_safety=1.0,
                 floppy_fraction=0.5, refine_search="bisect",
-                certain=True, settle_iter=2_000_000)
+                certain=True, settle_iter=5_000_000, bracket=True)
 
 
 def main(argv=None):

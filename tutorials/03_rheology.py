@@ -60,7 +60,7 @@ SERIES_PROTOCOL = dict(d_eps=0.05, eps_min=-0.35, eps_max=0.4, method=["hessian"
 #: The rope model's protocol: tutorial 1's (the CLI default).
 ROPE_PROTOCOL = dict(d_eps=-0.01, fmax=1e-9, refine=0, decide=True, coarsen=4,
                      decide_safety=1.0, floppy_fraction=0.5, refine_search="bisect",
-                     certain=True, settle_iter=2_000_000)
+                     certain=True, settle_iter=5_000_000, bracket=True)
 PHI0 = (0.0, 0.4, 0.5, 0.3, 0.2, 0.1)
 PARTS = ("fig4", "fig4-eq", "fig4-linear", "samples", "ext", "rope", "kappa", "z", "detached",
          "2d")

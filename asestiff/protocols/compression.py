@@ -55,8 +55,9 @@ is certain (``eps_c_certain``, ``eps_j_certain``) and why not
 ``max_iter`` and the estimate. The state before the jamming step is the
 dearest of them (23–61 % of a 3D N = 1000 sample, ``benchmarks/
 RESULTS_rope_sweep.md``), though the bisection's lower bracket is usually a
-trial past it: ``bracket=True`` (opt-in) settles it only when it is that
-lower end, ε_j being certain when both states that bracket it are.
+trial past it: ``bracket=True`` (the default since 0.6; 1.54× on such
+samples) settles it only when it is that lower end, ε_j being certain when
+both states that bracket it are.
 
 Refinement (beyond the paper): when a transition is first seen at step k, the
 state of step k−1 is restored and the first point past the criterion on the
@@ -168,13 +169,16 @@ class UniaxialCompression:
         (asestiff 0.3's protocol; the CLI and tutorials turn it on).
     settle_iter : int
         Iterations, in all, such a state may take (≥ ``max_iter``); past
-        them the transition is reported as not certain.
+        them the transition is reported as not certain. Default 5·10⁶
+        (asestiff 0.6; 0.4-0.5: 2·10⁶, which left ε_c states at λ_c ≥ 1.2
+        that converge after 1.6-1.8·10⁶ iterations capped:
+        ``benchmarks/RESULTS.md``).
     bracket : bool
         With ``certain=True``: make the coarse state before the jamming step
         certain only if it is the lower end of the final bracket of the
         refinement (every trial jammed), after the bisection, instead of
-        before it (default False, asestiff 0.5's order; module docstring,
-        "Certain transitions"). ε_j is then certain when the two states that
+        before it (default True since asestiff 0.6; False is 0.4-0.5's
+        order; module docstring, "Certain transitions"). ε_j is then certain when the two states that
         bracket it are: the last one found not jammed and the first found
         jammed, each made certain; the bisection already takes the
         transition to be crossed once within the coarse step. The trials
@@ -223,7 +227,7 @@ class UniaxialCompression:
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
                  memory=5, coarsen=4, refine_search="bisect", certain=False,
-                 settle_iter=2_000_000, bracket=False, trajectory=None, logfile=None):
+                 settle_iter=5_000_000, bracket=True, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         d_eps = finite_float(d_eps, "d_eps")
