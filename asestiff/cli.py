@@ -12,7 +12,6 @@ write: the result is then kept in a fallback file, named in the message);
 import argparse
 import math
 import os
-import re
 import sqlite3
 import sys
 import warnings
@@ -436,8 +435,9 @@ def _rheology(args):
 
 def _minor(row):
     """(major, minor) of the version that wrote a row; (0, 0) for one asestiff did not write."""
-    match = re.match(r"(\d+)\.(\d+)", str(row.get("version", "0.0")))
-    return (int(match[1]), int(match[2])) if match else (0, 0)
+    from .store import minor_version
+
+    return minor_version(row.get("version", "0.0"))
 
 
 def _one_version(rows, what=""):

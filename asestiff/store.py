@@ -310,10 +310,7 @@ class TaskSchema:
         """Whether ``row`` (a dict with ``version``) was computed by this model's current
         code: written by asestiff at or after :meth:`code_version` (a model's code only
         moves forward)."""
-        def minor(version):
-            match = re.match(r"(\d+)\.(\d+)", str(version))
-            return (int(match[1]), int(match[2])) if match else (0, 0)
-        return minor(row.get("version", "0.0")) >= minor(self.code_version())
+        return minor_version(row.get("version", "0.0")) >= minor_version(self.code_version())
 
     def typed(self, params):
         """Validated, typed copy of a task's ``params`` (parameters and ``protocol``)."""
@@ -524,6 +521,13 @@ def canonical_json(value):
     """
     return json.dumps(_canonical(value, "value"), sort_keys=True, separators=(",", ":"),
                       allow_nan=False)
+
+
+def minor_version(version):
+    """``(major, minor)`` ints of a version string (``'0.5.1'`` → ``(0, 5)``); ``(0, 0)``
+    for one that is not a version (rows asestiff did not write)."""
+    match = re.match(r"(\d+)\.(\d+)", str(version))
+    return (int(match[1]), int(match[2])) if match else (0, 0)
 
 
 def code_version():
