@@ -119,8 +119,13 @@ def fire_iterations(x, g, v, state, dim, rigid, pairs, bonds, bends, xa, head, l
             return CONVERGED
 
 
-def fire_relax(target, fmax=1e-10, steps=1_000_000, dt0=0.1, maxstep=None):
+def fire_relax(target, fmax=1e-10, steps=1_000_000, dt0=0.1, maxstep=None, budget=None,
+               chunk=20_000):
     """Relax ``target`` (Atoms or RigidBodyFilter with an asestiff calculator) by FIRE 2.0.
+
+    ``budget`` (wall seconds, optional) stops the run between chunks of at most
+    ``chunk`` steps once it is spent, so a benchmark gives the peer its whole
+    budget instead of a step cap guessed from a probe run.
 
     Uses asestiff.LBFGS's objective adapters (the compiled view: generalized
     coordinates, rigid map, row layout) so both optimizers see one problem.
@@ -147,10 +152,14 @@ def fire_relax(target, fmax=1e-10, steps=1_000_000, dt0=0.1, maxstep=None):
     out = np.array([e, row_norm_max(g, dim, head)])
     status = CONVERGED if out[1] <= fmax else None
     while status is None:
+        cap = int(steps) if budget is None else min(int(steps), int(counters[0]) + int(chunk))
         status = fire_iterations(x, g, v, state, dim, rigid, *terms, xa, head, lipschitz,
-                                 verlet.x_ref.ravel(), 0.5 * verlet.skin, float(fmax), int(steps),
+                                 verlet.x_ref.ravel(), 0.5 * verlet.skin, float(fmax), cap,
                                  float(maxstep), float(dt0), out, counters)
-        if status == REBUILD:
+        if (status == MAX_ITER and counters[0] < steps
+                and time.perf_counter() - start < budget):
+            status = None  # a chunk ended, not the run
+        elif status == REBUILD:
             terms = verlet.rebuild(xa.reshape(n, dim), cell)
             # The gradient stays exact: the old lists held at x (within half a skin).
             status = None

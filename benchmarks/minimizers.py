@@ -47,12 +47,37 @@ def stretched_rope_case(seed=0, n=1000, phi0=0.15, eps=-0.5):
     return atoms
 
 
+def critical_rope_case(seed=0, n=1000, phi0=0.1, eps_c=-0.58, d_eps=-0.01):
+    """The rope protocol's dearest scene: the first stressed state, next to the threshold.
+
+    A Fig. 2b sample (3D, λ_c = 1; :func:`asestiff.build.rope_packing` with the
+    CLI's parameters) stepped by ``d_eps`` as :class:`UniaxialCompression` does
+    until ε_c, each floppy state relaxed until H/V ≤ ½ threshold (the protocol's
+    floppy stop), then strained to ``eps_c``: φ0 = 0.1, seed 0 is stressed
+    there with relaxed H/V = 1.2 × 10⁻¹¹ (1.2 × the threshold), and the protocol
+    must converge it to call ε_c certain (``benchmarks/RESULTS.md``).
+    """
+    from asestiff.build import rope_packing
+    from asestiff.protocols.quasistatic import QuasistaticPath
+
+    atoms = rope_packing(3, n, phi0, seed, lambda_c=1.0, mu=1e-5, mu_p=1.0, growth_steps=20)
+    path = QuasistaticPath(atoms, memory=5)
+    k_c = int(round(eps_c / d_eps))
+    for k in range(1, k_c):
+        path.strain(k * d_eps)
+        res = path.relax(1e-9, 200_000, energy_target=0.5e-11 * path.volume)
+        assert res.converged, res.message
+    path.strain(eps_c)
+    return atoms
+
+
 CASES = {
     "3d-phi0.6": lambda: packing_case(3, 1000, 0.6),
     "3d-phi0.7": lambda: packing_case(3, 1000, 0.7),
     "2d-phi0.8": lambda: packing_case(2, 900, 0.8),
     "2d-phi0.9": lambda: packing_case(2, 900, 0.9),
     "rope-3d-phi0.15-eps-0.5": stretched_rope_case,
+    "rope-3d-phi0.1-eps_c": critical_rope_case,
 }
 
 
@@ -138,20 +163,21 @@ def cost_line(label, r):
 def run_fire2(atoms, budget, dt0s=(0.1, 0.3, 1.0)):
     """FIRE 2.0 in numba on the same kernels (benchmarks/fire.py), best of a few dt_0.
 
-    The iteration cap is sized to the budget from a short probe run.
+    Each dt_0 runs until converged or ``budget`` wall seconds are spent.
     """
     from fire import fire_relax
 
+    fire_relax(fresh(atoms), fmax=FMAX, steps=50, dt0=dt0s[0])  # compile outside the timings
     best = None
     for dt0 in dt0s:
-        probe = fire_relax(fresh(atoms), fmax=FMAX, steps=200, dt0=dt0)
-        steps = max(200, int(budget / (probe["seconds"] / max(probe["nit"], 1))))
         cpu = time.process_time()
-        out = fire_relax(fresh(atoms), fmax=FMAX, steps=steps, dt0=dt0)
+        out = fire_relax(fresh(atoms), fmax=FMAX, steps=10**9, dt0=dt0, budget=budget)
         cpu = time.process_time() - cpu
         row = dict(seconds=out["seconds"], cpu=cpu, n_evals=out["nfev"], energy=out["energy"],
                    fmax=out["fmax"], converged=out["converged"], dt0=dt0)
-        if best is None or (row["converged"], -row["cpu"]) > (best["converged"], -best["cpu"]):
+        # The fastest converged run, else the one that got furthest (lowest fmax).
+        rank = (lambda r: (r["converged"], -r["cpu"] if r["converged"] else -r["fmax"]))
+        if best is None or rank(row) > rank(best):
             best = row
     return best
 

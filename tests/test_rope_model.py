@@ -412,6 +412,76 @@ def test_bracket_settles_the_state_before_only_as_the_lower_bracket():
         run(3, bracket="yes")
 
 
+def test_settle_trials_false_makes_only_the_bracket_ends_certain():
+    """settle_trials=False: bisection trials end as the coarse states between ε_c and ε_j
+    do (decided-state estimate), and only the trials that end as the bracket's ends are
+    relaxed on; ε_j is certain, and ε_c is untouched (its states precede any trial)."""
+    def run(seed, **kwargs):
+        atoms = rope_packing(2, 100, 0.6, seed, lambda_c=1.1)
+        return UniaxialCompression(atoms, certain=True, **kwargs).run()
+
+    for seed in (3, 4):
+        every, ends = run(seed), run(seed, settle_trials=False)
+        assert ends.eps_c == every.eps_c and ends.eps_c_certain
+        assert ends.eps_j_certain and ends.eps_j_reason == ""
+        assert abs(ends.eps_j - every.eps_j) <= 0.01 + 1e-9
+        sub = ends.d_eps  # refine=0: sub-steps of d_eps within the coarse jamming step
+        for r in ends.refinements:
+            end = (np.isclose(r["eps"], ends.eps_j) or np.isclose(r["eps"], ends.eps_j - sub))
+            assert r["certain"] or not end, r["eps"]
+        assert all(r["certain"] for r in every.refinements)
+        # on these samples the first trial is not jammed but an inner one (past it in
+        # the bisection), left as the estimate ended it
+        assert not all(r["certain"] for r in ends.refinements)
+    with pytest.raises(ValueError, match="settle_trials"):
+        run(3, settle_trials="no")
+
+
+def test_settle_ends_moves_the_bracket_when_a_settled_end_changes_side():
+    comp = UniaxialCompression(rope_packing(2, 30, 0.6, seed=0), certain=True,
+                               settle_trials=False)
+
+    class Path:  # stands in for the refinement's copy of the path
+        state = None
+
+        def restore(self, state):
+            self.state = state
+
+        def save(self):
+            return self.state
+
+    flip = set()
+    comp.path = Path()
+    comp._settle = lambda rec: dict(rec, certain=True,
+                                    passed=rec["passed"] != (rec["k"] in flip))
+    passed = (lambda rec: rec["passed"])
+
+    def trials(*outcomes):  # (k, passed) in the bisection's order
+        records = [dict(k=k, passed=p, certain=False) for k, p in outcomes]
+        return records, {r["k"]: i for i, r in enumerate(records)}, {k: k for k, _ in outcomes}
+
+    # 4 sub-steps: 2 passed, 1 did not -> bracket (1, 2); settled, 2 no longer passes:
+    # the bracket is (2, 4) (the coarse end), and 1 was not settled (2 went first)
+    records, at, states = trials((2, True), (1, False))
+    flip.add(2)
+    bracket = [1, 2]
+    assert comp._settle_ends(records, at, states, 1, 2, 4, passed, bracket)
+    assert bracket == [2, 4] and records[0]["certain"] and not records[1]["certain"]
+    # 2 and 3 did not pass -> bracket (3, 4); settled, 3 passes: the bracket is (2, 3)
+    flip.clear()
+    flip.add(3)
+    records, at, states = trials((2, False), (3, False))
+    bracket = [3, 4]
+    assert comp._settle_ends(records, at, states, 3, 4, 4, passed, bracket)
+    assert bracket == [2, 3]
+    # nothing changes side: both ends settled, the bracket stays
+    flip.clear()
+    records, at, states = trials((2, True), (1, False))
+    bracket = [1, 2]
+    assert not comp._settle_ends(records, at, states, 1, 2, 4, passed, bracket)
+    assert bracket == [1, 2] and all(r["certain"] for r in records)
+
+
 @pytest.mark.parametrize("kwargs, name", [(dict(settle_iter=10, max_iter=100), "settle_iter"),
                                           (dict(certain="yes"), "certain")])
 def test_bad_certainty_arguments(kwargs, name):

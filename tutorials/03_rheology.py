@@ -119,7 +119,7 @@ def main(argv=None):
     fig4_db = os.path.join(args.outdir, "fiber3d_fig4.db")
     series_db = os.path.join(args.outdir, "fiber3d_series.db")
     fiber2d_db = os.path.join(args.outdir, "fiber2d_z3.db")
-    rope_db = os.path.join(args.outdir, "rope3d_collapse.db")
+    rope_db = os.path.join(args.outdir, "rope3d_lambda.db")
     common = dict(protocol=args.protocol, workers=args.workers, progress=False)
     series = dict(common, protocol=args.series_protocol)
     print(f"asestiff {asestiff.__version__}: {json.dumps(args.protocol)}")
