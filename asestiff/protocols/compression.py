@@ -57,13 +57,7 @@ dearest of them (23–61 % of a 3D N = 1000 sample, ``benchmarks/
 RESULTS_rope_sweep.md``), though the bisection's lower bracket is usually a
 trial past it: ``bracket=True`` (the default since 0.6; 1.54× on such
 samples) settles it only when it is that lower end, ε_j being certain when
-both states that bracket it are. ``settle_trials=False`` (opt-in, 0.6.1)
-applies the same rule to the bisection's trials: they end as the coarse
-states between ε_c and ε_j do, and only the two that end as the final
-bracket's ends are relaxed on until certain; one that changes side when
-settled moves the bracket to the next state known on the other side and the
-bisection goes on. The bisection already takes the transition to be crossed
-once in the coarse step, so an inner trial decides nothing the ends do not.
+both states that bracket it are.
 
 Refinement (beyond the paper): when a transition is first seen at step k, the
 state of step k−1 is restored and the first point past the criterion on the
@@ -191,13 +185,6 @@ class UniaxialCompression:
         then start from that state as the coarse run left it (stopped by the
         decided-state estimate) rather than relaxed on, so a trial may end
         in another nearby minimum.
-    settle_trials : bool
-        With ``certain=True`` and ``bracket=True``: relax every bisection trial
-        until certain (True, the default, 0.4-0.6's protocol), or only those
-        that end as the ends of the final bracket (False; module docstring,
-        "Certain transitions"): the others keep the decided-state estimate,
-        and the next trial starts from such a state, so ε_j may move by a
-        sub-step against True (``benchmarks/RESULTS_rope_sweep.md``).
     refine_search : {'bisect', 'scan'}
         How a refinement finds the first sub-step past a transition: bisection
         (default, ⌈log2 K⌉ relaxations) or a scan of the K sub-steps from the
@@ -240,8 +227,7 @@ class UniaxialCompression:
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
                  memory=5, coarsen=4, refine_search="bisect", certain=False,
-                 settle_iter=5_000_000, bracket=True, settle_trials=True, trajectory=None,
-                 logfile=None):
+                 settle_iter=5_000_000, bracket=True, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         d_eps = finite_float(d_eps, "d_eps")
@@ -270,9 +256,8 @@ class UniaxialCompression:
             raise ValueError(f"settle_iter must be >= max_iter ({max_iter}), got {settle_iter}")
         if not isinstance(certain, (bool, np.bool_)):
             raise ValueError(f"certain must be True or False, got {certain!r}")
-        for name, value in (("bracket", bracket), ("settle_trials", settle_trials)):
-            if not isinstance(value, (bool, np.bool_)):
-                raise ValueError(f"{name} must be True or False, got {value!r}")
+        if not isinstance(bracket, (bool, np.bool_)):
+            raise ValueError(f"bracket must be True or False, got {bracket!r}")
         if not finite_float(decide_safety, "decide_safety") >= 1:
             raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
         if not (isinstance(decide, (bool, np.bool_))
@@ -299,7 +284,6 @@ class UniaxialCompression:
         self.certain = bool(certain)
         self.settle_iter = int(settle_iter)
         self.bracket = bool(bracket)
-        self.settle_trials = bool(settle_trials)
         calc = atoms.calc
         longest = float(np.max(calc.lambda_c * calc.rest_lengths)) if len(calc.rest_lengths) else 1.0
         self._k_min = calc.mu / longest
@@ -322,7 +306,7 @@ class UniaxialCompression:
                 f"decide={self.decide}, decide_safety={self.decide_safety}, "
                 f"floppy_fraction={self.floppy_fraction}, refine_search={self.refine_search!r}, "
                 f"certain={self.certain}, settle_iter={self.settle_iter}, "
-                f"bracket={self.bracket}, settle_trials={self.settle_trials})")
+                f"bracket={self.bracket})")
 
     # -- one state -------------------------------------------------------------------
 
@@ -460,8 +444,6 @@ class UniaxialCompression:
         reasons = []
         lo, hi = 0, n_sub
         self.path = sub
-        late = self.certain and self.bracket and not self.settle_trials
-        at, states, bracket = {}, {}, [lo, hi]  # trial k: its record's index, its state
 
         def settle_lower(lo_rec):
             """``lo_rec`` made certain (the current state is the one at ε_lo), or the
@@ -482,34 +464,18 @@ class UniaxialCompression:
                     return eps_lo, records, passed
             if lo_rec is not None and not self.bracket:
                 reasons.append(self._reason(lo_rec, what))
-            while True:
-                while hi - lo > 1:
-                    k = (lo + hi) // 2 if self.refine_search == "bisect" else lo + 1
-                    before = sub.save()
-                    # A trial decides the refined value: made certain (certain=True),
-                    # here or, when only the bracket's ends are (``settle_trials``
-                    # False), below once it is one.
-                    rec = self._relax(eps_lo + (eps_hi - eps_lo) * k / n_sub,
-                                      settle=self.certain and not late)
-                    records.append(rec)
-                    at[k] = len(records) - 1
-                    if late:
-                        states[k] = sub.save()
-                    else:
-                        reasons.append(self._reason(rec, what))
-                    if test(rec):
-                        hi = k
-                        sub.restore(before)  # back to the state at lo
-                    else:
-                        lo = k
-                if not late or not self._settle_ends(records, at, states, lo, hi, n_sub, test,
-                                                     bracket):
-                    break
-                lo, hi = bracket
-                sub.restore(states[lo] if lo > 0 else saved)
-            if late:
-                reasons.extend(self._reason(records[at[end]], what) for end in (lo, hi)
-                               if end in at)
+            while hi - lo > 1:
+                k = (lo + hi) // 2 if self.refine_search == "bisect" else lo + 1
+                before = sub.save()
+                # Every trial decides the refined value: made certain (certain=True).
+                rec = self._relax(eps_lo + (eps_hi - eps_lo) * k / n_sub, settle=self.certain)
+                records.append(rec)
+                reasons.append(self._reason(rec, what))
+                if test(rec):
+                    hi = k
+                    sub.restore(before)  # back to the state at lo
+                else:
+                    lo = k
             if self.bracket and lo == 0 and lo_rec is not None:
                 # The state at ε_lo is the lower end of the bracket: it decides too.
                 if self.certain and not lo_rec["certain"]:
@@ -521,33 +487,6 @@ class UniaxialCompression:
         finally:
             self.path = main
         return eps_lo + (eps_hi - eps_lo) * hi / n_sub, records, "; ".join(r for r in reasons if r)
-
-    def _settle_ends(self, records, at, states, lo, hi, n_sub, test, bracket):
-        """Make the trials at the ends of the bracket (lo, hi) certain (``settle_trials``
-        False); True if one changed its side, with the new bracket in ``bracket``.
-
-        ``at[k]`` is the index in ``records`` of trial k's record, ``states[k]``
-        its state (both updated). Ends 0 and ``n_sub`` are not trials (the
-        coarse states). The bisection takes the transition to be crossed once
-        in the coarse step, so a settled trial that changes sides moves the
-        bracket to the next trial known on the other side (or the coarse end).
-        """
-        for end in (hi, lo):
-            if end not in at or records[at[end]]["certain"]:
-                continue
-            self.path.restore(states[end])
-            rec = self._settle(records[at[end]])
-            records[at[end]] = rec
-            states[end] = self.path.save()
-            if bool(test(rec)) == (end == hi):
-                continue
-            known = [(k, bool(test(records[i]))) for k, i in at.items()]
-            if end == hi:  # not past the transition after all
-                bracket[:] = [hi, min([k for k, passed in known if passed and k > hi] + [n_sub])]
-            else:          # past it after all
-                bracket[:] = [max([k for k, passed in known if not passed and k < lo] + [0]), lo]
-            return True
-        return False
 
     # -- the run -------------------------------------------------------------------------
 
