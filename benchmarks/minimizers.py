@@ -51,11 +51,13 @@ def critical_rope_case(seed=0, n=1000, phi0=0.1, eps_c=-0.58, d_eps=-0.01):
     """The rope protocol's dearest scene: the first stressed state, next to the threshold.
 
     A Fig. 2b sample (3D, λ_c = 1; :func:`asestiff.build.rope_packing` with the
-    CLI's parameters) stepped by ``d_eps`` as :class:`UniaxialCompression` does
-    until ε_c, each floppy state relaxed until H/V ≤ ½ threshold (the protocol's
-    floppy stop), then strained to ``eps_c``: φ0 = 0.1, seed 0 is stressed
-    there with relaxed H/V = 1.2 × 10⁻¹¹ (1.2 × the threshold), and the protocol
-    must converge it to call ε_c certain (``benchmarks/RESULTS.md``).
+    CLI's parameters) stepped by ``d_eps`` up to the step before ``eps_c``, each
+    floppy state relaxed until H/V ≤ ½ threshold (the protocol's floppy stop),
+    then strained to ``eps_c``: φ0 = 0.1, seed 0 is stressed there with relaxed
+    H/V = 1.2 × 10⁻¹¹ (1.2 × the threshold), and the protocol must converge it
+    to call ε_c certain (``benchmarks/RESULTS.md``). An equivalent path, not
+    the protocol's own iterates: L-BFGS (m = 5) takes 232 155 iterations on
+    this state and 222 750 on the protocol's.
     """
     from asestiff.build import rope_packing
     from asestiff.protocols.quasistatic import QuasistaticPath
@@ -65,7 +67,8 @@ def critical_rope_case(seed=0, n=1000, phi0=0.1, eps_c=-0.58, d_eps=-0.01):
     k_c = int(round(eps_c / d_eps))
     for k in range(1, k_c):
         path.strain(k * d_eps)
-        res = path.relax(1e-9, 200_000, energy_target=0.5e-11 * path.volume)
+        # the protocol's certain=True budget (settle_iter) for the states before ε_c
+        res = path.relax(1e-9, 5_000_000, energy_target=0.5e-11 * path.volume)
         assert res.converged, res.message
     path.strain(eps_c)
     return atoms
