@@ -543,7 +543,7 @@ def _predicted_eps_c(curves, rope_db, eps_c_ext):
     return eps_c
 
 
-def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None):
+def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=None, keep=None):
     """The composite's figures (``plot.rheology_figures``) of fiber rows; list of paths.
 
     ``eps_c_ext``: a given eps_c,ext (float) instead of the one measured from the
@@ -562,27 +562,32 @@ def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None):
         print(f"eps_c,ext = {eps_c_ext:g} (given)")
         eps_c_ext = dict(inflection=eps_c_ext, half_stretch=float("nan"), used="inflection")
     eps_c = None if rope_db is None else _predicted_eps_c(curves, rope_db, eps_c_ext)
-    paths = figures(rows, outdir, eps_c=eps_c, eps_c_ext=eps_c_ext)
+    paths = figures(rows, outdir, eps_c=eps_c, eps_c_ext=eps_c_ext, source=source, keep=keep)
     for path in paths:
         print(f"wrote {path}")
     return paths
 
 
-def _rope_figures(rows, outdir):
+def _rope_figures(rows, outdir, *, source=None, keep=None):
     from . import plot
 
     rows = _one_version(rows)
     if not rows:
         return []
-    paths = plot.paper_figures(rows, outdir)
+    paths = plot.paper_figures(rows, outdir, source=source, keep=keep)
     for path in paths:
         print(f"wrote {path}")
     return paths
 
 
-def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=None):
+def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=None,
+             keep=None):
     """The figures of a results database: rope-model and composite rows, each by its own
-    functions. Returns ``(paths, composite rows found)``."""
+    functions. Returns ``(paths, composite rows found)``.
+
+    Each PNG records the database's file name as its source; with ``keep`` (a
+    list) a figure drawn from another database is kept, not replaced
+    (:func:`asestiff.plot.save_figure`)."""
     from .store import read_rows
 
     rows = read_rows(db)
@@ -590,9 +595,11 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
     foreign = len(rows) - len(ropes) - len(fibers)
     if foreign:
         print(f"note: {foreign} rows are not asestiff rope-model results and are left out")
-    paths = _rope_figures(ropes, outdir) if rope else []
+    source = os.path.basename(os.fspath(db))
+    paths = _rope_figures(ropes, outdir, source=source, keep=keep) if rope else []
     if composite:
-        paths += _composite_figures(fibers, outdir, rope_db=rope_db, eps_c_ext=eps_c_ext)
+        paths += _composite_figures(fibers, outdir, rope_db=rope_db, eps_c_ext=eps_c_ext,
+                                    source=source, keep=keep)
     return paths, bool(fibers)
 
 
@@ -690,12 +697,16 @@ def _plot(args):
     if args.rope_db is not None:
         _check_db(args.rope_db, write=False, flag="--rope-db")
     _check_outdir(args.outdir)
+    keep = None if args.overwrite else []
     paths, composite = _figures(args.db, args.outdir, rope_db=args.rope_db,
-                                eps_c_ext=args.eps_c_ext)
-    if not paths and not composite:
+                                eps_c_ext=args.eps_c_ext, keep=keep)
+    for path, source in keep or ():
+        print(f"kept {path}: drawn from {source}, not {os.path.basename(args.db)} "
+              "(--overwrite replaces it)")
+    if not paths and not composite and not keep:
         raise _UsageError(f"argument --db: {args.db!r} holds no asestiff rope-model or "
                           "composite rows that make a figure")
-    return 0 if paths else 1
+    return 0 if paths and not keep else 1
 
 
 def build_parser():
@@ -836,6 +847,9 @@ def build_parser():
     pl.add_argument("--eps-c-ext", type=_positive, default=None, metavar="X",
                     help="critical extensional strain of the empty network, > 0 (default: "
                          "measured from the phi0 = 0 extension curves; the paper's is 0.3)")
+    pl.add_argument("--overwrite", action="store_true",
+                    help="replace PNGs that another database drew (by default they are kept "
+                         "and listed: each PNG records the file name of its database)")
     pl.set_defaults(func=_plot)
     return parser
 

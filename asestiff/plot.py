@@ -63,6 +63,7 @@ __all__ = [
     "rheology_curve_plot",
     "rheology_figures",
     "save_figure",
+    "figure_source",
     "snapshot",
     "snapshot_atoms",
 ]
@@ -750,7 +751,7 @@ def snapshot_atoms(atoms, ax=None, axis=0, **kwargs):
 
 # -- files --------------------------------------------------------------------------
 
-def save_figure(fig_or_ax, path, dpi=200, *, close=False):
+def save_figure(fig_or_ax, path, dpi=200, *, close=False, source=None, keep=None):
     """Write a figure (given itself or one of its Axes) to ``path``.
 
     Parameters
@@ -763,11 +764,20 @@ def save_figure(fig_or_ax, path, dpi=200, *, close=False):
         Resolution of raster formats.
     close : bool
         Close the figure after writing it.
+    source : str, optional
+        What the figure is drawn from (``asestiff plot``: the database's file
+        name), written into a PNG's ``Source`` text field (:func:`figure_source`).
+    keep : list, optional
+        With ``source``: an existing PNG at ``path`` drawn from another source
+        is not replaced; ``(path, its source)`` is appended to ``keep`` and
+        None returned. (Figures of two databases written into one folder share
+        names: a λ_c sweep's λ_c = 1 rows make a phase diagram of Fig. 2b's
+        name.) A file without a recorded source is replaced.
 
     Returns
     -------
-    pathlib.Path
-        The path written.
+    pathlib.Path or None
+        The path written; None if it was kept.
     """
     fig = fig_or_ax.figure if isinstance(fig_or_ax, Axes) else fig_or_ax
     while hasattr(fig, "figure") and not isinstance(fig, Figure):  # a SubFigure's root
@@ -775,18 +785,39 @@ def save_figure(fig_or_ax, path, dpi=200, *, close=False):
     if not isinstance(fig, Figure):
         raise TypeError(f"fig_or_ax: expected a Figure or Axes, got {type(fig_or_ax).__name__}")
     path = Path(path)
+    png = path.suffix.lower() == ".png"
+    if keep is not None and source is not None and png:
+        old = figure_source(path)
+        if old is not None and old != source:
+            keep.append((path, old))
+            if close:
+                plt.close(fig)
+            return None
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    metadata = {"Source": str(source)} if source is not None and png else None
+    fig.savefig(path, dpi=dpi, bbox_inches="tight", metadata=metadata)
     if close:
         plt.close(fig)
     return path
+
+
+def figure_source(path):
+    """The ``Source`` recorded in a PNG by :func:`save_figure`; None if there is none
+    (no file, not a PNG, or written without one)."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            return image.text.get("Source") if hasattr(image, "text") else None
+    except (OSError, UnidentifiedImageError):
+        return None
 
 
 def _values(rows, name):
     return sorted({_key(_get(r, name)) for r in rows if _present(_get(r, name))})
 
 
-def paper_figures(rows, outdir, dpi=200):
+def paper_figures(rows, outdir, dpi=200, *, source=None, keep=None):
     """Write the rope-model figures the rows support, as PNG files.
 
     For each dimension and particle number N in the rows: the (φ0, ε) phase
@@ -806,18 +837,23 @@ def paper_figures(rows, outdir, dpi=200):
         Folder to write into (created if needed).
     dpi : int
         Resolution of the PNG files.
+    source, keep : optional
+        As :func:`save_figure`: record what the figures are drawn from, and
+        keep (do not replace) files drawn from another source.
 
     Returns
     -------
     list of pathlib.Path
-        The files written, in the order above.
+        The files written, in the order above (kept ones left out).
     """
     rows = _check_rows(rows)
     outdir = Path(outdir)
     written = []
 
     def write(ax, name):
-        written.append(save_figure(ax, outdir / name, dpi=dpi, close=True))
+        path = save_figure(ax, outdir / name, dpi=dpi, close=True, source=source, keep=keep)
+        if path is not None:
+            written.append(path)
 
     for dim in _values(rows, "dim"):
         dim_rows, dim = _dim(rows, int(dim))
@@ -1945,7 +1981,7 @@ def _with_modulus(curve, modulus):
 
 
 def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix="",
-                     modulus="G", merge=()):
+                     modulus="G", merge=(), source=None, keep=None):
     r"""Write the composite's rheology figures (Fig. 4; Figs. S6-S8, S12) as PNG files.
 
     The rows are joined into curves by :func:`asestiff.analysis.rheology_curves`
@@ -2002,12 +2038,15 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
     merge : sequence of str
         Protocol keys that do not separate curves
         (:func:`asestiff.analysis.rheology_curves`).
+    source, keep : optional
+        As :func:`save_figure`: record what the figures are drawn from, and
+        keep (do not replace) files drawn from another source.
 
     Returns
     -------
     list of pathlib.Path
-        The files written, in the order above; empty when no row is a composite
-        (fiber) row.
+        The files written, in the order above (kept ones left out); empty when
+        no row is a composite (fiber) row.
     """
     from .analysis import rheology_curves
 
@@ -2024,7 +2063,10 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
     written = []
 
     def write(fig, name):
-        written.append(save_figure(fig, outdir / f"{prefix}{name}", dpi=dpi, close=True))
+        path = save_figure(fig, outdir / f"{prefix}{name}", dpi=dpi, close=True, source=source,
+                           keep=keep)
+        if path is not None:
+            written.append(path)
 
     def figure(figsize=(8.2, 4.6)):
         return plt.subplots(figsize=figsize)

@@ -678,7 +678,8 @@ def fake_figures(monkeypatch):
     """plot.rheology_figures replaced by a recorder (writes one empty PNG)."""
     calls = []
 
-    def figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix=""):
+    def figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix="", source=None,
+                keep=None):
         calls.append(dict(rows=list(rows), eps_c=eps_c, eps_c_ext=eps_c_ext))
         path = os.path.join(outdir, f"{prefix}fig4a_G.png")
         open(path, "wb").close()
@@ -849,3 +850,32 @@ def test_rheology_failed_write_keeps_the_results(tmp_path, capsys, fake_rheo, mo
     assert fallback in err and "--insert-into" in err and "Traceback" not in err
     monkeypatch.undo()
     assert len(store.read_rows(fallback)) == 4 and store.read_rows(db) == []
+
+
+def test_plot_keeps_a_figure_another_database_drew(tmp_path, capsys):
+    """Figures of two databases share names in one folder (a λ_c sweep's λ_c = 1 rows
+    make a phase diagram under Fig. 2b's name): `asestiff plot` keeps a PNG another
+    database drew, says so and exits 1; --overwrite replaces it."""
+    import shutil
+
+    from asestiff.plot import figure_source
+
+    a = tmp_path / "a.db"
+    argv = ["phase-diagram", "--dim", "2", "--n", "30", "--phi0", "0.65", "0.75",
+            "--samples", "1", "--db", str(a), "--workers", "1", "--d-eps", "-0.04"]
+    assert main(argv) == 0
+    b = tmp_path / "b.db"
+    shutil.copy(a, b)
+    figs = tmp_path / "figs"
+    assert main(["plot", "--db", str(a), "--outdir", str(figs)]) == 0
+    (png,) = figs.glob("phase_diagram_*.png")
+    assert figure_source(png) == "a.db"
+    before = png.read_bytes()
+    assert main(["plot", "--db", str(a), "--outdir", str(figs)]) == 0  # same database: replaced
+    capsys.readouterr()
+    assert main(["plot", "--db", str(b), "--outdir", str(figs)]) == 1
+    out = capsys.readouterr().out
+    assert f"kept {png}: drawn from a.db, not b.db" in out and "--overwrite" in out
+    assert png.read_bytes() == before
+    assert main(["plot", "--db", str(b), "--outdir", str(figs), "--overwrite"]) == 0
+    assert figure_source(png) == "b.db"

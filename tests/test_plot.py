@@ -709,3 +709,30 @@ def test_network_snapshots_of_a_compressed_composite(tmp_path):
     path = plot.network_snapshots(frames, [-0.01, "compressed"], tmp_path / "fig3.png", dpi=40)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert plt.get_fignums() == []
+
+
+def test_save_figure_records_its_source_and_keeps_another_ones(tmp_path):
+    from asestiff.plot import figure_source, save_figure
+
+    def fig():
+        f, ax = plt.subplots()
+        ax.plot([0, 1], [1, 0])
+        return f
+
+    path = tmp_path / "f.png"
+    assert save_figure(fig(), path, close=True) == path and figure_source(path) is None
+    keep = []
+    # no recorded source: replaced, and now recorded
+    assert save_figure(fig(), path, close=True, source="a.db", keep=keep) == path
+    assert figure_source(path) == "a.db" and keep == []
+    assert save_figure(fig(), path, close=True, source="a.db", keep=keep) == path
+    before = path.read_bytes()
+    assert save_figure(fig(), path, close=True, source="b.db", keep=keep) is None
+    assert keep == [(path, "a.db")] and path.read_bytes() == before
+    # without keep it is replaced
+    assert save_figure(fig(), path, close=True, source="b.db") == path
+    assert figure_source(path) == "b.db"
+    assert figure_source(tmp_path / "none.png") is None
+    pdf = tmp_path / "f.pdf"
+    assert save_figure(fig(), pdf, close=True, source="a.db", keep=keep) == pdf
+    assert figure_source(pdf) is None

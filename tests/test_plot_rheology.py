@@ -69,7 +69,7 @@ def captured(monkeypatch):
     (rendering is most of the cost; test_figures_written writes real files)."""
     figures = {}
 
-    def capture(fig, path, dpi=200, *, close=False):
+    def capture(fig, path, dpi=200, *, close=False, source=None, keep=None):
         figures[path.name] = fig
         return path
 
