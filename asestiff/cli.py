@@ -603,6 +603,114 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
     return paths, bool(fibers)
 
 
+# -- the summary of a database ---------------------------------------------------------------
+
+def _seed_ranges(seeds):
+    """'0-4,8,10-12' for a sorted list of seeds ('-' if none)."""
+    spans = []
+    for s in seeds:
+        if spans and s == spans[-1][1] + 1:
+            spans[-1][1] = s
+        else:
+            spans.append([s, s])
+    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in spans) or "-"
+
+
+def _certain(group, q):
+    """'certain/reached' of one transition ('-' where no row says)."""
+    known = group[f"{q}_certain"] + group[f"{q}_uncertain"]
+    return f"{group[f'{q}_certain']}/{group[f'{q}_reached']}" if known else "-"
+
+
+def _per_sample(group):
+    return group["seconds"] / group["count"] if group["count"] else math.nan
+
+
+def _version_blocks(rows):
+    """{(major, minor): rows}, newest first."""
+    blocks = {}
+    for row in rows:
+        blocks.setdefault(_minor(row), []).append(row)
+    return dict(sorted(blocks.items(), reverse=True))
+
+
+def _rope_summary_lines(rows):
+    from .store import summary
+
+    lines = []
+    for (major, minor), block in _version_blocks(rows).items():
+        groups = summary(block, by=("dim", "n", "phi0", "lambda_c"))
+        seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
+        lines += ["", f"rope model, asestiff {major}.{minor}: {len(block)} samples, "
+                      f"{seconds / 3600:.2f} h of per-sample time",
+                  f"{'dim':>3} {'n':>5} {'phi0':>6} {'lambda_c':>8} {'samples':>7} "
+                  f"{'seeds':<12} {'eps_c':>8} {'sd':>6} {'certain':>7} {'eps_j':>8} {'sd':>6} "
+                  f"{'certain':>7} {'s/sample':>8}"]
+        for g in groups:
+            lines.append(f"{g['dim']:>3} {g['n']:>5} {g['phi0']:6.3f} {g['lambda_c']:8.3f} "
+                         f"{g['count']:>7} {_seed_ranges(g['seeds']):<12} "
+                         f"{g['eps_c_mean']:8.4f} {g['eps_c_sd']:6.4f} "
+                         f"{_certain(g, 'eps_c'):>7} {g['eps_j_mean']:8.4f} "
+                         f"{g['eps_j_sd']:6.4f} {_certain(g, 'eps_j'):>7} "
+                         f"{_per_sample(g):8.1f}")
+        uncertain = [(r, q) for r in block for q in ("eps_c", "eps_j")
+                     if r.get(f"{q}_certain") is False]
+        for r, q in uncertain:
+            lines.append(f"  not certain: {q} of phi0 = {r['phi0']:g}, lambda_c = "
+                         f"{r['lambda_c']:g}, seed {r['seed']}: {r.get(f'{q}_reason') or '?'}")
+    return lines
+
+
+def _fiber_summary_lines(rows):
+    from .store import summary
+
+    by = ("dim", "L", "z", "kappa", "attached", "branch", "phi0")
+    lines = []
+    for (major, minor), block in _version_blocks(rows).items():
+        groups = summary(block, by=by, quantities=("G0",))
+        seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
+        lines += ["", f"fiber composite, asestiff {major}.{minor}: {len(block)} sample "
+                      f"branches, {seconds / 3600:.2f} h of per-sample time",
+                  f"{'dim':>3} {'L':>3} {'z':>5} {'kappa':>7} {'attached':>8} {'branch':>11} "
+                  f"{'phi0':>6} {'samples':>7} {'seeds':<12} {'converged':>9} {'G0':>10} "
+                  f"{'s/sample':>8}"]
+        for g in groups:
+            members = [r for r in block if all(r.get(k) == g[k] for k in by)]
+            converged = sum(1 for r in members if r.get("converged") is True)
+            lines.append(f"{g['dim']:>3} {g['L']:>3} {g['z']:5.2f} {g['kappa']:7.0e} "
+                         f"{str(g['attached']):>8} {g['branch']:>11} {g['phi0']:6.3f} "
+                         f"{g['count']:>7} {_seed_ranges(g['seeds']):<12} "
+                         f"{f'{converged}/{len(members)}':>9} {g['G0_mean']:10.3e} "
+                         f"{_per_sample(g):8.1f}")
+    return lines
+
+
+def _summary(args):
+    """What a results database holds, per asestiff minor version and parameter point:
+    samples and seeds, eps_c and eps_j (mean, sd, how many certain) or the composite's
+    G0, and the time per sample (what a resumed sweep has done so far)."""
+    from .store import read_rows, unique_rows
+
+    _check_db(args.db, write=False)
+    rows = read_rows(args.db)
+    ropes, fibers = _rope_rows(rows), _fiber_rows(rows)
+    foreign = len(rows) - len(ropes) - len(fibers)
+    if not ropes and not fibers:
+        raise _UsageError(f"argument --db: {args.db!r} holds no asestiff rope-model or "
+                          "composite rows")
+    ropes, dup_r = unique_rows(ropes)
+    fibers, dup_f = unique_rows(fibers)
+    print(f"{args.db}: {len(ropes)} rope-model samples, {len(fibers)} composite sample "
+          "branches")
+    if foreign:
+        print(f"note: {foreign} rows are not asestiff results and are left out")
+    if dup_r + dup_f:
+        print(f"note: {dup_r + dup_f} duplicate rows (a sample stored twice) counted once")
+    lines = _rope_summary_lines(ropes) + _fiber_summary_lines(fibers)
+    print("\n".join(lines[1:]))
+    return 0
+
+
 # -- commands --------------------------------------------------------------------------------
 
 #: The composite of ``asestiff demo``: with and without inclusions, both branches.
@@ -851,6 +959,11 @@ def build_parser():
                     help="replace PNGs that another database drew (by default they are kept "
                          "and listed: each PNG records the file name of its database)")
     pl.set_defaults(func=_plot)
+
+    sm = command("summary", _summary, "samples, transitions and times in a results "
+                                      "database")
+    sm.add_argument("--db", required=True, metavar="FILE", help="results database to read")
+    sm.set_defaults(func=_summary)
     return parser
 
 

@@ -113,6 +113,7 @@ __all__ = [
     "RESERVED_KEYS",
     "ROPE_SCHEMA",
     "StoreError",
+    "TIME_KEYS",
     "TaskSchema",
     "canonical_json",
     "check_store",
@@ -845,6 +846,11 @@ def unique_rows(rows):
 
 # -- statistics -----------------------------------------------------------------------
 
+#: Keys of a row's run time, summed into its time by :func:`summary` (those present): the
+#: protocol's, and the rope packing's or the fiber network's build.
+TIME_KEYS = ("seconds", "seconds_packing", "seconds_build")
+
+
 def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j")):
     """Mean, standard deviation and counts of critical strains per parameter group.
 
@@ -869,7 +875,11 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
         group's tasks left out) and, per quantity ``q``: ``q_reached``
         (samples where it was reached), ``q_mean`` and ``q_sd`` (sample standard
         deviation, ddof = 1) over those; NaN where fewer samples than needed
-        (mean: 1, sd: 2).
+        (mean: 1, sd: 2); ``q_certain`` and ``q_uncertain``, the samples whose
+        row says ``q_certain`` is True or False (rows of asestiff ≤ 0.3 say
+        neither). Also ``seeds`` (sorted; rows without one left out) and
+        ``seconds``, the group's run time in s: per row the sum of the
+        :data:`TIME_KEYS` it has (NaN if no row has any).
     """
     by = tuple(by)
     rows = list(rows)
@@ -900,5 +910,12 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
             record[f"{q}_reached"] = len(x)
             record[f"{q}_mean"] = float(np.mean(x)) if len(x) else math.nan
             record[f"{q}_sd"] = float(np.std(x, ddof=1)) if len(x) > 1 else math.nan
+            flags = [m.get(f"{q}_certain") for m in members if m.get(q) is not None]
+            record[f"{q}_certain"] = sum(1 for f in flags if f is True)
+            record[f"{q}_uncertain"] = sum(1 for f in flags if f is False)
+        record["seeds"] = sorted(m["seed"] for m in members if m.get("seed") is not None)
+        times = [sum(m[k] for k in TIME_KEYS if m.get(k) is not None) for m in members
+                 if any(m.get(k) is not None for k in TIME_KEYS)]
+        record["seconds"] = float(sum(times)) if times else math.nan
         out.append(record)
     return out

@@ -879,3 +879,81 @@ def test_plot_keeps_a_figure_another_database_drew(tmp_path, capsys):
     assert png.read_bytes() == before
     assert main(["plot", "--db", str(b), "--outdir", str(figs), "--overwrite"]) == 0
     assert figure_source(png) == "b.db"
+
+
+# -- asestiff summary -------------------------------------------------------------------------
+
+def _summary_rows(out, header):
+    """The table lines under the block header that starts with ``header``, split."""
+    lines = out.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line or not line[0] == " " or line.startswith("  not certain"):
+            break
+        rows.append(line.split())
+    return rows
+
+
+def test_summary_counts_samples_certainty_and_times(tmp_path, capsys, monkeypatch):
+    """Per minor version and point: samples, seed ranges, eps_c/eps_j mean and sd, how
+    many are certain (and why not), time per sample; computed from the rows written."""
+    import asestiff
+    import numpy as np
+
+    db = str(tmp_path / "s.db")
+    made = []
+    for seed, certain, seconds in ((0, True, 10.0), (1, False, 30.0), (2, True, 20.0),
+                                   (5, True, 40.0)):
+        result = sweep_tasks.rope_result(3, 20, 0.3, 1.3, seed)
+        kvp = result["key_value_pairs"]
+        kvp.update(eps_c_certain=certain, eps_j_certain=True, seconds=seconds,
+                   seconds_packing=1.0,
+                   eps_c_reason="" if certain else "eps_c: capped (a test's reason)")
+        store.write_result(db, result, dict(dim=3, n=20, phi0=0.3, lambda_c=1.3, seed=seed))
+        made.append(kvp)
+    monkeypatch.setattr(asestiff, "__version__", "0.2.0")         # an older minor version
+    store.write_result(db, sweep_tasks.rope_result(3, 20, 0.3, 1.3, 0),
+                       dict(dim=3, n=20, phi0=0.3, lambda_c=1.3, seed=0, protocol={"x": 1}))
+    monkeypatch.undo()
+    assert main(["summary", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"{db}: 5 rope-model samples, 0 composite")
+    minor = ".".join(__version__.split(".")[:2])
+    total = sum(k["seconds"] + 1.0 for k in made)
+    assert f"rope model, asestiff {minor}: 4 samples, {total / 3600:.2f} h" in out
+    (line,) = _summary_rows(out, f"rope model, asestiff {minor}")
+    eps_c = [k["eps_c"] for k in made]
+    eps_j = [k["eps_j"] for k in made]
+    assert line == ["3", "20", "0.300", "1.300", "4", "0-2,5",
+                    f"{np.mean(eps_c):.4f}", f"{np.std(eps_c, ddof=1):.4f}", "3/4",
+                    f"{np.mean(eps_j):.4f}", f"{np.std(eps_j, ddof=1):.4f}", "4/4",
+                    f"{total / 4:.1f}"]
+    assert ("not certain: eps_c of phi0 = 0.3, lambda_c = 1.3, seed 1: eps_c: capped "
+            "(a test's reason)") in out
+    (old,) = _summary_rows(out, "rope model, asestiff 0.2")           # no certainty recorded
+    assert old[4:6] == ["1", "0"] and old[8] == "-" and old[11] == "-"
+    assert out.index("asestiff 0.2") > out.index(f"asestiff {minor}:")  # newest first
+
+
+def test_summary_of_a_composite_database(tmp_path, capsys, fake_rheo):
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db, "--samples", "2"]) == 0
+    capsys.readouterr()
+    assert main(["summary", "--db", db]) == 0
+    out = capsys.readouterr().out
+    rows = store.read_rows(db)
+    assert out.startswith(f"{db}: 0 rope-model samples, {len(rows)} composite")
+    lines = _summary_rows(out, "fiber composite, asestiff")
+    assert len(lines) == len({(r["phi0"], r["branch"]) for r in rows})
+    for line in lines:
+        assert line[7:10] == ["2", "0-1", "2/2"] and float(line[10]) == pytest.approx(1e-3)
+
+
+def test_summary_of_an_empty_or_missing_database_is_a_clear_error(tmp_path, capsys):
+    assert main(["summary", "--db", str(tmp_path / "none.db")]) == 2
+    assert "--db" in capsys.readouterr().err
+    empty = tmp_path / "empty.db"
+    ase.db.connect(str(empty)).write(__import__("ase").Atoms("H"))
+    assert main(["summary", "--db", str(empty)]) == 2
+    assert "holds no asestiff" in capsys.readouterr().err
