@@ -627,28 +627,40 @@ def _per_sample(group):
 
 
 def _version_blocks(rows):
-    """{(major, minor): rows}, newest first."""
+    """{(major, minor): rows}, newest first; each row gets ``_p``, a letter for its protocol
+    within its block ('' when the block has one), and the block's list of protocols."""
     blocks = {}
     for row in rows:
         blocks.setdefault(_minor(row), []).append(row)
-    return dict(sorted(blocks.items(), reverse=True))
+    out = {}
+    for version, block in sorted(blocks.items(), reverse=True):
+        protocols = sorted({r.get("protocol", "{}") for r in block})
+        letters = ({p: "" for p in protocols} if len(protocols) == 1 else
+                   {p: chr(ord("a") + i) if i < 26 else str(i) for i, p in enumerate(protocols)})
+        out[version] = ([dict(r, _p=letters[r.get("protocol", "{}")]) for r in block],
+                        [] if len(protocols) == 1 else [(letters[p], p) for p in protocols])
+    return out
+
+
+def _protocol_lines(protocols):
+    return [f"  protocol {letter}: {text}" for letter, text in protocols]
 
 
 def _rope_summary_lines(rows):
     from .store import summary
 
     lines = []
-    for (major, minor), block in _version_blocks(rows).items():
-        groups = summary(block, by=("dim", "n", "phi0", "lambda_c"))
+    for (major, minor), (block, protocols) in _version_blocks(rows).items():
+        groups = summary(block, by=("dim", "n", "phi0", "lambda_c", "_p"))
         seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
         lines += ["", f"rope model, asestiff {major}.{minor}: {len(block)} samples, "
                       f"{seconds / 3600:.2f} h of per-sample time",
-                  f"{'dim':>3} {'n':>5} {'phi0':>6} {'lambda_c':>8} {'samples':>7} "
+                  f"{'dim':>3} {'n':>5} {'phi0':>6} {'lambda_c':>8} {'p':>1} {'samples':>7} "
                   f"{'seeds':<12} {'eps_c':>8} {'sd':>6} {'certain':>7} {'eps_j':>8} {'sd':>6} "
                   f"{'certain':>7} {'s/sample':>8}"]
         for g in groups:
             lines.append(f"{g['dim']:>3} {g['n']:>5} {g['phi0']:6.3f} {g['lambda_c']:8.3f} "
-                         f"{g['count']:>7} {_seed_ranges(g['seeds']):<12} "
+                         f"{g['_p'] or '-':>1} {g['count']:>7} {_seed_ranges(g['seeds']):<12} "
                          f"{g['eps_c_mean']:8.4f} {g['eps_c_sd']:6.4f} "
                          f"{_certain(g, 'eps_c'):>7} {g['eps_j_mean']:8.4f} "
                          f"{g['eps_j_sd']:6.4f} {_certain(g, 'eps_j'):>7} "
@@ -658,30 +670,32 @@ def _rope_summary_lines(rows):
         for r, q in uncertain:
             lines.append(f"  not certain: {q} of phi0 = {r['phi0']:g}, lambda_c = "
                          f"{r['lambda_c']:g}, seed {r['seed']}: {r.get(f'{q}_reason') or '?'}")
+        lines += _protocol_lines(protocols)
     return lines
 
 
 def _fiber_summary_lines(rows):
     from .store import summary
 
-    by = ("dim", "L", "z", "kappa", "attached", "branch", "phi0")
+    by = ("dim", "L", "z", "kappa", "attached", "branch", "phi0", "_p")
     lines = []
-    for (major, minor), block in _version_blocks(rows).items():
+    for (major, minor), (block, protocols) in _version_blocks(rows).items():
         groups = summary(block, by=by, quantities=("G0",))
         seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
         lines += ["", f"fiber composite, asestiff {major}.{minor}: {len(block)} sample "
                       f"branches, {seconds / 3600:.2f} h of per-sample time",
                   f"{'dim':>3} {'L':>3} {'z':>5} {'kappa':>7} {'attached':>8} {'branch':>11} "
-                  f"{'phi0':>6} {'samples':>7} {'seeds':<12} {'converged':>9} {'G0':>10} "
+                  f"{'phi0':>6} {'p':>1} {'samples':>7} {'seeds':<12} {'converged':>9} {'G0':>10} "
                   f"{'s/sample':>8}"]
         for g in groups:
             members = [r for r in block if all(r.get(k) == g[k] for k in by)]
             converged = sum(1 for r in members if r.get("converged") is True)
             lines.append(f"{g['dim']:>3} {g['L']:>3} {g['z']:5.2f} {g['kappa']:7.0e} "
                          f"{str(g['attached']):>8} {g['branch']:>11} {g['phi0']:6.3f} "
-                         f"{g['count']:>7} {_seed_ranges(g['seeds']):<12} "
+                         f"{g['_p'] or '-':>1} {g['count']:>7} {_seed_ranges(g['seeds']):<12} "
                          f"{f'{converged}/{len(members)}':>9} {g['G0_mean']:10.3e} "
                          f"{_per_sample(g):8.1f}")
+        lines += _protocol_lines(protocols)
     return lines
 
 

@@ -925,15 +925,28 @@ def test_summary_counts_samples_certainty_and_times(tmp_path, capsys, monkeypatc
     (line,) = _summary_rows(out, f"rope model, asestiff {minor}")
     eps_c = [k["eps_c"] for k in made]
     eps_j = [k["eps_j"] for k in made]
-    assert line == ["3", "20", "0.300", "1.300", "4", "0-2,5",
+    assert line == ["3", "20", "0.300", "1.300", "-", "4", "0-2,5",
                     f"{np.mean(eps_c):.4f}", f"{np.std(eps_c, ddof=1):.4f}", "3/4",
                     f"{np.mean(eps_j):.4f}", f"{np.std(eps_j, ddof=1):.4f}", "4/4",
                     f"{total / 4:.1f}"]
     assert ("not certain: eps_c of phi0 = 0.3, lambda_c = 1.3, seed 1: eps_c: capped "
             "(a test's reason)") in out
     (old,) = _summary_rows(out, "rope model, asestiff 0.2")           # no certainty recorded
-    assert old[4:6] == ["1", "0"] and old[8] == "-" and old[11] == "-"
+    assert old[5:7] == ["1", "0"] and old[9] == "-" and old[12] == "-"
     assert out.index("asestiff 0.2") > out.index(f"asestiff {minor}:")  # newest first
+    assert "protocol a" not in out                             # one protocol per block
+    # A second protocol at the same point: its own line, lettered, the protocols listed.
+    store.write_result(db, sweep_tasks.rope_result(3, 20, 0.3, 1.3, 7),
+                       dict(dim=3, n=20, phi0=0.3, lambda_c=1.3, seed=7,
+                            protocol={"refine": 2}))
+    assert main(["summary", "--db", db]) == 0
+    out = capsys.readouterr().out
+    protocols = sorted({r["protocol"] for r in store.read_rows(db)
+                        if r["version"] == __version__})         # lettered in this order
+    assert f"  protocol a: {protocols[0]}" in out and f"  protocol b: {protocols[1]}" in out
+    refined = "ab"[[json.loads(p).get("refine") for p in protocols].index(2)]
+    lines = {line[4]: line[5:7] for line in _summary_rows(out, f"rope model, asestiff {minor}")}
+    assert lines == {refined: ["1", "7"], "ab".replace(refined, ""): ["4", "0-2,5"]}
 
 
 def test_summary_of_a_composite_database(tmp_path, capsys, fake_rheo):
@@ -947,7 +960,7 @@ def test_summary_of_a_composite_database(tmp_path, capsys, fake_rheo):
     lines = _summary_rows(out, "fiber composite, asestiff")
     assert len(lines) == len({(r["phi0"], r["branch"]) for r in rows})
     for line in lines:
-        assert line[7:10] == ["2", "0-1", "2/2"] and float(line[10]) == pytest.approx(1e-3)
+        assert line[7:11] == ["-", "2", "0-1", "2/2"] and float(line[11]) == pytest.approx(1e-3)
 
 
 def test_summary_of_an_empty_or_missing_database_is_a_clear_error(tmp_path, capsys):
