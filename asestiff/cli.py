@@ -6,7 +6,8 @@ regenerated.
 Exit codes: 0 done; 1 the work ran but something failed (a sample, a database
 write: the result is then kept in a fallback file, named in the message);
 2 bad arguments or inputs, found before any work; 130 Ctrl-C; 143 SIGTERM
-(both stop a sweep cleanly: a rerun resumes it).
+(both stop a sweep cleanly: a rerun resumes it); 141 the output pipe closed
+(``asestiff summary ... | head``: stops quietly, as a sweep stopped by Ctrl-C).
 """
 
 import argparse
@@ -14,7 +15,6 @@ import math
 import os
 import sqlite3
 import sys
-import warnings
 
 from . import __version__
 
@@ -266,16 +266,6 @@ def _add_protocol_flags(parser, d_eps=-0.01, refine=0, coarsen=4):
                              "classification is decided (slower; the reference)")
 
 
-def _summary_table(rows_summary):
-    lines = [f"{'dim':>3} {'phi0':>6} {'lambda_c':>8} {'n':>3} "
-             f"{'eps_c mean':>10} {'sd':>7} {'eps_j mean':>10} {'sd':>7}"]
-    for g in rows_summary:
-        lines.append(f"{g['dim']:>3} {g['phi0']:6.3f} {g['lambda_c']:8.3f} {g['count']:>3} "
-                     f"{g['eps_c_mean']:10.4f} {g['eps_c_sd']:7.4f} "
-                     f"{g['eps_j_mean']:10.4f} {g['eps_j_sd']:7.4f}")
-    return "\n".join(lines)
-
-
 def _unsaved_message(n, db, fallback):
     return (f"{n} results could not be written to {db}; they are in {fallback} (merge them "
             f"with: ase db {fallback} --insert-into {db})")
@@ -297,6 +287,7 @@ def _report_unsaved(args, sweep, db):
 
 def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=None):
     from .protocols import PhaseDiagram
+    from .store import unique_rows
 
     sweep = PhaseDiagram(args.dim, args.n, phi0, lambda_c=lambda_c, samples=samples,
                          seed0=args.seed0, db=db, protocol=protocol, workers=workers,
@@ -306,12 +297,12 @@ def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=N
     _note_compiling(args)
     sweep.run()
     _report_counts(sweep, db)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
-        table = sweep.summary()
-    for warning in caught:
-        print(f"note: {warning.message}")
-    print(_summary_table(table))
+    # The table of `asestiff summary`, for this sweep's rows.
+    rows, duplicates = unique_rows(sweep.rows())
+    if duplicates:
+        print(f"note: summary: {duplicates} duplicate rows (a task stored more than once) "
+              "left out; each task counts once")
+    print("\n".join(_rope_summary_lines(rows)[1:]))
     _report_unsaved(args, sweep, db)
     return sweep
 
@@ -622,6 +613,15 @@ def _certain(group, q):
     return f"{group[f'{q}_certain']}/{group[f'{q}_reached']}" if known else "-"
 
 
+def _duration(seconds):
+    """Seconds as s, min or h, whichever reads best."""
+    if seconds < 120:
+        return f"{seconds:.1f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.2f} h"
+
+
 def _per_sample(group):
     return group["seconds"] / group["count"] if group["count"] else math.nan
 
@@ -654,7 +654,7 @@ def _rope_summary_lines(rows):
         groups = summary(block, by=("dim", "n", "phi0", "lambda_c", "_p"))
         seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
         lines += ["", f"rope model, asestiff {major}.{minor}: {len(block)} samples, "
-                      f"{seconds / 3600:.2f} h of per-sample time",
+                      f"{_duration(seconds)} of per-sample time",
                   f"{'dim':>3} {'n':>5} {'phi0':>6} {'lambda_c':>8} {'p':>1} {'samples':>7} "
                   f"{'seeds':<12} {'eps_c':>8} {'sd':>6} {'certain':>7} {'eps_j':>8} {'sd':>6} "
                   f"{'certain':>7} {'s/sample':>8}"]
@@ -683,7 +683,7 @@ def _fiber_summary_lines(rows):
         groups = summary(block, by=by, quantities=("G0",))
         seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
         lines += ["", f"fiber composite, asestiff {major}.{minor}: {len(block)} sample "
-                      f"branches, {seconds / 3600:.2f} h of per-sample time",
+                      f"branches, {_duration(seconds)} of per-sample time",
                   f"{'dim':>3} {'L':>3} {'z':>5} {'kappa':>7} {'attached':>8} {'branch':>11} "
                   f"{'phi0':>6} {'p':>1} {'samples':>7} {'seeds':<12} {'converged':>9} {'G0':>10} "
                   f"{'s/sample':>8}"]
@@ -996,13 +996,20 @@ def main(argv=None):
     prog = f"asestiff {args.command}"
     try:
         with sigterm_as_interrupt():
-            return args.func(args)
+            code = args.func(args)
+            sys.stdout.flush()  # a closed pipe shows here, not at exit
+            return code
     except _UsageError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
     except (ValueError, ImportError, RuntimeError) as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`asestiff summary ... | head`): stop quietly, as Unix
+        # tools do, without a second error on flushing the closed stdout.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, a shell's code for it
     except (OSError, sqlite3.Error) as err:
         # After the work started (inputs were checked before): say what failed, in
         # one line; sweeps keep finished results in their fallback file.

@@ -921,7 +921,7 @@ def test_summary_counts_samples_certainty_and_times(tmp_path, capsys, monkeypatc
     assert out.startswith(f"{db}: 5 rope-model samples, 0 composite")
     minor = ".".join(__version__.split(".")[:2])
     total = sum(k["seconds"] + 1.0 for k in made)
-    assert f"rope model, asestiff {minor}: 4 samples, {total / 3600:.2f} h" in out
+    assert f"rope model, asestiff {minor}: 4 samples, {total:.1f} s of per-sample" in out
     (line,) = _summary_rows(out, f"rope model, asestiff {minor}")
     eps_c = [k["eps_c"] for k in made]
     eps_j = [k["eps_j"] for k in made]
@@ -970,3 +970,15 @@ def test_summary_of_an_empty_or_missing_database_is_a_clear_error(tmp_path, caps
     ase.db.connect(str(empty)).write(__import__("ase").Atoms("H"))
     assert main(["summary", "--db", str(empty)]) == 2
     assert "holds no asestiff" in capsys.readouterr().err
+
+
+def test_a_closed_output_pipe_stops_quietly(tmp_path):
+    """`asestiff summary --db X | head -1`: exit 141 (128 + SIGPIPE) without a traceback
+    or an error line, as Unix tools stop."""
+    db = _rope_db(tmp_path / "r.db")
+    proc = subprocess.Popen([sys.executable, "-m", "asestiff.cli", "summary", "--db", db],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()                      # before the command writes its first line
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == ""
