@@ -285,7 +285,9 @@ def phase_diagram(rows, dim=None, ax=None, phi_j=None, phi_p=None, *, n=None, la
     Blue circles: ε_c, the onset of stretching-dominated stress propagation;
     red triangles: ε_j, jamming; both mean ± 1 sample sd over seeds. Dashed:
     the jamming prediction ε_j = φ0/φ_j − 1; dotted: the contact-percolation
-    prediction ε_p = φ0/φ_p − 1. Regions between the measured mean curves are
+    strain ε_p = φ0/φ_p − 1, which the paper compares with ε_c at λ_c = 1 (drawn
+    there, or where ``phi_p`` is given: ε_p does not depend on λ_c while ε_c
+    does). Regions between the measured mean curves are
     shaded: floppy (white, 0 … ε_c), stretching-dominated (light blue,
     ε_c … ε_j) and jammed (gray, beyond ε_j).
 
@@ -299,7 +301,8 @@ def phase_diagram(rows, dim=None, ax=None, phi_j=None, phi_p=None, *, n=None, la
         Axes to draw on; a new figure if None.
     phi_j, phi_p : float, optional
         Jamming and contact-percolation fractions of the prediction lines;
-        default :data:`PHI_J` [dim], :data:`PHI_P` [dim].
+        default :data:`PHI_J` [dim], and :data:`PHI_P` [dim] at λ_c = 1 (no ε_p
+        line at other λ_c unless ``phi_p`` is given).
     n : int, optional
         Number of particles; needed when the rows hold several.
     lambda_c : float, optional
@@ -318,7 +321,10 @@ def phase_diagram(rows, dim=None, ax=None, phi_j=None, phi_p=None, *, n=None, la
     rows, n = _select(rows, "n", n)
     rows, lambda_c = _select(rows, "lambda_c", lambda_c, prefer=1.0)
     phi_j = PHI_J[dim] if phi_j is None else float(phi_j)
-    phi_p = PHI_P[dim] if phi_p is None else float(phi_p)
+    if phi_p is not None:
+        phi_p = float(phi_p)
+    elif lambda_c == 1.0:
+        phi_p = PHI_P[dim]
     suffix = "_coarse" if coarse else ""
     ax = _new_ax(ax, figsize=(7.0, 4.2))
 
@@ -337,8 +343,10 @@ def phase_diagram(rows, dim=None, ax=None, phi_j=None, phi_p=None, *, n=None, la
     xs = np.linspace(*xlim, 200)
     ax.plot(xs, pred_j(xs), "k--", lw=1.2, zorder=2,
             label=rf"$\varepsilon_j = \phi_0/\phi_j - 1$, $\phi_j = {phi_j:g}$", gid="pred_j")
-    ax.plot(xs, pred_p(xs), "k:", lw=1.2, zorder=2,
-            label=rf"$\varepsilon_p = \phi_0/\phi_p - 1$, $\phi_p = {phi_p:g}$", gid="pred_p")
+    if phi_p is not None:
+        ax.plot(xs, pred_p(xs), "k:", lw=1.2, zorder=2,
+                label=rf"$\varepsilon_p = \phi_0/\phi_p - 1$, $\phi_p = {phi_p:g}$",
+                gid="pred_p")
     _errorbar(ax, x, c_mean, c_sd, r"$\varepsilon_c$", _EPS_C_STYLE)
     _errorbar(ax, x, j_mean, j_sd, r"$\varepsilon_j$", _EPS_J_STYLE)
     ax.set_xlim(*xlim)  # the prediction lines must not widen the view

@@ -182,6 +182,10 @@ def test_phase_diagram_custom_fractions_and_selection(rows):
     np.testing.assert_allclose(ys, xs / 0.25 - 1.0)
     _, emean, _, _, _ = expected(rows, "phi0", "eps_c", dim=3, lambda_c=1.2)
     np.testing.assert_allclose(errorbars(ax)[r"$\varepsilon_c$"][1], emean)
+    # ε_p is the paper's comparison at λ_c = 1: not drawn at another λ_c unless asked.
+    ax = plot.phase_diagram(rows, dim=3, lambda_c=1.2)
+    assert by_gid(ax, "pred_p") == [] and len(by_gid(ax, "pred_j")) == 1
+    assert not any("varepsilon_p" in t.get_text() for t in ax.get_legend().get_texts())
     with pytest.raises(ValueError, match="dim"):
         plot.phase_diagram(rows)  # both dimensions present
     with pytest.raises(ValueError, match="dim"):
