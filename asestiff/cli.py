@@ -646,15 +646,25 @@ def _protocol_lines(protocols):
     return [f"  protocol {letter}: {text}" for letter, text in protocols]
 
 
-def _rope_summary_lines(rows):
+def _summary_blocks(rows, by, quantities, title, what):
+    """Per minor version, newest first: its header line, its :func:`asestiff.store.summary`
+    groups (by ``by`` and the protocol letter ``_p``), its rows and its protocols."""
     from .store import summary
 
-    lines = []
     for (major, minor), (block, protocols) in _version_blocks(rows).items():
-        groups = summary(block, by=("dim", "n", "phi0", "lambda_c", "_p"))
+        groups = summary(block, by=(*by, "_p"), quantities=quantities)
         seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
-        lines += ["", f"rope model, asestiff {major}.{minor}: {len(block)} samples, "
-                      f"{_duration(seconds)} of per-sample time",
+        header = (f"{title}, asestiff {major}.{minor}: {len(block)} {what}, "
+                  f"{_duration(seconds)} of per-sample time")
+        yield header, groups, block, protocols
+
+
+def _rope_summary_lines(rows):
+    lines = []
+    blocks = _summary_blocks(rows, ("dim", "n", "phi0", "lambda_c"), ("eps_c", "eps_j"),
+                             "rope model", "samples")
+    for header, groups, block, protocols in blocks:
+        lines += ["", header,
                   f"{'dim':>3} {'n':>5} {'phi0':>6} {'lambda_c':>8} {'p':>1} {'samples':>7} "
                   f"{'seeds':<12} {'eps_c':>8} {'sd':>6} {'certain':>7} {'eps_j':>8} {'sd':>6} "
                   f"{'certain':>7} {'s/sample':>8}"]
@@ -665,36 +675,31 @@ def _rope_summary_lines(rows):
                          f"{_certain(g, 'eps_c'):>7} {g['eps_j_mean']:8.4f} "
                          f"{g['eps_j_sd']:6.4f} {_certain(g, 'eps_j'):>7} "
                          f"{_per_sample(g):8.1f}")
-        uncertain = [(r, q) for r in block for q in ("eps_c", "eps_j")
-                     if r.get(f"{q}_certain") is False]
-        for r, q in uncertain:
-            lines.append(f"  not certain: {q} of phi0 = {r['phi0']:g}, lambda_c = "
-                         f"{r['lambda_c']:g}, seed {r['seed']}: {r.get(f'{q}_reason') or '?'}")
+        for r in block:
+            for q in ("eps_c", "eps_j"):
+                if r.get(f"{q}_certain") is False:
+                    lines.append(f"  not certain: {q} of phi0 = {r['phi0']:g}, lambda_c = "
+                                 f"{r['lambda_c']:g}, seed {r['seed']}: "
+                                 f"{r.get(f'{q}_reason') or '?'}")
         lines += _protocol_lines(protocols)
     return lines
 
 
 def _fiber_summary_lines(rows):
-    from .store import summary
-
-    by = ("dim", "L", "z", "kappa", "attached", "branch", "phi0", "_p")
     lines = []
-    for (major, minor), (block, protocols) in _version_blocks(rows).items():
-        groups = summary(block, by=by, quantities=("G0",))
-        seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
-        lines += ["", f"fiber composite, asestiff {major}.{minor}: {len(block)} sample "
-                      f"branches, {_duration(seconds)} of per-sample time",
+    blocks = _summary_blocks(rows, ("dim", "L", "z", "kappa", "attached", "branch", "phi0"),
+                             ("G0",), "fiber composite", "sample branches")
+    for header, groups, _, protocols in blocks:
+        lines += ["", header,
                   f"{'dim':>3} {'L':>3} {'z':>5} {'kappa':>7} {'attached':>8} {'branch':>11} "
-                  f"{'phi0':>6} {'p':>1} {'samples':>7} {'seeds':<12} {'converged':>9} {'G0':>10} "
-                  f"{'s/sample':>8}"]
+                  f"{'phi0':>6} {'p':>1} {'samples':>7} {'seeds':<12} {'converged':>9} "
+                  f"{'G0':>10} {'s/sample':>8}"]
         for g in groups:
-            members = [r for r in block if all(r.get(k) == g[k] for k in by)]
-            converged = sum(1 for r in members if r.get("converged") is True)
+            converged = f"{g['converged']}/{g['count']}"
             lines.append(f"{g['dim']:>3} {g['L']:>3} {g['z']:5.2f} {g['kappa']:7.0e} "
                          f"{str(g['attached']):>8} {g['branch']:>11} {g['phi0']:6.3f} "
                          f"{g['_p'] or '-':>1} {g['count']:>7} {_seed_ranges(g['seeds']):<12} "
-                         f"{f'{converged}/{len(members)}':>9} {g['G0_mean']:10.3e} "
-                         f"{_per_sample(g):8.1f}")
+                         f"{converged:>9} {g['G0_mean']:10.3e} {_per_sample(g):8.1f}")
         lines += _protocol_lines(protocols)
     return lines
 

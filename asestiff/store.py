@@ -877,7 +877,8 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
         deviation, ddof = 1) over those; NaN where fewer samples than needed
         (mean: 1, sd: 2); ``q_certain`` and ``q_uncertain``, the samples whose
         row says ``q_certain`` is True or False (rows of asestiff ≤ 0.3 say
-        neither). Also ``seeds`` (sorted; rows without one left out) and
+        neither). Also ``converged`` (the samples whose row says every
+        relaxation converged), ``seeds`` (sorted; rows without one left out) and
         ``seconds``, the group's run time in s: per row the sum of the
         :data:`TIME_KEYS` it has (NaN if no row has any).
     """
@@ -913,6 +914,7 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
             flags = [m.get(f"{q}_certain") for m in members if m.get(q) is not None]
             record[f"{q}_certain"] = sum(1 for f in flags if f is True)
             record[f"{q}_uncertain"] = sum(1 for f in flags if f is False)
+        record["converged"] = sum(1 for m in members if m.get("converged") is True)
         record["seeds"] = sorted(m["seed"] for m in members if m.get("seed") is not None)
         times = [sum(m[k] for k in TIME_KEYS if m.get(k) is not None) for m in members
                  if any(m.get(k) is not None for k in TIME_KEYS)]

@@ -354,6 +354,7 @@ def test_phi0_beyond_the_growth_limit_fails_once_up_front(db_path):
 
 def test_summary_counts_certain_transitions_seeds_and_time():
     rows = [dict(dim=3, phi0=0.5, lambda_c=1.0, seed=3, eps_c=-0.1, eps_c_certain=True,
+                 converged=True,
                  eps_j=-0.2, eps_j_certain=False, seconds=10.0, seconds_packing=2.0),
             dict(dim=3, phi0=0.5, lambda_c=1.0, seed=0, eps_c=-0.1, eps_c_certain=False,
                  eps_j=-0.2, eps_j_certain=False, seconds=5.0),
@@ -364,5 +365,6 @@ def test_summary_counts_certain_transitions_seeds_and_time():
     assert (first["eps_c_certain"], first["eps_c_uncertain"]) == (1, 1)
     assert (first["eps_j_certain"], first["eps_j_uncertain"]) == (1, 2)
     assert first["seeds"] == [0, 1, 3] and first["seconds"] == 17.0
+    assert first["converged"] == 1 and second["converged"] == 0
     assert (second["eps_c_certain"], second["eps_c_uncertain"], second["seeds"]) == (0, 0, [])
     assert np.isnan(second["seconds"])
