@@ -677,7 +677,7 @@ def _rope_summary_lines(rows):
                          f"{_per_sample(g):8.1f}")
         for r in block:
             for q in ("eps_c", "eps_j"):
-                if r.get(f"{q}_certain") is False:
+                if r.get(f"{q}_certain") is not None and not r[f"{q}_certain"]:
                     lines.append(f"  not certain: {q} of phi0 = {r['phi0']:g}, lambda_c = "
                                  f"{r['lambda_c']:g}, seed {r['seed']}: "
                                  f"{r.get(f'{q}_reason') or '?'}")

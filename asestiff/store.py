@@ -911,10 +911,12 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
             record[f"{q}_reached"] = len(x)
             record[f"{q}_mean"] = float(np.mean(x)) if len(x) else math.nan
             record[f"{q}_sd"] = float(np.std(x, ddof=1)) if len(x) > 1 else math.nan
-            flags = [m.get(f"{q}_certain") for m in members if m.get(q) is not None]
-            record[f"{q}_certain"] = sum(1 for f in flags if f is True)
-            record[f"{q}_uncertain"] = sum(1 for f in flags if f is False)
-        record["converged"] = sum(1 for m in members if m.get("converged") is True)
+            # bool() so that NumPy booleans count too; None (not recorded) counts neither way
+            flags = [bool(m[f"{q}_certain"]) for m in members
+                     if m.get(q) is not None and m.get(f"{q}_certain") is not None]
+            record[f"{q}_certain"] = sum(flags)
+            record[f"{q}_uncertain"] = len(flags) - sum(flags)
+        record["converged"] = sum(bool(m.get("converged")) for m in members)
         record["seeds"] = sorted(m["seed"] for m in members if m.get("seed") is not None)
         times = [sum(m[k] for k in TIME_KEYS if m.get(k) is not None) for m in members
                  if any(m.get(k) is not None for k in TIME_KEYS)]

@@ -356,7 +356,7 @@ def test_summary_counts_certain_transitions_seeds_and_time():
     rows = [dict(dim=3, phi0=0.5, lambda_c=1.0, seed=3, eps_c=-0.1, eps_c_certain=True,
                  converged=True,
                  eps_j=-0.2, eps_j_certain=False, seconds=10.0, seconds_packing=2.0),
-            dict(dim=3, phi0=0.5, lambda_c=1.0, seed=0, eps_c=-0.1, eps_c_certain=False,
+            dict(dim=3, phi0=0.5, lambda_c=1.0, seed=0, eps_c=-0.1, eps_c_certain=np.False_,
                  eps_j=-0.2, eps_j_certain=False, seconds=5.0),
             dict(dim=3, phi0=0.5, lambda_c=1.0, seed=1, eps_j=-0.3, eps_c_certain=None,
                  eps_j_certain=True),                   # ε_c not reached; no time recorded
