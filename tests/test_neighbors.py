@@ -97,3 +97,86 @@ def test_a_buffer_overflow_is_refilled(dim):
     assert len(i) > 8 * 60 + 16
     assert [(a, b) + tuple(s) for a, b, s in zip(i, j, shift)] == reference_pairs(
         x, cell, cutoff, 0.0)
+
+
+def offsets_in_order(shift, cell):
+    """``shift @ cell`` summed the documented way: per entry from 0.0, over k in order."""
+    out = np.empty(shift.shape)
+    for a, row in enumerate(shift):
+        for c in range(cell.shape[1]):
+            acc = 0.0
+            for k in range(cell.shape[0]):
+                acc += float(row[k]) * float(cell[k, c])
+            out[a, c] = acc
+    return out
+
+
+def same_bits(a, b):
+    """Equal values and equal signs (so also of zeros)."""
+    return np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
+
+
+@settings(max_examples=40, deadline=None)
+@given(dim=st.sampled_from([2, 3]), m=st.integers(0, 60), seed=st.integers(0, 2**31 - 1))
+def test_offset_kernels_and_rope_selection_bit_for_bit(dim, m, seed):
+    # The Verlet build's kernels spell the products out per dimension (asestiff 0.6.3);
+    # results must stay those of the summation loops, or relaxations change.
+    from asestiff.calculators.base import image_shifts
+    from asestiff.kernels.central import filter_ropes, select_ropes
+    from asestiff.kernels.neighbors import (_basis_shift_offsets, _image_offsets,
+                                            _shift_offsets)
+
+    rng = np.random.default_rng(seed)
+    n = 12
+    cell = rng.normal(size=(dim, dim)) + 4.0 * np.eye(dim)
+    cell[rng.random((dim, dim)) < 0.3] = -0.0  # signed zeros in the cell
+    shift = rng.integers(-3, 4, (m, dim))
+    assert same_bits(_shift_offsets(shift, cell), offsets_in_order(shift, cell))
+    transform = np.eye(dim, dtype=np.int64)
+    transform[0, dim - 1] = rng.integers(-2, 3)
+    assert same_bits(_basis_shift_offsets(shift, transform, cell),
+                     offsets_in_order(shift @ transform, cell))
+    i_m, j_m = rng.integers(0, n, m), rng.integers(0, n, m)
+    flags = rng.integers(-2, 3, (n, dim))
+    shift3 = np.concatenate([shift, np.zeros((m, 3 - dim), np.int64)], axis=1)
+    s = image_shifts(shift3, i_m, j_m, flags)
+    assert same_bits(_image_offsets(shift3, i_m, j_m, flags, cell), offsets_in_order(s, cell))
+    x = rng.uniform(-2.0, 2.0, (n, dim)) @ cell
+    thr, k, skin = rng.uniform(0.5, 6.0, m), rng.uniform(0.1, 1.0, m), 0.3
+    off = offsets_in_order(s, cell)
+    keep = filter_ropes(x, i_m, j_m, off, thr, skin)
+    got = select_ropes(x, i_m, j_m, shift3, flags, cell, thr, k, skin)
+    for a, b in zip(got, (i_m[keep], j_m[keep], off[keep], thr[keep], k[keep])):
+        assert same_bits(a, b) if a.dtype.kind == "f" else np.array_equal(a, b)
+
+
+@settings(max_examples=30, deadline=None)
+@given(dim=st.sampled_from([2, 3]), n=st.integers(1, 40), seed=st.integers(0, 2**31 - 1))
+def test_binning_bit_for_bit(dim, n, seed):
+    # Wrapped positions enter every pair distance of the search: the per-dimension
+    # code must give the loops' bits.
+    from numba import njit
+
+    from asestiff.kernels.neighbors import _bin_particles
+
+    rng = np.random.default_rng(seed)
+    cell = rng.normal(size=(dim, dim)) + 5.0 * np.eye(dim)
+    x = rng.uniform(-3.0, 3.0, (n, dim)) @ cell
+    nb = rng.integers(1, 6, dim)
+    order, count, bins, w, img = _bin_particles(x, cell, nb)
+    inv = njit(lambda h: np.linalg.inv(h))(cell)  # the kernel's inverse (numba's, not NumPy's)
+    for i in range(n):
+        frac = np.empty(dim)
+        b = 0
+        for kk in range(dim):
+            acc = 0.0
+            for c in range(dim):
+                acc += float(x[i, c]) * float(inv[c, kk])
+            f = np.floor(acc)
+            assert img[i, kk] == int(f)
+            frac[kk] = acc - f
+            b = b * nb[kk] + min(int(frac[kk] * nb[kk]), nb[kk] - 1)
+        assert bins[i] == b
+        assert same_bits(w[i], offsets_in_order(frac[None, :], cell)[0])
+    assert np.array_equal(order, np.argsort(bins, kind="stable"))
+    assert np.array_equal(count, np.concatenate([[0], np.cumsum(np.bincount(bins, minlength=int(np.prod(nb))))]))

@@ -290,25 +290,50 @@ def select_ropes(x_nc, i_m, j_m, shift_mc, flags_nc, cell, thr_m, k_m, skin):
     m = i_m.shape[0]
     keep = np.empty(m, np.int64)
     off_mc = np.empty((m, dim))
-    s = np.empty(dim, np.int64)
+    # Spelled out per dimension (loops over a runtime dim cost ~4x here); the sums
+    # are those of the loops, in order from 0.0 (0.0 + x == x for r2 ≥ 0, and the
+    # offsets are :func:`asestiff.kernels.neighbors._shift_offsets`' bit for bit).
+    c00 = cell[0, 0]
+    c01 = cell[0, 1]
+    c10 = cell[1, 0]
+    c11 = cell[1, 1]
+    c02 = c12 = c20 = c21 = c22 = 0.0
+    if dim == 3:
+        c02 = cell[0, 2]
+        c12 = cell[1, 2]
+        c20 = cell[2, 0]
+        c21 = cell[2, 1]
+        c22 = cell[2, 2]
     n_keep = 0
     for a in range(m):
         i = i_m[a]
         j = j_m[a]
-        for k in range(dim):
-            s[k] = shift_mc[a, k] - flags_nc[j, k] + flags_nc[i, k]
-        r2 = 0.0
-        for c in range(dim):
-            acc = 0.0
-            for k in range(dim):
-                acc += s[k] * cell[k, c]
-            off_mc[n_keep, c] = acc
-            dc = x_nc[j, c] - x_nc[i, c] + acc
-            r2 += dc * dc
+        s0 = float(shift_mc[a, 0] - flags_nc[j, 0] + flags_nc[i, 0])
+        s1 = float(shift_mc[a, 1] - flags_nc[j, 1] + flags_nc[i, 1])
+        if dim == 3:
+            s2 = float(shift_mc[a, 2] - flags_nc[j, 2] + flags_nc[i, 2])
+            o0 = 0.0 + s0 * c00 + s1 * c10 + s2 * c20
+            o1 = 0.0 + s0 * c01 + s1 * c11 + s2 * c21
+            o2 = 0.0 + s0 * c02 + s1 * c12 + s2 * c22
+            off_mc[n_keep, 0] = o0
+            off_mc[n_keep, 1] = o1
+            off_mc[n_keep, 2] = o2
+            d0 = x_nc[j, 0] - x_nc[i, 0] + o0
+            d1 = x_nc[j, 1] - x_nc[i, 1] + o1
+            d2 = x_nc[j, 2] - x_nc[i, 2] + o2
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+        else:
+            o0 = 0.0 + s0 * c00 + s1 * c10
+            o1 = 0.0 + s0 * c01 + s1 * c11
+            off_mc[n_keep, 0] = o0
+            off_mc[n_keep, 1] = o1
+            d0 = x_nc[j, 0] - x_nc[i, 0] + o0
+            d1 = x_nc[j, 1] - x_nc[i, 1] + o1
+            r2 = d0 * d0 + d1 * d1
         lim = thr_m[a] - skin
-        if lim <= 0.0 or r2 > lim * lim:
-            keep[n_keep] = a
-            n_keep += 1
+        # Branch-free: about half the ropes are kept, in no order a predictor learns.
+        keep[n_keep] = a
+        n_keep += (lim <= 0.0) | (r2 > lim * lim)
     i_out = np.empty(n_keep, np.int64)
     j_out = np.empty(n_keep, np.int64)
     thr_out = np.empty(n_keep)

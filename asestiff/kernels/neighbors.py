@@ -225,6 +225,55 @@ def _bin_particles(x_nc, cell, nb):
     img_nc = np.empty((n, dim), np.int64)
     w_nc = np.empty((n, dim))
     bin_n = np.empty(n, np.int64)
+    if dim == 3:
+        _bin_3d(x_nc, inv, cell, nb, img_nc, w_nc, bin_n)
+    else:
+        _bin_any(x_nc, inv, cell, nb, img_nc, w_nc, bin_n)
+    nbins = 1
+    for k in range(dim):
+        nbins *= nb[k]
+    count = np.zeros(nbins + 1, np.int64)
+    for i in range(n):
+        count[bin_n[i] + 1] += 1
+    for b in range(nbins):
+        count[b + 1] += count[b]
+    order = np.empty(n, np.int64)
+    fill = count[:-1].copy()
+    for i in range(n):
+        order[fill[bin_n[i]]] = i
+        fill[bin_n[i]] += 1
+    return order, count, bin_n, w_nc, img_nc
+
+
+@njit(cache=True)
+def _bin_3d(x_nc, inv, cell, nb, img_nc, w_nc, bin_n):
+    """:func:`_bin_any` for 3D, spelled out (the loops over a runtime dim cost ~3x);
+    the same sums in the same order from 0.0, so the same bits."""
+    n = x_nc.shape[0]
+    nb0, nb1, nb2 = nb[0], nb[1], nb[2]
+    for i in range(n):
+        x0, x1, x2 = x_nc[i, 0], x_nc[i, 1], x_nc[i, 2]
+        f0 = 0.0 + x0 * inv[0, 0] + x1 * inv[1, 0] + x2 * inv[2, 0]
+        f1 = 0.0 + x0 * inv[0, 1] + x1 * inv[1, 1] + x2 * inv[2, 1]
+        f2 = 0.0 + x0 * inv[0, 2] + x1 * inv[1, 2] + x2 * inv[2, 2]
+        g0, g1, g2 = np.floor(f0), np.floor(f1), np.floor(f2)
+        img_nc[i, 0] = int(g0)
+        img_nc[i, 1] = int(g1)
+        img_nc[i, 2] = int(g2)
+        s0, s1, s2 = f0 - g0, f1 - g1, f2 - g2
+        b0 = min(int(s0 * nb0), nb0 - 1)
+        b1 = min(int(s1 * nb1), nb1 - 1)
+        b2 = min(int(s2 * nb2), nb2 - 1)
+        bin_n[i] = (b0 * nb1 + b1) * nb2 + b2
+        w_nc[i, 0] = 0.0 + s0 * cell[0, 0] + s1 * cell[1, 0] + s2 * cell[2, 0]
+        w_nc[i, 1] = 0.0 + s0 * cell[0, 1] + s1 * cell[1, 1] + s2 * cell[2, 1]
+        w_nc[i, 2] = 0.0 + s0 * cell[0, 2] + s1 * cell[1, 2] + s2 * cell[2, 2]
+
+
+@njit(cache=True)
+def _bin_any(x_nc, inv, cell, nb, img_nc, w_nc, bin_n):
+    """Image, wrapped position and bin of every particle (into the last three arrays)."""
+    n, dim = x_nc.shape
     s = np.empty(dim)
     for i in range(n):
         b = 0
@@ -245,20 +294,6 @@ def _bin_particles(x_nc, cell, nb):
             for k in range(dim):
                 acc += s[k] * cell[k, c]
             w_nc[i, c] = acc
-    nbins = 1
-    for k in range(dim):
-        nbins *= nb[k]
-    count = np.zeros(nbins + 1, np.int64)
-    for i in range(n):
-        count[bin_n[i] + 1] += 1
-    for b in range(nbins):
-        count[b + 1] += count[b]
-    order = np.empty(n, np.int64)
-    fill = count[:-1].copy()
-    for i in range(n):
-        order[fill[bin_n[i]]] = i
-        fill[bin_n[i]] += 1
-    return order, count, bin_n, w_nc, img_nc
 
 
 @njit(cache=True)
@@ -341,12 +376,20 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
     n, dim = w_nc.shape
     cap = owner_p.shape[0]
     nbins, total = table_bin.shape
-    ws_nc = np.empty((n, dim))  # wrapped positions in bin order: the scans read them in sequence
-    cs_n = np.empty(n)  # cutoffs in bin order likewise
+    # Wrapped positions in bin order, one array per axis (the scans read them in
+    # sequence; per-axis arrays make the inner loop ~20 % faster than rows), and
+    # the cutoffs likewise. In 2D the third axis is zero and adds exact zeros.
+    wx = np.empty(n)
+    wy = np.empty(n)
+    wz = np.zeros(n)
+    cs_n = np.empty(n)
     for a in range(n):
-        for c in range(dim):
-            ws_nc[a, c] = w_nc[order[a], c]
-        cs_n[a] = cutoff_n[order[a]]
+        o = order[a]
+        wx[a] = w_nc[o, 0]
+        wy[a] = w_nc[o, 1]
+        if dim == 3:
+            wz[a] = w_nc[o, 2]
+        cs_n[a] = cutoff_n[o]
     npairs = 0
     toff = np.empty(dim)
     # Bin pair by bin pair (the offset's shift and Cartesian offset once per pair of
@@ -361,21 +404,23 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
             lo, hi = count[nbin], count[nbin + 1]
             if hi <= first or lo == hi:
                 continue
-            for c in range(dim):
-                acc = 0.0
-                for k in range(dim):
-                    acc += table_shift[b0, t, k] * cell[k, c]
-                toff[c] = acc
             positive = False
             zero = True
             for k in range(dim):
                 if zero and table_shift[b0, t, k] != 0:
                     zero = False
                     positive = table_shift[b0, t, k] > 0
-            same = nbin == b0
-            t0 = toff[0]
-            t1 = toff[1]
-            t2 = toff[2] if dim == 3 else 0.0
+            t0 = t1 = t2 = 0.0  # a zero shift's offset, 0.0 + (±0.0) = +0.0: most bin pairs
+            if not zero:
+                for c in range(dim):
+                    acc = 0.0
+                    for k in range(dim):
+                        acc += table_shift[b0, t, k] * cell[k, c]
+                    toff[c] = acc
+                t0 = toff[0]
+                t1 = toff[1]
+                if dim == 3:
+                    t2 = toff[2]
             for a in range(first, last):
                 start = max(lo, a)
                 if start == a and not positive:
@@ -384,20 +429,17 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
                     start = a + 1
                 if start >= hi:
                     continue
-                xa0 = ws_nc[a, 0]
-                xa1 = ws_nc[a, 1]
-                xa2 = ws_nc[a, 2] if dim == 3 else 0.0
+                xa0 = wx[a]
+                xa1 = wy[a]
+                xa2 = wz[a]
                 ri = cs_n[a] + skin
                 for cc in range(start, hi):
-                    if dim == 3:  # spelled out: the loop over c costs as much as the test
-                        d0 = ws_nc[cc, 0] - xa0 + t0
-                        d1 = ws_nc[cc, 1] - xa1 + t1
-                        d2 = ws_nc[cc, 2] - xa2 + t2
-                        r2 = d0 * d0 + d1 * d1 + d2 * d2
-                    else:
-                        d0 = ws_nc[cc, 0] - xa0 + t0
-                        d1 = ws_nc[cc, 1] - xa1 + t1
-                        r2 = d0 * d0 + d1 * d1
+                    # Spelled out (a loop over c costs as much as the test), and three
+                    # terms in 2D too: there d2 = 0 and r2 gains an exact + 0.0.
+                    d0 = wx[cc] - xa0 + t0
+                    d1 = wy[cc] - xa1 + t1
+                    d2 = wz[cc] - xa2 + t2
+                    r2 = d0 * d0 + d1 * d1 + d2 * d2
                     rcut = ri + cs_n[cc]
                     if r2 < rcut * rcut:
                         if npairs < cap:
@@ -522,23 +564,42 @@ def shift_offsets(shift_pc, cell):
 
 
 @njit(cache=True)
-def _offset_into(out, a, s, cell):
-    """``out[a] = s @ cell`` for an integer row ``s``, summed over k in order (the one
-    summation every offset kernel here uses, so their results agree bit for bit)."""
-    dim = cell.shape[0]
-    for c in range(dim):
-        acc = 0.0
-        for k in range(dim):
-            acc += s[k] * cell[k, c]
-        out[a, c] = acc
-
-
-@njit(cache=True)
 def _shift_offsets(shift_pc, cell):
+    """``shift_pc @ cell`` for (P, dim) integer shifts, each entry summed over k in order
+    from 0.0: the one summation every offset here uses (the Verlet build's pair and
+    rope offsets agree with it bit for bit).
+
+    Written out per dimension: a helper call per row (or a row slice) cost numba
+    ~15x this loop, in reference counting of the arrays passed.
+    """
     p, dim = shift_pc.shape
-    out = np.zeros((p, dim))
-    for a in range(p):
-        _offset_into(out, a, shift_pc[a], cell)
+    out = np.empty((p, dim))
+    if dim == 3:
+        c00, c01, c02 = cell[0, 0], cell[0, 1], cell[0, 2]
+        c10, c11, c12 = cell[1, 0], cell[1, 1], cell[1, 2]
+        c20, c21, c22 = cell[2, 0], cell[2, 1], cell[2, 2]
+        for a in range(p):
+            s0 = float(shift_pc[a, 0])
+            s1 = float(shift_pc[a, 1])
+            s2 = float(shift_pc[a, 2])
+            out[a, 0] = 0.0 + s0 * c00 + s1 * c10 + s2 * c20
+            out[a, 1] = 0.0 + s0 * c01 + s1 * c11 + s2 * c21
+            out[a, 2] = 0.0 + s0 * c02 + s1 * c12 + s2 * c22
+    elif dim == 2:
+        c00, c01 = cell[0, 0], cell[0, 1]
+        c10, c11 = cell[1, 0], cell[1, 1]
+        for a in range(p):
+            s0 = float(shift_pc[a, 0])
+            s1 = float(shift_pc[a, 1])
+            out[a, 0] = 0.0 + s0 * c00 + s1 * c10
+            out[a, 1] = 0.0 + s0 * c01 + s1 * c11
+    else:
+        for a in range(p):
+            for c in range(dim):
+                acc = 0.0
+                for k in range(dim):
+                    acc += shift_pc[a, k] * cell[k, c]
+                out[a, c] = acc
     return out
 
 
@@ -546,21 +607,19 @@ def _shift_offsets(shift_pc, cell):
 def _basis_shift_offsets(shift_pc, transform, cell):
     """``(shift_pc @ transform) @ cell``: offsets of shifts found in a reduced basis.
 
-    The integer product is exact, and the offsets are summed in the order of
-    :func:`_shift_offsets`, so the result is bit for bit that of
+    The integer product is exact, and the offsets are :func:`_shift_offsets`'
+    of it, so the result is bit for bit that of
     ``shift_offsets(shift_pc @ transform, cell)``.
     """
     p, dim = shift_pc.shape
-    out = np.zeros((p, dim))
-    s = np.empty(dim, np.int64)
+    s_pc = np.empty((p, dim), np.int64)
     for a in range(p):
         for k in range(dim):
             acc = 0
             for e in range(dim):
                 acc += shift_pc[a, e] * transform[e, k]
-            s[k] = acc
-        _offset_into(out, a, s, cell)
-    return out
+            s_pc[a, k] = acc
+    return _shift_offsets(s_pc, cell)
 
 
 @njit(cache=True)
@@ -568,20 +627,19 @@ def _image_offsets(shift_mc, i_m, j_m, flags_nc, cell):
     """Offsets ``(shift − n_j + n_i) @ cell`` of fixed terms i → j for image flags ``flags_nc``.
 
     ``shift_mc`` (M, ≥ dim) int64, ``flags_nc`` (N, dim) int64, ``cell``
-    (dim, dim): bit for bit ``shift_offsets(image_shifts(...), cell)``
-    (:func:`asestiff.calculators.base.image_shifts`), without its temporaries.
+    (dim, dim): :func:`_shift_offsets` of the corrected shifts, bit for bit
+    ``shift_offsets(image_shifts(...), cell)``
+    (:func:`asestiff.calculators.base.image_shifts`).
     """
     m = i_m.shape[0]
     dim = cell.shape[0]
-    out = np.zeros((m, dim))
-    s = np.empty(dim, np.int64)
+    s_mc = np.empty((m, dim), np.int64)
     for a in range(m):
         i = i_m[a]
         j = j_m[a]
         for k in range(dim):
-            s[k] = shift_mc[a, k] - flags_nc[j, k] + flags_nc[i, k]
-        _offset_into(out, a, s, cell)
-    return out
+            s_mc[a, k] = shift_mc[a, k] - flags_nc[j, k] + flags_nc[i, k]
+    return _shift_offsets(s_mc, cell)
 
 
 @njit(cache=True)
@@ -589,6 +647,14 @@ def _fractional_abs_max(x_nc, inv):
     """``max |x_nc @ inv|`` (0 for no particles): how far from the origin, in cells."""
     n, dim = x_nc.shape
     best = 0.0
+    if dim == 3:  # spelled out, the same sums (a loop over a runtime dim costs ~3x)
+        for i in range(n):
+            x0, x1, x2 = x_nc[i, 0], x_nc[i, 1], x_nc[i, 2]
+            for k in range(3):
+                acc = abs(0.0 + x0 * inv[0, k] + x1 * inv[1, k] + x2 * inv[2, k])
+                if acc > best:
+                    best = acc
+        return best
     for i in range(n):
         for k in range(dim):
             acc = 0.0
