@@ -156,13 +156,16 @@ def fire_relax(target, fmax=1e-10, steps=1_000_000, dt0=0.1, maxstep=None, budge
         status = fire_iterations(x, g, v, state, dim, rigid, *terms, xa, head, lipschitz,
                                  verlet.x_ref.ravel(), 0.5 * verlet.skin, float(fmax), cap,
                                  float(maxstep), float(dt0), out, counters)
-        if (status == MAX_ITER and counters[0] < steps
-                and time.perf_counter() - start < budget):
+        in_budget = budget is None or time.perf_counter() - start < budget
+        if status == MAX_ITER and counters[0] < steps and in_budget:
             status = None  # a chunk ended, not the run
-        elif status == REBUILD:
+        elif status == REBUILD and in_budget:
             terms = verlet.rebuild(xa.reshape(n, dim), cell)
             # The gradient stays exact: the old lists held at x (within half a skin).
             status = None
+        # A REBUILD past the budget ends the run too: with a large dt0 every capped step
+        # can need a rebuild, and the chunks' budget test was never reached (dt0 = 1 on
+        # 3d-phi0.7 ran for minutes, one rebuild per step, until this test).
     final = calc.evaluate(xa.reshape(n, dim), cell, forces=True)
     obj.compiled_finish(x, xa, final)
     return dict(converged=status == CONVERGED, nit=int(counters[0]), nfev=int(counters[1]) + 1,
