@@ -572,13 +572,15 @@ def _rope_figures(rows, outdir, *, source=None, keep=None):
 
 
 def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=None,
-             keep=None):
+             keep=None, phi0=None):
     """The figures of a results database: rope-model and composite rows, each by its own
     functions. Returns ``(paths, composite rows found)``.
 
     Each PNG records the database's file name as its source; with ``keep`` (a
     list) a figure drawn from another database is kept, not replaced
-    (:func:`asestiff.plot.save_figure`)."""
+    (:func:`asestiff.plot.save_figure`). ``phi0`` (a list) keeps only the
+    rope-model rows at those φ0 (a figure of some of a database's φ0, such as
+    Fig. S3's two beside a sweep of others in the same file)."""
     from .store import read_rows
 
     rows = read_rows(db)
@@ -586,6 +588,11 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
     foreign = len(rows) - len(ropes) - len(fibers)
     if foreign:
         print(f"note: {foreign} rows are not asestiff rope-model results and are left out")
+    if phi0 is not None:
+        kept = [r for r in ropes if any(abs(float(r["phi0"]) - p) <= 1e-9 for p in phi0)]
+        print(f"note: --phi0: {len(kept)} of {len(ropes)} rope-model rows are at "
+              f"phi0 = {' '.join(f'{p:g}' for p in phi0)}")
+        ropes = kept
     source = os.path.basename(os.fspath(db))
     paths = _rope_figures(ropes, outdir, source=source, keep=keep) if rope else []
     if composite:
@@ -826,11 +833,15 @@ def _plot(args):
     _check_outdir(args.outdir)
     keep = None if args.overwrite else []
     paths, composite = _figures(args.db, args.outdir, rope_db=args.rope_db,
-                                eps_c_ext=args.eps_c_ext, keep=keep)
+                                eps_c_ext=args.eps_c_ext, keep=keep, phi0=args.phi0)
     for path, source in keep or ():
         print(f"kept {path}: drawn from {source}, not {os.path.basename(args.db)} "
               "(--overwrite replaces it)")
     if not paths and not composite and not keep:
+        if args.phi0 is not None:
+            raise _UsageError(f"argument --phi0: {args.db!r} holds no rope-model rows at "
+                              f"phi0 = {' '.join(f'{p:g}' for p in args.phi0)} that make "
+                              "a figure")
         raise _UsageError(f"argument --db: {args.db!r} holds no asestiff rope-model or "
                           "composite rows that make a figure")
     return 0 if paths and not keep else 1
@@ -974,6 +985,8 @@ def build_parser():
     pl.add_argument("--eps-c-ext", type=_positive, default=None, metavar="X",
                     help="critical extensional strain of the empty network, > 0 (default: "
                          "measured from the phi0 = 0 extension curves; the paper's is 0.3)")
+    pl.add_argument("--phi0", type=_fraction, nargs="+", default=None, metavar="X",
+                    help="draw only the rope-model rows at these phi0 (default: all)")
     pl.add_argument("--overwrite", action="store_true",
                     help="replace PNGs that another database drew (by default they are kept "
                          "and listed: each PNG records the file name of its database)")

@@ -982,3 +982,20 @@ def test_a_closed_output_pipe_stops_quietly(tmp_path):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141, err
     assert err == ""
+
+
+def test_plot_only_some_phi0(tmp_path, capsys, fake_sample):
+    # Fig. S3's two phi0 beside other sweeps in one database: --phi0 draws only those.
+    db = str(tmp_path / "lam.db")
+    assert main(["phase-diagram", "--dim", "2", "--n", "30", "--phi0", "0.6", "0.7", "0.8",
+                 "--lambda-c", "1", "1.2", "--samples", "1", "--workers", "1", "--db", db]) == 0
+    capsys.readouterr()
+    figs = tmp_path / "figs"
+    assert main(["plot", "--db", db, "--outdir", str(figs), "--phi0", "0.6", "0.7"]) == 0
+    out = capsys.readouterr().out
+    assert "--phi0: 4 of 6 rope-model rows are at phi0 = 0.6 0.7" in out
+    names = sorted(p.name for p in figs.glob("*.png"))
+    assert "lambda_diagram_2d_n30_phi0.6.png" in names and "eps_c_family_2d_n30.png" in names
+    assert "lambda_diagram_2d_n30_phi0.8.png" not in names
+    assert main(["plot", "--db", db, "--outdir", str(tmp_path / "none"), "--phi0", "0.5"]) == 2
+    assert "argument --phi0:" in capsys.readouterr().err
