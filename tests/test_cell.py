@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from ase import Atoms
+from hypothesis import given, settings, strategies as st
 
 from conftest import make_atoms
 
@@ -314,6 +315,69 @@ def test_delaunay_ropes_tiny_box_is_an_error():
     atoms = make_atoms(np.array([[0.5, 0.5], [1.5, 1.2]]), 2.0 * np.eye(2))
     with pytest.raises(ValueError, match="cell"):
         delaunay_ropes(atoms.positions, atoms.cell.array, 2)
+
+
+def _same_ropes(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("n", [20, 60, 200])
+@pytest.mark.parametrize("gamma", [0.0, 0.4, 3.0])
+def test_delaunay_ropes_halo_gives_the_full_triangulation(dim, n, gamma):
+    """The halo's triangulation, when its certificate holds, is the full one, to the bit;
+    when it does not (few particles, thin cells) the full set of images is taken."""
+    if dim == 3 and n == 20:
+        pytest.skip("too small for a periodic 3D triangulation with one layer of images")
+    atoms = random_packing(dim, n, 0.5, n + 7)
+    apply_strain(atoms, -0.2, gamma)
+    full = delaunay_ropes(atoms.positions, atoms.cell.array, dim, halo=None)
+    assert _same_ropes(delaunay_ropes(atoms.positions, atoms.cell.array, dim), full)
+    assert _same_ropes(delaunay_ropes(atoms.positions, atoms.cell.array, dim, halo=0.05), full)
+
+
+@given(dim=st.sampled_from([2, 3]), n=st.integers(30, 120), seed=st.integers(0, 2**16),
+       halo=st.floats(0.05, 0.9))
+@settings(max_examples=25, deadline=None)
+def test_delaunay_ropes_halo_property(dim, n, seed, halo):
+    """Uniform random centres in a unit cell: any halo width gives the full triangulation."""
+    rng = np.random.default_rng(seed)
+    cell = np.eye(3)
+    x = np.zeros((n, 3))
+    x[:, :dim] = rng.random((n, dim))
+    full = delaunay_ropes(x, cell, dim, halo=None)
+    assert _same_ropes(delaunay_ropes(x, cell, dim, halo=halo), full)
+
+
+def test_circumsphere_certificate():
+    """The halo's test on simplices whose circumspheres are known."""
+    from asestiff.build.ropes import _spheres_inside
+
+    square = np.eye(2)
+    # Right triangle: circumcentre at the hypotenuse's midpoint (0.5, 0.5), radius √2/2.
+    tri = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])
+    r = np.sqrt(0.5)
+    assert _spheres_inside(tri, square, 0.5 - r - 1e-6, 0.5 + r + 1e-6)
+    assert not _spheres_inside(tri, square, 0.5 - r + 1e-6, 0.5 + r + 1e-6)
+    assert not _spheres_inside(tri, square, 0.5 - r - 1e-6, 0.5 + r - 1e-6)
+    # Regular tetrahedron of the cube's alternate corners: centre (½, ½, ½), radius √3/2.
+    tet = np.array([[[0.0, 0, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1]]])
+    r = np.sqrt(3) / 2
+    assert _spheres_inside(tet, np.eye(3), 0.5 - r - 1e-6, 0.5 + r + 1e-6)
+    assert not _spheres_inside(tet, np.eye(3), 0.5 - r + 1e-6, 0.5 + r + 1e-6)
+    # A sheared basis: the room is measured between lattice planes, not along the axes.
+    sheared = np.array([[1.0, 0.0], [1.0, 1.0]])
+    x = np.array([[[0.5, 0.5], [0.5 + 1e-3, 0.5], [0.5, 0.5 + 1e-3]]]) @ sheared
+    assert _spheres_inside(x, sheared, 0.49, 0.51)
+    # Degenerate (flat) simplices never pass.
+    flat = np.array([[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]])
+    assert not _spheres_inside(flat, square, -10, 10)
+
+
+@pytest.mark.parametrize("halo", [0.0, -0.1, 1.0, float("nan")])
+def test_delaunay_ropes_bad_halo(halo):
+    atoms = random_packing(2, 50, 0.5, 1)
+    with pytest.raises(ValueError, match="halo"):
+        delaunay_ropes(atoms.positions, atoms.cell.array, 2, halo=halo)
 
 
 @pytest.mark.parametrize("gamma", [3.0, -5.0])

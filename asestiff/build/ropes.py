@@ -8,7 +8,7 @@ from ..cell import reduced_cell
 __all__ = ["delaunay_ropes"]
 
 
-def delaunay_ropes(positions, cell, dim, images=1):
+def delaunay_ropes(positions, cell, dim, images=1, halo=0.3):
     """Edges of the periodic Delaunay triangulation, each once, with image shifts.
 
     The centres are wrapped into the *reduced* cell (the same lattice with
@@ -20,6 +20,21 @@ def delaunay_ropes(positions, cell, dim, images=1):
     ``images=1`` this is valid when the reduced cell is not much thinner than
     a few mean spacings (true for the paper's N ~ 1000 boxes).
 
+    Only the images within ``halo`` (in fractional units of the reduced cell)
+    of the central cell are triangulated first: 1.6^dim instead of 3^dim
+    copies at the default 0.3 (3D N = 1000: 4 100 points instead of 27 000,
+    0.07 s instead of 0.83 s of the sample's 1.5 s). The result is kept
+    only if it is certain to be the same: every simplex with a vertex in the
+    central cell must have its circumsphere inside the halo, where every
+    point is present, so that it is empty in the full periodic set too (the
+    Delaunay test of a simplex sees only the points inside its sphere); these
+    simplices then cover a neighbourhood of each central vertex and so are
+    its whole star. Otherwise (small or thin cells) the full set of images is
+    triangulated. ``halo=None`` always takes the full set. For centres in
+    general position (grown packings) both give the same ropes to the bit;
+    for degenerate ones (lattices: co-spherical centres) either is a valid
+    Delaunay triangulation, not necessarily the same one.
+
     Parameters
     ----------
     positions : (N, 3) float
@@ -27,6 +42,8 @@ def delaunay_ropes(positions, cell, dim, images=1):
     dim : {2, 3}
     images : int
         Layers of periodic images around the central cell (>= 1).
+    halo : float or None
+        Width of the first attempt's layer of images, in (0, ``images``).
 
     Returns
     -------
@@ -39,6 +56,8 @@ def delaunay_ropes(positions, cell, dim, images=1):
     """
     if int(images) < 1:
         raise ValueError(f"images must be >= 1, got {images}")
+    if halo is not None and not 0 < float(halo) < int(images):
+        raise ValueError(f"halo must lie in (0, images = {int(images)}) or be None, got {halo}")
     x = np.asarray(positions, dtype=float)[:, :dim]
     h = np.asarray(cell, dtype=float)[:dim, :dim]
     n = len(x)
@@ -51,22 +70,17 @@ def delaunay_ropes(positions, cell, dim, images=1):
     grid = np.array(np.meshgrid(*[layer] * dim, indexing="ij")).reshape(dim, -1).T
     # Central image first so that indices < n are the originals.
     grid = grid[np.argsort(np.any(grid != 0, axis=1), kind="stable")]
-    pts = np.concatenate([(frac + g) @ reduced for g in grid])
-    tri = Delaunay(pts)
-    simplices = tri.simplices
-    a, b = np.triu_indices(dim + 1, k=1)
-    edges = np.concatenate([simplices[:, [p, q]] for p, q in zip(a, b)])
-    edges = edges[(edges[:, 0] < n) | (edges[:, 1] < n)]
-    i, j = edges[:, 0] % n, edges[:, 1] % n
-    si, sj = grid[edges[:, 0] // n], grid[edges[:, 1] // n]
-    shift = sj - si
-    # Canonical orientation i < j; an edge seen from both ends is then one key.
-    swap = i > j
-    i2 = np.where(swap, j, i)
-    j2 = np.where(swap, i, j)
-    shift = np.where(swap[:, None], -shift, shift)
-    keys = np.concatenate([i2[:, None], j2[:, None], shift], axis=1)
-    keys = np.unique(keys, axis=0)
+    # (particle, image) of every point; the halo's points are a subset of them.
+    particle = np.tile(np.arange(n), len(grid))
+    image = np.repeat(np.arange(len(grid)), n)
+    keys = None
+    if halo is not None:
+        inside = np.all((frac[particle] + grid[image] >= -halo)
+                        & (frac[particle] + grid[image] < 1 + halo), axis=1)
+        keys = _periodic_edges(frac, reduced, grid, particle[inside], image[inside], n,
+                               halo=float(halo))
+    if keys is None:
+        keys = _periodic_edges(frac, reduced, grid, particle, image, n)
     if np.any(keys[:, 0] == keys[:, 1]):
         raise ValueError("cell: box too small for a periodic Delaunay triangulation")
     ropes = keys[:, :2].astype(np.int64)
@@ -76,3 +90,52 @@ def delaunay_ropes(positions, cell, dim, images=1):
     shifts[:, :dim] = wrapped_shift
     vec = x[ropes[:, 1]] - x[ropes[:, 0]] + wrapped_shift @ h
     return ropes, shifts, np.linalg.norm(vec, axis=1)
+
+
+def _periodic_edges(frac, reduced, grid, particle, image, n, halo=None):
+    """Sorted unique ``(i, j, shift)`` rows (i ≤ j, shift in the reduced basis) of the
+    Delaunay edges with an end in the central cell, from the points ``(frac[particle] +
+    grid[image]) @ reduced`` (the first n: the central cell's, in order). With ``halo``,
+    None unless every simplex with a central vertex has its circumsphere inside
+    [−halo, 1 + halo)^dim (fractional), the region all of whose points are given."""
+    dim = reduced.shape[0]
+    pts = (frac[particle] + grid[image]) @ reduced
+    simplices = Delaunay(pts).simplices
+    if halo is not None:
+        central = simplices[np.any(simplices < n, axis=1)]
+        if not _spheres_inside(pts[central], reduced, -halo, 1 + halo):
+            return None
+    a, b = np.triu_indices(dim + 1, k=1)
+    edges = np.concatenate([simplices[:, [p, q]] for p, q in zip(a, b)])
+    edges = edges[(edges[:, 0] < n) | (edges[:, 1] < n)]
+    i, j = particle[edges[:, 0]], particle[edges[:, 1]]
+    shift = grid[image[edges[:, 1]]] - grid[image[edges[:, 0]]]
+    # Canonical orientation i < j; an edge seen from both ends is then one key.
+    swap = i > j
+    i2 = np.where(swap, j, i)
+    j2 = np.where(swap, i, j)
+    shift = np.where(swap[:, None], -shift, shift)
+    keys = np.concatenate([i2[:, None], j2[:, None], shift], axis=1)
+    return np.unique(keys, axis=0)
+
+
+def _spheres_inside(vertices, reduced, lo, hi):
+    """Whether the circumsphere of every simplex, (S, dim + 1, dim) Cartesian vertices,
+    lies inside the region lo ≤ fractional coordinate ≤ hi of the basis ``reduced``
+    (rows), with a margin for round-off."""
+    origin = vertices[:, 0]
+    edge = vertices[:, 1:] - origin[:, None]
+    # Circumcentre c = origin + u: 2 e_k · u = |e_k|² for every edge e_k.
+    rhs = 0.5 * np.einsum("ska,ska->sk", edge, edge)
+    try:
+        u = np.linalg.solve(edge, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:  # a flat simplex: no certificate
+        return False
+    radius = np.linalg.norm(u, axis=1)
+    centre = (origin + u) @ np.linalg.inv(reduced)
+    # Distance between the lattice planes of fractional coordinate a: 1/|column a of inv|.
+    spacing = 1.0 / np.linalg.norm(np.linalg.inv(reduced), axis=0)
+    room = np.minimum(centre - lo, hi - centre) * spacing
+    size = np.abs(reduced).sum()
+    ok = np.isfinite(radius) & np.all(room > radius[:, None] * (1 + 1e-9) + 1e-12 * size, axis=1)
+    return bool(np.all(ok))
