@@ -227,8 +227,7 @@ class UniaxialCompression:
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
                  memory=5, coarsen=4, refine_search="bisect", certain=False,
-                 settle_iter=5_000_000, bracket=True, predictor=False, trajectory=None,
-                 logfile=None):
+                 settle_iter=5_000_000, bracket=True, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
         d_eps = finite_float(d_eps, "d_eps")
@@ -259,8 +258,6 @@ class UniaxialCompression:
             raise ValueError(f"certain must be True or False, got {certain!r}")
         if not isinstance(bracket, (bool, np.bool_)):
             raise ValueError(f"bracket must be True or False, got {bracket!r}")
-        if not isinstance(predictor, (bool, np.bool_)):
-            raise ValueError(f"predictor must be True or False, got {predictor!r}")
         if not finite_float(decide_safety, "decide_safety") >= 1:
             raise ValueError(f"decide_safety must be >= 1, got {decide_safety}")
         if not (isinstance(decide, (bool, np.bool_))
@@ -287,7 +284,6 @@ class UniaxialCompression:
         self.certain = bool(certain)
         self.settle_iter = int(settle_iter)
         self.bracket = bool(bracket)
-        self.predictor = bool(predictor)
         calc = atoms.calc
         longest = float(np.max(calc.lambda_c * calc.rest_lengths)) if len(calc.rest_lengths) else 1.0
         self._k_min = calc.mu / longest
@@ -310,14 +306,13 @@ class UniaxialCompression:
                 f"decide={self.decide}, decide_safety={self.decide_safety}, "
                 f"floppy_fraction={self.floppy_fraction}, refine_search={self.refine_search!r}, "
                 f"certain={self.certain}, settle_iter={self.settle_iter}, "
-                f"bracket={self.bracket}, predictor={self.predictor})")
+                f"bracket={self.bracket})")
 
     # -- one state -------------------------------------------------------------------
 
-    def _relax(self, eps, settle=False, nonaffine=None):
-        """Strain to ε (from the current state, plus the predicted ``nonaffine`` change of the
-        fractional coordinates), relax, and measure (:meth:`_measure`)."""
-        self.path.strain(eps, nonaffine=nonaffine)
+    def _relax(self, eps, settle=False):
+        """Strain to ε (from the current state), relax, and measure (:meth:`_measure`)."""
+        self.path.strain(eps)
         return self._measure(eps, self._relax_here(decide=True), settle)
 
     def _relax_here(self, decide=True, steps=None):
@@ -427,13 +422,6 @@ class UniaxialCompression:
 
     # -- refinement --------------------------------------------------------------------
 
-    def _secant(self, state_a, state_b, t):
-        """``t`` × the nonaffine change from state a to b; None without ``predictor``, and
-        until ε_c is found (the floppy path keeps 0.6's affine steps; module docstring)."""
-        if not self.predictor or self._seeking_eps_c or state_a is None or state_b is None:
-            return None
-        return t * self.path.nonaffine_change(state_a, state_b)
-
     def _refine(self, saved, eps_lo, eps_hi, test, n_sub, lo_rec=None, what="transition"):
         """First point of the grid ε_lo + (ε_hi − ε_lo) k/n_sub, k = 1..n_sub, passing ``test``.
 
@@ -451,9 +439,6 @@ class UniaxialCompression:
         """
         main = self.path
         sub = main.copy()
-        # The states at the bracket's ends: a trial starts from the lower one moved
-        # along their secant (``predictor``).
-        lo_state, hi_state = saved, main.save()
         sub.restore(saved)
         records = []
         reasons = []
@@ -483,15 +468,14 @@ class UniaxialCompression:
                 k = (lo + hi) // 2 if self.refine_search == "bisect" else lo + 1
                 before = sub.save()
                 # Every trial decides the refined value: made certain (certain=True).
-                rec = self._relax(eps_lo + (eps_hi - eps_lo) * k / n_sub, settle=self.certain,
-                                  nonaffine=self._secant(lo_state, hi_state, (k - lo) / (hi - lo)))
+                rec = self._relax(eps_lo + (eps_hi - eps_lo) * k / n_sub, settle=self.certain)
                 records.append(rec)
                 reasons.append(self._reason(rec, what))
                 if test(rec):
-                    hi, hi_state = k, sub.save()
+                    hi = k
                     sub.restore(before)  # back to the state at lo
                 else:
-                    lo, lo_state = k, sub.save()
+                    lo = k
             if self.bracket and lo == 0 and lo_rec is not None:
                 # The state at ε_lo is the lower end of the bracket: it decides too.
                 if self.certain and not lo_rec["certain"]:
@@ -515,7 +499,6 @@ class UniaxialCompression:
         self._seeking_eps_c = True  # no decided-state stops until ε_c is known
         prev_state = self.path.save()
         prev_eps = 0.0
-        older_state = older_eps = None  # the coarse step before prev_state, for the predictor
         after_jam = None
         k = 0  # strain in units of d_eps
         k_max = int(np.floor(self.eps_max / self.d_eps + 1e-9))
@@ -528,9 +511,7 @@ class UniaxialCompression:
             eps = k * self.d_eps
             # With certain=True a state that may be ε_c (every state until it is
             # found) is relaxed until its classification is certain.
-            secant = (None if older_state is None else
-                      self._secant(older_state, prev_state, (eps - prev_eps) / (prev_eps - older_eps)))
-            rec = self._relax(eps, settle=self.certain and self._seeking_eps_c, nonaffine=secant)
+            rec = self._relax(eps, settle=self.certain and self._seeking_eps_c)
             if self.eps_j_coarse is None and self._jammed(rec):
                 rec = self._settle(rec)  # the first jammed state decides ε_j
             records.append(rec)
@@ -572,7 +553,6 @@ class UniaxialCompression:
                 after_jam += 1
             if after_jam is not None and after_jam >= self.steps_after_jamming:
                 break
-            older_state, older_eps = prev_state, prev_eps
             prev_state = self.path.save()
             prev_eps = eps
         # 'stop' (how each relaxation ended) stays in the log: string arrays do not store.

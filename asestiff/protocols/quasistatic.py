@@ -113,45 +113,14 @@ class QuasistaticPath:
         """Volume (area in 2D) of the current cell."""
         return cell_volume(self.atoms.cell.array, self.dim)
 
-    def strain(self, eps, gamma=0.0, nonaffine=None):
+    def strain(self, eps, gamma=0.0):
         """Set the strain to (ε, γ) from the reference cell, moving the current state affinely
-        (inclusion centres affinely and anchors rigidly).
-
-        ``nonaffine`` : (N, 3) float, optional
-            A change of the fractional coordinates added after the affine step
-            (positions move by ``nonaffine @ cell`` of the new cell): a predictor
-            of the step's nonaffine displacement, e.g. ``t ×``
-            :meth:`nonaffine_change` of two earlier states (the secant of the
-            path). Systems without rigid bodies only.
-        """
-        if nonaffine is not None:
-            if self.rigid is not None:
-                raise ValueError("nonaffine: not supported for systems with rigid bodies")
-            nonaffine = np.asarray(nonaffine, dtype=float)
-            if nonaffine.shape != (len(self.atoms), 3) or not np.all(np.isfinite(nonaffine)):
-                raise ValueError(f"nonaffine must be a finite ({len(self.atoms)}, 3) array, "
-                                 f"got shape {nonaffine.shape}")
+        (inclusion centres affinely and anchors rigidly)."""
         if self.rigid is not None:
             self.rigid.apply_strain(eps, gamma, reference_cell=self.reference_cell)
         else:
             apply_strain(self.atoms, eps, gamma, reference_cell=self.reference_cell)
-            if nonaffine is not None:
-                self.atoms.positions += nonaffine @ self.atoms.cell.array
         self.eps, self.gamma = float(eps), float(gamma)
-
-    def nonaffine_change(self, state_a, state_b):
-        """(N, 3) change of the fractional coordinates from state a to state b (:meth:`save`).
-
-        The affine part of a strain change leaves fractional coordinates
-        unchanged, so this is the nonaffine displacement between the two
-        states in units of the cell; along each periodic axis it is taken to
-        the nearest image (a wrap between the states moves a particle by a whole
-        lattice vector; the states must lie less than half a cell apart).
-        """
-        frac = [state[0] @ np.linalg.inv(state[1]) for state in (state_a, state_b)]
-        change = frac[1] - frac[0]
-        change[:, : self.dim] -= np.rint(change[:, : self.dim])
-        return change
 
     def optimizer(self, **kwargs):
         """A fresh :class:`asestiff.LBFGS` over the path's degrees of freedom."""
