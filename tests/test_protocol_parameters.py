@@ -30,6 +30,16 @@ BASE = dict(d_eps=-0.02, coarsen=1)
 #: jamming law, slack).
 PINS = {0: (-0.06, -0.30), 1: (-0.04, -0.28), 2: (-0.04, -0.30)}
 
+#: ε_j of seeds 0 and 1 depends on the CPU the kernels are compiled for: numba
+#: vectorizes the reassociated reductions for the host, so the last bits of every
+#: relaxation differ between instruction sets, and the jamming of these 80 disks
+#: comes out one step apart. Measured (asestiff 0.6.4, 2026-12-18): the Xeon of the
+#: pins above −0.30, −0.28; AMD EPYC (znver3) and NUMBA_CPU_NAME=haswell or skylake
+#: (AVX2) −0.28, −0.30; NUMBA_CPU_NAME=generic (SSE2) −0.30, −0.30. ε_c and seed 2's
+#: ε_j are the same on all of them, so those stay exact; for seeds 0 and 1 ε_j must
+#: be one of the two values.
+CPU_DEPENDENT_EPS_J = {0: (-0.28, -0.30), 1: (-0.28, -0.30)}
+
 
 @functools.lru_cache(maxsize=None)
 def _run(seed=0, **kwargs):
@@ -48,7 +58,8 @@ def test_critical_strain_pins(seed):
     comp = _run(seed)
     eps_c, eps_j = PINS[seed]
     assert comp.eps_c == pytest.approx(eps_c, abs=1e-12)
-    assert comp.eps_j == pytest.approx(eps_j, abs=1e-12)
+    allowed = CPU_DEPENDENT_EPS_J.get(seed, (eps_j,))
+    assert any(comp.eps_j == pytest.approx(e, abs=1e-12) for e in allowed), comp.eps_j
 
 
 def test_energy_threshold_moves_eps_c():
@@ -78,14 +89,22 @@ def test_floppy_fraction_changes_the_relaxations():
 
 
 def test_repulsion_share_moves_eps_j():
-    """H_rep/H rises from ~0.002 to ~0.97 within one step at jamming here (asestiff
-    0.4's sample; 0.3's rose from ~0.06): a share of 0.001 puts ε_j one step earlier;
-    ε_c is unchanged."""
-    default, low = _run(), _run(repulsion_share=0.001)
-    assert low.eps_j == pytest.approx(default.eps_j + 0.02, abs=1e-12)
-    assert low.eps_c == default.eps_c
-    k = int(np.argmax(np.isclose(low.steps["eps"], low.eps_j)))
-    assert 0.001 < low.steps["repulsion_fraction"][k] <= 0.5
+    """H_rep/H rises from ~0.002 to ~0.97 within one step at jamming in these samples: a
+    share of 0.001 puts ε_j at most one step earlier, never later, and ε_c is unchanged.
+    Which seeds move depends on the CPU (``CPU_DEPENDENT_EPS_J``: on the pins' Xeon
+    seed 0, on AVX2 seeds 1 and 2), so all three are run and one must move."""
+    moved = 0
+    for seed in sorted(PINS):
+        default, low = _run(seed), _run(seed, repulsion_share=0.001)
+        assert low.eps_c == default.eps_c
+        steps = round((low.eps_j - default.eps_j) / BASE["d_eps"])
+        assert steps in (0, -1) and low.eps_j == pytest.approx(
+            default.eps_j + steps * BASE["d_eps"], abs=1e-12)
+        if steps:
+            moved += 1
+            k = int(np.argmax(np.isclose(low.steps["eps"], low.eps_j)))
+            assert 0.001 < low.steps["repulsion_fraction"][k] <= 0.5
+    assert moved >= 1
 
 
 @pytest.mark.parametrize("after", [0, 3])
