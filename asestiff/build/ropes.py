@@ -23,7 +23,7 @@ def delaunay_ropes(positions, cell, dim, images=1, halo=0.3):
     Only the images within ``halo`` (in fractional units of the reduced cell)
     of the central cell are triangulated first: 1.6^dim instead of 3^dim
     copies at the default 0.3 (3D N = 1000: 4 100 points instead of 27 000,
-    0.07 s instead of 0.83 s of the sample's 1.5 s). The result is kept
+    0.12 s instead of 0.9-1.0 s; ``benchmarks/ropes.py``). The result is kept
     only if it is certain to be the same: every simplex with a vertex in the
     central cell must have its circumsphere inside the halo, where every
     point is present, so that it is empty in the full periodic set too (the
@@ -70,17 +70,17 @@ def delaunay_ropes(positions, cell, dim, images=1, halo=0.3):
     grid = np.array(np.meshgrid(*[layer] * dim, indexing="ij")).reshape(dim, -1).T
     # Central image first so that indices < n are the originals.
     grid = grid[np.argsort(np.any(grid != 0, axis=1), kind="stable")]
-    # (particle, image) of every point; the halo's points are a subset of them.
+    # Every point: its particle, the offset of its image, its fractional coordinates.
     particle = np.tile(np.arange(n), len(grid))
-    image = np.repeat(np.arange(len(grid)), n)
+    offset = np.repeat(grid, n, axis=0)
+    points = frac[particle] + offset
     keys = None
     if halo is not None:
-        inside = np.all((frac[particle] + grid[image] >= -halo)
-                        & (frac[particle] + grid[image] < 1 + halo), axis=1)
-        keys = _periodic_edges(frac, reduced, grid, particle[inside], image[inside], n,
-                               halo=float(halo))
+        inside = np.all((points >= -halo) & (points < 1 + halo), axis=1)
+        keys = _periodic_edges(points[inside] @ reduced, particle[inside], offset[inside], n,
+                               reduced, halo=float(halo))
     if keys is None:
-        keys = _periodic_edges(frac, reduced, grid, particle, image, n)
+        keys = _periodic_edges(points @ reduced, particle, offset, n, reduced)
     if np.any(keys[:, 0] == keys[:, 1]):
         raise ValueError("cell: box too small for a periodic Delaunay triangulation")
     ropes = keys[:, :2].astype(np.int64)
@@ -92,14 +92,14 @@ def delaunay_ropes(positions, cell, dim, images=1, halo=0.3):
     return ropes, shifts, np.linalg.norm(vec, axis=1)
 
 
-def _periodic_edges(frac, reduced, grid, particle, image, n, halo=None):
+def _periodic_edges(pts, particle, offset, n, reduced, halo=None):
     """Sorted unique ``(i, j, shift)`` rows (i ≤ j, shift in the reduced basis) of the
-    Delaunay edges with an end in the central cell, from the points ``(frac[particle] +
-    grid[image]) @ reduced`` (the first n: the central cell's, in order). With ``halo``,
-    None unless every simplex with a central vertex has its circumsphere inside
-    [−halo, 1 + halo)^dim (fractional), the region all of whose points are given."""
+    Delaunay edges with an end in the central cell, from the Cartesian points ``pts``
+    (the first n: the central cell's, in order), which are images ``offset`` of
+    ``particle``. With ``halo``, None unless every simplex with a central vertex has its
+    circumsphere inside [−halo, 1 + halo)^dim (fractional), the region all of whose
+    points are given."""
     dim = reduced.shape[0]
-    pts = (frac[particle] + grid[image]) @ reduced
     simplices = Delaunay(pts).simplices
     if halo is not None:
         central = simplices[np.any(simplices < n, axis=1)]
@@ -109,7 +109,7 @@ def _periodic_edges(frac, reduced, grid, particle, image, n, halo=None):
     edges = np.concatenate([simplices[:, [p, q]] for p, q in zip(a, b)])
     edges = edges[(edges[:, 0] < n) | (edges[:, 1] < n)]
     i, j = particle[edges[:, 0]], particle[edges[:, 1]]
-    shift = grid[image[edges[:, 1]]] - grid[image[edges[:, 0]]]
+    shift = offset[edges[:, 1]] - offset[edges[:, 0]]
     # Canonical orientation i < j; an edge seen from both ends is then one key.
     swap = i > j
     i2 = np.where(swap, j, i)
