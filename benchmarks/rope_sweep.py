@@ -15,6 +15,7 @@ the table is computed from the database.
                                     [--cases 3d 2d] [--seeds 0] [--only-table]
     python benchmarks/rope_sweep.py --fig2b-estimate     # time of the whole Fig. 2b
     python benchmarks/rope_sweep.py --compare A.db B.db  # two sweeps, same samples
+    python benchmarks/rope_sweep.py --profile A.db       # a sweep's time by step
 """
 
 import argparse
@@ -197,6 +198,44 @@ def compare(db_a, db_b):
                 print(f"b not certain: {k} {why}")
 
 
+def profile(db):
+    """Where a sweep's time went, by step of the protocol, from its rows.
+
+    Per (dim, φ0, λ_c), the mean seconds per sample: the packing
+    (``seconds_packing``), the coarse steps before ε_c, the ε_c step, the coarse
+    steps between ε_c and ε_j, the jamming step, the steps after it (per-step
+    ``seconds``), and the rest of the row's time (the refinements' trials, the
+    bracket's lower end made certain, the bookkeeping); then the totals and shares.
+    """
+    parts = ("packing", "before eps_c", "eps_c step", "eps_c->eps_j", "eps_j step", "after",
+             "rest")
+    groups = {}
+    for r in read_rows(db):
+        if r.get("model", "rope") != "rope" or r.get("eps_c_coarse") is None:
+            continue
+        eps, sec = r["data"]["eps"], r["data"]["seconds"]
+        e_c, e_j = r["eps_c_coarse"], r.get("eps_j_coarse", -np.inf)
+        near = (lambda a, b: np.isclose(a, b, rtol=0, atol=1e-9))
+        steps = [sec[(eps > e_c) & ~near(eps, e_c)].sum(), sec[near(eps, e_c)].sum(),
+                 sec[(eps < e_c) & (eps > e_j) & ~near(eps, e_c) & ~near(eps, e_j)].sum(),
+                 sec[near(eps, e_j)].sum(), sec[(eps < e_j) & ~near(eps, e_j)].sum()]
+        packing = r.get("seconds_packing", 0.0)
+        row = [packing, *steps, r["seconds"] - packing - sum(steps)]
+        groups.setdefault((r["dim"], r["phi0"], r["lambda_c"]), []).append(row)
+    if not groups:
+        raise SystemExit(f"no rope-model rows with an eps_c in {db}")
+    print(f"{'dim':>3} {'phi0':>5} {'lambda':>6} {'n':>3} {'s/sample':>9} "
+          + " ".join(f"{p:>12}" for p in parts))
+    total = np.zeros(len(parts))
+    for key, rows in sorted(groups.items()):
+        rows = np.array(rows)
+        total += rows.sum(axis=0)
+        print(f"{key[0]:3d} {key[1]:5.2f} {key[2]:6.2f} {len(rows):3d} "
+              f"{rows.sum(axis=1).mean():9.1f} " + " ".join(f"{v:12.1f}" for v in rows.mean(axis=0)))
+    print(f"all {sum(len(v) for v in groups.values())} samples: {total.sum():.0f} s; "
+          + ", ".join(f"{p} {v:.0f} s ({v / total.sum():.0%})" for p, v in zip(parts, total)))
+
+
 def _protocol_json(protocol):
     from asestiff.store import canonical_json
     return canonical_json(protocol)
@@ -241,11 +280,16 @@ def main(argv=None):
     parser.add_argument("--compare", nargs=2, metavar=("DB_A", "DB_B"),
                         help="paired comparison of two sweeps on the same samples "
                              "(e.g. a Fig. 2b database made by two versions)")
+    parser.add_argument("--profile", default=None, metavar="DB",
+                        help="where a sweep's time went, by step of the protocol")
     parser.add_argument("--fig2b-estimate", default=None, metavar="PROTOCOL_JSON",
                         help='e.g. \'{"d_eps": -0.01, "refine": 4, "coarsen": 4}\'')
     args = parser.parse_args(argv)
     if args.compare:
         compare(*args.compare)
+        return 0
+    if args.profile:
+        profile(args.profile)
         return 0
     if args.fig2b_estimate:
         fig2b_estimate(args.db, json.loads(args.fig2b_estimate), args.workers)
