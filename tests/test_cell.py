@@ -326,8 +326,6 @@ def _same_ropes(a, b):
 def test_delaunay_ropes_halo_gives_the_full_triangulation(dim, n, gamma):
     """The halo's triangulation, when its certificate holds, is the full one, to the bit;
     when it does not (few particles, thin cells) the full set of images is taken."""
-    if dim == 3 and n == 20:
-        pytest.skip("too small for a periodic 3D triangulation with one layer of images")
     atoms = random_packing(dim, n, 0.5, n + 7)
     apply_strain(atoms, -0.2, gamma)
     full = delaunay_ropes(atoms.positions, atoms.cell.array, dim, halo=None)
