@@ -132,9 +132,10 @@ def _spheres_inside(vertices, reduced, lo, hi):
     except np.linalg.LinAlgError:  # a flat simplex: no certificate
         return False
     radius = np.linalg.norm(u, axis=1)
-    centre = (origin + u) @ np.linalg.inv(reduced)
+    inverse = np.linalg.inv(reduced)
+    centre = (origin + u) @ inverse
     # Distance between the lattice planes of fractional coordinate a: 1/|column a of inv|.
-    spacing = 1.0 / np.linalg.norm(np.linalg.inv(reduced), axis=0)
+    spacing = 1.0 / np.linalg.norm(inverse, axis=0)
     room = np.minimum(centre - lo, hi - centre) * spacing
     size = np.abs(reduced).sum()
     ok = np.isfinite(radius) & np.all(room > radius[:, None] * (1 + 1e-9) + 1e-12 * size, axis=1)
