@@ -50,9 +50,9 @@ def evaluation_table(atoms, repeat=200):
     f = np.zeros_like(x)
     vir = np.zeros((3, 3))
     rows = [
-        ("bonds", len(bonds[0]), timed(lambda: pair_terms_3d(x, *bonds[:5], bonds[5], True, f, vir), repeat)),
-        ("bends", len(bends[0]), timed(lambda: bend_terms_3d(x, *bends, True, f, vir), repeat)),
-        ("repulsion", len(pairs[0]), timed(lambda: pair_terms_3d(x, *pairs[:5], pairs[5], True, f, vir), repeat)),
+        ("bonds", len(bonds[0]), timed(lambda: pair_terms_3d(x, *bonds[:5], bonds[5], True, f, vir, True), repeat)),
+        ("bends", len(bends[0]), timed(lambda: bend_terms_3d(x, *bends, True, f, vir, True), repeat)),
+        ("repulsion", len(pairs[0]), timed(lambda: pair_terms_3d(x, *pairs[:5], pairs[5], True, f, vir, True), repeat)),
     ]
     filt = RigidBodyFilter(atoms)
     obj = LBFGS(filt)._obj

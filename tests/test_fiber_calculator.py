@@ -303,3 +303,21 @@ def test_set_then_evaluate_matches_a_fresh_calculator(dim, change):
                                 p["mu"], p["kappa"], p["mu_R"], calc.inclusions)
     for part in ("energy_stretch", "energy_bend", "energy_repulsion"):
         assert calc.results[part] == pytest.approx(ref[part], rel=REF_RTOL), part
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_optimizer_kernel_is_the_calculator_to_the_bit(dim, seed):
+    """Bonds, bends and repulsion: the compiled loop's energy and gradient (no virial)
+    equal the calculator's energy and −forces exactly."""
+    from asestiff.kernels.relax import energy_gradient
+
+    atoms = loaded_network(dim, seed)
+    calc = atoms.calc
+    x_nc = np.ascontiguousarray(atoms.positions[:, :dim])
+    out = calc.evaluate(x_nc, atoms.cell.array)
+    assert out["energy_bend"] > 0 and out["n_active"][0] > 0
+    terms = calc.verlet.ensure(x_nc, atoms.cell.array)
+    g = np.empty(x_nc.size)
+    energy = energy_gradient(x_nc.ravel().copy(), dim, *terms, g)
+    assert energy == out["energy"]
+    assert np.array_equal(g.reshape(-1, dim), -out["forces"])

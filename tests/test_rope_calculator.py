@@ -482,3 +482,34 @@ def test_verlet_lists_follow_moves_of_half_a_skin(dim):
     assert atoms.get_potential_energy() == pytest.approx(0.5 * (1 - ell / sigma) ** 2,
                                                          rel=ANALYTIC_RTOL)
     assert atoms.calc.n_list_builds == builds
+
+
+def _loop_energy_gradient(atoms):
+    """Energy and gradient of the compiled optimizer loop's kernel (no virial) at ``atoms``."""
+    from asestiff.kernels.relax import energy_gradient
+
+    calc = atoms.calc
+    dim = 3 if atoms.pbc[2] else 2
+    x_nc = np.ascontiguousarray(atoms.positions[:, :dim])
+    terms = calc.verlet.ensure(x_nc, atoms.cell.array)
+    g = np.empty(x_nc.size)
+    return energy_gradient(x_nc.ravel().copy(), dim, *terms, g), g.reshape(-1, dim)
+
+
+@given(dim=st.sampled_from([2, 3]), seed=st.integers(0, 2**32 - 1), n=st.integers(2, 40),
+       phi=st.floats(0.2, 1.2), tilt=st.floats(0.0, 0.5), gamma=st.floats(-1.0, 1.0),
+       box_offsets=st.integers(0, 5), log_mu=st.floats(-5.0, 0.0),
+       lambda_c=st.floats(0.8, 1.5), rope_factor=st.floats(0.0, 3.0))
+def test_optimizer_kernel_is_the_calculator_to_the_bit(dim, seed, n, phi, tilt, gamma,
+                                                       box_offsets, log_mu, lambda_c,
+                                                       rope_factor):
+    """The compiled loop skips the virial (asestiff 0.6.5); energy and forces stay the
+    calculator's exactly, so relaxations are unchanged bit for bit."""
+    atoms = _random_case(dim, seed, n, phi, tilt, gamma, box_offsets, log_mu, lambda_c,
+                         rope_factor)
+    assume(atoms is not None)
+    x_nc = np.ascontiguousarray(atoms.positions[:, :dim])
+    out = atoms.calc.evaluate(x_nc, atoms.cell.array)
+    energy, gradient = _loop_energy_gradient(atoms)
+    assert energy == out["energy"]
+    assert np.array_equal(gradient, -out["forces"])

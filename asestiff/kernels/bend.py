@@ -129,7 +129,7 @@ def _segments_2d(x_nc, c, a, b, offa_tc, offb_tc, t):
 
 @njit(cache=True)
 def bend_terms_3d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_forces, f_nc,
-                  virial_cc):
+                  virial_cc, want_virial):
     """Energy (and optionally forces and virial) of a list of bends, 3D.
 
     Parameters
@@ -146,6 +146,9 @@ def bend_terms_3d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
     want_forces : bool
     f_nc, virial_cc : (N, 3), (3, 3) float
         Forces and Σ (∂E/∂d) ⊗ d are *added* here.
+    want_virial : bool
+        False leaves ``virial_cc`` untouched (the optimizer's loop); energy
+        and forces are the same to the bit.
 
     Returns
     -------
@@ -210,16 +213,17 @@ def bend_terms_3d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
         f_nc[c, 2] += euz + evz
         # Scalar accumulators (an array here is reloaded after every force store,
         # which may alias it).
-        w00 += eux * ux + evx * vx
-        w11 += euy * uy + evy * vy
-        w22 += euz * uz + evz * vz
-        w01 += eux * uy + evx * vy
-        w10 += euy * ux + evy * vx
-        w02 += eux * uz + evx * vz
-        w20 += euz * ux + evz * vx
-        w12 += euy * uz + evy * vz
-        w21 += euz * uy + evz * vy
-    if want_forces:
+        if want_virial:
+            w00 += eux * ux + evx * vx
+            w11 += euy * uy + evy * vy
+            w22 += euz * uz + evz * vz
+            w01 += eux * uy + evx * vy
+            w10 += euy * ux + evy * vx
+            w02 += eux * uz + evx * vz
+            w20 += euz * ux + evz * vx
+            w12 += euy * uz + evy * vz
+            w21 += euz * uy + evz * vy
+    if want_forces and want_virial:
         virial_cc[0, 0] += w00
         virial_cc[1, 1] += w11
         virial_cc[2, 2] += w22
@@ -234,7 +238,7 @@ def bend_terms_3d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
 
 @njit(cache=True)
 def bend_terms_2d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_forces, f_nc,
-                  virial_cc):
+                  virial_cc, want_virial):
     """As :func:`bend_terms_3d` for (N, 2) positions."""
     nt = c_t.shape[0]
     # The three passes of bend_terms_3d (the angles vectorized).
@@ -280,11 +284,12 @@ def bend_terms_2d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
         f_nc[b, 1] -= evy
         f_nc[c, 0] += eux + evx
         f_nc[c, 1] += euy + evy
-        w00 += eux * ux + evx * vx
-        w11 += euy * uy + evy * vy
-        w01 += eux * uy + evx * vy
-        w10 += euy * ux + evy * vx
-    if want_forces:
+        if want_virial:
+            w00 += eux * ux + evx * vx
+            w11 += euy * uy + evy * vy
+            w01 += eux * uy + evx * vy
+            w10 += euy * ux + evy * vx
+    if want_forces and want_virial:
         virial_cc[0, 0] += w00
         virial_cc[1, 1] += w11
         virial_cc[0, 1] += 0.5 * (w01 + w10)
@@ -293,11 +298,11 @@ def bend_terms_2d(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_fo
 
 
 def bend_terms(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_forces, f_nc,
-               virial_cc):
+               virial_cc, want_virial=True):
     """Dispatch to :func:`bend_terms_2d` or :func:`bend_terms_3d` by ``x_nc.shape[1]``."""
     kernel = bend_terms_3d if x_nc.shape[1] == 3 else bend_terms_2d
     return kernel(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, want_forces, f_nc,
-                  virial_cc)
+                  virial_cc, want_virial)
 
 
 @njit(cache=True)

@@ -42,7 +42,8 @@ _HASH_MULT = np.uint64(0x9E3779B97F4A7C15)
 
 
 @njit(cache=True)
-def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc):
+def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc,
+                  want_virial):
     """Energy (and optionally forces and virial) of one list of central terms, 3D.
 
     Parameters
@@ -63,7 +64,11 @@ def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, v
     f_nc : (N, 3) float
         Forces are *added* here.
     virial_cc : (3, 3) float
-        Σ φ'(ℓ) d ⊗ d / ℓ is *added* here.
+        Σ φ'(ℓ) d ⊗ d / ℓ is *added* here (if ``want_forces`` and ``want_virial``).
+    want_virial : bool
+        False skips the virial: the optimizer's loop needs energy and forces
+        only, and the six accumulations are ~15 % of an evaluation (3D,
+        rope-stretched state); energy and forces are the same to the bit.
 
     Returns
     -------
@@ -107,13 +112,14 @@ def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, v
             f_nc[j, 0] -= fx
             f_nc[j, 1] -= fy
             f_nc[j, 2] -= fz
-            vxx += fx * dx
-            vyy += fy * dy
-            vzz += fz * dz
-            vxy += fx * dy
-            vxz += fx * dz
-            vyz += fy * dz
-    if want_forces:
+            if want_virial:
+                vxx += fx * dx
+                vyy += fy * dy
+                vzz += fz * dz
+                vxy += fx * dy
+                vxz += fx * dz
+                vyz += fy * dz
+    if want_forces and want_virial:
         virial_cc[0, 0] += vxx
         virial_cc[1, 1] += vyy
         virial_cc[2, 2] += vzz
@@ -127,7 +133,8 @@ def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, v
 
 
 @njit(cache=True)
-def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc):
+def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc,
+                  want_virial):
     """As :func:`pair_terms_3d` for (N, 2) positions (2D, no third coordinate)."""
     energy = 0.0
     n_active = 0
@@ -158,10 +165,11 @@ def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, v
             f_nc[i, 1] += fy
             f_nc[j, 0] -= fx
             f_nc[j, 1] -= fy
-            vxx += fx * dx
-            vyy += fy * dy
-            vxy += fx * dy
-    if want_forces:
+            if want_virial:
+                vxx += fx * dx
+                vyy += fy * dy
+                vxy += fx * dy
+    if want_forces and want_virial:
         virial_cc[0, 0] += vxx
         virial_cc[1, 1] += vyy
         virial_cc[0, 1] += vxy
@@ -169,10 +177,12 @@ def pair_terms_2d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, v
     return energy, n_active, signature
 
 
-def pair_terms(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc):
+def pair_terms(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc,
+               want_virial=True):
     """Dispatch to :func:`pair_terms_2d` or :func:`pair_terms_3d` by ``x_nc.shape[1]``."""
     kernel = pair_terms_3d if x_nc.shape[1] == 3 else pair_terms_2d
-    return kernel(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc)
+    return kernel(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, virial_cc,
+                  want_virial)
 
 
 @njit(cache=True)

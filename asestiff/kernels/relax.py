@@ -44,23 +44,24 @@ def energy_gradient(x, dim, pairs, bonds, bends, g):
     # Forces accumulate in g itself (one pass to zero, one to negate; no temporary).
     f = g.reshape((n, dim))
     f[:] = 0.0
+    # No virial: an optimizer needs none, and its accumulation is ~15 % of an evaluation.
     vir = np.zeros((dim, dim))
     if dim == 2:
         e = pair_terms_2d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
-                          f, vir)[0]
+                          f, vir, False)[0]
         e += pair_terms_2d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
-                           f, vir)[0]
+                           f, vir, False)[0]
         if bends[0].shape[0] > 0:
             e += bend_terms_2d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
-                               bends[6], True, f, vir)
+                               bends[6], True, f, vir, False)
     else:
         e = pair_terms_3d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
-                          f, vir)[0]
+                          f, vir, False)[0]
         e += pair_terms_3d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
-                           f, vir)[0]
+                           f, vir, False)[0]
         if bends[0].shape[0] > 0:
             e += bend_terms_3d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
-                               bends[6], True, f, vir)
+                               bends[6], True, f, vir, False)
     for a in range(n * dim):
         g[a] = -g[a]
     return e
