@@ -67,8 +67,8 @@ def pair_terms_3d(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, want_forces, f_nc, v
         Σ φ'(ℓ) d ⊗ d / ℓ is *added* here (if ``want_forces`` and ``want_virial``).
     want_virial : bool
         False skips the virial: the optimizer's loop needs energy and forces
-        only, and the six accumulations are ~15 % of an evaluation (3D,
-        rope-stretched state); energy and forces are the same to the bit.
+        only, and the accumulations were 5–20 % of its evaluation
+        (``benchmarks/evaluation.py``); energy and forces are the same to the bit.
 
     Returns
     -------

@@ -44,7 +44,8 @@ def energy_gradient(x, dim, pairs, bonds, bends, g):
     # Forces accumulate in g itself (one pass to zero, one to negate; no temporary).
     f = g.reshape((n, dim))
     f[:] = 0.0
-    # No virial: an optimizer needs none, and its accumulation is ~15 % of an evaluation.
+    # No virial: an optimizer needs none, and its accumulation was 5-20 % of an evaluation
+    # (benchmarks/evaluation.py); energy and forces are unchanged to the bit.
     vir = np.zeros((dim, dim))
     if dim == 2:
         e = pair_terms_2d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
