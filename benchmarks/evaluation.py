@@ -9,7 +9,8 @@ in CPU time, best of 7 rounds of ``--reps`` calls on the same lists (the two
 taking turns within a round):
 
 * ``loop``: :func:`~asestiff.kernels.relax.energy_gradient` as the loop calls it;
-* ``with virial``: the same kernels with ``want_virial=True`` (0.6.4's loop);
+* ``with virial``: :func:`~asestiff.kernels.relax.energy_gradient_virial` with
+  ``want_virial=True``, the same kernels accumulating V·σ too (what 0.6.4's loop did);
 * their ratio, and whether energy and gradient are the same to the bit.
 
 Run:  python benchmarks/evaluation.py [--cases 3d-phi0.7 ...] [--reps 2000]
@@ -21,14 +22,11 @@ import sys
 import time
 
 import numpy as np
-from numba import njit
 
 sys.path.insert(0, os.path.dirname(__file__))
 
 from asestiff import LBFGS, apply_strain, fiber_network  # noqa: E402
-from asestiff.kernels.bend import bend_terms_2d, bend_terms_3d  # noqa: E402
-from asestiff.kernels.central import pair_terms_2d, pair_terms_3d  # noqa: E402
-from asestiff.kernels.relax import energy_gradient  # noqa: E402
+from asestiff.kernels.relax import energy_gradient, energy_gradient_virial  # noqa: E402
 from minimizers import CASES, FMAX  # noqa: E402
 
 
@@ -46,35 +44,6 @@ def best_interleaved(calls, reps, rounds=7):
                 call()
             best[k] = min(best[k], (time.process_time() - t) / reps)
     return best
-
-
-@njit(cache=True)
-def energy_gradient_with_virial(x, dim, pairs, bonds, bends, g, vir):
-    """:func:`energy_gradient` as in asestiff 0.6.4: the virial accumulated into ``vir``."""
-    n = x.shape[0] // dim
-    xn = x.reshape((n, dim))
-    f = g.reshape((n, dim))
-    f[:] = 0.0
-    vir[:] = 0.0
-    if dim == 2:
-        e = pair_terms_2d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
-                          f, vir, True)[0]
-        e += pair_terms_2d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
-                           f, vir, True)[0]
-        if bends[0].shape[0] > 0:
-            e += bend_terms_2d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
-                               bends[6], True, f, vir, True)
-    else:
-        e = pair_terms_3d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
-                          f, vir, True)[0]
-        e += pair_terms_3d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
-                           f, vir, True)[0]
-        if bends[0].shape[0] > 0:
-            e += bend_terms_3d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
-                               bends[6], True, f, vir, True)
-    for a in range(n * dim):
-        g[a] = -g[a]
-    return e
 
 
 def fiber_case(L=10):
@@ -107,11 +76,11 @@ def main(argv=None):
         terms = calc.verlet.ensure(x.reshape(-1, dim), atoms.cell.array)
         g, g_vir, vir = np.empty_like(x), np.empty_like(x), np.zeros((dim, dim))
         e = energy_gradient(x, dim, *terms, g)
-        e_vir = energy_gradient_with_virial(x, dim, *terms, g_vir, vir)
+        e_vir = energy_gradient_virial(x, dim, *terms, g_vir, vir, True)
         same = e == e_vir and np.array_equal(g, g_vir)
         loop, with_virial = best_interleaved(
             [lambda: energy_gradient(x, dim, *terms, g),
-             lambda: energy_gradient_with_virial(x, dim, *terms, g_vir, vir)], args.reps)
+             lambda: energy_gradient_virial(x, dim, *terms, g_vir, vir, True)], args.reps)
         n_terms = terms[0][0].shape[0] + terms[1][0].shape[0] + terms[2][0].shape[0]
         print(f"{name:<26} {n_terms:6d} {loop * 1e6:8.1f} {with_virial * 1e6:15.1f} "
               f"{with_virial / loop:6.2f} {'same' if same else 'DIFFER':>8}")

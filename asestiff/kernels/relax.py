@@ -30,42 +30,54 @@ from .rigid import generalized_forces, rigid_positions
 from .bend import bend_terms_2d, bend_terms_3d
 from .central import pair_terms_2d, pair_terms_3d
 
-__all__ = ["lbfgs_iterations", "energy_gradient", "objective", "identity_map", "row_norm_max", "CONVERGED", "TARGET", "MAX_ITER",
+__all__ = ["lbfgs_iterations", "energy_gradient", "energy_gradient_virial", "objective", "identity_map", "row_norm_max", "CONVERGED", "TARGET", "MAX_ITER",
            "REBUILD", "CHECK", "LS_FAILED", "NONFINITE"]
 
 CONVERGED, TARGET, MAX_ITER, REBUILD, CHECK, LS_FAILED, NONFINITE = range(7)
 
 
 @njit(cache=True)
-def energy_gradient(x, dim, pairs, bonds, bends, g):
-    """Total energy at flat ``x``; the gradient (= −forces, flat) is written to ``g``."""
+def energy_gradient_virial(x, dim, pairs, bonds, bends, g, virial, want_virial):
+    """Total energy at flat ``x``; the gradient (= −forces, flat) is written to ``g``.
+
+    With ``want_virial`` the virial V·σ (dim, dim) is *added* into ``virial``
+    (:mod:`asestiff.kernels.central`); energy and gradient do not depend on it,
+    to the bit.
+    """
     n = x.shape[0] // dim
     xn = x.reshape((n, dim))
     # Forces accumulate in g itself (one pass to zero, one to negate; no temporary).
     f = g.reshape((n, dim))
     f[:] = 0.0
-    # No virial: an optimizer needs none, and its accumulation was 5-20 % of an evaluation
-    # (benchmarks/evaluation.py); energy and forces are unchanged to the bit.
-    vir = np.zeros((dim, dim))
     if dim == 2:
         e = pair_terms_2d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
-                          f, vir, False)[0]
+                          f, virial, want_virial)[0]
         e += pair_terms_2d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
-                           f, vir, False)[0]
+                           f, virial, want_virial)[0]
         if bends[0].shape[0] > 0:
             e += bend_terms_2d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
-                               bends[6], True, f, vir, False)
+                               bends[6], True, f, virial, want_virial)
     else:
         e = pair_terms_3d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
-                          f, vir, False)[0]
+                          f, virial, want_virial)[0]
         e += pair_terms_3d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
-                           f, vir, False)[0]
+                           f, virial, want_virial)[0]
         if bends[0].shape[0] > 0:
             e += bend_terms_3d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
-                               bends[6], True, f, vir, False)
+                               bends[6], True, f, virial, want_virial)
     for a in range(n * dim):
         g[a] = -g[a]
     return e
+
+
+@njit(cache=True)
+def energy_gradient(x, dim, pairs, bonds, bends, g):
+    """Total energy at flat ``x``; the gradient (= −forces, flat) is written to ``g``.
+
+    The optimizer's evaluation: no virial (an optimizer needs none, and its
+    accumulation was 5-20 % of an evaluation, ``benchmarks/evaluation.py``).
+    """
+    return energy_gradient_virial(x, dim, pairs, bonds, bends, g, np.zeros((dim, dim)), False)
 
 
 def identity_map(dim):
