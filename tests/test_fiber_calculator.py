@@ -309,7 +309,7 @@ def test_set_then_evaluate_matches_a_fresh_calculator(dim, change):
 def test_optimizer_kernel_is_the_calculator_to_the_bit(dim, seed):
     """Bonds, bends and repulsion: the compiled loop's energy and gradient (no virial)
     equal the calculator's energy and −forces exactly."""
-    from asestiff.kernels.relax import energy_gradient
+    from asestiff.kernels.relax import energy_gradient, energy_gradient_virial
 
     atoms = loaded_network(dim, seed)
     calc = atoms.calc
@@ -321,3 +321,9 @@ def test_optimizer_kernel_is_the_calculator_to_the_bit(dim, seed):
     energy = energy_gradient(x_nc.ravel().copy(), dim, *terms, g)
     assert energy == out["energy"]
     assert np.array_equal(g.reshape(-1, dim), -out["forces"])
+    # With the virial asked for: the calculator's virial, and nothing else moves.
+    virial, g_virial = np.zeros((dim, dim)), np.empty(x_nc.size)
+    assert energy_gradient_virial(x_nc.ravel().copy(), dim, *terms, g_virial, virial,
+                                  True) == energy
+    assert np.array_equal(g_virial, g)
+    assert np.array_equal(virial, out["virial"]) and np.abs(virial).max() > 0
