@@ -50,7 +50,7 @@ def pair_search_parts(atoms, skin, reps):
     geometry = calc.geometry(atoms.cell.array, dim)
     reduced = geometry.reduced[0]
     radii = np.ascontiguousarray(calc.radii, dtype=float)
-    nb, table_bin, table_shift = geometry.layout(2.0 * radii.max() + skin, len(x))
+    nb, reach, table_bin, table_shift = geometry.layout(2.0 * radii.max() + skin, len(x))
     order, count, _, w, img = neighbors._bin_particles(x, reduced, nb)
     cap = 8 * len(x) + 16
     buffers = (np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64),
@@ -58,7 +58,7 @@ def pair_search_parts(atoms, skin, reps):
 
     def fill():
         return neighbors._fill_pairs(w, img, order, count, table_bin, table_shift, reduced,
-                                     radii, skin, *buffers)
+                                     radii, skin, nb[-1], 2 * reach[-1] + 1, *buffers)
 
     npairs = fill()
     if npairs > cap:

@@ -99,6 +99,27 @@ def test_a_buffer_overflow_is_refilled(dim):
         x, cell, cutoff, 0.0)
 
 
+
+@settings(max_examples=15, deadline=None)
+@given(dim=st.sampled_from([2, 3]), seed=st.integers(0, 2**31 - 1), tilt=st.floats(0.0, 0.4),
+       bins_last=st.integers(3, 7))
+def test_rows_of_bins_give_the_documented_order(dim, seed, tilt, bins_last):
+    # Boxes several cutoffs long along the last axis: away from its boundary the search
+    # scans rows of consecutive bins as one range, next to it bin by bin.
+    rng = np.random.default_rng(seed)
+    cutoff = rng.uniform(0.3, 0.5, 150 if dim == 3 else 80)
+    rc = 2.0 * cutoff.max() + 0.3
+    lengths = np.full(dim, 3.2 * rc)
+    lengths[-1] = (bins_last + 0.5) * rc
+    cell = np.diag(lengths)
+    cell[1, 0] = tilt * lengths[1]
+    x = rng.uniform(-1.0, 2.0, (len(cutoff), dim)) @ cell
+    nb, reach = bin_layout(cell, rc, len(x))
+    assert nb[-1] >= 2 * reach[-1] + 1  # some bins are interior rows
+    i, j, shift = pair_search(x, cell, cutoff, 0.3)
+    assert [(a, b) + tuple(s) for a, b, s in zip(i, j, shift)] == reference_pairs(
+        x, cell, cutoff, 0.3)
+
 def offsets_in_order(shift, cell):
     """``shift @ cell`` summed the documented way: per entry from 0.0, over k in order."""
     out = np.empty(shift.shape)

@@ -249,9 +249,9 @@ class CellGeometry:
     def layout(self, rc, n):
         """Bin layout of a search with cutoff ``rc`` over ``n`` particles in the reduced cell.
 
-        Returns ``(nb, table_bin, table_shift)``: the bins per axis of
-        :func:`asestiff.kernels.neighbors.bin_layout` (which raises for a cell
-        too thin for ``rc``) and the neighbour-bin table of
+        Returns ``(nb, reach, table_bin, table_shift)``: the bins per axis and
+        bins scanned per side of :func:`asestiff.kernels.neighbors.bin_layout`
+        (which raises for a cell too thin for ``rc``) and the neighbour-bin table of
         :func:`asestiff.kernels.neighbors._bin_table`, kept for the few
         cutoffs one cell sees (a table over 2^18 entries, 8 MiB, is rebuilt
         each time instead).
@@ -261,7 +261,7 @@ class CellGeometry:
         if out is None:
             nb, reach = bin_layout(self.reduced[0], rc, n)
             table_bin, table_shift = _bin_table(nb, reach)
-            out = (nb, table_bin, table_shift)
+            out = (nb, reach, table_bin, table_shift)
             if table_bin.size <= 1 << 18:
                 if len(self._layouts) >= 8:
                     self._layouts.clear()

@@ -193,8 +193,8 @@ class RopeCalculator(StiffCalculator):
         self.image_flags = flags
         reduced, transform, identity, reduced_inv, _ = geometry.reduced
         check_fractional_range(x_nc, reduced_inv)
-        nb, table_bin, table_shift = geometry.layout(sigma_max + skin, len(x_nc))
-        i_p, j_p, shift_red = _pair_search_table(x_nc, reduced, self.radii, skin, nb,
+        nb, reach, table_bin, table_shift = geometry.layout(sigma_max + skin, len(x_nc))
+        i_p, j_p, shift_red = _pair_search_table(x_nc, reduced, self.radii, skin, nb, reach,
                                                  table_bin, table_shift)
         if identity:
             off_pc = _shift_offsets(shift_red, geometry.h)

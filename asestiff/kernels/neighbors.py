@@ -184,12 +184,12 @@ def _pair_search(x_nc, cell, cutoff_n, skin, nb, reach):
     particle in bin order) and a counting sort restores the order.
     """
     table_bin, table_shift = _bin_table(nb, reach)
-    return _pair_search_table(x_nc, cell, cutoff_n, skin, nb, table_bin, table_shift)
+    return _pair_search_table(x_nc, cell, cutoff_n, skin, nb, reach, table_bin, table_shift)
 
 
 @njit(cache=True)
-def _pair_search_table(x_nc, cell, cutoff_n, skin, nb, table_bin, table_shift):
-    """:func:`_pair_search` with the neighbour-bin table of :func:`_bin_table` given.
+def _pair_search_table(x_nc, cell, cutoff_n, skin, nb, reach, table_bin, table_shift):
+    """:func:`_pair_search` with the neighbour-bin table of :func:`_bin_table(nb, reach)` given.
 
     The table depends on the bin layout only, so a caller that searches one
     cell many times (the Verlet list) builds it once.
@@ -205,7 +205,8 @@ def _pair_search_table(x_nc, cell, cutoff_n, skin, nb, table_bin, table_shift):
         key_p = np.empty(cap, np.int64)
         shift_pc = np.empty((cap, dim), np.int64)
         npairs = _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell,
-                             cutoff_n, skin, owner_p, other_p, key_p, shift_pc)
+                             cutoff_n, skin, nb[dim - 1], 2 * reach[dim - 1] + 1,
+                             owner_p, other_p, key_p, shift_pc)
         if npairs <= cap:
             return _order_pairs(owner_p, other_p, key_p, shift_pc, npairs, n)
         cap = npairs
@@ -364,7 +365,7 @@ def _odometer(digits, base):
 
 @njit(cache=True)
 def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff_n, skin,
-                owner_p, other_p, key_p, shift_pc):
+                nb_last, span_last, owner_p, other_p, key_p, shift_pc):
     """Pairs into the buffers while they fit; returns how many there are.
 
     Each pair is met once, from the particle earlier in bin order (sorted
@@ -372,6 +373,13 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
     owner, the smaller particle index (as the pair vector's origin), with
     ``key_p`` = (owner's scan offset) × N + (other's sorted index): the
     order the owner's own scan would have met it in (:func:`_order_pairs`).
+
+    ``nb_last`` bins along the last axis, ``span_last`` scanned offsets along
+    it (2 reach + 1, the fastest index of the table's offsets). Away from
+    that axis's periodic boundary the ``span_last`` bins of one row of
+    offsets are consecutive, in sorted order too, under one shift: they are
+    scanned as one range of particles (a third of the bin pairs in 3D; the
+    same pairs, distances and keys as bin by bin).
     """
     n, dim = w_nc.shape
     cap = owner_p.shape[0]
@@ -390,32 +398,41 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
         if dim == 3:
             wz[a] = w_nc[o, 2]
         cs_n[a] = cutoff_n[o]
+    bin_a = np.empty(n, np.int64)  # the bin of each particle in sorted order
+    for b in range(nbins):
+        for a in range(count[b], count[b + 1]):
+            bin_a[a] = b
+    reach_last = span_last // 2
     npairs = 0
     toff = np.empty(dim)
-    # Bin pair by bin pair (the offset's shift and Cartesian offset once per pair of
-    # bins, not per particle); the distances are computed as (w_j − w_i) + offset,
-    # as the search always has, so borderline pairs stay as they were.
+    # Range by range (a row of bins, or one bin; the shift and Cartesian offset once
+    # per range, not per particle); the distances are computed as (w_j − w_i) +
+    # offset, as the search always has, so borderline pairs stay as they were.
     for b0 in range(nbins):
         first, last = count[b0], count[b0 + 1]
         if first == last:
             continue
-        for t in range(total):
-            nbin = table_bin[b0, t]
-            lo, hi = count[nbin], count[nbin + 1]
+        # Rows only away from the last axis's boundary (none if nb_last < span_last).
+        bl = b0 % nb_last
+        width = span_last if reach_last <= bl < nb_last - reach_last else 1
+        for tr in range(0, total, width):
+            # Offsets tr .. tr + width - 1: bins nbin .. nbin + width - 1, one shift.
+            nbin = table_bin[b0, tr]
+            lo, hi = count[nbin], count[nbin + width]
             if hi <= first or lo == hi:
                 continue
             positive = False
             zero = True
             for k in range(dim):
-                if zero and table_shift[b0, t, k] != 0:
+                if zero and table_shift[b0, tr, k] != 0:
                     zero = False
-                    positive = table_shift[b0, t, k] > 0
+                    positive = table_shift[b0, tr, k] > 0
             t0 = t1 = t2 = 0.0  # a zero shift's offset, 0.0 + (±0.0) = +0.0: most bin pairs
             if not zero:
                 for c in range(dim):
                     acc = 0.0
                     for k in range(dim):
-                        acc += table_shift[b0, t, k] * cell[k, c]
+                        acc += table_shift[b0, tr, k] * cell[k, c]
                     toff[c] = acc
                 t0 = toff[0]
                 t1 = toff[1]
@@ -443,6 +460,7 @@ def _fill_pairs(w_nc, img_nc, order, count, table_bin, table_shift, cell, cutoff
                     rcut = ri + cs_n[cc]
                     if r2 < rcut * rcut:
                         if npairs < cap:
+                            t = tr + bin_a[cc] - nbin  # the scan offset of cc's bin
                             # Back to unwrapped positions: w = x - img @ cell.
                             i = order[a]
                             j = order[cc]
