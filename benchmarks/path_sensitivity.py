@@ -73,7 +73,8 @@ def summary(records):
         dim, size, phi0, lam, seed = r["key"]
         notes = [f"{q} {r['ref_' + q]:+.3f} -> {r[q]:+.3f}" for q in ("eps_c", "eps_j")
                  if _moved(r[q], r["ref_" + q]) and None not in (r[q], r["ref_" + q])]
-        certain = "certain" if r["eps_c_certain"] and r["eps_j_certain"] else "NOT certain"
+        reached = [r[q + "_certain"] for q in ("eps_c", "eps_j") if r[q] is not None]
+        certain = "certain" if all(reached) else "NOT certain"
         print(f"  dim {dim} N {size} phi0 {phi0:.3f} lambda_c {lam:.2f} seed {seed}: "
               f"{'; '.join(notes) or 'same'} ({certain})")
     signed = [r["eps_j"] - r["ref_eps_j"] for r in moved_j if None not in (r["eps_j"], r["ref_eps_j"])]
