@@ -410,4 +410,10 @@ def read_trajectory(path, index=":"):
                 del frame.arrays["initial_charges"]
             for name, value in arrays.items():
                 frame.arrays[name] = np.asarray(value)
+            calc = frame.calc
+            if calc is not None and getattr(calc, "atoms", None) is not None:
+                # The frame's SinglePointCalculator compares the atoms with its copy
+                # (initial charges included): without this, dropping the charges
+                # would discard the stored energy, forces and stress.
+                calc.atoms = frame.copy()
     return frames

@@ -97,12 +97,18 @@ def test_frames_keep_results_info_and_arrays(sample, fmt, tmp_path):
         if fmt == "traj":  # ase gui colours by tension through the charges
             np.testing.assert_allclose(frame.get_initial_charges(), state["arrays"]["tension"],
                                        rtol=RESULTS_RTOL, atol=1e-300)
-    # read_trajectory: the same arrays in atoms.arrays for both formats.
+    # read_trajectory: the same arrays in atoms.arrays for both formats, and the
+    # frames' results kept (dropping the charges must not discard them).
     for frame, state in zip(read_trajectory(path), states):
         assert "arrays" not in frame.info and "initial_charges" not in frame.arrays
         for name in names:
             np.testing.assert_allclose(frame.arrays[name], state["arrays"][name],
                                        rtol=RESULTS_RTOL, atol=1e-300)
+        assert frame.get_potential_energy() == pytest.approx(state["energy"], rel=RESULTS_RTOL)
+        np.testing.assert_allclose(frame.get_forces(), state["forces"], rtol=RESULTS_RTOL,
+                                   atol=RESULTS_RTOL * np.abs(state["forces"]).max())
+        np.testing.assert_allclose(frame.get_stress(), state["stress"], rtol=RESULTS_RTOL,
+                                   atol=RESULTS_RTOL * np.abs(state["stress"]).max())
     assert read_trajectory(path, -1).info["step"] == 1
 
 

@@ -146,6 +146,31 @@ def test_reference_is_the_first_evaluation_or_set_reference(dim):
         atoms.calc.set_reference(unwrapped.positions[:, :dim])
 
 
+@pytest.mark.parametrize("model", ["rope", "fiber"])
+def test_builders_give_their_reference(dim, model):
+    """A sample wrapped before its first evaluation is the same sample: the
+    builders declare the positions their shifts were written for (some lie
+    outside the cell), so the first evaluation's are not taken instead."""
+    from asestiff import fiber_network, rope_packing
+
+    if model == "rope":
+        atoms = rope_packing(dim, n=60 if dim == 3 else 80, phi0=0.5, seed=1)
+        parts = ROPE_PARTS
+    else:
+        atoms = fiber_network(z=4.0, phi0=0.0, L=5 if dim == 3 else 10, dim=dim, seed=1)
+        parts = FIBER_PARTS
+    wrapped = atoms.copy()
+    wrapped.calc = atoms.calc.copy()
+    x0 = wrapped.positions.copy()
+    wrapped.wrap()
+    assert np.any(np.abs(wrapped.positions - x0) > 1e-6), "nothing was outside the cell"
+    for a in (atoms, wrapped):
+        apply_strain(a, -0.2, 0.3)  # an affine state with energy in every list
+    before = _results(atoms, parts)
+    assert before["energy"] > 0
+    _assert_same(_results(wrapped, parts), before, parts)
+
+
 def test_relaxation_after_a_wrap(dim):
     """asestiff.LBFGS (compiled loop) from wrapped positions reaches the same state."""
     atoms = rope_system(dim, n=30, seed=3, eps=-0.1, mu=0.05)

@@ -362,6 +362,9 @@ def attach_fiber_calculator(atoms, bonds, shifts, free, mu, kappa, mu_R=100.0,
     atoms.calc = FiberCalculator(bonds, rest_lengths, shifts=shifts, bend_pairs=pairs,
                                  rest_angles=rest_angles, mu=mu, kappa=kappa, mu_R=mu_R,
                                  inclusions=inclusions, n_atoms=len(atoms))
+    # The shifts are those of these positions (not all inside the cell): say so, or
+    # a wrap before the first evaluation would tie bonds to other images.
+    atoms.calc.set_reference(atoms)
     return atoms.calc
 
 

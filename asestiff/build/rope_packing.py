@@ -135,6 +135,9 @@ def rope_packing(dim, n=None, phi0=0.3, seed=0, lambda_c=1.0, mu=1e-5, mu_p=1.0,
     ropes, shifts, rest = delaunay_ropes(atoms.positions, atoms.cell.array, dim)
     atoms.calc = RopeCalculator(radii, ropes, rest, shifts, mu=mu, mu_p=mu_p,
                                 lambda_c=lambda_c)
+    # The shifts were written for these positions (some lie outside the cell): say
+    # so, or a wrap before the first evaluation would tie ropes to other images.
+    atoms.calc.set_reference(atoms)
     volume = cell_volume(atoms.cell.array, dim)
     atoms.info.update(dim=dim, phi0=phi0, seed=int(seed), lambda_c=float(lambda_c),
                       packing=record, volume0=volume)
