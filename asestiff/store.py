@@ -863,6 +863,9 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
         ``RuntimeWarning`` says how many were left out.
     by : sequence of str
         Keys that define a group (rows lacking one of them are grouped under None).
+        A group that pools rows of different ``n``, ``L``, ``protocol`` or
+        asestiff minor version (none of them in ``by``) is kept, with a
+        ``RuntimeWarning`` naming the keys to add.
     quantities : sequence of str
         Quantities to average; a row without the key (e.g. ε_c not reached within
         the strain range) counts as *not reached* and is left out of mean and sd.
@@ -922,4 +925,30 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
                  if any(m.get(k) is not None for k in TIME_KEYS)]
         record["seconds"] = float(sum(times)) if times else math.nan
         out.append(record)
+        mixed = _mixed_keys(members, by)
+        if mixed:
+            warnings.warn(f"summary: the group {dict(zip(by, values, strict=True))} pools rows "
+                          f"of different {', '.join(mixed)}; add "
+                          f"{' and '.join(repr(k) for k in mixed)} to `by` to keep them apart",
+                          RuntimeWarning, stacklevel=2)
     return out
+
+
+#: Row keys that a group of :func:`summary` should not pool unless asked to: another
+#: system size, protocol or minor version is another measurement.
+_SEPARATE = ("n", "L", "protocol", "version")
+
+
+def _mixed_keys(members, by):
+    """The keys of :data:`_SEPARATE` not in ``by`` on which ``members`` differ."""
+    mixed = []
+    for key in _SEPARATE:
+        if key in by:
+            continue
+        if key == "version":
+            values = {minor_version(m["version"]) for m in members if m.get("version")}
+        else:
+            values = {str(m[key]) for m in members if m.get(key) is not None}
+        if len(values) > 1:
+            mixed.append(key)
+    return mixed

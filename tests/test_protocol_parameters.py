@@ -114,3 +114,37 @@ def test_steps_after_jamming_and_eps_max(after):
     stopped = _run(eps_max=-0.2)
     assert stopped.steps["eps"][-1] == pytest.approx(-0.2) and stopped.eps_j is None
     np.testing.assert_allclose(np.diff(stopped.steps["eps"]), BASE["d_eps"])
+
+
+def test_logfile_takes_what_ase_optimizers_take(tmp_path, capsys):
+    """A path (appended to), '-' (stdout) or a file object; anything else is refused
+    at construction, naming the argument."""
+    path = tmp_path / "compress.log"
+    comp = UniaxialCompression(rope_packing(2, 80, 0.6, seed=0), logfile=str(path),
+                               **BASE).run()
+    lines = path.read_text().splitlines()
+    assert len(lines) == len(comp.steps["eps"]) and lines[0].startswith("eps")
+    UniaxialCompression(rope_packing(2, 80, 0.6, seed=0), logfile="-", **BASE).run()
+    assert capsys.readouterr().out.splitlines() == lines  # the same run, the same lines
+    atoms = rope_packing(2, 80, 0.6, seed=0)
+    with pytest.raises(ValueError, match="logfile"):
+        UniaxialCompression(atoms, logfile=3)
+    with pytest.raises(ValueError, match="logfile"):
+        UniaxialCompression(atoms, logfile=tmp_path / "missing" / "x.log")
+
+
+def test_bad_trajectory_is_refused_before_any_work(tmp_path):
+    atoms = rope_packing(2, 80, 0.6, seed=0)
+    for bad in (3, str(tmp_path / "c.pdb"), str(tmp_path / "missing" / "c.extxyz")):
+        with pytest.raises(ValueError, match="trajectory"):
+            UniaxialCompression(atoms, trajectory=bad)
+
+
+def test_run_is_once_per_instance():
+    """The atoms end past jamming and the attributes are that run's: a second
+    run() would start from there with the first run's transitions left set."""
+    comp = _run()
+    eps_c, eps_j = comp.eps_c, comp.eps_j
+    with pytest.raises(RuntimeError, match="already called"):
+        comp.run()
+    assert (comp.eps_c, comp.eps_j) == (eps_c, eps_j)

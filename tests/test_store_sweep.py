@@ -12,6 +12,8 @@ import collections
 import pickle
 import sys
 
+import warnings
+
 import numpy as np
 import pytest
 from ase import Atoms
@@ -170,6 +172,24 @@ def test_summary_groups_and_counts_not_reached():
     assert first["eps_j_mean"] == pytest.approx(-0.4)
     assert (second["count"], second["eps_c_reached"], second["eps_j_reached"]) == (1, 1, 0)
     assert np.isnan(second["eps_c_sd"]) and np.isnan(second["eps_j_mean"])
+
+
+def test_summary_warns_when_a_group_pools_other_sizes_protocols_or_versions():
+    """Another N, protocol or minor version is another measurement: pooled only
+    with a warning that names the key to group by."""
+    base = dict(dim=2, phi0=0.5, lambda_c=1.0, eps_c=-0.1, protocol="{}", version="0.6.6")
+    rows = [dict(base, n=100, seed=0), dict(base, n=100, seed=1)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert summary(rows)[0]["count"] == 2  # one size, protocol, version: no warning
+        assert summary(rows + [dict(base, n=100, seed=2, version="0.6.2")])[0]["count"] == 3
+    for other, key in ((dict(n=400), "'n'"), (dict(protocol='{"d_eps": -0.02}'), "'protocol'"),
+                       (dict(version="0.5.0"), "'version'")):
+        with pytest.warns(RuntimeWarning, match=f"add {key} to `by`"):
+            (group,) = summary(rows + [{**base, "n": 100, "seed": 2, **other}])
+        assert group["count"] == 3
+    by_n = summary(rows + [dict(base, n=400, seed=0)], by=("dim", "n", "phi0"))
+    assert [g["count"] for g in by_n] == [2, 1]
 
 
 # -- sweeps ------------------------------------------------------------------------------

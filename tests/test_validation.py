@@ -334,3 +334,15 @@ def test_points_and_lines_in_a_thin_3d_cell_are_not_called_2d():
         atoms = make_atoms(x, 1.5 * np.eye(3))
         atoms.calc = RopeCalculator(np.ones(len(x)), np.zeros((0, 2), int), [])
         assert atoms.get_potential_energy() > 0
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(seed=-1), "seed"), (dict(seed=1.5), "seed"), (dict(radii=-np.ones(20)), "radii"),
+    (dict(radii=np.ones(3)), "radii"), (dict(mu=-1.0), "mu"), (dict(mu_p=np.nan), "mu_p"),
+    (dict(growth_steps=0), "growth_steps"), (dict(dim=3, n=4), "n = 4")])
+def test_rope_packing_names_the_bad_argument(kwargs, name):
+    """Before the growth's work where it can (the calculator's own parameter checks)."""
+    args = dict(dim=2, n=20, phi0=0.5, seed=0)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=name):
+        rope_packing(**args)

@@ -3,6 +3,7 @@
 import numpy as np
 
 from ..calculators import RopeCalculator
+from ..calculators.base import as_float_array, integer_at_least
 from ..cell import cell_volume
 from .packing import default_radii, random_packing
 from .ropes import delaunay_ropes
@@ -95,7 +96,10 @@ def rope_packing(dim, n=None, phi0=0.3, seed=0, lambda_c=1.0, mu=1e-5, mu_p=1.0,
     ----------
     dim : {2, 3}
     n : int, optional
-        Particles; default 1000 (3D) or 900 (2D), the paper's sizes.
+        Particles; default 1000 (3D) or 900 (2D), the paper's sizes. At least
+        4, and enough that no particle is its own neighbour in the periodic
+        Delaunay triangulation (in 3D that fails for n ≤ 5 and for most
+        seeds at n = 6, 7; ``ValueError`` names ``n``).
     phi0 : float
         Initial volume (area) fraction, in (0, PHI_MAX[dim]].
     seed : int
@@ -127,12 +131,27 @@ def rope_packing(dim, n=None, phi0=0.3, seed=0, lambda_c=1.0, mu=1e-5, mu_p=1.0,
                          f"cannot reach an overlap-free packing near jamming), got {phi0}")
     if not lambda_c > 0:
         raise ValueError(f"lambda_c must be > 0, got {lambda_c}")
-    if int(growth_steps) < 1:
-        raise ValueError(f"growth_steps must be >= 1, got {growth_steps}")
-    radii = default_radii(dim, n) if radii is None else np.asarray(radii, dtype=float)
+    growth_steps = integer_at_least(growth_steps, "growth_steps", 1)
+    seed = integer_at_least(seed, "seed", 0)
+    if radii is None:
+        radii = default_radii(dim, n)
+    else:
+        radii = as_float_array(radii, "radii", (n,))
+        if np.any(radii <= 0):
+            raise ValueError("radii must be > 0")
+    # The calculator's own checks of mu, mu_p and lambda_c, before the growth's work.
+    RopeCalculator(radii, np.zeros((0, 2), np.int64), np.zeros(0), mu=mu, mu_p=mu_p,
+                   lambda_c=lambda_c)
     atoms = random_packing(dim, n, phi0, seed=seed, radii=radii)
-    record = grow_packing(atoms, radii, steps=int(growth_steps))
-    ropes, shifts, rest = delaunay_ropes(atoms.positions, atoms.cell.array, dim)
+    record = grow_packing(atoms, radii, steps=growth_steps)
+    try:
+        ropes, shifts, rest = delaunay_ropes(atoms.positions, atoms.cell.array, dim)
+    except ValueError as exc:
+        if "too small" not in str(exc):
+            raise
+        raise ValueError(f"n = {n} particles are too few for this seed: in the periodic "
+                         f"Delaunay triangulation a particle is its own neighbour across "
+                         f"the box (a rope to its own image); use more particles") from None
     atoms.calc = RopeCalculator(radii, ropes, rest, shifts, mu=mu, mu_p=mu_p,
                                 lambda_c=lambda_c)
     # The shifts were written for these positions (some lie outside the cell): say

@@ -89,7 +89,10 @@ to the reference's finer grid) at 1/24 (3D) and 1/15 (2D) of the reference's
 cost. Two samples per case only.
 """
 
+import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -126,6 +129,46 @@ def rope_tensions(atoms):
     per_particle = (np.bincount(i, tension, minlength=len(atoms))
                     + np.bincount(j, tension, minlength=len(atoms)))
     return length / calc.rest_lengths, tension, per_particle
+
+
+def _check_trajectory(trajectory):
+    """``trajectory`` as given, or ``ValueError`` naming it (before any work is done)."""
+    if trajectory is None:
+        return None
+    if not isinstance(trajectory, (str, os.PathLike)):
+        raise ValueError(f"trajectory must be a path (str or os.PathLike) or None, "
+                         f"got {type(trajectory).__name__}")
+    from ..trajectory import FORMATS
+
+    path = Path(trajectory)
+    if path.suffix.lower() not in FORMATS:
+        raise ValueError(f"trajectory path must end in {', '.join(sorted(FORMATS))}, "
+                         f"got {str(trajectory)!r}")
+    if not path.parent.is_dir():
+        raise ValueError(f"trajectory: directory {str(path.parent)!r} does not exist")
+    return trajectory
+
+
+def _check_logfile(logfile):
+    """``logfile`` as ASE's optimizers take it (None, '-', a path or a file), or ``ValueError``."""
+    if logfile is None or callable(getattr(logfile, "write", None)):
+        return logfile
+    if isinstance(logfile, (str, os.PathLike)):
+        if str(logfile) != "-" and not Path(logfile).parent.is_dir():
+            raise ValueError(f"logfile: directory {str(Path(logfile).parent)!r} does not exist")
+        return logfile
+    raise ValueError(f"logfile must be None, '-' (stdout), a path or a file object, "
+                     f"got {type(logfile).__name__}")
+
+
+def _open_logfile(logfile):
+    """(file, close) for :func:`_check_logfile`'s ``logfile``; close is None unless opened here."""
+    if logfile is None or callable(getattr(logfile, "write", None)):
+        return logfile, None
+    if str(logfile) == "-":
+        return sys.stdout, None
+    fd = open(logfile, "a")  # appended to, as ASE's optimizers do
+    return fd, fd.close
 
 
 class UniaxialCompression:
@@ -203,8 +246,9 @@ class UniaxialCompression:
         tension per particle; extxyz arrays, in ``.traj`` in
         ``info['arrays']``), and symbols that make ``ase gui`` draw the
         particles at their true sizes.
-    logfile : file, optional
-        One line per step (e.g. ``sys.stdout``).
+    logfile : file, str or path, optional
+        One line per step: a file object (e.g. ``sys.stdout``), ``'-'`` for
+        stdout, or a path (appended to, as by ASE's optimizers).
 
     Attributes (after :meth:`run`)
     ------------------------------
@@ -287,8 +331,8 @@ class UniaxialCompression:
         calc = atoms.calc
         longest = float(np.max(calc.lambda_c * calc.rest_lengths)) if len(calc.rest_lengths) else 1.0
         self._k_min = calc.mu / longest
-        self.trajectory = trajectory
-        self.logfile = logfile
+        self.trajectory = _check_trajectory(trajectory)
+        self.logfile = _check_logfile(logfile)
         self.reference_cell = atoms.info.get("reference_cell", atoms.cell.array.copy())
         self.path = QuasistaticPath(atoms, self.reference_cell, memory=self.memory)
         self.steps = None
@@ -491,10 +535,31 @@ class UniaxialCompression:
     # -- the run -------------------------------------------------------------------------
 
     def run(self):
-        """Compress step by step; returns self."""
+        """Compress step by step; returns self.
+
+        Once per instance: the run leaves the atoms compressed past jamming and
+        the attributes are its results, so a second call raises
+        ``RuntimeError`` (make a new :class:`UniaxialCompression` from a fresh
+        sample instead).
+        """
+        if self.steps is not None or getattr(self, "_running", False):
+            raise RuntimeError("UniaxialCompression.run() was already called: it compresses "
+                               "its atoms once (they are now past jamming); build a fresh "
+                               "sample and a new UniaxialCompression to run again")
+        self._running = True
         start = time.perf_counter()
+        log, close_log = _open_logfile(self.logfile)
+        try:
+            writer = self._open_trajectory()
+            return self._run(start, writer, log)
+        finally:
+            if close_log is not None:
+                close_log()
+            self._log_file = None
+
+    def _run(self, start, writer, log):
         atoms = self.atoms
-        writer = self._open_trajectory()
+        self._log_file = log
         records, self.refinements = [], []
         self._seeking_eps_c = True  # no decided-state stops until ε_c is known
         prev_state = self.path.save()
@@ -591,16 +656,15 @@ class UniaxialCompression:
     # -- output ----------------------------------------------------------------------------
 
     def _log(self, rec):
-        if self.logfile is None:
+        log = getattr(self, "_log_file", None)
+        if log is None or rec is None:
             return
-        if rec is None:
-            return
-        self.logfile.write(
+        log.write(
             f"eps {rec['eps']:7.3f}  H/V {rec['energy_density']:10.3e}  "
             f"rope {rec['rope_fraction']:5.3f}  rep {rec['repulsion_fraction']:5.3f}  "
             f"taut {rec['n_taut']:5d}  contacts {rec['n_contacts']:5d}  "
             f"nit {rec['nit']:6d}  {'ok' if rec['converged'] else 'NOT CONVERGED'}\n")
-        self.logfile.flush()
+        log.flush()
 
     def _open_trajectory(self):
         """One frame per coarse step through :class:`asestiff.trajectory.TrajectoryWriter`."""
