@@ -26,8 +26,12 @@ Topology
     A rope, bond or pair is ``(i, j, shift)`` with an integer lattice shift;
     its vector is ``d = x_j − x_i + shift @ cell`` and points from i to j.
     Because the shift counts lattice vectors, it stays right under any later
-    cell change. Positions are never wrapped by the library; pair searches
-    wrap internally.
+    cell change that moves the atoms with it (``set_cell(...,
+    scale_atoms=True)``, :func:`apply_strain`) and under a change of lattice
+    basis that leaves them in place (a Lees-Edwards flip γ → γ − 1, a cell
+    reduction; the calculators follow the basis,
+    :mod:`asestiff.calculators.base`). Positions are never wrapped by the
+    library; pair searches wrap internally.
 Stress
     ASE's convention: σ = (1/V) ∂E/∂ε (ε the symmetric strain), Voigt order
     xx, yy, zz, yz, xz, xy, tension positive. For a central pair energy

@@ -49,7 +49,11 @@ def test_relax_3d_packing_to_1e_minus_10(phi, jammed):
     assert res.nfev >= res.nit > 0
     # The atoms hold the relaxed state, and their cached results are right.
     e, f = _fresh_results(atoms)
-    assert atoms.get_potential_energy() == e == res.energy
+    assert atoms.get_potential_energy() == res.energy  # the optimizer's own last evaluation
+    # A fresh list holds the same terms in another order: its sum agrees to a few ulp,
+    # bitwise only where the host's vector reductions happen to pair them alike (not
+    # on AVX-512 znver5: 1 ulp apart).
+    assert e == pytest.approx(res.energy, rel=4 * np.finfo(float).eps, abs=0)
     assert _fmax(f) <= 1e-10
     # The cached forces come from the optimizer's Verlet list (built at an earlier
     # point), the fresh ones from a new list: the same contact terms (each
@@ -58,7 +62,7 @@ def test_relax_3d_packing_to_1e_minus_10(phi, jammed):
     np.testing.assert_allclose(atoms.get_forces(), f, rtol=0, atol=1e-16)
     if jammed:
         assert np.isfinite(e) and e / n > 1e-6
-        assert atoms.calc.get_property("energy_repulsion", atoms) == e
+        assert atoms.calc.get_property("energy_repulsion", atoms) == res.energy
     else:
         # Unjammed: the residual energy is what fmax = 1e-10 leaves, ~f²/k ≪ 1e-16.
         assert e / n < 1e-16

@@ -309,3 +309,92 @@ def test_a_restored_state_keeps_its_images():
     path.restore(state)
     assert atoms.get_potential_energy() == pytest.approx(e0, rel=ROUNDOFF_RTOL, abs=0)
     np.testing.assert_array_equal(atoms.calc.image_flags, 0)
+
+
+# -- changes of lattice basis ----------------------------------------------------------------
+
+def _basis_changes(dim):
+    """Integer unimodular R (rows of the new cell in the old ones): shears by whole rows,
+    as a Lees-Edwards flip makes, and a product of two."""
+    up = np.eye(dim, dtype=int)
+    up[dim - 1, 0] = 1
+    down = np.eye(dim, dtype=int)
+    down[dim - 1, 0] = -2
+    mixed = np.eye(dim, dtype=int)
+    mixed[0, 1] = 1
+    return {"up": up, "down": down, "mixed": mixed @ up}
+
+
+def _same_lattice(atoms, turn):
+    """The cell's rows replaced by ``turn @ rows``, the atoms left in place."""
+    dim = turn.shape[0]
+    cell = atoms.cell.array.copy()
+    cell[:dim, :dim] = turn @ cell[:dim, :dim]
+    atoms.set_cell(cell, scale_atoms=False)
+
+
+@pytest.mark.parametrize("model", ["rope", "fiber"])
+@pytest.mark.parametrize("turn", ["up", "down", "mixed"])
+def test_a_change_of_lattice_basis_changes_nothing(dim, model, turn):
+    """The same positions in the same lattice spanned by other rows: the same
+    energy, parts, forces, stress, Hessian and Ξ; rope and bond shifts in the new
+    rows give the same vectors; the basis is followed through wraps and back."""
+    if model == "rope":
+        atoms, before = _strained_ropes(dim, "both")
+        parts, shifts_of = ROPE_PARTS, atoms.calc.rope_shifts
+        pairs = atoms.calc.ropes
+    else:
+        atoms, before = _loaded_fiber(dim, "both")
+        parts, shifts_of = FIBER_PARTS, atoms.calc.bond_shifts
+        pairs = atoms.calc.bonds
+    calc = atoms.calc
+    hess0 = calc.get_hessian(atoms).toarray()
+    xi0, born0 = calc.nonaffine_force(atoms)
+
+    def vectors():
+        x, h = atoms.positions[:, :dim], atoms.cell.array[:dim, :dim]
+        return x[pairs[:, 1]] - x[pairs[:, 0]] + shifts_of(atoms) @ h
+
+    vec0 = vectors()
+    _same_lattice(atoms, _basis_changes(dim)[turn])
+    _assert_same(_results(atoms, parts), before, parts)
+    assert_close_scaled(calc.get_hessian(atoms).toarray(), hess0, ROUNDOFF_RTOL, "hessian")
+    xi1, born1 = calc.nonaffine_force(atoms)
+    assert_close_scaled(xi1, xi0, ROUNDOFF_RTOL, "Xi")
+    assert born1 == pytest.approx(born0, rel=ROUNDOFF_RTOL)
+    scale = np.abs(atoms.cell.array).max()
+    np.testing.assert_allclose(vectors(), vec0, rtol=0, atol=1e-12 * scale)
+    atoms.wrap()  # into the new cell: a move by lattice vectors of the new rows
+    _assert_same(_results(atoms, parts), before, parts)
+    np.testing.assert_allclose(vectors(), vec0, rtol=0, atol=1e-12 * scale)
+    _same_lattice(atoms, np.rint(np.linalg.inv(_basis_changes(dim)[turn])).astype(int))
+    _assert_same(_results(atoms, parts), before, parts)
+
+
+def test_a_lees_edwards_flip_continues_the_path(dim):
+    """Shear until the offset of the top row is one box length, flip the cell to the
+    rows of no shear: the same state as without the flip, also through relaxations
+    and copies."""
+    atoms, _ = _strained_ropes(dim, "compressed")
+    reference = atoms.cell.array.copy()
+    assert np.allclose(reference, np.diag(np.diag(reference)))  # orthogonal: rows flip
+    flipped = atoms.copy()
+    flipped.calc = atoms.calc.copy()
+    gamma = reference[0, 0] / reference[dim - 1, dim - 1]  # offset = one box length
+    for a in (atoms, flipped):
+        a.get_potential_energy()
+        apply_strain(a, 0.0, gamma, reference_cell=reference)
+        a.get_potential_energy()  # the flip is recognised against the last evaluation
+    flip = np.eye(dim, dtype=int)
+    flip[dim - 1, 0] = -1
+    _same_lattice(flipped, flip)
+    assert _results(flipped, ROPE_PARTS)["energy"] == pytest.approx(
+        atoms.get_potential_energy(), rel=ROUNDOFF_RTOL)
+    copy = flipped.copy()
+    copy.calc = flipped.calc.copy()  # the copy follows the flipped basis too
+    for a in (atoms, flipped, copy):
+        assert LBFGS(a).run(fmax=1e-10, steps=20_000)
+    e = atoms.get_potential_energy()
+    assert e > 0
+    for a in (flipped, copy):
+        assert a.get_potential_energy() == pytest.approx(e, rel=1e-8, abs=1e-16)

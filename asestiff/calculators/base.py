@@ -56,6 +56,27 @@ configuration its own :meth:`StiffCalculator.set_reference`. A cell change
 *without* scaling the atoms (``set_cell(..., scale_atoms=False)``) is such a
 displacement in fractional terms: for a particle m cells from the origin it
 moves s by about m times the relative change of the cell.
+
+Changes of lattice basis
+------------------------
+A cell that spans the same lattice with other rows, ``h' = R h`` with R an
+integer matrix of determinant ±1 (a Lees-Edwards flip: shear to γ = 1, then
+the rows of γ = 0 with ``scale_atoms=False``; a cell reduction), leaves the
+physics as it is, but not the fractional coordinates (s' = s R⁻¹) nor the
+meaning of a shift, which counts rows of h. The calculator keeps the
+topology's shifts and u in the reference's basis and the integer matrix
+B (h = B h_int, h_int the reference's rows carried along continuously): it
+evaluates every shift against h_int = B⁻¹ h and the flags on s B. B is
+updated when a list build sees more than :data:`_MOTION_RESIDUAL` of a
+lattice row of non-integer change in s B − u (no particle moves that much
+between builds) and the new rows are R times the last build's, R an integer
+unimodular matrix other than 1, under which the change becomes integer; a
+change that is not a change of basis is left to the assumption above. So a
+flip is recognised against the last evaluation: evaluate the sheared state
+before flipping its rows (the shear itself moves particles by up to a row).
+:meth:`StiffCalculator.internal_cell` and
+:meth:`StiffCalculator.shifts_in_cell` convert; ``rope_shifts`` and
+``bond_shifts`` return shifts in the rows of the current cell.
 """
 
 import numpy as np
@@ -72,6 +93,12 @@ __all__ = ["StiffCalculator", "VerletList", "CellGeometry", "empty_central", "em
            "finite_float", "integer_at_least",
            "positive_scalar", "as_index_array", "as_shift_array", "image_shifts",
            "perpendicular_widths"]
+
+
+#: Largest non-integer part of s − u (fractional coordinates since the last build)
+#: that the image flags take for motion; beyond it, a cell that is a change of
+#: lattice basis is looked for (module docstring).
+_MOTION_RESIDUAL = 0.25
 
 
 def as_float_array(value, name, shape=None):
@@ -362,6 +389,8 @@ class StiffCalculator(Calculator):
         self.verlet = VerletList(self._build_terms_checked, 0.3)
         self._s_ref = None
         self._s_unwrapped = None  # u of the module docstring: at the last build
+        self._h_unwrapped = None  # the cell of u, in the reference's lattice basis
+        self._basis = None  # B of the module docstring (None: the reference's basis)
         self._geometry = None  # CellGeometry of the last cell a list was built in
         self._checked_cell = None  # (cell, dim) that last passed _check_arrays
         #: (N, dim) int64 image flags of the last build of the term lists (module docstring).
@@ -374,6 +403,8 @@ class StiffCalculator(Calculator):
         self.verlet.invalidate()
         self._s_ref = None
         self._s_unwrapped = None
+        self._h_unwrapped = None
+        self._basis = None
         self.image_flags = None
 
     @property
@@ -442,25 +473,32 @@ class StiffCalculator(Calculator):
         dim = x_nc.shape[1]
         self._s_ref = x_nc @ np.linalg.inv(cell[:dim, :dim])
         self._s_unwrapped = self._s_ref.copy()
+        self._h_unwrapped = cell[:dim, :dim].copy()
+        self._basis = None
         self.image_flags = None
         self.reset()
         self.verlet.invalidate()
 
     def image_state(self):
-        """The image-flag tracking state (module docstring): a copy of (s_ref, u), or None
-        before the first build. A configuration saved with it can be restored with
-        :meth:`set_image_state` after the particles have moved on by any amount."""
+        """The image-flag tracking state (module docstring): a copy of (s_ref, u, the
+        cell of u, B), or None before the first build. A configuration saved with it
+        can be restored with :meth:`set_image_state` after the particles have moved on
+        by any amount."""
         if self._s_unwrapped is None:
             return None
-        return self._s_ref.copy(), self._s_unwrapped.copy()
+        return (self._s_ref.copy(), self._s_unwrapped.copy(),
+                None if self._h_unwrapped is None else self._h_unwrapped.copy(),
+                None if self._basis is None else self._basis.copy())
 
     def set_image_state(self, state):
         """Restore :meth:`image_state` (with the positions it was taken at); invalidates
         the lists and results. ``None`` (no state was taken) leaves the tracking as it is."""
         if state is None:
             return
-        s_ref, s_unwrapped = state
+        s_ref, s_unwrapped, h_unwrapped, basis = state
         self._s_ref, self._s_unwrapped = np.array(s_ref, float), np.array(s_unwrapped, float)
+        self._h_unwrapped = None if h_unwrapped is None else np.array(h_unwrapped, float)
+        self._basis = None if basis is None else np.array(basis, np.int64)
         self.image_flags = None
         self.reset()
         self.verlet.invalidate()
@@ -486,15 +524,62 @@ class StiffCalculator(Calculator):
         s_nc = x_nc @ inv
         if self._s_ref is None:
             self._s_ref = s_nc
+            self._h_unwrapped = np.linalg.inv(inv)
+            self._basis = None
         elif self._s_ref.shape != s_nc.shape:
             raise ValueError(f"x_nc: shape {x_nc.shape}, but the reference configuration of this "
                              f"calculator has shape {self._s_ref.shape}")
         if self._s_unwrapped is None:
             self._s_unwrapped = self._s_ref.copy()
-        flags = np.rint(s_nc - self._s_unwrapped)
+        s_int = s_nc if self._basis is None else s_nc @ self._basis
+        motion = s_int - self._s_unwrapped
+        flags = np.rint(motion)
+        if len(motion) and np.abs(motion - flags).max() > _MOTION_RESIDUAL:
+            changed = self._basis_change(s_nc, inv)
+            if changed is not None:
+                s_int, flags = changed
         if track:
-            self._s_unwrapped = s_nc - flags
+            self._s_unwrapped = s_int - flags
+            self._h_unwrapped = self.internal_cell(np.linalg.inv(inv))
         return flags.astype(np.int64)
+
+    def _basis_change(self, s_nc, inv):
+        """Fractional coordinates and flags in a new basis B if the cell is a change of
+        lattice basis since the last build (module docstring), else None."""
+        if self._h_unwrapped is None:
+            return None
+        dim = inv.shape[0]
+        turn = np.rint(self.internal_cell(np.linalg.inv(inv)) @ np.linalg.inv(self._h_unwrapped))
+        if np.array_equal(turn, np.eye(dim)) or round(abs(np.linalg.det(turn))) != 1:
+            return None
+        old = np.eye(dim, dtype=np.int64) if self._basis is None else self._basis
+        basis = old @ turn.astype(np.int64)
+        s_int = s_nc @ basis
+        motion = s_int - self._s_unwrapped
+        flags = np.rint(motion)
+        if np.abs(motion - flags).max() > _MOTION_RESIDUAL:
+            return None  # not a change of basis after all: left to the assumption
+        self._basis = None if np.array_equal(basis, np.eye(dim)) else basis
+        return s_int, flags
+
+    def internal_cell(self, h):
+        """The cell rows ``h`` (dim, dim) in the lattice basis of the reference: B⁻¹ h.
+
+        The topology's shifts count these rows (module docstring, "Changes of
+        lattice basis"); ``h`` itself while the basis has not changed.
+        """
+        if self._basis is None:
+            return h
+        return np.rint(np.linalg.inv(self._basis)) @ h
+
+    def shifts_in_cell(self, shift_mc):
+        """(M, dim) shifts in the reference's basis → the same lattice vectors in the
+        current cell's rows (integer; unchanged while the basis has not changed)."""
+        if self._basis is None:
+            return shift_mc
+        dim = self._basis.shape[0]
+        return np.ascontiguousarray(
+            shift_mc[:, :dim] @ np.rint(np.linalg.inv(self._basis)).astype(np.int64))
 
     def contact_range(self):
         """Largest centre distance at which a particle meets another (or its own image)."""
@@ -504,6 +589,8 @@ class StiffCalculator(Calculator):
         """Give ``other`` (a copy) this calculator's reference configuration."""
         other._s_ref = None if self._s_ref is None else self._s_ref.copy()
         other._s_unwrapped = None if self._s_unwrapped is None else self._s_unwrapped.copy()
+        other._h_unwrapped = None if self._h_unwrapped is None else self._h_unwrapped.copy()
+        other._basis = None if self._basis is None else self._basis.copy()
         return other
 
     # -- arrays --------------------------------------------------------------------

@@ -300,14 +300,15 @@ class FiberCalculator(StiffCalculator):
         h = geometry.h
         flags = self._image_flags(x_nc, geometry.inv, track=True)
         self.image_flags = flags
+        h_topology = self.internal_cell(h)  # the rows the shifts count
         i_m, j_m = np.ascontiguousarray(self.bonds[:, 0]), np.ascontiguousarray(self.bonds[:, 1])
-        bonds = (i_m, j_m, _image_offsets(self.shifts, i_m, j_m, flags, h),
+        bonds = (i_m, j_m, _image_offsets(self.shifts, i_m, j_m, flags, h_topology),
                  self.rest_lengths, k_b, SPRING)
         if len(self.bend_pairs):
             c, a, b, sa, sb = self._triples
             # u = x_a − x_c + sa @ cell: a term from c to a, and likewise to b.
-            bends = (c, a, b, _image_offsets(sa, c, a, flags, h),
-                     _image_offsets(sb, c, b, flags, h), self.rest_angles, kb_t)
+            bends = (c, a, b, _image_offsets(sa, c, a, flags, h_topology),
+                     _image_offsets(sb, c, b, flags, h_topology), self.rest_angles, kb_t)
         else:
             bends = empty_bends(dim)
         inc = self.inclusions
@@ -332,8 +333,9 @@ class FiberCalculator(StiffCalculator):
     def bond_shifts(self, atoms):
         """(M, dim) shifts of the bonds for the images ``atoms.positions`` holds now."""
         x_nc, cell = self._positions(atoms)
-        return image_shifts(self.shifts, self.bonds[:, 0], self.bonds[:, 1],
-                            self.image_flags_at(x_nc, cell))
+        flags = self.image_flags_at(x_nc, cell)
+        return self.shifts_in_cell(image_shifts(self.shifts, self.bonds[:, 0], self.bonds[:, 1],
+                                                flags))
 
     def bond_tensions(self, atoms):
         """Per-bond length ℓ and tension μ (ℓ − ℓ_0)/ℓ_0 (> 0 stretched), both (M,)."""

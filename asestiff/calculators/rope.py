@@ -123,8 +123,9 @@ class RopeCalculator(StiffCalculator):
         after the atoms were wrapped (:attr:`shifts` hold for the reference).
         """
         x_nc, cell = self._positions(atoms)
-        return image_shifts(self.shifts, self.ropes[:, 0], self.ropes[:, 1],
-                            self.image_flags_at(x_nc, cell))
+        flags = self.image_flags_at(x_nc, cell)
+        return self.shifts_in_cell(image_shifts(self.shifts, self.ropes[:, 0], self.ropes[:, 1],
+                                                flags))
 
     @property
     def mu(self):
@@ -202,8 +203,9 @@ class RopeCalculator(StiffCalculator):
             off_pc = _basis_shift_offsets(shift_red, transform, geometry.h)
         sigma_p = self.radii[i_p] + self.radii[j_p]
         pairs = (i_p, j_p, off_pc, sigma_p, self.parameters["mu_p"] / sigma_p**2, REPULSIVE)
-        ropes = select_ropes(x_nc, i_m, j_m, self.shifts, flags, geometry.h, rope_thr, rope_k,
-                             skin) + (ROPE,)
+        # The shifts count the rows of the reference's lattice basis.
+        ropes = select_ropes(x_nc, i_m, j_m, self.shifts, flags, self.internal_cell(geometry.h),
+                             rope_thr, rope_k, skin) + (ROPE,)
         return pairs, ropes, empty_bends(dim)
 
     def evaluate(self, x_nc, cell, forces=True, stress=False):
