@@ -64,6 +64,7 @@ __all__ = [
     "apply_strain",
     "reduced_cell",
     "check_strain",
+    "strain_of_cell",
 ]
 
 
@@ -229,3 +230,26 @@ def _gauss_reduce(h):
             break
         b = b - mu * a
     return np.array([a, b])
+
+
+def strain_of_cell(cell, reference_cell, dim, tol=1e-10):
+    """(ε, γ) with ``cell = reference_cell @ Λ(γ, ε).T``; ``ValueError`` if there is none.
+
+    Parameters
+    ----------
+    cell, reference_cell : (3, 3) float
+    dim : {2, 3}
+    tol : float
+        Largest entry of Λ − Λ(γ, ε) accepted (other strain components).
+    """
+    cell = np.asarray(cell, dtype=float)[:dim, :dim]
+    ref = np.asarray(reference_cell, dtype=float)[:dim, :dim]
+    lam = np.linalg.solve(ref, cell).T
+    axis = dim - 1
+    eps = lam[axis, axis] - 1.0
+    gamma = lam[0, axis] / lam[axis, axis]
+    err = np.abs(lam - deformation_gradient(gamma, eps, dim)).max()
+    if not err <= tol:
+        raise ValueError("atoms: the cell is not Λ(γ, ε) applied to the reference cell "
+                         f"(other strain components up to {err:.3g}); pass reference_cell")
+    return float(eps), float(gamma)

@@ -552,7 +552,7 @@ class LBFGS:
         # the list's reference, so steps are capped by it, and a rebuild costs
         # ~15 evaluations. While lists expire fast the skin grows, once they last
         # it shrinks back to the calculator's (shorter lists, cheaper evaluations).
-        skin0 = verlet.default_skin
+        skin0 = verlet.skin_for(cell, dim)  # the calculator's, or less in a thin cell
         wide = max(skin0, 2.0 * self.maxstep * lipschitz)
         # Never so wide that the calculator cannot build its lists (a wrap must show as
         # a move; an inclusion must not meet its own image): 0.9 of its limit.

@@ -322,7 +322,8 @@ def test_no_inclusions():
     (dict(dim=2, L=12, z=3.5, phi0=PHI_MAX[2] + 0.01), "phi0"),
     (dict(radius=0.0), "radius"), (dict(radius=3.0), "radius"),
     (dict(min_segment=-1.0), "min_segment"), (dict(z=8.5), "z"), (dict(z=2.0), "z"),
-    (dict(L=2), "L"),
+    (dict(L=2), "L"), (dict(seed=-1), "seed"), (dict(seed=1.5), "seed"),
+    (dict(attached="no"), "attached"),
 ])
 def test_composite_bad_input(kwargs, name):
     args = dict(z=4.0, phi0=0.3, L=6, dim=3) | kwargs

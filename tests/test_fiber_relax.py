@@ -95,3 +95,28 @@ def test_adaptive_skin_stays_within_the_inclusions_reach():
     res = path.relax(fmax=1e-8, steps=3000)  # raised ValueError (skin 0.54) before the limit
     assert res.energy < before and res.nit > 0
     assert calc.verlet.skin < limit
+
+
+def test_a_cell_thinner_than_contact_plus_default_skin_is_evaluated_with_less_skin():
+    """Width 4.2 > 2 r = 4 but < 2 r + 0.3: the lists are built with 0.9 of the
+    largest skin the cell allows (as exact, rebuilt more often), not refused; a
+    cell below 2 r still is (an inclusion would meet its own image)."""
+    from asestiff import QuasistaticPath, fiber_network
+
+    atoms = fiber_network(z=4.0, phi0=0.3, L=6, seed=0)
+    path = QuasistaticPath(atoms)
+    path.strain(-0.3)
+    width = atoms.cell.array[2, 2]
+    assert 4.0 < width < 4.3
+    result = path.relax(1e-10, 100_000)
+    assert result.converged
+    assert atoms.calc.verlet.skin < width - 4.0
+    e, f = atoms.get_potential_energy(), atoms.get_forces()
+    probe = atoms.copy()
+    probe.calc = atoms.calc.copy()
+    probe.calc.set(skin=0.05)
+    assert probe.get_potential_energy() == pytest.approx(e, rel=1e-12)
+    np.testing.assert_allclose(probe.get_forces(), f, rtol=0, atol=1e-12 * np.abs(f).max())
+    path.strain(-0.35)  # width 3.9 < 2 r
+    with pytest.raises(ValueError, match="own image"):
+        atoms.get_potential_energy()

@@ -148,3 +148,14 @@ def test_run_is_once_per_instance():
     with pytest.raises(RuntimeError, match="already called"):
         comp.run()
     assert (comp.eps_c, comp.eps_j) == (eps_c, eps_j)
+
+
+def test_a_strained_sample_is_refused():
+    """UniaxialCompression starts at ε = 0: a sample strained before (its reference
+    cell recorded by apply_strain) is refused, not compressed from a jump."""
+    from asestiff import apply_strain
+
+    atoms = rope_packing(2, 80, 0.6, seed=0)
+    apply_strain(atoms, -0.05)
+    with pytest.raises(ValueError, match="strained"):
+        UniaxialCompression(atoms)

@@ -179,11 +179,31 @@ def test_input_atoms_are_left_unchanged():
     (dict(fmax=float("nan")), "fmax"),
     (dict(steps=0), "steps"),
     (dict(callback=3), "callback"),
+    (dict(d_eps=0.2, eps_min=-0.1, branch="compression"), "d_eps"),
+    (dict(d_eps=0.6, eps_max=0.5), "d_eps"),
 ])
 def test_bad_input(kwargs, name):
     atoms = fiber_network(z=4.0, phi0=0.0, L=5, seed=0)
     with pytest.raises(ValueError, match=name):
         Rheology(atoms, **kwargs)
+
+
+def test_a_strained_start_is_read_off_the_cell_and_refused():
+    """A composite strained by RigidBodyFilter.apply_strain (which records the
+    reference cell): its path knows the strain, and Rheology, which starts at
+    ε = 0, refuses it instead of labelling it ε = 0."""
+    from asestiff import QuasistaticPath, RigidBodyFilter
+
+    atoms = fiber_network(z=4.0, phi0=0.3, L=6, seed=0)
+    RigidBodyFilter(atoms).apply_strain(-0.1, 0.05)
+    path = QuasistaticPath(atoms)
+    assert (path.eps, path.gamma) == (pytest.approx(-0.1, abs=1e-12),
+                                      pytest.approx(0.05, abs=1e-12))
+    with pytest.raises(ValueError, match="strained"):
+        Rheology(atoms)
+    del atoms.info["reference_cell"]  # this cell as zero strain
+    assert QuasistaticPath(atoms).eps == 0.0
+    Rheology(atoms)
 
 
 def test_results_before_run_raise():

@@ -559,6 +559,8 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
         :func:`~asestiff.build.packing_network` (z, L, dim).
     """
     L = _check_common(dim, L)
+    if not isinstance(attached, (bool, np.bool_)):
+        raise ValueError(f"attached must be True or False, got {attached!r}")
     phi0 = float(phi0)
     if not 0.0 <= phi0 <= PHI_MAX[dim]:
         raise ValueError(f"phi0 must lie in [0, {PHI_MAX[dim]}] in {dim}D, got {phi0}")

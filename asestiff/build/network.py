@@ -386,7 +386,10 @@ def _streams(seed):
     independent of the network (the same seed at another z gives a nested
     dilution of the same packing).
     """
-    packing, dilution, inclusions = np.random.SeedSequence(int(seed)).spawn(3)
+    from ..calculators.base import integer_at_least
+
+    seed = integer_at_least(seed, "seed", 0)  # not truncated: 1.5 is not a seed
+    packing, dilution, inclusions = np.random.SeedSequence(seed).spawn(3)
     return (np.random.default_rng(packing), np.random.default_rng(dilution),
             np.random.default_rng(inclusions))
 

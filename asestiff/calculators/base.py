@@ -324,9 +324,10 @@ class VerletList:
         Builds since the list was created or invalidated.
     """
 
-    def __init__(self, build, skin):
+    def __init__(self, build, skin, limit=None):
         self._build = build
         self.default_skin = float(skin)
+        self._limit = limit
         self.invalidate()
 
     def invalidate(self):
@@ -343,6 +344,17 @@ class VerletList:
                 and np.array_equal(self.cell, cell)
                 and max_displacement_sq(x_nc, self.x_ref) <= (0.5 * self.skin) ** 2)
 
+    def skin_for(self, cell, dim):
+        """The default skin, or 0.9 of the ``limit(cell, dim)`` given at construction
+        where that is smaller (a cell so thin that the default skin cannot be built in
+        it: lists with a narrower skin are as exact, only rebuilt more often)."""
+        skin = self.default_skin
+        if self._limit is not None:
+            limit = self._limit(np.asarray(cell, dtype=float), dim)
+            if 0 < limit <= skin:
+                skin = 0.9 * limit
+        return skin
+
     def ensure(self, x_nc, cell):
         """The lists for ``x_nc`` in ``cell``, rebuilt only if needed."""
         if not self.valid(x_nc, cell):
@@ -350,9 +362,9 @@ class VerletList:
         return self.terms
 
     def rebuild(self, x_nc, cell, skin=None):
-        """Build the lists at ``x_nc`` (with ``skin``, default the list's own)."""
-        skin = self.default_skin if skin is None else float(skin)
+        """Build the lists at ``x_nc`` (with ``skin``, default :meth:`skin_for` the cell)."""
         cell = np.array(cell, dtype=float)
+        skin = self.skin_for(cell, np.shape(x_nc)[-1]) if skin is None else float(skin)
         self.terms = self._build(x_nc, cell, skin)
         self.x_ref = np.array(x_nc, dtype=float)
         self.cell = cell
@@ -386,7 +398,7 @@ class StiffCalculator(Calculator):
         if unknown:
             raise TypeError(f"{type(self).__name__} got unknown arguments {sorted(unknown)}")
         # Before Calculator.__init__, which may call set().
-        self.verlet = VerletList(self._build_terms_checked, 0.3)
+        self.verlet = VerletList(self._build_terms_checked, 0.3, limit=self.skin_limit)
         self._s_ref = None
         self._s_unwrapped = None  # u of the module docstring: at the last build
         self._h_unwrapped = None  # the cell of u, in the reference's lattice basis
@@ -656,7 +668,7 @@ class StiffCalculator(Calculator):
                         f"{reach:.4g}: each particle would overlap its own periodic images. "
                         "This looks like a 2D sample: use pbc=(True, True, False) with "
                         "cell[2] = (0, 0, 1) (see asestiff.cell)")
-        skin = self.verlet.default_skin if skin is None else float(skin)
+        skin = self.verlet.skin_for(cell, dim) if skin is None else float(skin)
         if skin >= width.min():
             raise ValueError(f"cell: its narrowest width {width.min():.4g} is not above the "
                              f"Verlet skin ({skin:.4g}), so a particle moving half a skin "

@@ -335,6 +335,7 @@ class UniaxialCompression:
         self.logfile = _check_logfile(logfile)
         self.reference_cell = atoms.info.get("reference_cell", atoms.cell.array.copy())
         self.path = QuasistaticPath(atoms, self.reference_cell, memory=self.memory)
+        self.path.require_unstrained("UniaxialCompression")
         self.steps = None
         self.eps_c = self.eps_j = self.eps_c_coarse = self.eps_j_coarse = None
         self.eps_c_certain = self.eps_j_certain = None
@@ -558,7 +559,6 @@ class UniaxialCompression:
             self._log_file = None
 
     def _run(self, start, writer, log):
-        atoms = self.atoms
         self._log_file = log
         records, self.refinements = [], []
         self._seeking_eps_c = True  # no decided-state stops until ε_c is known

@@ -15,10 +15,14 @@ the main path.
 
 import numpy as np
 
-from ..cell import apply_strain, cell_volume, system_dimension
+from ..cell import apply_strain, cell_volume, strain_of_cell, system_dimension
 from ..optimize import LBFGS, OptimizeResult
 
 __all__ = ["QuasistaticPath", "has_rigid_bodies", "reference_cell_of"]
+
+#: |ε|, |γ| read off a cell below which a state counts as unstrained (round-off of
+#: Λ = ref⁻¹ cell; a strain step is ≥ 1e-4).
+_ZERO_STRAIN = 1e-12
 
 
 def reference_cell_of(atoms, reference_cell=None):
@@ -75,11 +79,15 @@ class QuasistaticPath:
     rigid : RigidBodyFilter or None
         The filter the relaxations run through, if the system has rigid bodies.
     eps, gamma : float
-        The strain of the current state.
+        The strain of the current state: at construction read off the cell
+        (``ValueError`` if it is not Λ(γ, ε) applied to the reference cell),
+        then the last :meth:`strain`.
     """
 
     def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
                  warmup_fmax=1e-4, precon_max_age=50):
+        if getattr(atoms, "calc", None) is None:
+            raise ValueError("atoms: no calculator attached")
         self.atoms = atoms
         self.dim = system_dimension(atoms.cell.array, atoms.pbc)
         self.reference_cell = reference_cell_of(atoms, reference_cell)
@@ -98,8 +106,21 @@ class QuasistaticPath:
             raise ValueError(f"warmup must be >= 0 and warmup_fmax finite and > 0, got "
                              f"{warmup}, {warmup_fmax}")
         self.precon_max_age = int(precon_max_age)
-        self.eps = self.gamma = 0.0
+        # The strain of the state as given (a sample strained before, e.g. by
+        # RigidBodyFilter.apply_strain, which records its reference cell).
+        self.eps, self.gamma = strain_of_cell(atoms.cell.array, self.reference_cell, self.dim)
         self.rigid = self._new_filter()
+
+    def require_unstrained(self, who):
+        """``ValueError`` unless the state is at ε = γ = 0 (to round-off): protocols that
+        start from zero strain (``who`` names one in the message) must not label a
+        strained state ε = 0."""
+        if abs(self.eps) > _ZERO_STRAIN or abs(self.gamma) > _ZERO_STRAIN:
+            raise ValueError(
+                f"atoms: the cell is strained (eps = {self.eps:.6g}, gamma = {self.gamma:.6g}) "
+                f"from the reference cell (atoms.info['reference_cell']), and {who} starts at "
+                f"zero strain; pass the unstrained sample, or delete "
+                f"atoms.info['reference_cell'] to take this cell as zero strain")
 
     def _new_filter(self):
         if not has_rigid_bodies(self.atoms):

@@ -193,6 +193,11 @@ class Rheology:
         self.eps_max = finite_float(eps_max, "eps_max")
         if not self.eps_max > 0:
             raise ValueError(f"eps_max must be > 0, got {eps_max}")
+        for name, limit, used in (("eps_min", -self.eps_min, branch in ("both", "compression")),
+                                  ("eps_max", self.eps_max, branch in ("both", "extension"))):
+            if used and self.d_eps > limit * (1 + 1e-9):
+                raise ValueError(f"d_eps = {d_eps} is larger than |{name}| = {limit}: the "
+                                 f"branch would have no strain step")
         self.jam_fraction = finite_float(jam_fraction, "jam_fraction")
         if not 0 < self.jam_fraction <= 1:
             raise ValueError(f"jam_fraction must be in (0, 1], got {jam_fraction}")
@@ -212,6 +217,7 @@ class Rheology:
         work = atoms.copy()
         work.calc = atoms.calc.copy()
         self.path = QuasistaticPath(work, strategy=strategy)
+        self.path.require_unstrained("Rheology")
         self._results = None
 
     def __repr__(self):

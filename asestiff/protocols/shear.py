@@ -70,7 +70,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from ..cell import cell_volume, deformation_gradient, system_dimension
+from ..cell import cell_volume, strain_of_cell, system_dimension
 from ..calculators.base import finite_float
 from .quasistatic import QuasistaticPath, reference_cell_of
 
@@ -83,29 +83,6 @@ METHODS = ("finite-difference", "hessian")
 RESIDUAL_TOL = 1e-8
 #: Force level above which the linear-response formula is warned about.
 RELAXED_FMAX = 1e-8
-
-
-def strain_of_cell(cell, reference_cell, dim, tol=1e-10):
-    """(ε, γ) with ``cell = reference_cell @ Λ(γ, ε).T``; ``ValueError`` if there is none.
-
-    Parameters
-    ----------
-    cell, reference_cell : (3, 3) float
-    dim : {2, 3}
-    tol : float
-        Largest entry of Λ − Λ(γ, ε) accepted (other strain components).
-    """
-    cell = np.asarray(cell, dtype=float)[:dim, :dim]
-    ref = np.asarray(reference_cell, dtype=float)[:dim, :dim]
-    lam = np.linalg.solve(ref, cell).T
-    axis = dim - 1
-    eps = lam[axis, axis] - 1.0
-    gamma = lam[0, axis] / lam[axis, axis]
-    err = np.abs(lam - deformation_gradient(gamma, eps, dim)).max()
-    if not err <= tol:
-        raise ValueError("atoms: the cell is not Λ(γ, ε) applied to the reference cell "
-                         f"(other strain components up to {err:.3g}); pass reference_cell")
-    return float(eps), float(gamma)
 
 
 def shear_stress(atoms, rigid=None):
