@@ -11,6 +11,7 @@ for the same energy, parts, forces, stress, Hessian and Ξ, to round-off
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 from conftest import ROUNDOFF_RTOL, assert_close_scaled, rope_system
 from test_fiber_calculator import loaded_network
 
@@ -398,3 +399,27 @@ def test_a_lees_edwards_flip_continues_the_path(dim):
     assert e > 0
     for a in (flipped, copy):
         assert a.get_potential_energy() == pytest.approx(e, rel=1e-8, abs=1e-16)
+
+
+@settings(max_examples=25, deadline=None)
+@given(dim=st.sampled_from([2, 3]),
+       shears=st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2), st.integers(-2, 2)),
+                       min_size=1, max_size=4),
+       wrap=st.booleans())
+def test_any_unimodular_change_of_basis_changes_nothing(dim, shears, wrap):
+    """Property: R a product of elementary integer shears (row a += k row b, any
+    unimodular R is one) leaves every result as it was, wrapped or not."""
+    turn = np.eye(dim, dtype=int)
+    for a, b, k in shears:
+        a, b = a % dim, b % dim
+        if a != b:
+            step = np.eye(dim, dtype=int)
+            step[a, b] = k
+            turn = step @ turn
+    if np.array_equal(turn, np.eye(dim, dtype=int)):
+        return
+    atoms, before = _strained_ropes(dim, "both")
+    _same_lattice(atoms, turn)
+    if wrap:
+        atoms.wrap()
+    _assert_same(_results(atoms, ROPE_PARTS), before, ROPE_PARTS)
