@@ -208,6 +208,14 @@ def reduced_cell(cell, dim):
             warnings.filterwarnings("ignore", message="Set OLD_ERROR_HANDLING",
                                     category=DeprecationWarning)
             reduced = spglib.delaunay_reduce(h)
+            if reduced is None:
+                # spglib's tolerance is an absolute length (1e-5): a cell below ~0.015
+                # is "degenerate" to it. Units are dimensionless, so reduce the cell
+                # scaled to unit volume (only then: a working reduction stays as it was).
+                scale = abs(float(np.linalg.det(h))) ** (1.0 / 3.0)
+                if scale > 0 and np.isfinite(scale):
+                    unit = spglib.delaunay_reduce(h / scale)
+                    reduced = None if unit is None else np.asarray(unit, dtype=float) * scale
         if reduced is None:
             raise ValueError(f"cell: spglib could not reduce {h.tolist()}")
         reduced = np.asarray(reduced, dtype=float)

@@ -763,7 +763,9 @@ def _demo(args):
     composite = RheologySweep(L=args.composite_L, samples=1, db=args.db, workers=args.workers,
                               **DEMO_COMPOSITE)
     _run_rheology(args, composite)
-    _composite_figures(composite.rows(), args.outdir)
+    # Recorded as drawn from the demo's database, so that `asestiff plot` of another
+    # database into the same folder keeps them (plot.save_figure).
+    _composite_figures(composite.rows(), args.outdir, source=os.path.basename(args.db))
     return max(code, _sweep_exit_code(composite))
 
 

@@ -21,7 +21,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from ase import Atoms
 
-from .calculators.base import StiffCalculator
+from .calculators.base import StiffCalculator, integer_at_least
 from .kernels.rigid import rigid_positions
 from .rigid import RigidBodyFilter, rigid_jacobian
 
@@ -78,9 +78,7 @@ class LBFGSMemory:
     """
 
     def __init__(self, memory=20):
-        if int(memory) < 1:
-            raise ValueError(f"memory must be >= 1, got {memory}")
-        self.memory = int(memory)
+        self.memory = integer_at_least(memory, "memory", 1)
         self._s = self._y = None
         self.reset()
 
@@ -821,8 +819,7 @@ def _check_run_arguments(fmax, steps, energy_target):
     """Validate :meth:`LBFGS.run` arguments; returns the energy target (−inf if None)."""
     if not fmax > 0 and fmax != 0:
         raise ValueError(f"fmax must be >= 0, got {fmax}")
-    if int(steps) < 0:
-        raise ValueError(f"steps must be >= 0, got {steps}")
+    integer_at_least(steps, "steps", 0)  # 2.5 or inf is no iteration count
     target = -np.inf if energy_target is None else float(energy_target)
     if np.isnan(target):
         raise ValueError("energy_target must be a number or None")

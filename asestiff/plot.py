@@ -343,8 +343,11 @@ def phase_diagram(rows, dim=None, ax=None, phi_j=None, phi_p=None, *, n=None, la
     xs = np.linspace(*xlim, 200)
     ax.plot(xs, pred_j(xs), "k--", lw=1.2, zorder=2,
             label=rf"$\varepsilon_j = \phi_0/\phi_j - 1$, $\phi_j = {phi_j:g}$", gid="pred_j")
-    if phi_p is not None:
-        ax.plot(xs, pred_p(xs), "k:", lw=1.2, zorder=2,
+    # ε_p > 0 (φ0 above φ_p: percolated before any compression) lies above the axes:
+    # drawn, and named in the legend, only where it is a compression.
+    below = pred_p(xs) <= 0 if phi_p is not None else np.zeros(len(xs), bool)
+    if below.any():
+        ax.plot(xs[below], pred_p(xs[below]), "k:", lw=1.2, zorder=2,
                 label=rf"$\varepsilon_p = \phi_0/\phi_p - 1$, $\phi_p = {phi_p:g}$",
                 gid="pred_p")
     _errorbar(ax, x, c_mean, c_sd, r"$\varepsilon_c$", _EPS_C_STYLE)
@@ -1257,8 +1260,10 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     ax.set_axis_off()
     if legend:
         handles, texts = _network_key(thresholds, linewidth, inclusions=len(centres) > 0)
+        # two columns: the key fits the panel's width (a figure saved without
+        # bbox_inches='tight', as a plain savefig does, cut a one-row key off)
         ax.legend(handles, texts, loc="upper center", bbox_to_anchor=(0.5, 0.0),
-                  ncol=len(handles), frameon=False, fontsize="small")
+                  ncol=min(len(handles), 2), frameon=False, fontsize="small")
     if title is None and eps is not None:
         title = rf"$\varepsilon = {eps:g}$"
     if title is not None:
@@ -1453,6 +1458,29 @@ def _eps_c_table(eps_c):
     return table
 
 
+def _one_curve_per_seed(members):
+    """The curves of a group, one per seed: a seed measured under several protocols
+    (curves of :func:`asestiff.analysis.rheology_curves` are per protocol) is one
+    sample, so only its first curve (by protocol) enters the mean, with a warning."""
+    by_seed = defaultdict(list)
+    for c in members:
+        by_seed[c.get("seed")].append(c)
+    repeated = {seed: len(cs) for seed, cs in by_seed.items() if seed is not None and len(cs) > 1}
+    if not repeated:
+        return members
+    warnings.warn(f"seed(s) {sorted(repeated)} at phi0 = {members[0].get('phi0')} have curves "
+                  f"of {max(repeated.values())} protocols; one per seed enters the mean (the "
+                  f"first by protocol): select rows of one protocol to choose",
+                  RuntimeWarning, stacklevel=3)
+    kept = []
+    for seed, cs in by_seed.items():
+        if seed is None:
+            kept.extend(cs)
+        else:
+            kept.append(min(cs, key=lambda c: str(c.get("protocol"))))
+    return kept
+
+
 def _seed_mean(pieces):
     """Mean, sample sd and count over curves on a shared strain grid.
 
@@ -1561,7 +1589,7 @@ def _curve_plot(curves, ax=None, quantity="G", *, x="eps", eps_c=None, normalize
     line.update(style or {})
     hidden, drawn = 0, 0
     for i, g in enumerate(order):
-        members = groups[g]
+        members = _one_curve_per_seed(groups[g])
         pieces = []
         for c in members:
             eps, y, h = _curve_values(c, quantity, normalize, log)
@@ -1912,6 +1940,7 @@ def _modulus_map(ax, curves, table, phi_j, cmap):
     half_width = 0.35 * spacing
     cells, logg, bad, eps_seen = [], [], [], []
     for phi, members in sorted(by_phi.items()):
+        members = _one_curve_per_seed(members)
         eps, mean, _, _ = _seed_mean([(np.asarray(c["eps"], float), np.asarray(c["G"], float))
                                       for c in members])
         finite = np.isfinite(mean)

@@ -225,6 +225,20 @@ def test_bad_optimizer_arguments(kwargs):
         LBFGS(atoms, **kwargs)
 
 
+@pytest.mark.parametrize("kwargs, name", [(dict(memory=2.7), "memory"),
+                                          (dict(steps=2.5), "steps"),
+                                          (dict(steps=float("inf")), "steps"),
+                                          (dict(steps=float("nan")), "steps")])
+def test_iteration_counts_must_be_integers(kwargs, name):
+    """Not truncated (2.5 ran 2 iterations, memory 2.7 kept 2 pairs) and not an
+    OverflowError: a ValueError naming the argument; 2e5 is an integer."""
+    atoms = _packing(2, 10, 0.5, seed=0)
+    run = {k: v for k, v in kwargs.items() if k == "steps"}
+    with pytest.raises(ValueError, match=name):
+        LBFGS(atoms, **{k: v for k, v in kwargs.items() if k != "steps"}).run(fmax=1e-8, **run)
+    assert LBFGS(atoms, memory=5.0).run(fmax=1e-8, steps=2e5)
+
+
 def test_nan_positions_rejected_by_optimizer():
     atoms = _packing(2, 10, 0.5, seed=0)
     atoms.positions[3, 1] = np.nan

@@ -186,6 +186,14 @@ def test_phase_diagram_custom_fractions_and_selection(rows):
     ax = plot.phase_diagram(rows, dim=3, lambda_c=1.2)
     assert by_gid(ax, "pred_p") == [] and len(by_gid(ax, "pred_j")) == 1
     assert not any("varepsilon_p" in t.get_text() for t in ax.get_legend().get_texts())
+    # ε_p above zero over the whole φ0 range (φ0 > φ_p) lies above the axes: no line,
+    # no legend entry; part of it below zero: only that part.
+    ax = plot.phase_diagram(rows, dim=3, phi_p=0.01)
+    assert by_gid(ax, "pred_p") == []
+    assert not any("varepsilon_p" in t.get_text() for t in ax.get_legend().get_texts())
+    ax = plot.phase_diagram(rows, dim=3, phi_p=0.35)
+    xs, ys = by_gid(ax, "pred_p")[0].get_data()
+    assert np.all(ys <= 0) and xs.max() <= 0.35 + 1e-12
     with pytest.raises(ValueError, match="dim"):
         plot.phase_diagram(rows)  # both dimensions present
     with pytest.raises(ValueError, match="dim"):

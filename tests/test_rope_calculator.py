@@ -513,3 +513,27 @@ def test_optimizer_kernel_is_the_calculator_to_the_bit(dim, seed, n, phi, tilt, 
     energy, gradient = _loop_energy_gradient(atoms)
     assert energy == out["energy"]
     assert np.array_equal(gradient, -out["forces"])
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_lengths_scale_as_the_model_says(dim, scale):
+    """Units are dimensionless: all lengths × s leave the repulsion (a function of ℓ/σ)
+    as it is and multiply the rope energy (μ/L (ℓ − L)²/2) by s, at any s. In 3D
+    s = 1e-3 makes a cell below spglib's absolute tolerance (1e-5) for its reduction."""
+    from conftest import rope_system
+
+    atoms = rope_system(dim, eps=-0.1, gamma=0.3)
+    atoms.get_potential_energy()
+    parts = {k: atoms.calc.results[k] for k in ("energy_rope", "energy_repulsion")}
+    assert all(v > 0 for v in parts.values())
+    calc = atoms.calc
+    scaled = atoms.copy()
+    scaled.set_cell(atoms.cell.array * scale if dim == 3
+                    else np.diag([scale, scale, 1.0]) @ atoms.cell.array,
+                    scale_atoms=True)
+    scaled.calc = RopeCalculator(calc.radii * scale, calc.ropes, calc.rest_lengths * scale,
+                                 calc.shifts, mu=calc.mu, mu_p=calc.mu_p, lambda_c=calc.lambda_c)
+    scaled.get_potential_energy()
+    got = scaled.calc.results
+    assert got["energy_repulsion"] == pytest.approx(parts["energy_repulsion"], rel=1e-10)
+    assert got["energy_rope"] == pytest.approx(scale * parts["energy_rope"], rel=1e-10)

@@ -78,7 +78,7 @@ def test_rheology_tutorial_quick(tmp_path, capsys):
                  "G_methods.png", "linear_fig4a_G.png", "linear_fig4c_collapse.png",
                  "phi0.3_fig3.png", "phi0.45_fig3.png"):
         assert "quick_fiber3d_L6_" + name in names
-    assert "quick_fiber3d_L6_series_kappa.png" in names
+    assert "quick_fiber3d_L7_series_kappa.png" in names
     assert "eps_c,ext of seed 0 from the finite-difference G" in out
     assert all(p.stat().st_size > 0 for p in written)
     tutorial.main(argv)

@@ -32,7 +32,9 @@ from asestiff.trajectory import TrajectoryWriter, read_trajectory
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="small, fast run (L = 6, to -0.05)")
+    p.add_argument("--quick", action="store_true",
+                   help="small, fast run (L = 6, to -0.05); results and figures go to "
+                        "OUTDIR/quick (--figures is not used)")
     p.add_argument("--L", type=int, default=15, help="box side (nodes L^3)")
     p.add_argument("--z", type=float, default=4.0, help="target connectivity")
     p.add_argument("--phi0", type=float, default=0.3, help="inclusion volume fraction")

@@ -72,7 +72,9 @@ SAMPLE_PHI0 = (0.4, 0.5, 0.3, 0.0, 0.2, 0.1)
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="small sizes (tests)")
+    p.add_argument("--quick", action="store_true",
+                   help="small sizes (tests); results and figures go to "
+                        "OUTDIR/quick_rheology (--figures is not used)")
     p.add_argument("--parts", nargs="+", choices=PARTS + ("figures",), default=list(PARTS),
                    help="sweeps to run ('figures': none, only the figures from the databases)")
     p.add_argument("--samples", type=int, default=1, help="seeds per phi0 for Fig. 4")
@@ -92,7 +94,9 @@ def parse(argv=None):
     args.eq_protocols = {k: dict(v) for k, v in EQ_PROTOCOLS.items()}
     args.prefix = ""
     if args.quick:
-        args.L, args.L_series, args.n_rope, args.L_2d = 6, 6, 60, 12
+        # L_series apart from L: the series' figures are named by their L, so equal
+        # sizes would overwrite Fig. 4's own.
+        args.L, args.L_series, args.n_rope, args.L_2d = 6, 7, 60, 12
         args.phi0 = (0.0, 0.3)
         args.protocol = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.3,
                              method=["finite-difference", "hessian"])
@@ -140,7 +144,8 @@ def main(argv=None):
                           **dict(common, protocol=dict(args.protocol, placement="equilibrated"))),
             "Fig. 4 (equilibrated inclusions, extension)")
     if "fig4-linear" in parts:
-        run(RheologySweep(LINEAR_PHI0 if not args.quick else args.phi0[1:], L=args.L,
+        # (quick: a φ0 of its own, so that no seed of Fig. 4's φ0 is measured twice)
+        run(RheologySweep(LINEAR_PHI0 if not args.quick else (0.2,), L=args.L,
                           samples=args.samples, db=fig4_db,
                           **dict(common, protocol=args.ext_protocol)), "Fig. 4 (linear G)")
     if "samples" in parts:
