@@ -50,6 +50,7 @@ A personal ``ase gui`` configuration that changes ``radii_scale`` or
 ``covalent_radii`` changes the drawn sizes.
 """
 
+import os
 from pathlib import Path
 import warnings
 
@@ -74,6 +75,19 @@ FIBER_POINT_SYMBOLS = {0: "H", 1: "X", 2: "X", 3: "X"}
 #: Results copied into the frames' SinglePointCalculator, when the calculator has them.
 RESULTS = ("energy", "free_energy", "forces", "stress")
 FORMATS = {".traj": "traj", ".xyz": "extxyz", ".extxyz": "extxyz"}
+
+
+def trajectory_format(path):
+    """The format (``'traj'`` or ``'extxyz'``) a trajectory path names by its suffix
+    (:data:`FORMATS`), or ``ValueError`` naming ``trajectory``."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValueError(f"trajectory must be a path (str or os.PathLike), "
+                         f"got {type(path).__name__}")
+    fmt = FORMATS.get(Path(path).suffix.lower())
+    if fmt is None:
+        raise ValueError(f"trajectory path must end in .traj, .xyz or .extxyz, "
+                         f"got {str(path)!r}")
+    return fmt
 
 
 def _model(atoms):
@@ -321,11 +335,8 @@ class TrajectoryWriter:
     """
 
     def __init__(self, path, atoms, *, gui_sizes=True, append=False):
+        fmt = trajectory_format(path)
         self.path = Path(path)
-        fmt = FORMATS.get(self.path.suffix.lower())
-        if fmt is None:
-            raise ValueError(f"trajectory path must end in .traj, .xyz or .extxyz, "
-                             f"got {str(path)!r}")
         if not isinstance(atoms, Atoms):
             raise ValueError(f"atoms must be an ase.Atoms, got {type(atoms).__name__}")
         self.format = fmt

@@ -135,15 +135,10 @@ def _check_trajectory(trajectory):
     """``trajectory`` as given, or ``ValueError`` naming it (before any work is done)."""
     if trajectory is None:
         return None
-    if not isinstance(trajectory, (str, os.PathLike)):
-        raise ValueError(f"trajectory must be a path (str or os.PathLike) or None, "
-                         f"got {type(trajectory).__name__}")
-    from ..trajectory import FORMATS
+    from ..trajectory import trajectory_format
 
+    trajectory_format(trajectory)
     path = Path(trajectory)
-    if path.suffix.lower() not in FORMATS:
-        raise ValueError(f"trajectory path must end in {', '.join(sorted(FORMATS))}, "
-                         f"got {str(trajectory)!r}")
     if not path.parent.is_dir():
         raise ValueError(f"trajectory: directory {str(path.parent)!r} does not exist")
     return trajectory
