@@ -538,23 +538,22 @@ class UniaxialCompression:
         ``RuntimeError`` (make a new :class:`UniaxialCompression` from a fresh
         sample instead).
         """
-        if self.steps is not None or getattr(self, "_running", False):
+        if getattr(self, "_running", False):
             raise RuntimeError("UniaxialCompression.run() was already called: it compresses "
                                "its atoms once (they are now past jamming); build a fresh "
                                "sample and a new UniaxialCompression to run again")
         self._running = True
         start = time.perf_counter()
-        log, close_log = _open_logfile(self.logfile)
+        self._log_file, close_log = _open_logfile(self.logfile)
         try:
             writer = self._open_trajectory()
-            return self._run(start, writer, log)
+            return self._run(start, writer)
         finally:
             if close_log is not None:
                 close_log()
             self._log_file = None
 
-    def _run(self, start, writer, log):
-        self._log_file = log
+    def _run(self, start, writer):
         records, self.refinements = [], []
         self._seeking_eps_c = True  # no decided-state stops until ε_c is known
         prev_state = self.path.save()
