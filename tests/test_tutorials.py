@@ -97,9 +97,10 @@ def test_rheology_tutorial_samples(tmp_path, capsys):
             "--samples", "2"]
     tutorial.main(argv)
     out = capsys.readouterr().out
-    for phi0 in ("0", "0.3", "0.45"):
-        for branch in ("compression", "extension"):
-            assert f"Fig. 4 sample 1 (phi0 = {phi0}, {branch}, linear G): 1 computed" in out
+    # The six curves of seed 1 (3 φ0 × 2 branches, each with its protocol) run as one
+    # pool of tasks, so that --workers runs as many at once.
+    assert ("Fig. 4 sample 1 (phi0 = 0, 0.3, 0.45; both branches, linear G): 6 computed, "
+            "0 resumed, 0 failed") in out
     from asestiff import store
 
     rows = store.read_rows(str(tmp_path / "quick_rheology" / "fiber3d_fig4.db"), model="fiber")
@@ -109,4 +110,4 @@ def test_rheology_tutorial_samples(tmp_path, capsys):
     assert {r["placement"] for r in eq} == {"equilibrated"}
     assert [r["jam_fraction"] for r in eq if r["branch"] == "compression"] == [0.95]
     tutorial.main(argv)
-    assert "linear G): 0 computed, 1 resumed" in capsys.readouterr().out
+    assert "linear G): 0 computed, 6 resumed" in capsys.readouterr().out

@@ -34,6 +34,7 @@ import numpy as np
 
 import asestiff
 from asestiff import PhaseDiagram, RheologySweep, analysis, store
+from asestiff.protocols.sweep import SweepRunner
 
 #: The Fig. 4 protocol (passed whole, so the task keys record it).
 PROTOCOL = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.4, method=["finite-difference", "hessian"])
@@ -116,6 +117,20 @@ def run(sweep, label):
     return sweep
 
 
+def run_together(sweeps, label):
+    """Run the tasks of ``sweeps`` (one database, one task function) in one pool.
+
+    Sweeps of one curve each (one φ0, one branch, one seed, each with its own
+    protocol) run one after the other would keep one worker busy and leave the
+    others idle; their tasks pooled keep every worker busy, in the same order.
+    """
+    first = sweeps[0].runner()
+    tasks = [params for sweep in sweeps for _, params in sweep.tasks()]
+    return run(SweepRunner(first.task, tasks, first.db, first.schema, workers=first.workers,
+                           scheduler=first.scheduler, progress=False, name="RheologySweep"),
+               label)
+
+
 def main(argv=None):
     args = parse(argv)
     os.makedirs(args.outdir, exist_ok=True)
@@ -152,12 +167,15 @@ def main(argv=None):
         # Seeds 1, 2, ... of every φ0 with the linear-response G only (seed 0 has both
         # moduli), one seed of all φ0 before the next, so that a stopped run leaves every
         # φ0 with about as many samples.
+        phi0s = SAMPLE_PHI0 if not args.quick else args.phi0 + tuple(args.eq_protocols)
         for seed in range(1, args.samples):
-            for phi0 in SAMPLE_PHI0 if not args.quick else args.phi0 + tuple(args.eq_protocols):
-                for branch, protocol in linear_protocols(args, phi0):
-                    run(RheologySweep([phi0], L=args.L, branches=(branch,), seed0=seed,
-                                      db=fig4_db, **dict(common, protocol=protocol)),
-                        f"Fig. 4 sample {seed} (phi0 = {phi0:g}, {branch}, linear G)")
+            # One curve per (φ0, branch), each with its protocol: pooled, so that
+            # --workers runs that many curves at once.
+            sweeps = [RheologySweep([phi0], L=args.L, branches=(branch,), seed0=seed,
+                                    db=fig4_db, **dict(common, protocol=protocol))
+                      for phi0 in phi0s for branch, protocol in linear_protocols(args, phi0)]
+            run_together(sweeps, f"Fig. 4 sample {seed} (phi0 = "
+                                 f"{', '.join(f'{v:g}' for v in phi0s)}; both branches, linear G)")
     if "ext" in parts:
         run(RheologySweep([0.0], L=args.L, branches=("extension",),
                           samples=args.ext_samples - 1, seed0=1, db=fig4_db,
