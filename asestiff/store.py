@@ -379,9 +379,12 @@ class TaskSchema:
 
 #: The rope model's task: a packing of ``n`` particles in ``dim`` dimensions at
 #: initial fraction ``phi0`` with rope slack ``lambda_c``, seed ``seed``.
+#: Its code is pinned at 0.6: asestiff 0.7 changed the composite's results only (which
+#: linear-response moduli are flagged). Bump the pin with any change to the rope
+#: model's results.
 ROPE_SCHEMA = TaskSchema("rope", [("dim", int), ("n", int), ("phi0", float),
                                   ("lambda_c", float), ("seed", int)],
-                         key_includes_model=False)
+                         key_includes_model=False, code="0.6")
 
 #: The parameters that, with the protocol dict, define one rope-model task.
 PARAMETER_KEYS = ROPE_SCHEMA.names
@@ -390,11 +393,13 @@ PARAMETER_KEYS = ROPE_SCHEMA.names
 #: a ``dim``-dimensional network of L^dim nodes diluted to ``z``, bending ``kappa``,
 #: inclusions at ``phi0`` (attached by free joints or not), one strain ``branch``
 #: (``'compression'``, ``'extension'`` or ``'both'``), seed ``seed``. Its code is pinned
-#: at 0.5: asestiff 0.6 changed the rope model's protocol only. Bump the pin with any
-#: change to the composite's results (builders, calculator, optimizer, Rheology).
+#: at 0.7: asestiff 0.6 changed the rope model's protocol only, 0.7 which linear-response
+#: moduli are flagged as not converged (marginal negative curvatures are not an
+#: instability). Bump the pin with any change to the composite's results (builders,
+#: calculator, optimizer, Rheology).
 FIBER_SCHEMA = TaskSchema("fiber", [("dim", int), ("L", int), ("z", float), ("phi0", float),
                                     ("kappa", float), ("attached", bool), ("branch", str),
-                                    ("seed", int)], code="0.5")
+                                    ("seed", int)], code="0.7")
 
 
 # -- opening ------------------------------------------------------------------------

@@ -346,6 +346,27 @@ def test_marginal_modes_are_pinned_and_real_negative_ones_reported(delta, margin
         assert g == pytest.approx(10.0 - w @ h0 @ w, rel=max(1e-12, 10 * delta))
 
 
+@pytest.mark.parametrize("det, unstable", [(-1e-9, 0), (-1e-3, 1)])
+def test_a_negative_pivot_is_judged_by_its_eigenvalue(det, unstable):
+    # Two rows (2D): row 0 stiff (the pinned translation row), row 1 the block
+    # [[a, b], [b, c]], a = 1e-4, c = 1, of determinant det: its negative eigenvalue is
+    # ≈ det / (a + c), but the pivot of the dof eliminated second is det / a or det / c,
+    # 1e-5 of that dof's own diagonal either way at det = −1e-9. As in a composite whose
+    # kinked node can turn about its fiber at no cost (curvature −3.4e-8, pivot −1.2e-5),
+    # that is a marginal mode, not an instability; det = −1e-3 is one.
+    from asestiff.protocols.shear import linear_shear_modulus
+    a, c = 1e-4, 1.0
+    h = np.diag([10.0, 10.0, 0.0, 0.0])
+    h[2:, 2:] = [[a, np.sqrt(a * c - det)], [np.sqrt(a * c - det), c]]
+    w = np.array([0.0, 0.0, 0.3, -0.2])
+    g, info = linear_shear_modulus(sp.csr_matrix(h), h @ w, 10.0, 1.0,
+                                   np.arange(4).reshape(2, 2))
+    assert info["n_negative_pivots"] == unstable
+    assert info["n_marginal_negative"] == 1 - unstable
+    assert info["zero_modes"]["marginal"] == 0           # not pinned: the solve is exact
+    assert g == pytest.approx(10.0 - w @ h @ w, rel=1e-9)
+
+
 def test_marginal_mode_is_pinned_not_called_unstable():
     # L = 6, φ0 = 0.3 at ε = 0.1: one node between two collinear bonds has a transverse
     # curvature of −2e-9 (quartic energy along it): a marginal mode, pinned; G unchanged.

@@ -20,8 +20,8 @@ from ase import Atoms
 
 from asestiff import __version__
 from asestiff.protocols.sweep import PhaseDiagram
-from asestiff.store import (canonical_json, done_keys, open_store, read_atoms, read_rows,
-                            summary, task_key, write_result, code_version)
+from asestiff.store import (ROPE_SCHEMA, canonical_json, done_keys, open_store, read_atoms,
+                            read_rows, summary, task_key, write_result, code_version)
 
 #: Seeds for which fake_task raises, when run in this process (workers=1):
 #: simulates samples that crash the first time and succeed on a rerun.
@@ -151,7 +151,10 @@ def test_task_key_is_canonical():
     # everything; code=None is the key of asestiff <= 0.2.
     assert task_key(params(), code=None) == "d55d05b7788423ee"
     assert task_key(params(), code="0.3") == "6927006cbd46845e"
-    assert task_key(params()) == task_key(params(), code=code_version())
+    # The rope model's keys carry its pinned code (0.6: asestiff 0.7 changed the
+    # composite's results only), not the installed minor version.
+    assert task_key(params()) == task_key(params(), code=ROPE_SCHEMA.code_version())
+    assert ROPE_SCHEMA.code_version() == "0.6"
     assert task_key(params(), code="0.4") != task_key(params(), code="0.3")
     with pytest.raises(ValueError, match="unknown keys"):
         task_key(dict(params(), eps_c=-0.1))
@@ -248,6 +251,8 @@ def test_resume_after_interruption_of_a_larger_sweep(db_path):
 
 def test_rows_of_another_minor_version_are_kept_not_reused(db_path, capsys, monkeypatch):
     import asestiff
+    # A model whose code is not pinned: its keys follow the installed minor version.
+    monkeypatch.setattr(ROPE_SCHEMA, "code", None)
     monkeypatch.setattr(asestiff, "__version__", "0.2.0")     # rows as 0.2 wrote them
     assert code_version() == "0.2"
     sweep(db_path, samples=2).run()
@@ -259,6 +264,10 @@ def test_rows_of_another_minor_version_are_kept_not_reused(db_path, capsys, monk
     assert len(read_rows(db_path)) == 16
     assert {r["version"] for r in read_rows(db_path)} == {"0.2.0", "0.3.1"}
     monkeypatch.setattr(asestiff, "__version__", "0.3.2")      # a patch release reuses them
+    assert sweep(db_path, samples=2).run().n_skipped == 8
+    # A model pinned at 0.3 reuses its 0.3 rows under a later minor version.
+    monkeypatch.setattr(ROPE_SCHEMA, "code", "0.3")
+    monkeypatch.setattr(asestiff, "__version__", "0.4.0")
     assert sweep(db_path, samples=2).run().n_skipped == 8
 
 

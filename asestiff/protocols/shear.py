@@ -139,6 +139,22 @@ def _tiny_pivots(lu, diag_keep, pivot_tol, marginal_tol=0.0):
     return col[tiny | marginal], d, col, int(marginal.sum())
 
 
+def _eigenvalues_below(h, tau):
+    """How many eigenvalues of the symmetric ``h`` lie below −``tau`` (≥ 0): the
+    negative pivots of h + tau I in a symmetric elimination (Sylvester's law of
+    inertia); None where SuperLU leaves the diagonal pivots or finds h + tau I
+    exactly singular (no count then)."""
+    a = sp.csc_matrix(h) + tau * sp.identity(h.shape[0], format="csc")
+    try:
+        lu = sla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options=dict(SymmetricMode=True))
+    except RuntimeError:
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    return int((lu.U.diagonal() < 0).sum())
+
+
 def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max_passes=8,
                          marginal_tol=1e-6):
     r"""G = (born − Ξᵀ H⁺ Ξ) / V with the zero modes of H removed exactly.
@@ -167,14 +183,25 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         relaxation to fmax = 1e-10 stops at that quadratic saddle. Pinning a
         marginal mode's dof leaves a residual and an error in G of the order of
         its curvature (below ``marginal_tol`` of its diagonal; exact for a zero
-        mode that Ξ does not load); the all-dof residual reports it.
+        mode that Ξ does not load); the all-dof residual reports it. Negative pivots
+        that remain are counted as eigenvalues below −``marginal_tol`` times the
+        median diagonal of H (the negative pivots of H + that shift, by Sylvester's
+        law of inertia): a pivot is not an eigenvalue, and next to a zero mode it
+        can be orders of magnitude larger. Measured: a node between two bonds under
+        tension whose bend (rest angle ≠ π) is nearly straight can turn its kink
+        about the line through its neighbours at no cost (lengths and angle stay);
+        its curvature came out −3.4e-8 against a median diagonal of 1.4, its pivot
+        −1.2e-5 (3D L = 15, φ0 = 0.3, seed 1, ε = +0.2).
 
     Returns
     -------
     G : float
     info : dict
         ``n_zero_modes`` (translations + empty rows + zero pivots + marginal
-        modes, and each of them in ``zero_modes``), ``n_negative_pivots``, ``min_pivot`` (relative to its diagonal), ``residual``
+        modes, and each of them in ``zero_modes``), ``n_negative_pivots`` (the
+        eigenvalues below −``marginal_tol`` × the median diagonal: the state is not
+        a minimum), ``n_marginal_negative`` (negative pivots above that),
+        ``min_pivot`` (relative to its diagonal), ``residual``
         (‖H u − Ξ‖∞ / ‖Ξ‖∞ on all dofs), ``xi_total`` (relative), ``passes``,
         ``symmetric_pivoting``, ``pinned`` (dof indices), ``u`` (the solution of
         H u = Ξ: the relaxation under a shear dγ is −u dγ).
@@ -186,6 +213,7 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     dim = translations.shape[1]
     diag = np.abs(h.diagonal())
     scale = float(diag.max()) if n else 1.0
+    typical = float(np.median(diag[diag > 0])) if np.any(diag > 0) else 1.0
     xi_scale = float(np.abs(xi).max()) if n else 0.0
     xi_total = float(np.abs(xi[translations].sum(axis=0)).max()) / max(xi_scale, 1e-300)
 
@@ -231,7 +259,11 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         raise RuntimeError(f"linear_shear_modulus: zero pivots remain after {max_passes} "
                            "factorisations")
     symmetric = bool(np.array_equal(lu.perm_r, lu.perm_c))
-    n_negative = int((d < 0).sum())
+    n_pivots_negative = int((d < 0).sum())
+    n_negative = n_pivots_negative
+    if n_negative:
+        below = _eigenvalues_below(h[keep][:, keep], marginal_tol * typical)
+        n_negative = n_pivots_negative if below is None else min(below, n_pivots_negative)
     min_pivot = float(np.min(np.abs(d) / diag[keep][np.argsort(lu.perm_c)])) if len(d) else np.inf
 
     u = np.zeros(n)
@@ -249,6 +281,7 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
         zero_modes=dict(translations=dim, empty_rows=int(empty.sum()), pivots=n_pivot_zero,
                         marginal=n_marginal),
         n_negative_pivots=n_negative,
+        n_marginal_negative=n_pivots_negative - n_negative,
         min_pivot=min_pivot,
         residual=residual,
         xi_total=xi_total,
@@ -482,7 +515,8 @@ class ShearModulus:
                           stacklevel=3)
         if info["n_negative_pivots"]:
             warnings.warn(f"ShearModulus: the Hessian has {info['n_negative_pivots']} negative "
-                          "pivots: the state is not a minimum", RuntimeWarning, stacklevel=3)
+                          "eigenvalues beyond the marginal ones: the state is not a minimum",
+                          RuntimeWarning, stacklevel=3)
 
     def _linear_response(self, path):
         """(G, info) of :func:`linear_shear_modulus` at the path's state, in its dofs."""
