@@ -114,13 +114,19 @@ def _translation_dofs(n_rows, dim):
     return dim * np.arange(n_rows)[:, None] + np.arange(dim)
 
 
+def _splu_symmetric(a):
+    """SuperLU of the symmetric ``a`` (csc) asked for diagonal pivots, which the
+    zero-mode detection and the inertia count need (callers check perm_r == perm_c)."""
+    return sla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options=dict(SymmetricMode=True))
+
+
 def _factor(h, keep, shift=0.0):
     a = sp.csc_matrix(h[keep][:, keep])
     for _ in range(4):
         shifted = (a + sp.diags(shift * a.diagonal())).tocsc() if shift else a
         try:
-            return sla.splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                            options=dict(SymmetricMode=True))
+            return _splu_symmetric(shifted)
         except RuntimeError as exc:  # "Factor is exactly singular": the shift cancelled a
             if "singular" not in str(exc) or not shift:  # negative curvature exactly
                 raise
@@ -146,8 +152,7 @@ def _eigenvalues_below(h, tau):
     exactly singular (no count then)."""
     a = sp.csc_matrix(h) + tau * sp.identity(h.shape[0], format="csc")
     try:
-        lu = sla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options=dict(SymmetricMode=True))
+        lu = _splu_symmetric(a.tocsc())
     except RuntimeError:
         return None
     if not np.array_equal(lu.perm_r, lu.perm_c):
