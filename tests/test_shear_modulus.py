@@ -365,6 +365,11 @@ def test_a_negative_pivot_is_judged_by_its_eigenvalue(det, unstable):
     assert info["n_marginal_negative"] == 1 - unstable
     assert info["zero_modes"]["marginal"] == 0           # not pinned: the solve is exact
     assert g == pytest.approx(10.0 - w @ h @ w, rel=1e-9)
+    # A response along the marginal mode (Ξ its eigenvector: u = Ξ / λ) is not trusted.
+    lam, vec = np.linalg.eigh(h)
+    _, loaded = linear_shear_modulus(sp.csr_matrix(h), vec[:, 0], 10.0, 1.0,
+                                     np.arange(4).reshape(2, 2))
+    assert lam[0] < 0 and loaded["n_negative_pivots"] == 1
 
 
 def test_marginal_mode_is_pinned_not_called_unstable():

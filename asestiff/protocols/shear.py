@@ -148,16 +148,16 @@ def _tiny_pivots(lu, diag_keep, pivot_tol, marginal_tol=0.0):
 def _eigenvalues_below(h, tau):
     """How many eigenvalues of the symmetric ``h`` lie below −``tau`` (≥ 0): the
     negative pivots of h + tau I in a symmetric elimination (Sylvester's law of
-    inertia); None where SuperLU leaves the diagonal pivots or finds h + tau I
-    exactly singular (no count then)."""
+    inertia), and that factorisation; (None, None) where SuperLU leaves the
+    diagonal pivots or finds h + tau I exactly singular (no count then)."""
     a = sp.csc_matrix(h) + tau * sp.identity(h.shape[0], format="csc")
     try:
         lu = _splu_symmetric(a.tocsc())
     except RuntimeError:
-        return None
+        return None, None
     if not np.array_equal(lu.perm_r, lu.perm_c):
-        return None
-    return int((lu.U.diagonal() < 0).sum())
+        return None, None
+    return int((lu.U.diagonal() < 0).sum()), lu
 
 
 def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max_passes=8,
@@ -204,8 +204,11 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     info : dict
         ``n_zero_modes`` (translations + empty rows + zero pivots + marginal
         modes, and each of them in ``zero_modes``), ``n_negative_pivots`` (the
-        eigenvalues below −``marginal_tol`` × the median diagonal: the state is not
-        a minimum), ``n_marginal_negative`` (negative pivots above that),
+        eigenvalues below −τ = −``marginal_tol`` × the median diagonal, or all
+        negative pivots where the response runs along a marginal one: the state
+        is not a minimum), ``n_marginal_negative`` (negative pivots above −τ that
+        the response does not load), ``G_shifted`` (G from H + τ I, which must
+        agree to 1e-3 for that; NaN where there is none),
         ``min_pivot`` (relative to its diagonal), ``residual``
         (‖H u − Ξ‖∞ / ‖Ξ‖∞ on all dofs), ``xi_total`` (relative), ``passes``,
         ``symmetric_pivoting``, ``pinned`` (dof indices), ``u`` (the solution of
@@ -266,8 +269,9 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     symmetric = bool(np.array_equal(lu.perm_r, lu.perm_c))
     n_pivots_negative = int((d < 0).sum())
     n_negative = n_pivots_negative
+    lu_shifted = None
     if n_negative:
-        below = _eigenvalues_below(h[keep][:, keep], marginal_tol * typical)
+        below, lu_shifted = _eigenvalues_below(h[keep][:, keep], marginal_tol * typical)
         n_negative = n_pivots_negative if below is None else min(below, n_pivots_negative)
     min_pivot = float(np.min(np.abs(d) / diag[keep][np.argsort(lu.perm_c)])) if len(d) else np.inf
 
@@ -281,12 +285,21 @@ def linear_shear_modulus(h, xi, born, volume, translations, pivot_tol=1e-10, max
     spacing = (volume / max(len(translations), 1)) ** (1.0 / dim)
     residual = float(np.abs(h @ u - xi).max()) / max(xi_scale, 1e-6 * scale * spacing, 1e-300)
     g = (born - float(xi @ u)) / volume
+    g_shifted = np.nan
+    if n_negative < n_pivots_negative:
+        # Marginal negative modes are no instability only if the response does not
+        # run along them: then G from H + τ I agrees (to O(τ)); a loaded mode of
+        # curvature −|λ| > −τ would contribute (Ξ·v)²/|λ| to one and not the other.
+        g_shifted = (born - float(xi[keep] @ lu_shifted.solve(xi[keep]))) / volume
+        if not abs(g - g_shifted) <= 1e-3 * max(abs(g), abs(g_shifted)):
+            n_negative = n_pivots_negative
     info = dict(
         n_zero_modes=int(dim + empty.sum() + n_pivot_zero + n_marginal),
         zero_modes=dict(translations=dim, empty_rows=int(empty.sum()), pivots=n_pivot_zero,
                         marginal=n_marginal),
         n_negative_pivots=n_negative,
         n_marginal_negative=n_pivots_negative - n_negative,
+        G_shifted=g_shifted,
         min_pivot=min_pivot,
         residual=residual,
         xi_total=xi_total,
