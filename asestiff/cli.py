@@ -291,7 +291,7 @@ def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=N
 
     sweep = PhaseDiagram(args.dim, args.n, phi0, lambda_c=lambda_c, samples=samples,
                          seed0=args.seed0, db=db, protocol=protocol, workers=workers,
-                         scheduler=scheduler)
+                         scheduler=scheduler, keep_atoms=not getattr(args, "no_atoms", False))
     _check_db(db)
     print(f"asestiff {__version__}: {sweep!r}", flush=True)
     _note_compiling(args)
@@ -337,7 +337,7 @@ def _rheology_sweep(args):
                          attached=not args.detached, branches=args.branches,
                          samples=args.samples, seed0=args.seed0, db=args.db,
                          protocol=_rheology_protocol(args), workers=args.workers,
-                         scheduler=args.scheduler)
+                         scheduler=args.scheduler, keep_atoms=not args.no_atoms)
 
 
 def _mean(values):
@@ -919,6 +919,10 @@ def build_parser():
                     help="results database (file or ase.db URL; resumed if it exists)")
     pd.add_argument("--workers", type=_positive_int, default=None, metavar="W",
                     help="local processes (default: all CPUs)")
+    pd.add_argument("--no-atoms", action="store_true",
+                    help="compact rows: store no final state (positions), only the "
+                         "parameters and per-step arrays, e.g. for a database committed "
+                         "to a repository (figures, summary and resume work alike)")
     pd.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="dask.distributed scheduler address, e.g. tcp://host:8786 "
                          "(needs asestiff[dask]; default: local processes)")
@@ -951,6 +955,10 @@ def build_parser():
                     help="results database (file or ase.db URL; resumed if it exists)")
     rh.add_argument("--workers", type=_positive_int, default=None, metavar="W",
                     help="local processes (default: all CPUs)")
+    rh.add_argument("--no-atoms", action="store_true",
+                    help="compact rows: store no final state (positions), only the "
+                         "parameters and per-step arrays, e.g. for a database committed "
+                         "to a repository (figures, summary and resume work alike)")
     rh.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="dask.distributed scheduler address, e.g. tcp://host:8786 "
                          "(needs asestiff[dask]; default: local processes)")

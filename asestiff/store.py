@@ -104,6 +104,7 @@ from contextlib import nullcontext
 
 import ase.db
 import numpy as np
+from ase import Atoms
 from ase.db.core import reserved_keys as _ase_reserved_keys
 from ase.formula import Formula
 
@@ -625,8 +626,14 @@ def stored_versions(db):
 
 # -- writing ----------------------------------------------------------------------
 
-def _row_content(result, params, schema):
-    """(atoms, key_value_pairs, data) to write for ``result`` of task ``params``."""
+def _row_content(result, params, schema, keep_atoms=True):
+    """(atoms, key_value_pairs, data) to write for ``result`` of task ``params``.
+
+    Without ``keep_atoms`` the row's atoms are an empty ``Atoms`` with the final
+    cell and pbc (no positions, no per-atom arrays): the compact rows of a
+    store committed to a repository (``data/``), a few kB instead of ~150 kB for
+    an L = 15 composite.
+    """
     from . import __version__
 
     if not isinstance(result, dict):
@@ -660,6 +667,8 @@ def _row_content(result, params, schema):
     kvp["version"] = str(__version__)
 
     data = dict(data_in)
+    if not keep_atoms:
+        atoms = Atoms(cell=atoms.cell, pbc=atoms.pbc)
     extra = {name: np.array(a) for name, a in atoms.arrays.items() if name not in _ROW_ARRAYS}
     if extra:
         if "atoms_arrays" in data:
@@ -688,7 +697,7 @@ def _write_unique(db, atoms, kvp, data):
         return db.write(atoms, key_value_pairs=kvp, data=data)
 
 
-def write_result(db, result, params, *, schema=None, unique=True):
+def write_result(db, result, params, *, schema=None, unique=True, keep_atoms=True):
     """Write one finished task as one row; return the row id.
 
     Parameters
@@ -708,6 +717,11 @@ def write_result(db, result, params, *, schema=None, unique=True):
     unique : bool
         Write only if no row of the same task key is stored (atomically with
         SQLite, see the module docstring); False writes regardless.
+    keep_atoms : bool
+        Store the final state (default). False stores an empty ``Atoms`` with
+        the final cell instead: every key-value pair and ``data`` array is
+        kept, so analysis, figures and resume work alike (:func:`read_atoms`
+        then gives atoms without positions).
 
     Returns
     -------
@@ -724,7 +738,9 @@ def write_result(db, result, params, *, schema=None, unique=True):
         The database cannot be written (nothing is written then either).
     """
     schema = ROPE_SCHEMA if schema is None else schema
-    atoms, kvp, data = _row_content(result, params, schema)
+    if not isinstance(keep_atoms, bool):
+        raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
+    atoms, kvp, data = _row_content(result, params, schema, keep_atoms)
     db = _store(db)
     if not unique:
         return db.write(atoms, key_value_pairs=kvp, data=data)
@@ -752,7 +768,7 @@ def fallback_path(url):
     return os.path.join(folders[-1], name)
 
 
-def write_fallback(path, result, params, *, schema=None):
+def write_fallback(path, result, params, *, schema=None, keep_atoms=True):
     """Write one result into the ``ase.db`` JSON file ``path``; return the row id.
 
     For results whose database write failed: the rows are those
@@ -760,7 +776,7 @@ def write_fallback(path, result, params, *, schema=None):
     --insert-into DB`` merges them into the database once it can be written.
     """
     schema = ROPE_SCHEMA if schema is None else schema
-    atoms, kvp, data = _row_content(result, params, schema)
+    atoms, kvp, data = _row_content(result, params, schema, keep_atoms)
     return ase.db.connect(path, type="json").write(atoms, key_value_pairs=kvp, data=data)
 
 

@@ -449,11 +449,15 @@ class RheologySweep(_ModelSweep):
         task's key.
     workers, scheduler, task, progress
         As for :class:`~asestiff.PhaseDiagram`.
+    keep_atoms : bool
+        Store each row's final state (default); False: compact rows without
+        positions (:class:`~asestiff.protocols.sweep.SweepRunner`).
     """
 
     def __init__(self, phi0, *, dim=3, L=15, z=4.0, kappa=1e-4, attached=True,
                  branches=("compression", "extension"), samples=1, seed0=0, db="fiber.db",
-                 protocol=None, workers=None, scheduler=None, task=None, progress=True):
+                 protocol=None, workers=None, scheduler=None, task=None, progress=True,
+                 keep_atoms=True):
         if isinstance(dim, bool) or dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, got {dim!r}")
         self.dim = int(dim)
@@ -477,6 +481,9 @@ class RheologySweep(_ModelSweep):
         if not isinstance(progress, bool):
             raise ValueError(f"progress must be True or False, got {progress!r}")
         self.progress = progress
+        if not isinstance(keep_atoms, bool):
+            raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
+        self.keep_atoms = keep_atoms
         self._results = None
 
     def __repr__(self):
@@ -518,5 +525,6 @@ class RheologySweep(_ModelSweep):
         task = run_rheology if self.task is None else self.task
         return SweepRunner(task, [params for _, params in self.tasks()], self.db,
                            store.FIBER_SCHEMA, workers=self.workers, scheduler=self.scheduler,
-                           progress=self.progress, name="RheologySweep")
+                           progress=self.progress, name="RheologySweep",
+                           keep_atoms=self.keep_atoms)
 

@@ -395,6 +395,10 @@ class SweepRunner(_SweepResults):
         Failures and problems are logged to stderr either way.
     name : str
         Label of the progress display and log lines.
+    keep_atoms : bool
+        Store each task's final state (default); False stores compact rows
+        without positions (:func:`asestiff.store.write_result`), e.g. for a
+        store that is committed to a repository.
 
     Attributes (after :meth:`run`)
     ------------------------------
@@ -421,7 +425,7 @@ class SweepRunner(_SweepResults):
     """
 
     def __init__(self, task, tasks, db, schema=None, *, workers=None, scheduler=None,
-                 progress=True, name="sweep"):
+                 progress=True, name="sweep", keep_atoms=True):
         self.schema = store.ROPE_SCHEMA if schema is None else schema
         if not isinstance(self.schema, store.TaskSchema):
             raise ValueError(f"schema must be an asestiff.store.TaskSchema, got {schema!r}")
@@ -438,6 +442,9 @@ class SweepRunner(_SweepResults):
         if not isinstance(name, str) or not name:
             raise ValueError(f"name must be a non-empty string, got {name!r}")
         self.name = name
+        if not isinstance(keep_atoms, bool):
+            raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
+        self.keep_atoms = keep_atoms
         self._tasks = []
         seen = set()
         for params in tasks:
@@ -554,7 +561,8 @@ class SweepRunner(_SweepResults):
         """Store one finished task, or record its failure."""
         if exc is None:
             try:
-                row = store.write_result(db, result, params, schema=self.schema)
+                row = store.write_result(db, result, params, schema=self.schema,
+                                         keep_atoms=self.keep_atoms)
             except ValueError as err:
                 raise ValueError(f"the result of task {self.schema.describe(params)} cannot "
                                  f"be stored: {err}") from err
@@ -582,7 +590,8 @@ class SweepRunner(_SweepResults):
     def _write_fallback(self, db, key, params, result, err, results, progress):
         path = self._fallback or store.fallback_path(self.db)
         try:
-            store.write_fallback(path, result, params, schema=self.schema)
+            store.write_fallback(path, result, params, schema=self.schema,
+                                 keep_atoms=self.keep_atoms)
         except (*_WRITE_ERRORS, ValueError) as err2:
             raise store.StoreError(
                 f"the result of task {self.schema.describe(params)} could be written "
@@ -756,6 +765,9 @@ class PhaseDiagram(_ModelSweep):
     progress : bool
         Progress bar (tqdm, if installed) or one line per task on stderr.
         Failures are logged to stderr either way.
+    keep_atoms : bool
+        Store each sample's final state (default); False: compact rows without
+        positions (:class:`SweepRunner`).
 
     Attributes (after :meth:`run`)
     ------------------------------
@@ -779,7 +791,8 @@ class PhaseDiagram(_ModelSweep):
     """
 
     def __init__(self, dim, n, phi0, *, lambda_c=(1.0,), samples=15, seed0=0, db="rope.db",
-                 protocol=None, workers=None, scheduler=None, task=None, progress=True):
+                 protocol=None, workers=None, scheduler=None, task=None, progress=True,
+                 keep_atoms=True):
         if isinstance(dim, bool) or dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, got {dim!r}")
         self.dim = int(dim)
@@ -797,6 +810,9 @@ class PhaseDiagram(_ModelSweep):
         if not isinstance(progress, bool):
             raise ValueError(f"progress must be True or False, got {progress!r}")
         self.progress = progress
+        if not isinstance(keep_atoms, bool):
+            raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
+        self.keep_atoms = keep_atoms
         self._results = None
 
     def _check_growth_limit(self):
@@ -876,7 +892,7 @@ class PhaseDiagram(_ModelSweep):
         return SweepRunner(self._task_function(), [params for _, params in self.tasks()],
                            self.db, store.ROPE_SCHEMA, workers=self.workers,
                            scheduler=self.scheduler, progress=self.progress,
-                           name="PhaseDiagram")
+                           name="PhaseDiagram", keep_atoms=self.keep_atoms)
 
 
 
