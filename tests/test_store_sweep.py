@@ -397,3 +397,29 @@ def test_summary_counts_certain_transitions_seeds_and_time():
     assert first["converged"] == 1 and second["converged"] == 0
     assert (second["eps_c_certain"], second["eps_c_uncertain"], second["seeds"]) == (0, 0, [])
     assert np.isnan(second["seconds"])
+
+
+def test_compact_rows_keep_everything_but_the_positions(db_path, tmp_path):
+    """keep_atoms=False (a store committed to a repository): the same key-value pairs
+    and data, an empty Atoms with the final cell, and a sweep resumes from it."""
+    full, compact = str(tmp_path / "full.db"), db_path
+    sweep(full, protocol={"d_eps": -0.02}).run()
+    run = sweep(compact, protocol={"d_eps": -0.02}, keep_atoms=False).run()
+    assert run.n_done == 12
+    rows_full = {r["task"]: r for r in read_rows(full)}
+    rows_compact = {r["task"]: r for r in read_rows(compact)}
+    assert rows_full.keys() == rows_compact.keys()
+    for key, row in rows_compact.items():
+        ref = rows_full[key]
+        assert {k: v for k, v in row.items() if k not in ("data", "id")} == \
+            {k: v for k, v in ref.items() if k not in ("data", "id")}
+        assert set(row["data"]) == set(ref["data"]) - {"atoms_arrays"}
+        for name, array in row["data"].items():
+            np.testing.assert_array_equal(array, ref["data"][name])
+    atoms = read_atoms(compact)
+    assert all(len(a) == 0 for a in atoms)
+    np.testing.assert_allclose(atoms[0].cell.array, read_atoms(full)[0].cell.array)
+    again = sweep(compact, protocol={"d_eps": -0.02}, keep_atoms=False).run()
+    assert (again.n_done, again.n_skipped) == (0, 12)
+    with pytest.raises(ValueError, match="keep_atoms"):
+        sweep(compact, keep_atoms=1)
