@@ -53,6 +53,9 @@ class OptimizeResult:
         Preconditioner (sparse Hessian) factorizations.
     seconds : float
         Wall time of the run.
+    precon_nit, precon_nfev : int
+        Of ``nit`` and ``nfev``, those of a preconditioned stage
+        (:meth:`asestiff.QuasistaticPath.relax`); 0 without one.
     """
 
     converged: bool
@@ -63,6 +66,8 @@ class OptimizeResult:
     message: str
     n_factorizations: int = 0
     seconds: float = 0.0
+    precon_nit: int = 0
+    precon_nfev: int = 0
 
 
 class LBFGSMemory:
@@ -172,6 +177,10 @@ class _ArrayObjective:
 
     def block_traces(self, diag):
         return diag.reshape(self.n, self.dim).sum(axis=1)
+
+    def dof_groups(self, ndof):
+        """(ndof,) int: the particle of each dof."""
+        return np.arange(ndof) // self.dim
 
     def length_scale(self):
         return (abs(np.linalg.det(self.cell[: self.dim, : self.dim])) / self.n) ** (1.0 / self.dim)
@@ -305,6 +314,14 @@ class _RigidArrayObjective:
     def max_row_norm(self, p):
         return float(_relax.row_norm_max(p, self.dim, self.head))
 
+    def dof_groups(self, ndof):
+        """(ndof,) int: the node or body of each dof (free nodes and centres dim each,
+        each body's rotation 3 in 3D, 1 in 2D)."""
+        dim, head = self.dim, self.head
+        width = 3 if dim == 3 else 1
+        tail = np.arange(ndof - head) // width + head // dim
+        return np.concatenate([np.arange(head) // dim, tail])
+
     def block_traces(self, diag):
         dim, head = self.dim, self.head
         width = 3 if dim == 3 else 1
@@ -377,6 +394,24 @@ class LBFGS:
     precon_max_age : int, optional
         Refactorise the preconditioner at least every this many iterations
         (default: only when the active set changes).
+    precon_dtype : {'float32', 'float64'}
+        Precision of the preconditioner's factorisation and solves (default
+        single; asestiff ≤ 0.7: double). A preconditioner needs no more than
+        a few digits (the L-BFGS pairs, the line search and the stopping test
+        work in double precision), and single precision factorises 1.4–2× and
+        solves 1.3–1.4× faster on L = 15 Hessians (SuperLU; relative residual
+        7e-4 on a composite of 5430 dofs; ``benchmarks/composite_step.py``).
+    precon_order : {'auto', 'mmd', 'metis'}
+        Fill-reducing ordering of the factorisation: SuperLU's minimum degree
+        on AᵀA + A (``'mmd'``, asestiff ≤ 0.7), or METIS nested dissection of
+        the graph of particles (and bodies), computed once per run and reused
+        by every refactorisation (``'metis'``; needs the ``pymetis`` package,
+        installed with asestiff); ``'auto'``: METIS if pymetis imports, else
+        minimum degree. The same preconditioner to round-off. Measured on 3D
+        L = 15 Hessians: 9.5 M entries in L + U instead of 13 M, a
+        factorisation 2.1× and a solve 4.4× faster on a network of 9288 dofs
+        (no inclusions); 1.57 M instead of 1.84 M, 1.5× and 1.2× on a
+        composite of 5430 (``benchmarks/composite_step.py``).
     c1, c2 : float
         Wolfe constants (sufficient decrease, strong curvature).
 
@@ -397,7 +432,8 @@ class LBFGS:
 
     def __init__(self, atoms, logfile=None, trajectory=None, memory=20, maxstep=None,
                  precon=None, precon_shift=1e-3, precon_refresh=10, precon_max_age=None,
-                 c1=1e-4, c2=0.9, max_linesearch=40):
+                 precon_dtype="float32", precon_order="auto", c1=1e-4, c2=0.9,
+                 max_linesearch=40):
         if precon not in ("hessian", "exact", None):
             raise ValueError(f"precon must be 'hessian', 'exact' or None, got {precon!r}")
         if not 0 < c1 < 0.5 or not c1 < c2 < 1:
@@ -430,6 +466,17 @@ class LBFGS:
         self.precon_shift = float(precon_shift)
         self.precon_refresh = int(precon_refresh)
         self.precon_max_age = np.inf if precon_max_age is None else int(precon_max_age)
+        if precon_dtype not in ("float64", "float32"):
+            raise ValueError(f"precon_dtype must be 'float64' or 'float32', got {precon_dtype!r}")
+        self.precon_dtype = np.dtype(precon_dtype)
+        if precon_order not in PRECON_ORDERS:
+            raise ValueError(f"precon_order must be one of {PRECON_ORDERS}, got {precon_order!r}")
+        if precon_order == "metis":
+            _import_pymetis()
+        elif precon_order == "auto":
+            precon_order = "metis" if _has_pymetis() else "mmd"
+        self.precon_order = precon_order
+        self._dof_order = None
         self.c1, self.c2 = float(c1), float(c2)
         self.max_linesearch = int(max_linesearch)
         self.observers = []
@@ -698,8 +745,15 @@ class LBFGS:
                 return None  # nothing active: the energy is flat, plain L-BFGS
             shift = self.precon_shift * positive.min()
             eye = sp.identity(h.shape[0], format="csr")
+            order = None
+            if self.precon_order == "metis":
+                if self._dof_order is None or self._dof_order.size != h.shape[0]:
+                    self._dof_order = _nested_dissection(h, obj.dof_groups(h.shape[0]))
+                order = self._dof_order
+                h = h.tocsr()[order][:, order]
             for _ in range(12):
-                lu = spla.splu((h + shift * eye).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                lu = spla.splu((h + shift * eye).tocsc().astype(self.precon_dtype),
+                               permc_spec="MMD_AT_PLUS_A" if order is None else "NATURAL",
                                diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
                 self._nfact += 1
                 # Symmetric permutation, no pivoting: U's diagonal has the
@@ -708,7 +762,7 @@ class LBFGS:
                 if not exact or np.all(lu.U.diagonal() > 0):
                     break
                 shift *= 10.0
-            self._lu = lu
+            self._lu = _FactorSolve(lu, self.precon_dtype, order)
             self.precon_shift_used = shift
             self._lu_age = 0
             self._lu_signature = sig
@@ -785,6 +839,65 @@ class LBFGS:
             # No strong-Wolfe point was isolated, but this one decreases the energy.
             return (True,) + best
         return False, None, np.nan if not np.isfinite(f_hi) else f_lo, None
+
+
+#: Fill-reducing orderings of the preconditioner (:class:`LBFGS` ``precon_order``).
+PRECON_ORDERS = ("auto", "mmd", "metis")
+
+
+def _has_pymetis():
+    try:
+        _import_pymetis()
+    except ImportError:
+        return False
+    return True
+
+
+def _import_pymetis():
+    try:
+        import pymetis
+    except ImportError as exc:
+        raise ImportError("precon_order='metis' needs the pymetis package: "
+                          "pip install 'asestiff[fast]' (or pymetis)") from exc
+    return pymetis
+
+
+def _nested_dissection(h, groups):
+    """A fill-reducing dof order of the sparse symmetric ``h``: METIS nested dissection
+    of the graph whose vertices are the dof groups (``groups[i]``: the particle or body
+    of dof i), each group's dofs kept together in their order."""
+    pymetis = _import_pymetis()
+    n = h.shape[0]
+    n_groups = int(groups.max()) + 1
+    gather = sp.csr_matrix((np.ones(n), (groups, np.arange(n))), shape=(n_groups, n))
+    pattern = sp.csr_matrix(h, copy=True)
+    pattern.data = np.ones_like(pattern.data)
+    graph = (gather @ pattern @ gather.T).tocsr()
+    graph.setdiag(0)
+    graph.eliminate_zeros()
+    adjacency = pymetis.CSRAdjacency(graph.indptr.astype(np.int64), graph.indices.astype(np.int64))
+    perm, _ = pymetis.nested_dissection(adjacency)
+    rank = np.empty(n_groups, np.int64)
+    rank[np.asarray(perm)] = np.arange(n_groups)
+    return np.lexsort((np.arange(n), rank[groups]))
+
+
+class _FactorSolve:
+    """``solve(q)`` of a factorisation of ``A[order][:, order]`` (or of A) in the precision
+    ``dtype``: double precision in and out."""
+
+    def __init__(self, lu, dtype, order=None):
+        self._lu, self._dtype, self._order = lu, dtype, order
+
+    def solve(self, q):
+        if self._order is not None:
+            q = q[self._order]
+        x = self._lu.solve(q.astype(self._dtype, copy=False)).astype(np.float64, copy=False)
+        if self._order is None:
+            return x
+        out = np.empty_like(x)
+        out[self._order] = x
+        return out
 
 
 #: Adaptive skin of the compiled loop (:func:`_next_skin`): lists that lasted fewer

@@ -60,7 +60,9 @@ class QuasistaticPath:
         ``warmup_fmax`` (at most ``warmup`` iterations), then L-BFGS whose
         initial inverse Hessian is (H + s I)⁻¹ of the exact Hessian with the
         smallest shift s (×10 steps) that makes it positive definite,
-        refactorised every ``precon_max_age`` iterations. The warm-up picks
+        refactorised every ``precon_max_age`` iterations, in the precision
+        ``precon_dtype`` and with the fill-reducing ordering ``precon_order``
+        (:class:`asestiff.LBFGS`). The warm-up picks
         the basin as first-order methods do: from the affine state a
         Newton-like method can jump to another minimum (3D L = 15, φ0 = 0.4,
         ε −0.01 → −0.02: 0.6 % lower in energy with 500 warm-up iterations,
@@ -85,7 +87,8 @@ class QuasistaticPath:
     """
 
     def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
-                 warmup_fmax=1e-4, precon_max_age=50):
+                 warmup_fmax=1e-4, precon_max_age=50, precon_dtype="float32",
+                 precon_order="auto"):
         if getattr(atoms, "calc", None) is None:
             raise ValueError("atoms: no calculator attached")
         self.atoms = atoms
@@ -106,6 +109,12 @@ class QuasistaticPath:
             raise ValueError(f"warmup must be >= 0 and warmup_fmax finite and > 0, got "
                              f"{warmup}, {warmup_fmax}")
         self.precon_max_age = int(precon_max_age)
+        if precon_dtype not in ("float64", "float32"):
+            raise ValueError(f"precon_dtype must be 'float64' or 'float32', got {precon_dtype!r}")
+        self.precon_dtype = precon_dtype
+        if precon_order not in ("auto", "mmd", "metis"):
+            raise ValueError(f"precon_order must be 'auto', 'mmd' or 'metis', got {precon_order!r}")
+        self.precon_order = precon_order
         # The strain of the state as given (a sample strained before, e.g. by
         # RigidBodyFilter.apply_strain, which records its reference cell).
         self.eps, self.gamma = strain_of_cell(atoms.cell.array, self.reference_cell, self.dim)
@@ -172,14 +181,17 @@ class QuasistaticPath:
                 or steps <= res.nit:
             return res
         opt2 = self.optimizer(precon="exact", memory=10, precon_shift=1e-4,
-                              precon_max_age=self.precon_max_age)
+                              precon_max_age=self.precon_max_age,
+                              precon_dtype=self.precon_dtype,
+                              precon_order=self.precon_order)
         opt2.run(fmax=fmax, steps=steps - res.nit, energy_target=energy_target, stop=stop,
                  stop_every=stop_every)
         res2 = opt2.result
         return OptimizeResult(converged=res2.converged, nit=res.nit + res2.nit,
                               nfev=res.nfev + res2.nfev, fmax=res2.fmax, energy=res2.energy,
                               message=res2.message, n_factorizations=res2.n_factorizations,
-                              seconds=res.seconds + res2.seconds)
+                              seconds=res.seconds + res2.seconds, precon_nit=res2.nit,
+                              precon_nfev=res2.nfev)
 
     def positions(self):
         """Contiguous (N, dim) positions of the current state."""
@@ -217,6 +229,7 @@ class QuasistaticPath:
         atoms = self.atoms.copy()
         atoms.calc = self.atoms.calc.copy()
         new = QuasistaticPath(atoms, self.reference_cell, self.memory, self.strategy,
-                              self.warmup, self.warmup_fmax, self.precon_max_age)
+                              self.warmup, self.warmup_fmax, self.precon_max_age,
+                              self.precon_dtype, self.precon_order)
         new.eps, new.gamma = self.eps, self.gamma
         return new

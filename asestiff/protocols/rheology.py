@@ -49,6 +49,10 @@ __all__ = ["Rheology", "RheologySweep", "nonaffinity", "bridging_bonds", "run_rh
 
 BRANCHES = ("compression", "extension", "both")
 
+#: The :class:`~asestiff.QuasistaticPath` options that ``Rheology(relax=...)`` passes on.
+_RELAX_OPTIONS = ("warmup_fmax", "precon_max_age", "precon_dtype", "precon_order", "warmup",
+                  "memory")
+
 #: H/V at or below which a state's energy is round-off (a stress-free network is
 #: built at H/V ~ 1e-33; the first strain step of 0.01 gives > 1e-10): its energy
 #: shares are then NaN, not the ratio of two round-off numbers.
@@ -157,6 +161,11 @@ class Rheology:
         Iteration limit of every relaxation.
     strategy : str
         :class:`~asestiff.QuasistaticPath` relaxation strategy.
+    relax : dict, optional
+        Further :class:`~asestiff.QuasistaticPath` options of the relaxations
+        (``warmup_fmax``, ``precon_max_age``, ``precon_dtype``, ``precon_order``,
+        ``warmup``, ``memory``); default the path's own. Part of a sweep's task key when
+        given, so rows of other settings are other tasks.
     callback : callable, optional
         ``callback(branch, record, path)`` after every step (progress, trajectories).
 
@@ -179,7 +188,7 @@ class Rheology:
 
     def __init__(self, atoms, branch="both", d_eps=0.01, eps_min=-0.4, eps_max=0.5,
                  jam_fraction=0.5, method="finite-difference", dgamma=0.01, fmax=1e-10,
-                 steps=100_000, strategy="auto", callback=None):
+                 steps=100_000, strategy="auto", relax=None, callback=None):
         if atoms.calc is None:
             raise ValueError("atoms: no calculator attached")
         if branch not in BRANCHES:
@@ -216,7 +225,12 @@ class Rheology:
         self.callback = callback
         work = atoms.copy()
         work.calc = atoms.calc.copy()
-        self.path = QuasistaticPath(work, strategy=strategy)
+        relax = {} if relax is None else relax
+        unknown = sorted(set(relax) - set(_RELAX_OPTIONS)) if isinstance(relax, dict) else None
+        if unknown is None or unknown:
+            raise ValueError(f"relax must be a dict of QuasistaticPath options "
+                             f"{_RELAX_OPTIONS}, got {relax!r}")
+        self.path = QuasistaticPath(work, strategy=strategy, **relax)
         self.path.require_unstrained("Rheology")
         self._results = None
 

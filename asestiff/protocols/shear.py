@@ -394,7 +394,9 @@ class ShearModulus:
             if reference_cell is None:
                 reference_cell = path.reference_cell
             options = dict(strategy=path.strategy, memory=path.memory, warmup=path.warmup,
-                           precon_max_age=path.precon_max_age)
+                           precon_max_age=path.precon_max_age,
+                           warmup_fmax=path.warmup_fmax, precon_dtype=path.precon_dtype,
+                           precon_order=path.precon_order)
         if strategy is not None:
             options["strategy"] = strategy
         if memory is not None:
