@@ -16,15 +16,19 @@ against the copy. A mutant is *caught* when at least one of its tests fails.
 Before the mutants, the union of the named tests runs once unmutated (the
 baseline): a test that already fails would "catch" everything. The numba
 cache (``__pycache__``) is copied with the sources, modification times kept,
-so only the kernels of a mutated module are recompiled. Not run by CI.
+so only the kernels of a mutated module are recompiled. Not run by CI; the fast
+tests/test_mutations_script.py checks that every snippet still matches its file
+(a stale one stops the script at that mutant).
 
-Last run (issue 11, after commit ba9719a; 2-core machine, ~3 min in all): all
-13 mutants caught by their tests. Against the tests as they were before the
-item-14 tests (``--tests-from`` a checkout of a241443, every mutant against
-test_rope_model, test_rope_calculator, test_fiber_calculator, test_numerics
-and test_wrapping) six survived: eps_c_threshold_10x, energy_threshold_ignored,
-floppy_fraction_ignored, lambda_c_ignored_after_set, mu_ignored_after_set,
-verlet_full_skin.
+Last run (issue 29, the working tree after commit f23ce24, with other sessions'
+uncommitted edits; 2-core machine under a nice-19 background run, ~4.5 min in
+all): all 21 mutants caught, the 8 of issue 29 by tests/test_mutation_audit.py.
+Issue 11's run (after commit ba9719a, ~3 min) caught the 13 then present.
+Against the tests as they were before the item-14 tests (``--tests-from`` a
+checkout of a241443, every mutant against test_rope_model, test_rope_calculator,
+test_fiber_calculator, test_numerics and test_wrapping) six survived:
+eps_c_threshold_10x, energy_threshold_ignored, floppy_fraction_ignored,
+lambda_c_ignored_after_set, mu_ignored_after_set, verlet_full_skin.
 """
 
 import argparse
@@ -55,6 +59,7 @@ class Mutant:
 PROTOCOL = "tests/test_protocol_parameters.py"
 FIBER = "tests/test_fiber_calculator.py"
 ROPE = "tests/test_rope_calculator.py"
+AUDIT = "tests/test_mutation_audit.py"
 
 MUTANTS = [
     Mutant("eps_c_threshold_10x", "asestiff/protocols/compression.py",
@@ -81,8 +86,8 @@ MUTANTS = [
             "tests/test_rope_model.py::test_eps_j_follows_the_jamming_law_2d"),
            "ε_j without the H_rep/H > 1/2 criterion"),
     Mutant("decide_before_eps_c", "asestiff/protocols/compression.py",
-           "decide = self.decide and self._k_min > 0 and not self._seeking_eps_c",
-           "decide = self.decide and self._k_min > 0",
+           "decide = decide and self.decide and self._k_min > 0 and not self._seeking_eps_c",
+           "decide = decide and self.decide and self._k_min > 0",
            ("tests/test_rope_model.py::test_no_decided_stops_before_eps_c",),
            "decided-state stops also before ε_c"),
     Mutant("bend_force_sign", "asestiff/kernels/bend.py",
@@ -90,7 +95,7 @@ MUTANTS = [
            (f"{FIBER}::test_forces_match_finite_differences",),
            "sign flip in the bend force (2D and 3D kernels)", count=2),
     Mutant("bend_virial_term_dropped", "asestiff/kernels/bend.py",
-           "w[0, 2] += eux * uz + evx * vz", "w[0, 2] += eux * uz",
+           "w02 += eux * uz + evx * vz", "w02 += eux * uz",
            (f"{FIBER}::test_stress_matches_finite_differences",),
            "one term of the 3D bend virial dropped (σ_xz)"),
     Mutant("lambda_c_ignored_after_set", "asestiff/calculators/base.py",
@@ -112,7 +117,7 @@ MUTANTS = [
            ("tests/test_wrapping.py",),
            "image flags added with the wrong sign"),
     Mutant("self_image_double_count", "asestiff/kernels/neighbors.py",
-           "positive = nshift[k] > 0", "positive = True",
+           "positive = table_shift[b0, tr, k] > 0", "positive = True",
            (f"{ROPE}::test_matches_numpy_reference", f"{ROPE}::test_reference_cases_are_nontrivial"),
            "a particle's contacts with its own images counted twice"),
     Mutant("pair_search_reach_short", "asestiff/kernels/neighbors.py",
@@ -124,6 +129,48 @@ MUTANTS = [
            "<= (0.5 * self.skin) ** 2)", "<= (1.0 * self.skin) ** 2)",
            (f"{ROPE}::test_verlet_lists_follow_moves_of_half_a_skin",),
            "Verlet lists kept for moves up to a whole skin"),
+    # Issue 29's hand mutants (tests/test_mutation_audit.py).
+    Mutant("anchor_lever_arm_body_0", "asestiff/protocols/shear.py",
+           "r = x[rigid.anchors] - x[rigid.centres[rigid.anchor_body]]",
+           "r = x[rigid.anchors] - x[rigid.centres[0]]",
+           (f"{AUDIT}::test_composite_stress_with_loaded_contacts_is_dH_dgamma",),
+           "composite shear stress: anchor lever arms from body 0's centre"),
+    Mutant("zero_pivot_unpermuted_diagonal", "asestiff/protocols/shear.py",
+           "tiny = np.abs(d) < pivot_tol * diag_keep[col]",
+           "tiny = np.abs(d) < pivot_tol * diag_keep",
+           (f"{AUDIT}::test_no_zero_mode_in_a_hessian_whose_diagonal_spans_1e12",),
+           "zero-pivot test against the unpermuted diagonal"),
+    Mutant("shares_without_repulsion", "asestiff/protocols/rheology.py",
+           "share = (lambda part: float(part / energy) if shared else float(\"nan\"))",
+           "share = (lambda part: float(part / (out[\"energy_stretch\"]"
+           " + out[\"energy_bend\"])) if shared else float(\"nan\"))",
+           (f"{AUDIT}::test_energy_shares_sum_to_one_with_contacts",),
+           "energy shares divided by H_S + H_B instead of H"),
+    Mutant("nonaffinity_by_d_eps", "asestiff/protocols/rheology.py",
+           "nonaffinity(x, x0_centres @ lam.T, float(radius.mean()), eps)",
+           "nonaffinity(x, x0_centres @ lam.T, float(radius.mean()), self.d_eps)",
+           (f"{AUDIT}::test_nonaffinity_record_is_gamma_of_the_centres",),
+           "Γ normalised by dε² instead of ε²"),
+    Mutant("jam_stop_in_extension", "asestiff/protocols/rheology.py",
+           'if sign < 0 and rec["repulsion_fraction"] > self.jam_fraction:',
+           'if rec["repulsion_fraction"] > self.jam_fraction:',
+           (f"{AUDIT}::test_jamming_stops_compression_only",),
+           "the jamming stop also ends the extension branch"),
+    Mutant("max_slope_per_step", "asestiff/analysis.py",
+           "slope = np.diff(np.log(g)) / np.diff(e)", "slope = np.diff(np.log(g))",
+           (f"{AUDIT}::test_max_slope_is_dlogG_deps",),
+           "ε_c,ext: slope of log G not divided by the strain step"),
+    Mutant("dilution_keeps_farther", "asestiff/build/network.py",
+           "if stop and abs(history[stop - 1] - z) < abs(history[stop] - z):",
+           "if stop and abs(history[stop - 1] - z) > abs(history[stop] - z):",
+           (f"{AUDIT}::test_dilution_returns_the_candidate_nearer_to_the_target",),
+           "dilution keeps the candidate farther from the target z"),
+    Mutant("write_unique_no_locked_recheck", "asestiff/store.py",
+           "        if db.count(task=key):\n            return None\n"
+           "        return db.write(atoms, key_value_pairs=kvp, data=data)",
+           "        return db.write(atoms, key_value_pairs=kvp, data=data)",
+           (f"{AUDIT}::test_write_is_rechecked_inside_the_lock",),
+           "the duplicate check under the write lock removed"),
 ]
 
 
@@ -196,8 +243,9 @@ def main(argv=None):
     if args.tests:
         mutants = [dataclasses.replace(m, tests=tuple(args.tests)) for m in mutants]
     if args.list:
+        width = max(len(m.name) for m in mutants)
         for m in mutants:
-            print(f"{m.name:28s} {m.path}: {m.what}")
+            print(f"{m.name.ljust(width)} {m.path}: {m.what}")
         return 0
     if not args.no_baseline:
         tests = sorted({t for m in mutants for t in m.tests})
