@@ -197,6 +197,12 @@ def critical_extension_strain(eps, G, stretch_fraction=None):
         consecutive strains, refined by the vertex of the parabola through that
         slope and its neighbours (at the midpoints of the intervals); NaN with
         fewer than three strains. ``max_slope``: d log G/dε there.
+        ``inflection_linear``: the same on a linear axis, the strain of the
+        steepest rise of G itself (max dG/dε, the inflection of G(ε) drawn
+        linearly); it lies later than the log reading where G grows faster
+        than exponentially and then straightens, and at the last interval
+        when G still curves upward at the end of the range (then it is only a
+        lower bound; ``inflection_linear_interior`` says which).
         ``half_stretch``: the first strain where H_S/H reaches ½ (linear
         interpolation), NaN if never (or no ``stretch_fraction``).
     """
@@ -205,20 +211,25 @@ def critical_extension_strain(eps, G, stretch_fraction=None):
     e, g = e[keep], g[keep]
     order = np.argsort(e)
     e, g = e[order], g[order]
-    out = dict(inflection=float("nan"), max_slope=float("nan"), half_stretch=float("nan"))
+    out = dict(inflection=float("nan"), max_slope=float("nan"), half_stretch=float("nan"),
+               inflection_linear=float("nan"), inflection_linear_interior=False)
     if len(e) >= 3:
         mid = 0.5 * (e[1:] + e[:-1])
-        slope = np.diff(np.log(g)) / np.diff(e)
-        k = int(np.argmax(slope))
-        out["max_slope"] = float(slope[k])
-        out["inflection"] = float(mid[k])
-        if 0 < k < len(slope) - 1:
-            x, y = mid[k - 1:k + 2], slope[k - 1:k + 2]
-            a, b, _ = np.polyfit(x, y, 2)
-            if a < 0:
-                vertex = -b / (2 * a)
-                if x[0] <= vertex <= x[2]:
-                    out["inflection"] = float(vertex)
+        for name, values in (("inflection", np.log(g)), ("inflection_linear", g)):
+            slope = np.diff(values) / np.diff(e)
+            k = int(np.argmax(slope))
+            if name == "inflection":
+                out["max_slope"] = float(slope[k])
+            else:
+                out["inflection_linear_interior"] = bool(0 < k < len(slope) - 1)
+            out[name] = float(mid[k])
+            if 0 < k < len(slope) - 1:
+                x, y = mid[k - 1:k + 2], slope[k - 1:k + 2]
+                a, b, _ = np.polyfit(x, y, 2)
+                if a < 0:
+                    vertex = -b / (2 * a)
+                    if x[0] <= vertex <= x[2]:
+                        out[name] = float(vertex)
     if stretch_fraction is not None:
         e_all = np.asarray(eps, dtype=float)
         s_all = np.asarray(stretch_fraction, dtype=float)

@@ -291,6 +291,28 @@ def test_critical_extension_strain_of_a_known_curve():
     assert math.isnan(out["half_stretch"])
 
 
+def test_linear_and_log_inflections_of_a_sigmoid_rise():
+    """G = G_κ + A / (1 + exp(−(ε − ε1)/w)): on a linear axis the steepest rise is at ε1;
+    log G rises fastest earlier, where the μ branch first outgrows G_κ (for G_κ ≪ A,
+    ε1 − w ln(A/G_κ)/2 to leading order). A rise cut off by the range gives its last
+    interval and says so."""
+    eps = np.arange(0.0, 0.601, 0.01)
+    g_kappa, amp, w, eps1 = 1e-4, 1.0, 0.03, 0.3
+    g = g_kappa + amp / (1 + np.exp(-(eps - eps1) / w))
+    out = analysis.critical_extension_strain(eps, g)
+    assert out["inflection_linear"] == pytest.approx(eps1, abs=0.002)
+    assert out["inflection_linear_interior"]
+    # d²log G/dε² = 0 solved on a fine grid: where the log reading must land
+    fine = np.linspace(0, 0.6, 60001)
+    log_g = np.log(g_kappa + amp / (1 + np.exp(-(fine - eps1) / w)))
+    expected = fine[np.argmax(np.gradient(log_g, fine))]
+    assert expected < eps1 - 0.1
+    assert out["inflection"] == pytest.approx(expected, abs=0.005)
+    cut = analysis.critical_extension_strain(eps[eps <= 0.2], g[eps <= 0.2])
+    assert not cut["inflection_linear_interior"]
+    assert cut["inflection_linear"] == pytest.approx(0.195, abs=1e-9)
+
+
 def test_softening_minimum():
     eps = np.linspace(-0.4, 0.0, 17)
     g = np.exp(30 * (eps + 0.13) ** 2)
