@@ -69,10 +69,28 @@ _particles = _int_type(_N_MIN)
 _seed = _int_type(0, what="an integer >= 0")
 _factor = _int_type(1, _FACTOR_LIMIT)
 _fraction = _float(lambda v: 0 < v < 1, "in (0, 1)")
+
+#: The largest phi0 of each dimension that radius growth reaches
+#: (:data:`asestiff.build.rope_packing.PHI_MAX`; a test checks that they agree), and
+#: of the composite's inclusions (:data:`asestiff.build.inclusions.PHI_MAX`; 2D: the
+#: CLI takes them below it). Written here so that the help and the messages quote them
+#: without importing the builders (and numba) to parse arguments.
+_ROPE_PHI_MAX = {3: 0.62, 2: 0.82}
+_INCLUSION_PHI_MAX = {3: 0.5, 2: 0.7}
+#: The ranges that --phi0 help texts and messages quote.
+_ROPE_PHI_RANGE = (f"in (0, {_ROPE_PHI_MAX[3]:g}] in 3D and (0, {_ROPE_PHI_MAX[2]:g}] in "
+                   "2D (what radius growth reaches)")
+_INCLUSION_PHI_RANGE = (f"in [0, {_INCLUSION_PHI_MAX[3]:g}] in 3D and "
+                        f"[0, {_INCLUSION_PHI_MAX[2]:g}) in 2D")
+# Parsed up to (0, 1) (then checked per dimension by _check_phi0, which knows --dim),
+# but the message quotes the ranges of the help.
+_packing_fraction = _float(lambda v: 0 < v < 1, _ROPE_PHI_RANGE)
+_packing_fraction_2d = _float(lambda v: 0 < v < 1, f"in (0, {_ROPE_PHI_MAX[2]:g}] (2D: "
+                                                   "what radius growth reaches)")
 _positive = _float(lambda v: v > 0, "> 0")
 _step = _float(lambda v: -1 < v < 0, "in (-1, 0) (compression)")
 _fmax = _float(lambda v: 0 < v <= FMAX_LIMIT, f"in (0, {FMAX_LIMIT:g}]")
-_inclusion_fraction = _float(lambda v: 0 <= v < 0.7, "in [0, 0.7)")
+_inclusion_fraction = _float(lambda v: 0 <= v < _INCLUSION_PHI_MAX[2], _INCLUSION_PHI_RANGE)
 _magnitude = _float(lambda v: 0 < v < 1, "in (0, 1) (a magnitude)")
 _compression = _float(lambda v: -1 < v < 0, "in (-1, 0)")
 _unit_fraction = _float(lambda v: 0 < v <= 1, "in (0, 1]")
@@ -85,6 +103,10 @@ _L_MIN = 5
 #: records only when changed: those of :class:`asestiff.Rheology` (a test checks that
 #: they agree), so that a sweep written with them from Python resumes from the CLI.
 RHEOLOGY_DEFAULTS = dict(dgamma=0.01, fmax=1e-10, steps=100_000, jam_fraction=0.5)
+
+#: The network connectivity ``rheology`` takes without --z, per dimension: the paper's
+#: networks (3D z = 4, Fig. 4; 2D z = 3, Fig. S10). A 3D task's key is that of --z 4.
+RHEOLOGY_Z = {3: 4.0, 2: 3.0}
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -302,7 +324,8 @@ def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=N
     if duplicates:
         print(f"note: summary: {duplicates} duplicate rows (a task stored more than once) "
               "left out; each task counts once")
-    print("\n".join(_rope_summary_lines(rows)[1:]))
+    lines = _rope_summary_lines(rows)
+    print("\n".join(lines[1:] + (["", TIME_NOTE] if lines else [])))
     _report_unsaved(args, sweep, db)
     return sweep
 
@@ -329,10 +352,18 @@ def _rheology_protocol(args):
     return protocol
 
 
+def _rheology_z(args):
+    """--z, or :data:`RHEOLOGY_Z` of --dim when it was not given."""
+    if args.z is None:
+        args.z = [RHEOLOGY_Z[args.dim]]
+    return args.z
+
+
 def _rheology_sweep(args):
     """The :class:`~asestiff.RheologySweep` of the ``rheology`` command's arguments."""
     from .protocols import RheologySweep
 
+    _rheology_z(args)
     return RheologySweep(args.phi0, dim=args.dim, L=args.L, z=args.z, kappa=args.kappa,
                          attached=not args.detached, branches=args.branches,
                          samples=args.samples, seed0=args.seed0, db=args.db,
@@ -348,6 +379,42 @@ def _mean(values):
 
 def _has(curve, branch):
     return branch in curve["branches"].split(",") or "both" in curve["branches"].split(",")
+
+
+#: What each shear-modulus method measures, for the lines that print G0.
+_G_METHODS = {"finite-difference": "the paper's secant over +-dgamma of shear",
+              "hessian": "the tangent at the relaxed state, exact linear response"}
+
+#: The per-step column of each method (asestiff.protocols.rheology).
+_G_COLUMNS = {"finite-difference": "G_fd", "hessian": "G_hessian"}
+
+
+def _g0_lines(methods):
+    """Lines saying which modulus a printed G0 is, and when the two methods differ."""
+    methods = list(dict.fromkeys(methods))
+    which = " or ".join(f"by {m} ({_G_METHODS.get(m, m)})" for m in methods)
+    return [f"G0: G at eps = 0 {which}" + (", the protocol's first method" if len(methods) > 1
+                                             else ""),
+            "The methods differ where G changes within +-dgamma of the state: at phi0 ~ 0.4 "
+            "the composite",
+            "at rest sits at the onset of stiffening (README: G0 0.0185 by finite-difference, "
+            "0.0089 by hessian)"]
+
+
+def _other_g0(members, method):
+    """(the other method, its mean G0 over ``members``) where the curves hold its G
+    column too (both methods measured), else None."""
+    import numpy as np
+
+    other = next(m for m in _G_COLUMNS if m != method)
+    values = []
+    for c in members:
+        column = c.get(_G_COLUMNS[other])
+        zero = np.flatnonzero(np.asarray(c["eps"]) == 0.0) if column is not None else []
+        if len(zero):
+            values.append(float(np.asarray(column, dtype=float)[zero[0]]))
+    g0 = _mean(values)
+    return None if not math.isfinite(g0) else (other, g0)
 
 
 def _rheology_table(curves, method):
@@ -385,12 +452,21 @@ def _rheology_table(curves, method):
                      f"{show(_mean(g_min), '9.3e'):>9} {e_text:>10} "
                      f"{show(_mean(inflection), '9.3f'):>9} {show(_mean(half), '9.3f'):>9} "
                      f"{bad:>11}")
+    others = []
+    for (z, kappa, phi0), members in sorted(groups.items()):
+        found = _other_g0(members, method)
+        if found is not None:
+            others.append(f"phi0 {phi0:g}: {found[1]:.3e}")
+            other = found[0]
     lines += [f"means over the n seeds; G by {method}; G_min: the smallest G under "
               "compression and its strain",
               "(* at the end of the range: no minimum resolved); eps_c,ext: the inflection "
               "of log G under extension;",
               "H_S/H=1/2: the strain where the stretching share reaches 1/2; unconverged: "
               "steps whose relaxation or G did not converge"]
+    lines += _g0_lines([method])
+    if others:
+        lines.append(f"G0 by {other}: " + ", ".join(others))
     return "\n".join(lines)
 
 
@@ -415,6 +491,7 @@ def _run_rheology(args, sweep):
 def _rheology(args):
     """Fiber composite G(eps) under compression and extension, over phi0, z, kappa and
     seeds, into a results database (resumes)."""
+    _rheology_z(args)
     _check_composite(args)
     if len(set(args.method)) != len(args.method):
         raise _UsageError(f"argument --method: {' '.join(args.method)} names a method twice")
@@ -629,6 +706,12 @@ def _duration(seconds):
     return f"{seconds / 3600:.2f} h"
 
 
+#: What the s/sample column is: the rows' own times, which include numba's compilation.
+TIME_NOTE = ("s/sample: wall time per sample as its row recorded it (build and protocol); "
+             "the first sample\nof each process includes loading or compiling the numba "
+             "kernels (~30 s with a cold cache)")
+
+
 def _per_sample(group):
     return group["seconds"] / group["count"] if group["count"] else math.nan
 
@@ -696,7 +779,7 @@ def _fiber_summary_lines(rows):
     lines = []
     blocks = _summary_blocks(rows, ("dim", "L", "z", "kappa", "attached", "branch", "phi0"),
                              ("G0",), "fiber composite", "sample branches")
-    for header, groups, _, protocols in blocks:
+    for header, groups, block, protocols in blocks:
         lines += ["", header,
                   f"{'dim':>3} {'L':>3} {'z':>5} {'kappa':>7} {'attached':>8} {'branch':>11} "
                   f"{'phi0':>6} {'p':>1} {'samples':>7} {'seeds':<12} {'converged':>9} "
@@ -707,6 +790,9 @@ def _fiber_summary_lines(rows):
                          f"{str(g['attached']):>8} {g['branch']:>11} {g['phi0']:6.3f} "
                          f"{g['_p'] or '-':>1} {g['count']:>7} {_seed_ranges(g['seeds']):<12} "
                          f"{converged:>9} {g['G0_mean']:10.3e} {_per_sample(g):8.1f}")
+        # G0 is the row's G at eps = 0 by its protocol's first method (Rheology.G0).
+        lines += _g0_lines(sorted({str(r.get("method") or "finite-difference").split(",")[0]
+                                   for r in block}))
         lines += _protocol_lines(protocols)
     return lines
 
@@ -733,7 +819,7 @@ def _summary(args):
     if dup_r + dup_f:
         print(f"note: {dup_r + dup_f} duplicate rows (a sample stored twice) counted once")
     lines = _rope_summary_lines(ropes) + _fiber_summary_lines(fibers)
-    print("\n".join(lines[1:]))
+    print("\n".join(lines[1:] + ["", TIME_NOTE]))
     return 0
 
 
@@ -756,7 +842,8 @@ def _demo(args):
     _check_outdir(args.outdir)
     sweep = _run_sweep(args, args.phi0, [args.lambda_c], args.samples, args.db,
                        _protocol(args), args.workers)
-    _figures(args.db, args.outdir, composite=False)
+    paths, _ = _figures(args.db, args.outdir, composite=False)
+    _demo_one_phi0(args, sweep, paths)
     code = _sweep_exit_code(sweep)
     if args.no_composite:
         return code
@@ -769,20 +856,57 @@ def _demo(args):
     return max(code, _sweep_exit_code(composite))
 
 
+def _demo_one_phi0(args, sweep, paths):
+    """The demo's phase diagram when its samples have one phi0 (``demo --phi0 0.8``).
+
+    ``plot.paper_figures`` draws a phase diagram only from several phi0 (so that a
+    lambda_c sweep at one phi0 cannot replace Fig. 2b's figure of the same name); the
+    demo asked for this one, so it is drawn here: one column of eps_c and eps_j.
+    """
+    from . import plot
+    from .store import unique_rows
+
+    name = (f"phase_diagram_2d_n{args.n}"
+            + ("" if args.lambda_c == 1.0 else f"_lambda{args.lambda_c:g}") + ".png")
+    path = os.path.join(args.outdir, name)
+    if any(os.path.abspath(p) == os.path.abspath(path) for p in paths):
+        return
+    rows, _ = unique_rows(_rope_rows(sweep.rows()))
+    phis = sorted({float(r["phi0"]) for r in rows})
+    if not rows:
+        print("note: no phase diagram: no rope-model sample of the demo finished")
+        return
+    if len(phis) > 1:
+        return
+    ax = plot.phase_diagram(rows, dim=2, n=args.n, lambda_c=args.lambda_c)
+    written = plot.save_figure(ax, path, close=True, source=os.path.basename(args.db))
+    print(f"wrote {written} (one phi0, {phis[0]:g}: a single column; give --phi0 several "
+          "values for the diagram)")
+
+
 def _rope(args):
     """Compress one rope-model sample; print eps_c and eps_j, write a db row / trajectory."""
     from .protocols.compression import run_sample
 
     _check_phi0(args)
     if args.trajectory:
-        _check_output_file("--trajectory", args.trajectory, (".traj", ".xyz", ".extxyz"))
+        _check_output_file("--trajectory", args.trajectory, (".traj", ".xyz", ".extxyz", ".gsd"))
     db = _check_db(args.db) if args.db else None
     protocol = _protocol(args)
     print(f"asestiff {__version__} rope: dim={args.dim} n={args.n} phi0={args.phi0} "
           f"lambda_c={args.lambda_c} seed={args.seed} {protocol}", flush=True)
     _note_compiling(args)
-    result = run_sample(args.dim, args.n, args.phi0, args.lambda_c, args.seed,
-                        trajectory=args.trajectory, logfile=sys.stdout, **protocol)
+    try:
+        result = run_sample(args.dim, args.n, args.phi0, args.lambda_c, args.seed,
+                            trajectory=args.trajectory, logfile=sys.stdout, **protocol)
+    except RuntimeError as exc:
+        if not str(exc).startswith("radius growth"):
+            raise
+        # The packing failed (asestiff.build.rope_packing.grow_packing): say what to change.
+        raise RuntimeError(f"{exc}; no packing of n = {args.n} at phi0 = {args.phi0:g} for "
+                           f"seed {args.seed}: try another --seed, more particles (--n) or a "
+                           f"lower --phi0 (radius growth reaches at most "
+                           f"{_ROPE_PHI_MAX[args.dim]:g} in {args.dim}D)") from None
     kvp = result["key_value_pairs"]
     phi_j = {2: 0.84, 3: 0.64}[args.dim]
 
@@ -794,7 +918,10 @@ def _rope(args):
     print(f"{'all relaxations converged' if kvp['converged'] else 'SOME RELAXATIONS DID NOT CONVERGE'}"
           f", {kvp['seconds']:.1f} s")
     if args.trajectory:
-        print(f"trajectory: {args.trajectory} (view with: ase gui {args.trajectory})")
+        viewer = ("OVITO (bonds drawn; README, 'Bonds in 3D')"
+                  if args.trajectory.lower().endswith(".gsd")
+                  else f"ase gui {args.trajectory}")
+        print(f"trajectory: {args.trajectory} (view with: {viewer})")
     code = 0 if kvp["converged"] else 1
     if db is not None:
         from . import store
@@ -863,16 +990,17 @@ def build_parser():
                               formatter_class=_HelpFormatter)
 
     dim_help = "dimension: 2 (bidisperse disks) or 3 (spheres)"
-    phi0_help = ("initial volume (3D) or area (2D) fraction, in (0, 0.62] in 3D and "
-                 "(0, 0.82] in 2D (what radius growth reaches)")
+    phi0_help = f"initial volume (3D) or area (2D) fraction, {_ROPE_PHI_RANGE}"
     n_help = f"particles per sample, >= {_N_MIN} (default: 1000 in 3D, 900 in 2D)"
     lambda_help = "rope slack extension lambda_c, > 0"
 
     demo = command("demo", _demo, "2D phase diagram and a small composite G(eps) "
                                   "(db + PNGs)")
     demo.add_argument("--n", type=_particles, default=200, help=f"disks per sample, >= {_N_MIN}")
-    demo.add_argument("--phi0", type=_fraction, nargs="+", default=[0.5, 0.6, 0.7, 0.8],
-                      metavar="X", help="initial area fractions, in (0, 0.82]")
+    demo.add_argument("--phi0", type=_packing_fraction_2d, nargs="+",
+                      default=[0.5, 0.6, 0.7, 0.8], metavar="X",
+                      help=f"initial area fractions, each in (0, {_ROPE_PHI_MAX[2]:g}] (one "
+                           "gives a phase diagram of one column)")
     demo.add_argument("--lambda-c", type=_positive, default=1.0, metavar="X", help=lambda_help)
     demo.add_argument("--samples", type=_positive_int, default=4, metavar="K",
                       help="seeds per phi0")
@@ -893,22 +1021,24 @@ def build_parser():
     rope = command("rope", _rope, "one sample: eps_c, eps_j, trajectory, db row")
     rope.add_argument("--dim", type=int, choices=(2, 3), required=True, help=dim_help)
     rope.add_argument("--n", type=_particles, default=None, metavar="N", help=n_help)
-    rope.add_argument("--phi0", type=_fraction, required=True, metavar="X", help=phi0_help)
+    rope.add_argument("--phi0", type=_packing_fraction, required=True, metavar="X",
+                      help=phi0_help)
     rope.add_argument("--lambda-c", type=_positive, default=1.0, metavar="X", help=lambda_help)
     rope.add_argument("--seed", type=_seed, default=0, metavar="S",
                       help="random seed of the packing, >= 0")
     rope.add_argument("--db", default=None, metavar="FILE",
                       help="also write the result to this database (default: none)")
     rope.add_argument("--trajectory", default=None, metavar="FILE",
-                      help="one frame per step: .traj (energy, stress) or .xyz/.extxyz "
-                           "(also radii and per-particle rope tension) (default: none)")
+                      help="one frame per step: .traj (energy, stress), .xyz/.extxyz "
+                           "(also radii and per-particle rope tension) or .gsd (for OVITO: "
+                           "the ropes as bonds with their tension) (default: none)")
     _add_protocol_flags(rope)
     rope.set_defaults(func=_rope)
 
     pd = command("phase-diagram", _phase_diagram, "sweep phi0 / lambda_c over seeds into a db")
     pd.add_argument("--dim", type=int, choices=(2, 3), required=True, help=dim_help)
     pd.add_argument("--n", type=_particles, default=None, metavar="N", help=n_help)
-    pd.add_argument("--phi0", type=_fraction, nargs="+", required=True, metavar="X",
+    pd.add_argument("--phi0", type=_packing_fraction, nargs="+", required=True, metavar="X",
                     help=phi0_help.replace("fraction,", "fractions, each"))
     pd.add_argument("--lambda-c", type=_positive, nargs="+", default=[1.0], metavar="X",
                     help="rope slack extensions lambda_c, each > 0")
@@ -934,11 +1064,13 @@ def build_parser():
                     help="dimension: 2 (disk inclusions) or 3 (spheres)")
     rh.add_argument("--L", type=_int_type(_L_MIN), default=15, metavar="L",
                     help=f"box side in node spacings (L^dim nodes), >= {_L_MIN}")
-    rh.add_argument("--z", type=_connectivity, nargs="+", default=[4.0], metavar="X",
-                    help="network connectivities, each in (2, z0): z0 = 8 in 3D, 5.5 in 2D")
+    rh.add_argument("--z", type=_connectivity, nargs="+", default=None, metavar="X",
+                    help="network connectivities, each in (2, z0): z0 = 8 in 3D, 5.5 in 2D "
+                         f"(default: {RHEOLOGY_Z[3]:g} in 3D, {RHEOLOGY_Z[2]:g} in 2D, the "
+                         "paper's networks)")
     rh.add_argument("--phi0", type=_inclusion_fraction, nargs="+", required=True, metavar="X",
-                    help="inclusion volume (area) fractions, each in [0, 0.5] in 3D and "
-                         "[0, 0.7) in 2D; 0 is the network alone")
+                    help=f"inclusion volume (area) fractions, each {_INCLUSION_PHI_RANGE}; "
+                         "0 is the network alone")
     rh.add_argument("--kappa", type=_positive, nargs="+", default=[1e-4], metavar="X",
                     help="bending moduli kappa, each > 0 (stretching modulus mu = 1)")
     rh.add_argument("--detached", action="store_true",

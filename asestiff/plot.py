@@ -1039,7 +1039,7 @@ def _bond_widths(tension, thresholds, mean_force, linewidth):
 def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=None,
                     mean_force=None, linewidth=0.45, faint_alpha=0.35, depth_alpha=0.2,
                     depth_layers=16, slab=None, inclusion_alpha=1.0, clip=True, legend=True,
-                    title=None, eps=None):
+                    title=None, eps=None, path=None, dpi=200):
     """Fiber network with its inclusions, bonds coloured by their tension (Fig. 3).
 
     Compressed bonds (tension f < 0) are orange, stretched ones (f > 0) blue,
@@ -1106,6 +1106,14 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
         Axes title; default "ε = ``eps``" when ``eps`` is given.
     eps : float, optional
         Applied strain, for the default title.
+    path : str or path-like, optional
+        Also write the figure to this file (PNG, or any format matplotlib
+        writes, by suffix; parent folders created) with :func:`save_figure`.
+        A figure made here (``ax=None``) is then closed in pyplot, so that a
+        script drawing many pictures does not accumulate open figures; the
+        returned Axes and its figure stay usable (``ax.figure.savefig``).
+    dpi : int
+        Resolution of a raster ``path``.
 
     Returns
     -------
@@ -1157,6 +1165,7 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     segments, bond_s, near_s = segments[keep], bond_s[keep], near_s[keep]
     depth_s = (near_s - lo_d) / (hi_d - lo_d)  # 0 far … 1 near, within the section
 
+    made_here = ax is None
     ax = _new_ax(ax, figsize=(5.0, 5.0))
     box_vectors, plane = _projected_box(h, ph, pv, depth_axis)
     corners = np.array([[0.0, 0.0], box_vectors[0], box_vectors[0] + box_vectors[1],
@@ -1268,6 +1277,8 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
         title = rf"$\varepsilon = {eps:g}$"
     if title is not None:
         ax.set_title(title)
+    if path is not None:
+        save_figure(ax, path, dpi=dpi, close=made_here)
     return ax
 
 
@@ -2243,7 +2254,8 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
                 if line.get_gid() == "zero":
                     line.remove()
             twin.set_ylim(-0.02, 1.02)
-            twin.axhline(0.5, color="tab:orange", lw=0.7, ls=":", zorder=0)
+            twin.axhline(0.5, color="tab:orange", lw=0.7, ls=":", zorder=0, gid="half",
+                         label=r"$\mathcal{H}_S/\mathcal{H} = 1/2$ (right)")
             twin.set_ylabel(_RHEOLOGY_LABELS["stretch_fraction"], color="tab:orange")
             ax.set_ylabel(_RHEOLOGY_LABELS["G"], color="tab:blue")
             for name, ls, text in (("inflection", "-.", "inflection of $\\log G$"),

@@ -28,7 +28,10 @@ and old databases still resume. One database may hold rows of several models.
 
 Schema of a row
 ---------------
-One row per finished task. The row's atoms are the task's final state; the rest is:
+One row per finished task. The row's atoms are the state the task returns (the
+rope model's :func:`~asestiff.protocols.compression.run_sample`: the relaxed state
+at ε_j, or the last one where ε_j was not reached; the composite's: the final state
+of its last branch); the rest is:
 
 key-value pairs (str, int, float or bool only; ase.db rejects anything else)
     the schema's parameters (for the rope model ``dim, n, phi0, lambda_c, seed``:
@@ -107,6 +110,7 @@ import numpy as np
 from ase import Atoms
 from ase.db.core import reserved_keys as _ase_reserved_keys
 from ase.formula import Formula
+from ase.io.formats import UnknownFileTypeError
 
 __all__ = [
     "FIBER_SCHEMA",
@@ -414,6 +418,14 @@ def open_store(url):
         Any ``ase.db`` name: a path (``.db`` → SQLite, ``.json`` → JSON) or a
         server URL (``postgresql://...``, needs ``ase-db-backends``).
 
+    Raises
+    ------
+    StoreError
+        The path names an existing SQLite file that is not an ``ase.db``
+        database (another program's: it lacks ase.db's tables). ase.db would
+        add its tables to it; only its schema is read, and the file is left as
+        it was (:func:`_check_ase_sqlite`).
+
     SQLite databases are used without ase.db's ``.lock`` file (module docstring).
     """
     db = ase.db.connect(os.fspath(url) if isinstance(url, os.PathLike) else url)
@@ -422,7 +434,44 @@ def open_store(url):
         path = db.filename
         if path != ":memory:" and (not os.path.exists(path) or os.path.getsize(path) == 0):
             _create_tables(db)
+        elif path != ":memory:":
+            _check_ase_sqlite(path, os.fspath(url))
     return db
+
+
+#: The tables of every ``ase.db`` SQLite file that ase can still read (format version
+#: >= 5; :data:`ase.db.sqlite.init_statements`).
+_ASE_TABLES = frozenset({"systems", "species", "keys", "text_key_values",
+                         "number_key_values", "information"})
+
+
+def _check_ase_sqlite(path, shown):
+    """Raise :class:`StoreError` (naming the file as ``shown``) unless the existing,
+    non-empty SQLite file ``path`` holds ase.db's tables.
+
+    Reads only the schema, through a connection of its own that writes nothing
+    (the file's bytes and modification time stay as they were): ase.db itself
+    would create its tables in any SQLite file that lacks them, e.g. another
+    program's. A file that is not SQLite at all raises ``sqlite3.DatabaseError``
+    here (:func:`check_store` says so).
+    """
+    con = sqlite3.connect(path, timeout=20)
+    try:
+        tables = {name for (name,) in con.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table'")}
+    finally:
+        con.close()
+    missing = _ASE_TABLES - tables
+    if missing:
+        found = sorted(tables - {"sqlite_sequence"})
+        if tables & _ASE_TABLES:
+            detail = f"ase.db's tables {', '.join(sorted(missing))} are missing"
+        elif found:
+            detail = "its tables: " + ", ".join(found[:6]) + (", ..." if len(found) > 6 else "")
+        else:
+            detail = "no tables"
+        raise StoreError(f"{shown!r} is an SQLite file but not an ase.db database ({detail}; "
+                         "another program's?): left unchanged; give another file name")
 
 
 def _create_tables(db):
@@ -476,7 +525,9 @@ def check_store(url, *, write=True):
     What can be known before any work is checked: the folder exists (and, with
     ``write``, is writable: SQLite needs to create a journal next to the file),
     the file is readable as an ``ase.db`` database of its type (not a truncated
-    or foreign file), and, without ``write``, that it exists.
+    or foreign file; an SQLite file without ase.db's tables, such as another
+    program's, is refused and left as it was), and, without ``write``, that it
+    exists.
 
     Parameters
     ----------
@@ -512,7 +563,9 @@ def check_store(url, *, write=True):
     try:
         db = open_store(url)
         db.count()                       # reads the schema: fails for a non-ase.db file
-    except _READ_ERRORS as exc:
+    except StoreError:
+        raise
+    except _READ_ERRORS + (UnknownFileTypeError,) as exc:
         raise StoreError(f"{os.fspath(url)!r} cannot be read as an ase.db database "
                          f"({type(exc).__name__}: {exc})") from exc
     return db
@@ -867,9 +920,19 @@ def unique_rows(rows):
 
 # -- statistics -----------------------------------------------------------------------
 
-#: Keys of a row's run time, summed into its time by :func:`summary` (those present): the
-#: protocol's, and the rope packing's or the fiber network's build.
+#: Keys of a row's run time: ``seconds``, the task's whole time (the rope packing's or
+#: the fiber network's build included, as every asestiff version wrote it), then its
+#: parts. :func:`summary` takes ``seconds`` and sums the parts only for a row without it
+#: (asestiff ≤ 0.7 added them to it, counting the build twice).
 TIME_KEYS = ("seconds", "seconds_packing", "seconds_build")
+
+
+def row_seconds(row):
+    """A row's run time in s (:data:`TIME_KEYS`), or None if it recorded none."""
+    if row.get("seconds") is not None:
+        return float(row["seconds"])
+    parts = [row[k] for k in TIME_KEYS[1:] if row.get(k) is not None]
+    return float(sum(parts)) if parts else None
 
 
 def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j")):
@@ -903,8 +966,8 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
         row says ``q_certain`` is True or False (rows of asestiff ≤ 0.3 say
         neither). Also ``converged`` (the samples whose row says every
         relaxation converged), ``seeds`` (sorted; rows without one left out) and
-        ``seconds``, the group's run time in s: per row the sum of the
-        :data:`TIME_KEYS` it has (NaN if no row has any).
+        ``seconds``, the group's run time in s: per row :func:`row_seconds`
+        (NaN if no row has any).
     """
     by = tuple(by)
     rows = list(rows)
@@ -942,8 +1005,7 @@ def summary(rows, by=("dim", "phi0", "lambda_c"), quantities=("eps_c", "eps_j"))
             record[f"{q}_uncertain"] = len(flags) - sum(flags)
         record["converged"] = sum(bool(m.get("converged")) for m in members)
         record["seeds"] = sorted(m["seed"] for m in members if m.get("seed") is not None)
-        times = [sum(m[k] for k in TIME_KEYS if m.get(k) is not None) for m in members
-                 if any(m.get(k) is not None for k in TIME_KEYS)]
+        times = [t for t in map(row_seconds, members) if t is not None]
         record["seconds"] = float(sum(times)) if times else math.nan
         out.append(record)
         mixed = _mixed_keys(members, by)

@@ -1,7 +1,7 @@
 """Trajectories of both models that keep what they carry, for ``ase gui`` and for reading back.
 
 One writer, :class:`TrajectoryWriter`, for the rope model and the fiber
-composite, in either format ASE offers:
+composite, in either format ASE offers, or as GSD for OVITO:
 
 ``*.xyz`` / ``*.extxyz`` (extended XYZ)
     Per frame: positions, cell, pbc; the calculator's results through a
@@ -22,6 +22,10 @@ composite, in either format ASE offers:
     into ``atoms.arrays``. The per-atom ``tension`` is also written as the
     initial charges, so that ``ase gui`` can colour by it (View → Colors →
     By initial charge); ``info['charges']`` says so.
+``*.gsd`` (GSD, for OVITO)
+    Particles *and bonds* (ropes or fiber bonds) with the per-bond tension
+    and ℓ/ℓ0, the radius and body index per particle, the energies and info
+    keys per frame (:mod:`asestiff.export`; ASE does not read it).
 
 Per-atom arrays (:func:`per_atom_arrays`)
 -----------------------------------------
@@ -39,9 +43,11 @@ True sizes in ``ase gui``
 ``ase gui`` draws an atom as a disk of radius ``covalent_radii[Z] ×
 radii_scale`` (``ase.gui.images.Images.get_radii``; ``radii_scale`` = 0.89
 by default) and reads no per-atom radius array, so every particle of element
-X is a dot of radius 0.178. With ``gui_sizes=True`` (default) the frames get
-display symbols instead (:func:`gui_symbols`): for each particle the element
-whose drawn radius is nearest its true radius (radius 1 → Si, drawn at 0.988;
+X is a dot of radius 0.178. The builders already give their atoms display
+symbols (:mod:`asestiff.build.display`), so any writer shows true sizes;
+with ``gui_sizes=True`` (default) the frames get them from the arrays again,
+whatever symbols the atoms carry (:func:`gui_symbols`): for each particle
+the element whose drawn radius is nearest its true radius (radius 1 → Si, drawn at 0.988;
 1.4 → Ti, 1.424; 2 → Ra, 1.967: within 2 %), and, for the point-like atoms of
 a fiber network, small ones (free nodes H, drawn at 0.28; anchors and merged
 nodes X, 0.18). The symbols are for display only: the models and
@@ -52,40 +58,33 @@ A personal ``ase gui`` configuration that changes ``radii_scale`` or
 
 import os
 from pathlib import Path
-import warnings
 
 import numpy as np
 from ase import Atoms
 from ase.calculators.singlepoint import SinglePointCalculator
-from ase.data import chemical_symbols, covalent_radii
-from ase.gui.defaults import gui_default_settings
 
+# The display symbols live with the builders, which put them on the atoms; here
+# they are re-exported (asestiff <= 0.7 defined them in this module).
+from .build.display import FIBER_POINT_SYMBOLS, GUI_RADII_SCALE, GUI_SIZE_RTOL, gui_symbols
 from .protocols.compression import rope_tensions
 
-__all__ = ["GUI_RADII_SCALE", "TrajectoryWriter", "gui_symbols", "per_atom_arrays",
-           "read_trajectory", "trajectory_frame"]
+__all__ = ["FIBER_POINT_SYMBOLS", "GUI_RADII_SCALE", "GUI_SIZE_RTOL", "TrajectoryWriter",
+           "gui_symbols", "per_atom_arrays", "read_trajectory", "trajectory_frame"]
 
-#: ``ase gui``'s default factor between covalent radius and drawn radius.
-GUI_RADII_SCALE = float(gui_default_settings["radii_scale"])
-#: Drawn radius of the nearest element above which :func:`gui_symbols` warns.
-GUI_SIZE_RTOL = 0.05
-#: Display symbols of the point-like atoms of a fiber network, by ``kind``
-#: (0 free node, 1 merged node, 2 anchor, 3 centre; centres have a radius).
-FIBER_POINT_SYMBOLS = {0: "H", 1: "X", 2: "X", 3: "X"}
 #: Results copied into the frames' SinglePointCalculator, when the calculator has them.
 RESULTS = ("energy", "free_energy", "forces", "stress")
-FORMATS = {".traj": "traj", ".xyz": "extxyz", ".extxyz": "extxyz"}
+FORMATS = {".traj": "traj", ".xyz": "extxyz", ".extxyz": "extxyz", ".gsd": "gsd"}
 
 
 def trajectory_format(path):
-    """The format (``'traj'`` or ``'extxyz'``) a trajectory path names by its suffix
-    (:data:`FORMATS`), or ``ValueError`` naming ``trajectory``."""
+    """The format (``'traj'``, ``'extxyz'`` or ``'gsd'``) a trajectory path names by its
+    suffix (:data:`FORMATS`), or ``ValueError`` naming ``trajectory``."""
     if not isinstance(path, (str, os.PathLike)):
         raise ValueError(f"trajectory must be a path (str or os.PathLike), "
                          f"got {type(path).__name__}")
     fmt = FORMATS.get(Path(path).suffix.lower())
     if fmt is None:
-        raise ValueError(f"trajectory path must end in .traj, .xyz or .extxyz, "
+        raise ValueError(f"trajectory path must end in .traj, .xyz, .extxyz or .gsd, "
                          f"got {str(path)!r}")
     return fmt
 
@@ -133,53 +132,6 @@ def per_atom_arrays(atoms):
     if "radii" in atoms.arrays:
         return {"radii": np.array(atoms.arrays["radii"], dtype=float)}
     return {}
-
-
-def gui_symbols(radii, points="X", radii_scale=GUI_RADII_SCALE):
-    """Display symbols whose ``ase gui`` disks have the given radii.
-
-    Parameters
-    ----------
-    radii : (N,) float
-        True radii (≥ 0); 0 marks a point-like atom.
-    points : str or (N,) str
-        Symbol(s) of the atoms of radius 0.
-    radii_scale : float
-        ``ase gui``'s factor between covalent and drawn radius.
-
-    Returns
-    -------
-    symbols : list of str
-        For each atom of radius r > 0 the element (H … Lr) whose drawn radius
-        ``covalent_radii[Z] × radii_scale`` is nearest r; ``points`` elsewhere.
-    drawn : (N,) float
-        The radii ``ase gui`` draws with these symbols.
-
-    Warns
-    -----
-    UserWarning
-        When a drawn radius is more than 5 % off (no element fits, e.g. r > 2.3).
-    """
-    r = np.asarray(radii, dtype=float)
-    if r.ndim != 1 or not np.all(np.isfinite(r)) or np.any(r < 0):
-        raise ValueError("radii must be a 1D array of finite values >= 0")
-    if not radii_scale > 0:
-        raise ValueError(f"radii_scale must be > 0, got {radii_scale!r}")
-    symbols = np.array(np.broadcast_to(np.asarray(points, dtype=object), r.shape))
-    candidates = np.arange(1, 104)  # real elements; X (Z = 0) is the point symbol
-    drawn_z = covalent_radii[candidates] * radii_scale
-    sized = r > 0
-    best = candidates[np.argmin(np.abs(drawn_z[None, :] - r[sized, None]), axis=1)]
-    symbols[sized] = [chemical_symbols[z] for z in best]
-    numbers = Atoms(list(symbols)).numbers
-    drawn = covalent_radii[numbers] * radii_scale
-    off = sized & (np.abs(drawn - r) > GUI_SIZE_RTOL * np.where(sized, r, 1.0))
-    if np.any(off):
-        k = int(np.flatnonzero(off)[0])
-        warnings.warn(f"ase gui cannot draw radius {r[k]:g} within {GUI_SIZE_RTOL:.0%}: the "
-                      f"nearest element {symbols[k]} is drawn at {drawn[k]:.3g} "
-                      f"({int(off.sum())} atoms); scale with 'ase gui -s'", stacklevel=2)
-    return [str(s) for s in symbols], drawn
 
 
 def _display_symbols(atoms, arrays):
@@ -319,7 +271,9 @@ class TrajectoryWriter:
     ----------
     path : str or path-like
         Output file; the suffix picks the format: ``.traj``, ``.xyz`` or
-        ``.extxyz`` (module docstring). An existing file is overwritten.
+        ``.extxyz`` (module docstring), or ``.gsd`` (particles *and bonds*
+        for OVITO, :class:`asestiff.export.GSDWriter`). An existing file is
+        overwritten.
     atoms : ase.Atoms
         The atoms whose state :meth:`write` records (with its calculator).
     gui_sizes : bool
@@ -343,7 +297,11 @@ class TrajectoryWriter:
         self.atoms = atoms
         self.gui_sizes = bool(gui_sizes)
         self.frames = 0
-        if fmt == "traj":
+        if fmt == "gsd":
+            from .export import GSDWriter
+
+            self._file = GSDWriter(self.path, atoms, append=append)
+        elif fmt == "traj":
             from ase.io import Trajectory
 
             self._file = Trajectory(str(self.path), "a" if append else "w")
@@ -351,7 +309,8 @@ class TrajectoryWriter:
             self._file = open(self.path, "a" if append else "w")
 
     def write(self, atoms=None, info=None):
-        """Append one frame of ``atoms`` (default: the writer's atoms); returns it.
+        """Append one frame of ``atoms`` (default: the writer's atoms); returns it
+        (for ``.gsd``: its chunks, :func:`asestiff.export.frame_chunks`).
 
         Parameters
         ----------
@@ -362,6 +321,9 @@ class TrajectoryWriter:
         """
         if self._file is None:
             raise ValueError(f"trajectory {str(self.path)!r} is closed")
+        if self.format == "gsd":
+            self.frames += 1
+            return self._file.write(atoms, info)
         frame = trajectory_frame(self.atoms if atoms is None else atoms, info,
                                  fmt=self.format, gui_sizes=self.gui_sizes)
         if self.format == "traj":
@@ -413,6 +375,9 @@ def read_trajectory(path, index=":"):
     """
     from ase.io import read
 
+    if trajectory_format(path) == "gsd":
+        raise ValueError(f"trajectory {str(path)!r}: ASE reads no GSD files; read it with "
+                         "asestiff.export.read_gsd or open it in OVITO")
     frames = read(str(path), index)
     for frame in frames if isinstance(frames, list) else [frames]:
         arrays = frame.info.pop("arrays", None)

@@ -20,18 +20,17 @@ import time
 
 from asestiff import QuasistaticPath, fiber_network
 
-#: The relaxation settings compared (QuasistaticPath options); 'asestiff 0.7' is 0.7's default.
+#: The relaxation settings compared (QuasistaticPath options), each spelled out in full
+#: so that a change of defaults does not change what a row means; 'asestiff 0.7' is 0.7's
+#: default, 'asestiff 0.8' 0.8's (with pymetis installed).
 SETTINGS = {
-    "asestiff 0.7": dict(),
-    "metis order": dict(precon_order="metis"),
-    "metis, float32": dict(precon_order="metis", precon_dtype="float32"),
-    "metis, float32, warm-up 3e-5": dict(precon_order="metis", precon_dtype="float32",
-                                         warmup_fmax=3e-5),
-    "float32 precon": dict(precon_dtype="float32"),
-    "float32, warm-up 3e-5": dict(precon_dtype="float32", warmup_fmax=3e-5),
-    "float32, age 100": dict(precon_dtype="float32", precon_max_age=100),
-    "float32, warm-up 3e-5, age 100": dict(precon_dtype="float32", warmup_fmax=3e-5,
-                                           precon_max_age=100),
+    "asestiff 0.7": dict(precon_order="mmd", precon_dtype="float64"),
+    "asestiff 0.8": dict(precon_order="metis", precon_dtype="float32"),
+    "metis order": dict(precon_order="metis", precon_dtype="float64"),
+    "0.8, warm-up 3e-5": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=3e-5),
+    "float32 precon": dict(precon_order="mmd", precon_dtype="float32"),
+    "float32, warm-up 3e-5": dict(precon_order="mmd", precon_dtype="float32", warmup_fmax=3e-5),
+    "float32, age 100": dict(precon_order="mmd", precon_dtype="float32", precon_max_age=100),
 }
 
 
@@ -80,7 +79,9 @@ def main(argv=None):
     p.add_argument("--d-eps", type=float, default=0.01)
     p.add_argument("--placement", default="auto")
     p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--settings", nargs="*", default=list(SETTINGS))
+    p.add_argument("--settings", nargs="*", default=["asestiff 0.7", "asestiff 0.8",
+                                                     "0.8, warm-up 3e-5"],
+                   help=f"of {list(SETTINGS)}")
     p.add_argument("--cache", default=os.path.join("results", "composite_step"))
     args = p.parse_args(argv)
     atoms, state = start_state(args)

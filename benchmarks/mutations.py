@@ -157,7 +157,7 @@ MUTANTS = [
            (f"{AUDIT}::test_jamming_stops_compression_only",),
            "the jamming stop also ends the extension branch"),
     Mutant("max_slope_per_step", "asestiff/analysis.py",
-           "slope = np.diff(np.log(g)) / np.diff(e)", "slope = np.diff(np.log(g))",
+           "slope = np.diff(values) / np.diff(e)", "slope = np.diff(values)",
            (f"{AUDIT}::test_max_slope_is_dlogG_deps",),
            "ε_c,ext: slope of log G not divided by the strain step"),
     Mutant("dilution_keeps_farther", "asestiff/build/network.py",

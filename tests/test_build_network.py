@@ -81,7 +81,7 @@ def test_cell_and_density(network):
     assert atoms.info["n_nodes0"] <= L**dim and len(atoms) < atoms.info["n_nodes0"]
     if dim == 2:
         assert np.all(atoms.positions[:, 2] == 0.0)
-    assert set(atoms.get_chemical_symbols()) == {"C"}
+    assert set(atoms.get_chemical_symbols()) == {"H"}  # display symbol of nodes
     assert np.all(atoms.arrays["body"] == -1)
 
 
@@ -196,8 +196,9 @@ def test_composite_layout(composite):
     np.testing.assert_array_equal(atoms.calc.inclusions["centres"], centres)
     assert np.all((body == -1) == (kind == 0))
     symbols = np.array(atoms.get_chemical_symbols())
-    assert set(symbols[kind == 0]) == {"C"} and set(symbols[kind == 3]) == {"Au"}
-    assert set(symbols[(kind == 1) | (kind == 2)]) <= {"O"}
+    # display symbols: nodes H, anchors X, centres the element ase gui draws at r = 2
+    assert set(symbols[kind == 0]) == {"H"} and set(symbols[kind == 3]) == {"Ra"}
+    assert set(symbols[(kind == 1) | (kind == 2)]) <= {"X"}
     radius = atoms.arrays["radius"]
     assert np.all(radius[centres] == atoms.info["radius"]) and np.all(radius[kind != 3] == 0)
 
@@ -329,6 +330,15 @@ def test_composite_bad_input(kwargs, name):
     args = dict(z=4.0, phi0=0.3, L=6, dim=3) | kwargs
     with pytest.raises(ValueError, match=name):
         fiber_network(**args)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_small_box_without_inclusions_needs_no_radius_below_half_of_it(dim):
+    """fiber_network(L=4, phi0=0) refused the (unused) default radius 2 = L/2 in 0.7."""
+    atoms = fiber_network(z=4.0 if dim == 3 else 3.5, phi0=0.0, L=4, dim=dim, seed=0)
+    assert atoms.info["n_inclusions"] == 0 and len(atoms.calc.bonds) > 0
+    with pytest.raises(ValueError, match="radius"):  # with inclusions it still must be < L/2
+        fiber_network(z=4.0, phi0=0.3, L=4, dim=3, seed=0)
 
 
 def test_equilibrated_placement_leaves_no_touching_inclusions():

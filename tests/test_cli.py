@@ -188,7 +188,7 @@ def test_every_flag_has_help_and_shows_its_default(capsys, monkeypatch):
                            (["plot"], ["(default: figures)"]),
                            (["rheology"], ["(default: 0.01)", "(default: -0.4)",
                                            "(default: 0.5)", "(default: 1e-10)",
-                                           "(default: 15)", "(default: 4.0)",
+                                           "(default: 15)", "(default: 4 in 3D, 3 in 2D",
                                            "(default: finite-difference hessian)",
                                            "(default: compression extension)"]),
                            (["rope"], ["(default: 1e-09)", "(default: 0)", "0.82", "0.62"])]:
@@ -920,7 +920,7 @@ def test_summary_counts_samples_certainty_and_times(tmp_path, capsys, monkeypatc
     out = capsys.readouterr().out
     assert out.startswith(f"{db}: 5 rope-model samples, 0 composite")
     minor = ".".join(__version__.split(".")[:2])
-    total = sum(k["seconds"] + 1.0 for k in made)
+    total = sum(k["seconds"] for k in made)     # the build is part of `seconds`
     assert f"rope model, asestiff {minor}: 4 samples, {total:.1f} s of per-sample" in out
     (line,) = _summary_rows(out, f"rope model, asestiff {minor}")
     eps_c = [k["eps_c"] for k in made]

@@ -748,3 +748,20 @@ def test_save_figure_records_its_source_and_keeps_another_ones(tmp_path):
     pdf = tmp_path / "f.pdf"
     assert save_figure(fig(), pdf, close=True, source="a.db", keep=keep) == pdf
     assert figure_source(pdf) is None
+
+
+def test_network_picture_writes_a_png_in_a_script(tmp_path):
+    """README example 2: with path= the picture is written (a script's backend shows nothing),
+    its own figure is closed, and a given Axes' figure is written but left open."""
+    atoms, _, _ = known_network("xz")
+    plt.close("all")
+    path = tmp_path / "pictures" / "network.png"
+    ax = plot.network_picture(atoms, path=path, dpi=40)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plt.get_fignums() == []  # made here: closed after writing
+    assert by_gid(ax, "bonds")  # the Axes is still the picture
+    fig, given = plt.subplots()
+    assert plot.network_picture(atoms, ax=given, path=tmp_path / "given.png", dpi=40) is given
+    assert (tmp_path / "given.png").stat().st_size > 1000
+    assert plt.get_fignums() == [fig.number]
+    plt.close("all")

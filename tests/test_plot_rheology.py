@@ -221,6 +221,11 @@ def test_extension_figure(rows, curves, captured, tmp_path):
     assert np.all(g.get_xdata() >= 0)
     assert len(_lines(ax, "eps_c_ext_inflection")) == 1
     assert not _lines(ax, "eps_c_ext_half_stretch")  # NaN: not drawn
+    # the dotted H_S/H = 1/2 line of the right axis is in the legend
+    (half,) = _lines(captured["extension_G.png"].axes[1], "half")
+    np.testing.assert_array_equal(half.get_ydata(), [0.5, 0.5])
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert half.get_label() in texts and "1/2" in half.get_label()
     with pytest.raises(ValueError, match="eps_c_ext"):
         plot.rheology_figures(rows, tmp_path, eps_c_ext=dict(inflection=0.1))
     with pytest.raises(ValueError, match="eps_c_ext"):

@@ -92,7 +92,10 @@ def test_repulsion_share_moves_eps_j():
     """H_rep/H rises from ~0.002 to ~0.97 within one step at jamming in these samples: a
     share of 0.001 puts ε_j at most one step earlier, never later, and ε_c is unchanged.
     Which seeds move depends on the CPU (``CPU_DEPENDENT_EPS_J``: on the pins' Xeon
-    seed 0, on AVX2 seeds 1 and 2), so all three are run and one must move."""
+    seed 0, on AVX2 seeds 1 and 2), so all three are run and one must move. (The
+    decided-state stop settles H_rep/H against the same share, issue 29, so past ε_c
+    the run at 0.001 relaxes on other states than the default's and takes its own
+    path: its first jammed state may have any share above 0.001; seed 1: 0.73.)"""
     moved = 0
     for seed in sorted(PINS):
         default, low = _run(seed), _run(seed, repulsion_share=0.001)
@@ -103,7 +106,7 @@ def test_repulsion_share_moves_eps_j():
         if steps:
             moved += 1
             k = int(np.argmax(np.isclose(low.steps["eps"], low.eps_j)))
-            assert 0.001 < low.steps["repulsion_fraction"][k] <= 0.5
+            assert low.steps["repulsion_fraction"][k] > 0.001
     assert moved >= 1
 
 

@@ -212,14 +212,19 @@ def test_trajectories_for_ase_gui(tmp_path):
     comp = UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.15, coarsen=1,
                                trajectory=str(traj)).run()
     frames = ase.io.read(str(traj), ":")
-    assert len(frames) == len(comp.steps["eps"])
+    # frame 0 is the sample as built (ε = 0), then one frame per step
+    assert len(frames) == 1 + len(comp.steps["eps"])
+    assert frames[0].info["eps"] == 0.0 and frames[0].info["energy_density"] == 0.0
+    assert [f.info["eps"] for f in frames[1:]] == list(comp.steps["eps"])
     assert frames[-1].get_potential_energy() == pytest.approx(
         comp.steps["energy_density"][-1] * cell_volume(frames[-1].cell.array, 2), rel=1e-9, abs=1e-300)
     assert frames[-1].get_stress().shape == (6,)
     atoms = rope_packing(2, 40, 0.7, seed=0)
+    positions0 = atoms.positions.copy()
     UniaxialCompression(atoms, d_eps=-0.05, eps_max=-0.15, coarsen=1, trajectory=str(xyz)).run()
     frames = ase.io.read(str(xyz), ":")
-    assert len(frames) == 3
+    assert len(frames) == 4
+    np.testing.assert_array_equal(frames[0].positions, positions0)  # ε = 0: as built
     assert np.array_equal(frames[0].arrays["radii"], atoms.calc.radii)
     assert "tension" in frames[-1].arrays and np.all(frames[-1].arrays["tension"] >= 0)
 
@@ -353,7 +358,7 @@ def test_certain_transitions_match_full_relaxation():
         return UniaxialCompression(atoms, **kwargs).run()
 
     full = run(decide=False)
-    capped = run(max_iter=300)
+    capped = run(max_iter=300, certain=False)
     settled = run(max_iter=300, certain=True)
     assert full.eps_c_certain and full.eps_j_certain and not full.eps_c_reason
     assert capped.eps_c != full.eps_c
@@ -372,7 +377,7 @@ def test_certain_transitions_match_full_relaxation():
 
 def test_decided_state_estimate_is_not_certain_for_eps_j():
     atoms = rope_packing(2, 100, 0.6, 3, lambda_c=1.1)
-    comp = UniaxialCompression(atoms).run()  # decide=True, certain=False
+    comp = UniaxialCompression(atoms, certain=False).run()  # decide=True
     # States next to eps_j were ended by the estimate: the row says so instead of passing
     # the transition off as certain; certain=True relaxes them on.
     assert not comp.eps_j_certain

@@ -393,10 +393,13 @@ def test_summary_counts_certain_transitions_seeds_and_time():
     first, second = summary(rows)
     assert (first["eps_c_certain"], first["eps_c_uncertain"]) == (1, 1)
     assert (first["eps_j_certain"], first["eps_j_uncertain"]) == (1, 2)
-    assert first["seeds"] == [0, 1, 3] and first["seconds"] == 17.0
+    # `seconds` is the whole task (build included): its parts are not added again
+    assert first["seeds"] == [0, 1, 3] and first["seconds"] == 15.0
     assert first["converged"] == 1 and second["converged"] == 0
     assert (second["eps_c_certain"], second["eps_c_uncertain"], second["seeds"]) == (0, 0, [])
     assert np.isnan(second["seconds"])
+    (only_parts,) = summary([dict(dim=3, phi0=0.5, lambda_c=1.0, seconds_packing=2.0)])
+    assert only_parts["seconds"] == 2.0
 
 
 def test_compact_rows_keep_everything_but_the_positions(db_path, tmp_path):

@@ -163,9 +163,12 @@ def test_ase_gui_draws_true_sizes(sample, fmt, tmp_path):
 
 def test_gui_sizes_off_keeps_the_symbols(tmp_path):
     atoms = deformed_fiber(2)
+    display = atoms.get_chemical_symbols()  # the builder's display symbols
+    # with gui_sizes the frames get them whatever symbols the atoms carry now
+    atoms.set_chemical_symbols(["C"] * len(atoms))
     frame = trajectory_frame(atoms, gui_sizes=False)
     assert frame.get_chemical_symbols() == atoms.get_chemical_symbols()
-    assert trajectory_frame(atoms).get_chemical_symbols() != atoms.get_chemical_symbols()
+    assert trajectory_frame(atoms).get_chemical_symbols() == display
 
 
 def test_gui_symbols():

@@ -7,7 +7,8 @@ steps of dε with zero lateral strain, relaxes every state to fmax through
 :class:`asestiff.RigidBodyFilter` (:class:`asestiff.QuasistaticPath`), and
 records per step H/V, H_S/H, H_B/H, H_R/H, the relaxation counts and times.
 The frames go to an extxyz trajectory (``ase gui FILE``); the Fig. 3-style
-pictures at the first and the last strain go to ``--figures``.
+pictures at the first and the last strain go to ``--figures`` (default
+``results/figures``, untracked; ``--figures docs/figures`` replaces the committed ones).
 
     python tutorials/02_fiber_composite.py --quick     # L = 6, to ε = −0.05 (seconds)
     python tutorials/02_fiber_composite.py             # L = 15, z = 4, φ0 = 0.3, to ε = −0.35
@@ -45,7 +46,9 @@ def parse(argv=None):
     p.add_argument("--fmax", type=float, default=1e-10, help="force tolerance of each relaxation")
     p.add_argument("--max-iter", type=int, default=100_000, help="iterations per relaxation")
     p.add_argument("--outdir", default="results", help="record, state and trajectory")
-    p.add_argument("--figures", default="docs/figures", help="where the pictures go")
+    p.add_argument("--figures", default=os.path.join("results", "figures"),
+                   help="where the pictures go (untracked; --figures docs/figures replaces "
+                        "the committed ones)")
     args = p.parse_args(argv)
     if args.quick:
         args.L, args.eps_max, args.outdir = 6, -0.05, os.path.join(args.outdir, "quick")

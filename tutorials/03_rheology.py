@@ -20,6 +20,9 @@ last one stopped; the figures are made from the databases at the end.
     python tutorials/03_rheology.py --parts fig4 fig4-eq fig4-linear ext rope --workers 2
     python tutorials/03_rheology.py                  # everything (many CPU-hours)
 
+The figures go to ``--figures`` (default ``results/figures``, untracked;
+``--figures docs/figures`` redraws the committed ones).
+
 Strain step: dε = 0.025 (the paper's is 0.01; 2.5× fewer relaxations, measured cost
 below). The ``asestiff rheology`` command with the same flags resumes the same
 tasks.
@@ -87,7 +90,9 @@ def parse(argv=None):
                    help="eps_c,ext for the predicted eps_c (default: the measured inflection)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     p.add_argument("--outdir", default="results", help="databases")
-    p.add_argument("--figures", default="docs/figures", help="PNGs")
+    p.add_argument("--figures", default=os.path.join("results", "figures"),
+                   help="PNGs (untracked; --figures docs/figures replaces the committed "
+                        "ones)")
     args = p.parse_args(argv)
     args.L, args.L_series, args.n_rope, args.L_2d = 15, 10, 1000, 40
     args.phi0, args.protocol, args.series_protocol = PHI0, dict(PROTOCOL), dict(SERIES_PROTOCOL)
@@ -377,8 +382,14 @@ def collapse_report(curves, eps_c, eps_c_ext):
         if math.isfinite(half):
             halves.append((-half, eps_c[c["phi0"]], name))
     for name, pairs in (("minimum of G", minima), ("H_S/H = 1/2", halves)):
-        spread = analysis.collapse_spread([p[0] for p in pairs], [p[1] for p in pairs])
+        if not pairs:
+            print(f"  {name}: no curve has one within its strains (nothing to collapse)")
+            continue
         values = ", ".join(f"{who} {e:.3f} ({e / c:.2f})" for e, c, who in pairs)
+        if len(pairs) < 2:
+            print(f"  {name}: phi0/seed eps (eps/eps_c) = {values}; one curve: no spread")
+            continue
+        spread = analysis.collapse_spread([p[0] for p in pairs], [p[1] for p in pairs])
         print(f"  {name}: phi0/seed eps (eps/eps_c) = {values}; relative spread "
               f"{spread['spread_eps']:.2f} in eps, {spread['spread_scaled']:.2f} in eps/eps_c")
 

@@ -12,12 +12,12 @@ import warnings
 import numpy as np
 from ase import Atoms
 
-from .network import (NODE_SYMBOL, _check_common, _streams, attach_fiber_calculator,
-                      network_arrays, prune)
+from .display import FIBER_POINT_SYMBOLS, fiber_symbols
+from .network import _check_common, _streams, attach_fiber_calculator, network_arrays, prune
 
 __all__ = ["fiber_network", "place_inclusions", "hard_sphere_mc", "cut_network", "PHI_MAX", "PHI_RSA",
            "PLACEMENTS",
-           "ANCHOR_SYMBOL", "CENTRE_SYMBOL"]
+           "ANCHOR_SYMBOL"]
 
 #: Largest inclusion volume (area) fraction φ0. Radius growth reaches an
 #: overlap-free state well beyond these (monodisperse spheres jam near 0.64,
@@ -36,10 +36,12 @@ PLACEMENTS = ("auto", "rsa", "growth", "equilibrated")
 #: Hard-sphere Monte Carlo sweeps of ``placement='equilibrated'``.
 MC_SWEEPS = 200
 
-#: Symbols of the three kinds of atom (distinct, so that ase gui colours them):
-#: network nodes ``'C'``, anchors ``'O'``, inclusion centres ``'Au'``.
-ANCHOR_SYMBOL = "O"
-CENTRE_SYMBOL = "Au"
+#: Display symbol of anchors and merged nodes (:mod:`asestiff.build.display`):
+#: network nodes are ``'H'``, anchors ``'X'`` (distinct, so that ase gui colours
+#: them apart; both small dots), and each inclusion centre gets the element that
+#: ase gui draws at the inclusion radius (``'Ra'`` for r = 2), so that any
+#: writer shows the inclusions at their true size. The model ignores symbols.
+ANCHOR_SYMBOL = FIBER_POINT_SYMBOLS[2]
 
 #: Relative margin by which grown inclusions exceed the requested radius, so
 #: that the built state has strictly positive gaps: a residual overlap δ
@@ -523,7 +525,8 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
         Packing, dilution and inclusion placement come from independent
         streams of this seed.
     radius : float
-        Inclusion radius (< L/2, so that no inclusion meets its own image).
+        Inclusion radius (< L/2 when phi0 > 0, so that no inclusion meets its
+        own image).
     kappa, mu, mu_R : float
         Calculator moduli.
     attached : bool
@@ -539,9 +542,11 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
     Returns
     -------
     ase.Atoms
-        Free nodes (symbol ``'C'``), then anchors (``'O'``: merged nodes
-        first, then cut anchors), then one centre per inclusion (``'Au'``;
-        centre of inclusion k at ``centres[k]``). ``atoms.arrays['body']``
+        Free nodes (symbol ``'H'``), then anchors (``'X'``: merged nodes
+        first, then cut anchors), then one centre per inclusion (the element
+        ase gui draws at the inclusion radius, ``'Ra'`` for r = 2; centre of
+        inclusion k at ``centres[k]``); the symbols are for display only
+        (:mod:`asestiff.build.display`). ``atoms.arrays['body']``
         (int: −1 free node, k for the anchors and centre of inclusion k),
         ``atoms.arrays['radius']`` (inclusion radius at centres, else 0),
         ``atoms.arrays['kind']`` (0 node, 1 merged node, 2 anchor, 3 centre).
@@ -555,7 +560,7 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
     ------
     ValueError
         Naming the argument: phi0 outside [0, PHI_MAX], radius ≤ 0 or
-        ≥ L/2, min_segment < 0, and the checks of
+        (with inclusions, phi0 > 0) ≥ L/2, min_segment < 0, and the checks of
         :func:`~asestiff.build.packing_network` (z, L, dim).
     """
     L = _check_common(dim, L)
@@ -565,7 +570,10 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
     if not 0.0 <= phi0 <= PHI_MAX[dim]:
         raise ValueError(f"phi0 must lie in [0, {PHI_MAX[dim]}] in {dim}D, got {phi0}")
     radius = float(radius)
-    if not 0.0 < radius < 0.5 * L:
+    if not radius > 0.0:
+        raise ValueError(f"radius must be > 0, got {radius}")
+    if phi0 > 0 and not radius < 0.5 * L:
+        # Without inclusions (phi0 = 0) no sphere can meet its own image.
         raise ValueError(f"radius must lie in (0, L/2 = {0.5 * L}) so that an inclusion "
                          f"does not meet its own image, got {radius}")
     if min_segment is not None and not float(min_segment) >= 0.0:
@@ -585,13 +593,12 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
                                        placement=placement, phi0=phi0)
     out = cut_network(net["positions"], net["cell"], net["bonds"], net["shifts"], centres,
                       radius, dim, min_segment=min_segment, attached=attached)
-    symbols = np.array([NODE_SYMBOL, ANCHOR_SYMBOL, ANCHOR_SYMBOL, CENTRE_SYMBOL])[out["kind"]]
-    atoms = Atoms(symbols=list(symbols), positions=out["positions"], cell=net["cell"],
-                  pbc=(True, True, dim == 3))
+    radius_n = np.zeros(len(out["positions"]))
+    radius_n[out["centres"]] = radius
+    atoms = Atoms(symbols=fiber_symbols(radius_n, out["kind"]), positions=out["positions"],
+                  cell=net["cell"], pbc=(True, True, dim == 3))
     atoms.arrays["body"] = out["body"]
     atoms.arrays["kind"] = out["kind"]
-    radius_n = np.zeros(len(atoms))
-    radius_n[out["centres"]] = radius
     atoms.arrays["radius"] = radius_n
     bonds, shifts = out["bonds"], out["shifts"]
     lengths = np.linalg.norm(atoms.positions[bonds[:, 1]] - atoms.positions[bonds[:, 0]]

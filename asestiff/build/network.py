@@ -13,6 +13,7 @@ import numpy as np
 from ase import Atoms
 
 from ..kernels.neighbors import pair_search
+from .display import FIBER_POINT_SYMBOLS
 
 __all__ = ["packing_network", "network_arrays", "jammed_contacts", "dilute", "prune",
            "bend_pairs", "bond_vectors", "attach_fiber_calculator", "Z0_TARGET", "PHI_START",
@@ -36,9 +37,10 @@ PHI_START = {3: 0.705, 2: 1.03}
 #: Jamming packing fractions used only to extrapolate the compression step.
 _PHI_C = {3: 0.648, 2: 0.842}
 
-#: Chemical symbol of network nodes (any light element: only ase gui's
-#: colours depend on it; anchors and inclusion centres use other symbols).
-NODE_SYMBOL = "C"
+#: Chemical symbol of network nodes, a display symbol
+#: (:data:`asestiff.build.display.FIBER_POINT_SYMBOLS`: ase gui draws H at
+#: radius 0.28, a small dot next to bonds of length ~1); the model ignores it.
+NODE_SYMBOL = FIBER_POINT_SYMBOLS[0]
 
 
 # -- packing ---------------------------------------------------------------------
@@ -493,7 +495,7 @@ def packing_network(dim=3, L=15, z=4.0, seed=0, mu=1.0, kappa=1e-4, z0_target=No
     Returns
     -------
     ase.Atoms
-        Nodes with symbol ``'C'`` (:data:`NODE_SYMBOL`), the calculator
+        Nodes with symbol ``'H'`` (:data:`NODE_SYMBOL`, for display), the calculator
         attached; 3D pbc (T, T, T), 2D as in :mod:`asestiff.cell`.
         ``atoms.info``: ``z0``, ``z`` (achieved), ``z_target``, ``L``,
         ``seed``, ``mean_bond_length``, ``n_nodes0`` (non-rattlers),

@@ -3,6 +3,8 @@
 import numpy as np
 from ase import Atoms
 
+from .display import rope_symbols
+
 __all__ = ["random_packing", "box_length", "default_radii"]
 
 
@@ -47,7 +49,8 @@ def random_packing(dim, n, phi, seed, radii=None):
     Returns
     -------
     ase.Atoms
-        With ``atoms.arrays['radii']`` set and no calculator. 2D systems
+        With ``atoms.arrays['radii']`` set, display symbols for them
+        (:mod:`asestiff.build.display`) and no calculator. 2D systems
         follow the conventions of :mod:`asestiff.cell`.
     """
     if int(n) < 1:
@@ -61,7 +64,7 @@ def random_packing(dim, n, phi, seed, radii=None):
     positions = np.zeros((n, 3))
     positions[:, :dim] = rng.uniform(0.0, length, size=(n, dim))
     cell = np.diag([length, length, length if dim == 3 else 1.0])
-    atoms = Atoms(f"X{n}" if n > 1 else "X", positions=positions, cell=cell,
+    atoms = Atoms(rope_symbols(radii), positions=positions, cell=cell,
                   pbc=(True, True, dim == 3))
     atoms.arrays["radii"] = radii.copy()
     return atoms

@@ -117,7 +117,11 @@ def rope_packing(dim, n=None, phi0=0.3, seed=0, lambda_c=1.0, mu=1e-5, mu_p=1.0,
     ase.Atoms
         With a :class:`~asestiff.RopeCalculator` attached,
         ``atoms.arrays['radii']``, and ``atoms.info`` holding dim, phi0, seed,
-        lambda_c and the growth record (``packing``).
+        lambda_c and the growth record (``packing``). The chemical symbols
+        are display symbols (set by :func:`~asestiff.build.random_packing`,
+        :mod:`asestiff.build.display`: Si for radius 1, Ti for 1.4), so that
+        ``ase gui`` draws true sizes whatever wrote the atoms; the model
+        ignores them.
     """
     if dim not in (2, 3):
         raise ValueError(f"dim must be 2 or 3, got {dim!r}")

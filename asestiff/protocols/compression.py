@@ -27,7 +27,8 @@ Work the result does not need is skipped:
 * ``decide=True`` (default) also ends a relaxation once its classification
   is decided: H − C·R > threshold·V (stressed even if the energy still fell
   by C times the estimate R of what is left) and, until ε_j is found,
-  |H_rep/H − 1/2| > C·R/H. R = |F|²/(2 k_min) is the energy a force F
+  |H_rep/H − s| > C·R/H with s = ``repulsion_share`` (the jamming
+  criterion). R = |F|²/(2 k_min) is the energy a force F
   leaves on the softest rope, k_min = μ / max(λ_c ℓ_0) (:mod:`asestiff.cell`: a force
   f left on a taut rope leaves ~f² L/(2μ) of energy); C =
   ``decide_safety``. This is an estimate, not a bound (geometric soft modes
@@ -203,8 +204,13 @@ class UniaxialCompression:
         coarsened grid.
     certain : bool
         Relax every state that decides ε_c or ε_j until its classification
-        is certain (module docstring, "Certain transitions"); default False
-        (asestiff 0.3's protocol; the CLI and tutorials turn it on).
+        is certain (module docstring, "Certain transitions"). Default True,
+        as in the CLI (asestiff ≤ 0.7.0: False, 0.3's protocol; ``certain=False``
+        gives it back). :func:`run_sample`, the task of
+        :class:`~asestiff.PhaseDiagram`, keeps False as *its* default: a
+        sweep's task key is its protocol dict, and the rows of a protocol that
+        does not name ``certain`` (``PhaseDiagram(..., protocol={})``) were
+        computed with False.
     settle_iter : int
         Iterations, in all, such a state may take (≥ ``max_iter``); past
         them the transition is reported as not certain. Default 5·10⁶
@@ -258,6 +264,11 @@ class UniaxialCompression:
     eps_c_certain, eps_j_certain : bool or None
         Whether the transition is certain (None if not reached), and
         ``eps_c_reason``, ``eps_j_reason``: why not ('' if it is).
+    atoms_eps_j : ase.Atoms or None
+        The relaxed state at ``eps_j``, a copy without calculator: the
+        refinement's first jammed sub-step when it moved ε_j below the coarse
+        step, else the coarse jamming step (after any settling); None if not
+        reached. (``atoms`` itself ends ``steps_after_jamming`` steps past it.)
     converged : bool
         Every relaxation met its stopping test.
     """
@@ -265,7 +276,7 @@ class UniaxialCompression:
     def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
                  repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
-                 memory=5, coarsen=4, refine_search="bisect", certain=False,
+                 memory=5, coarsen=4, refine_search="bisect", certain=True,
                  settle_iter=5_000_000, bracket=True, trajectory=None, logfile=None):
         if getattr(atoms, "calc", None) is None or not hasattr(atoms.calc, "ropes"):
             raise ValueError("atoms: need a RopeCalculator attached (see asestiff.rope_packing)")
@@ -335,6 +346,8 @@ class UniaxialCompression:
         self.eps_c = self.eps_j = self.eps_c_coarse = self.eps_j_coarse = None
         self.eps_c_certain = self.eps_j_certain = None
         self.eps_c_reason = self.eps_j_reason = ""
+        self.atoms_eps_j = None
+        self._refined_atoms = None
         self.converged = None
         self._seeking_eps_c = True
         self.seconds = None
@@ -437,7 +450,7 @@ class UniaxialCompression:
         path).
         """
         threshold = self.energy_threshold * volume
-        safety, k_min = self.decide_safety, self._k_min
+        safety, k_min, share = self.decide_safety, self._k_min, self.repulsion_share
         calc, cell, dim = self.path.atoms.calc, self.path.atoms.cell.array, self.dim
 
         def stop(energy, gradient, x):
@@ -449,7 +462,8 @@ class UniaxialCompression:
             if self.eps_j_coarse is not None:
                 return "decided: stressed"
             parts = calc.evaluate(x.reshape(-1, dim), cell, forces=False)
-            if abs(parts["energy_repulsion"] / energy - 0.5) > rest / energy:
+            # settled on the side of the jamming criterion (_jammed) it is on
+            if abs(parts["energy_repulsion"] / energy - share) > rest / energy:
                 return "decided: stressed, H_rep/H settled"
             return None
         return stop
@@ -475,7 +489,9 @@ class UniaxialCompression:
         state at ε_lo when its record ``lo_rec`` is not (it was ended by the
         decided-state estimate): first, or with ``bracket=True`` only if it
         ends as the lower end of the bracket. Returns the value, the records,
-        and why the value is not certain ('' if it is).
+        and why the value is not certain ('' if it is); ``_refined_atoms`` is
+        then a copy of the state at the value, or None when it is ε_hi (the
+        caller's state).
         """
         main = self.path
         sub = main.copy()
@@ -484,6 +500,7 @@ class UniaxialCompression:
         reasons = []
         lo, hi = 0, n_sub
         self.path = sub
+        self._refined_atoms = None
 
         def settle_lower(lo_rec):
             """``lo_rec`` made certain (the current state is the one at ε_lo), or the
@@ -491,6 +508,7 @@ class UniaxialCompression:
             rec = self._settle(lo_rec)
             records.append(rec)
             if test(rec):
+                self._refined_atoms = sub.atoms.copy()
                 return rec, (f"{what}: the state at eps = {eps_lo:.4g} before it passes once "
                              "relaxed further (the transition is at or before it)")
             return rec, ""
@@ -513,6 +531,8 @@ class UniaxialCompression:
                 reasons.append(self._reason(rec, what))
                 if test(rec):
                     hi = k
+                    # the state at the value so far (a copy: no relaxation changes)
+                    self._refined_atoms = sub.atoms.copy()
                     sub.restore(before)  # back to the state at lo
                 else:
                     lo = k
@@ -590,6 +610,7 @@ class UniaxialCompression:
                 self._seeking_eps_c = False
             if self.eps_j_coarse is None and self._jammed(rec):
                 self.eps_j = eps
+                self.atoms_eps_j = self.path.atoms.copy()
                 reason = self._reason(rec, "eps_j")
                 n_sub = max(self.refine, 1) * factor
                 # The state before decides too: it was not jammed, but perhaps only by
@@ -600,6 +621,8 @@ class UniaxialCompression:
                     self.eps_j, sub, why = self._refine(prev_state, prev_eps, eps, self._jammed,
                                                         n_sub, lo_rec=lo_rec, what="eps_j")
                     self.refinements.extend(sub)
+                    if self._refined_atoms is not None:
+                        self.atoms_eps_j = self._refined_atoms
                 elif lo_rec is not None:
                     why = self._reason(lo_rec, "eps_j")
                 else:
@@ -673,6 +696,12 @@ class UniaxialCompression:
         def write(rec):
             writer.write(info={key: rec[key] for key in
                                ("eps", "energy_density", "rope_fraction", "repulsion_fraction")})
+        # Frame 0: the sample as built at ε = 0 (stress-free; the protocol does not relax it).
+        out = self.path.evaluate()
+        energy = out["energy"]
+        write(dict(eps=0.0, energy_density=energy / self.path.volume,
+                   **{f"{part}_fraction": out[f"energy_{part}"] / energy if energy > 0 else 0.0
+                      for part in ("rope", "repulsion")}))
         return write
 
 
@@ -694,16 +723,27 @@ def sample_digest(atoms):
 
 
 def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_steps=20,
-               trajectory=None, **protocol):
+               trajectory=None, certain=False, **protocol):
     """Build one sample, compress it, and return a record for :mod:`asestiff.store`.
 
-    ``protocol`` goes to :class:`UniaxialCompression`. Returns
-    ``{'atoms': final state (no calculator), 'key_value_pairs': {...},
+    ``certain`` and ``protocol`` go to :class:`UniaxialCompression`. Returns
+    ``{'atoms': the state at ε_j (no calculator), 'key_value_pairs': {...},
     'data': {...}}`` with key-value pairs dim, n, phi0, lambda_c, seed, mu,
     mu_p, the protocol parameters, ``sample`` (:func:`sample_digest` of the
     packing), eps_c, eps_j, eps_c_coarse, eps_j_coarse
     (None when not reached), converged, n_unconverged, seconds; data holds
-    the per-step arrays; the final atoms carry ``arrays['radii']``.
+    the per-step arrays. The atoms are the relaxed state at ε_j
+    (:attr:`UniaxialCompression.atoms_eps_j`: what a row shows in ``ase gui``),
+    or the last, most compressed state where ε_j was not reached; they carry
+    ``arrays['radii']``.
+
+    ``certain`` defaults to **False** here, unlike :class:`UniaxialCompression`
+    (True): this is the task function of :class:`~asestiff.PhaseDiagram`, whose
+    task keys hash the protocol dict, and the rows of a protocol that does not
+    name ``certain`` (``protocol={}``, ``benchmarks/rope_sweep.py``'s 0.3
+    configurations) were computed with False; a True default would give other
+    results under those keys. Name it in the protocol (the CLI passes
+    ``certain=True``).
     """
     from ..build import rope_packing
 
@@ -712,7 +752,7 @@ def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_ste
                          growth_steps=growth_steps)
     seconds_packing = time.perf_counter() - start
     digest = sample_digest(atoms)
-    comp = UniaxialCompression(atoms, trajectory=trajectory, **protocol).run()
+    comp = UniaxialCompression(atoms, trajectory=trajectory, certain=certain, **protocol).run()
     result = comp.to_dict()
     steps = result.pop("steps")
     kvp = dict(dim=int(dim), n=int(n), phi0=float(phi0), lambda_c=float(lambda_c),
@@ -723,7 +763,8 @@ def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_ste
                sample=digest)
     kvp.update(result)
     kvp["seconds"] = time.perf_counter() - start
-    final = atoms.copy()
+    # The state at ε_j, what a user looks at (the run ends steps_after_jamming past it).
+    final = (comp.atoms_eps_j if comp.atoms_eps_j is not None else atoms).copy()
     final.calc = None
     final.info = {}
     data = dict(steps)
