@@ -62,7 +62,13 @@ MODULI = (("G", "G_converged"), ("G_fd", "G_fd_converged"),
           ("G_hessian", "G_hessian_converged"))
 
 
-def rheology_curves(rows, merge=(), versions="latest", unconverged="mask"):
+#: Protocol keys that concern one branch only (compression: where it ends and when it
+#: counts as jammed; extension: where it ends): rows of one sample whose protocols differ
+#: only in them are its two branches, or one branch run further, not two samples.
+BRANCH_KEYS = ("eps_min", "eps_max", "jam_fraction")
+
+
+def rheology_curves(rows, merge=BRANCH_KEYS, versions="latest", unconverged="mask"):
     """Join the branch rows of each composite sample into one curve ordered by ε.
 
     Parameters
@@ -71,8 +77,10 @@ def rheology_curves(rows, merge=(), versions="latest", unconverged="mask"):
         Rows of :func:`asestiff.store.read_rows`; rows of other models are skipped.
     merge : sequence of str
         Protocol keys that do not separate curves: rows whose protocols differ only
-        in them are joined into one curve (e.g. ``('jam_fraction', 'eps_min')`` for a
-        compression branch rerun further than the first one). At a strain present in
+        in them are joined into one curve. Default :data:`BRANCH_KEYS`: a
+        compression branch stopped by ``jam_fraction`` and its extension branch
+        are one sample, and so is a compression branch rerun further than the
+        first one (``eps_min``); ``()`` separates every protocol. At a strain present in
         several rows the row of the protocol listed first in sorted order is used;
         ``protocol`` of the curve is that of its first row.
     versions : {'latest', 'all'}

@@ -2029,7 +2029,7 @@ def _with_modulus(curve, modulus):
 
 
 def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix="",
-                     modulus="G", merge=(), source=None, keep=None):
+                     modulus="G", merge=None, source=None, keep=None):
     r"""Write the composite's rheology figures (Fig. 4; Figs. S6-S8, S12) as PNG files.
 
     The rows are joined into curves by :func:`asestiff.analysis.rheology_curves`
@@ -2083,9 +2083,10 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
         "mixed methods" when the curves differ in it), or one column for every
         curve that has it (curves without it are left out), e.g. ``'G_hessian'``
         for sweeps of which some ran the finite differences and some not.
-    merge : sequence of str
+    merge : sequence of str, optional
         Protocol keys that do not separate curves
-        (:func:`asestiff.analysis.rheology_curves`).
+        (:func:`asestiff.analysis.rheology_curves`; default its
+        :data:`~asestiff.analysis.BRANCH_KEYS`).
     source, keep : optional
         As :func:`save_figure`: record what the figures are drawn from, and
         keep (do not replace) files drawn from another source.
@@ -2096,7 +2097,9 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
         The files written, in the order above (kept ones left out); empty when
         no row is a composite (fiber) row.
     """
-    from .analysis import rheology_curves
+    from .analysis import BRANCH_KEYS, rheology_curves
+
+    merge = BRANCH_KEYS if merge is None else merge
 
     if modulus not in ("G", "G_fd", "G_hessian"):
         raise ValueError(f"modulus must be 'G', 'G_fd' or 'G_hessian', got {modulus!r}")

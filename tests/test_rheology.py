@@ -380,7 +380,10 @@ def test_curves_merge_reruns_that_differ_in_chosen_protocol_keys():
     rows = [row("compression", [-0.05, -0.025, 0.0], a, eps_jam=-0.05),
             row("extension", [0.0, 0.025], a),
             row("compression", [-0.1, -0.075, -0.05, -0.025, 0.0], b)]
-    assert len(analysis.rheology_curves(rows)) == 2
+    assert len(analysis.rheology_curves(rows, merge=())) == 2
+    # the default merges the branch-only keys: one sample, as `asestiff plot` counts it
+    assert analysis.BRANCH_KEYS == ("eps_min", "eps_max", "jam_fraction")
+    assert len(analysis.rheology_curves(rows)) == 1
     (curve,) = analysis.rheology_curves(rows, merge=("jam_fraction",))
     np.testing.assert_allclose(curve["eps"], [-0.1, -0.075, -0.05, -0.025, 0.0, 0.025])
     assert curve["eps_jam"] is None  # the rerun that went further did not jam
