@@ -400,8 +400,10 @@ PARAMETER_KEYS = ROPE_SCHEMA.names
 #: (``'compression'``, ``'extension'`` or ``'both'``), seed ``seed``. Its code is pinned
 #: at 0.7: asestiff 0.6 changed the rope model's protocol only, 0.7 which linear-response
 #: moduli are flagged as not converged (marginal negative curvatures are not an
-#: instability). Bump the pin with any change to the composite's results (builders,
-#: calculator, optimizer, Rheology).
+#: instability). 0.8 keeps it: its preconditioner (METIS ordering, single precision)
+#: moves the relaxations' round-off only, like another CPU, and the paired statistics of
+#: ``benchmarks/basin_statistics.py`` pass (README, "Basin policy"). Bump the pin with any
+#: other change to the composite's results (builders, calculator, optimizer, Rheology).
 FIBER_SCHEMA = TaskSchema("fiber", [("dim", int), ("L", int), ("z", float), ("phi0", float),
                                     ("kappa", float), ("attached", bool), ("branch", str),
                                     ("seed", int)], code="0.7")
