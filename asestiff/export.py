@@ -101,14 +101,22 @@ def _version(major_minor):
 # -- the HOOMD chunks of one state -------------------------------------------------------
 
 
-def _model(atoms):
+def model_of(atoms):
+    """``'rope'`` or ``'fiber'`` by the calculator's public lists, or None for another one."""
     calc = getattr(atoms, "calc", None)
-    if hasattr(calc, "ropes") and hasattr(calc, "rope_shifts"):
+    if hasattr(calc, "ropes") and hasattr(calc, "rope_shifts") and hasattr(calc, "radii"):
         return "rope"
     if hasattr(calc, "bonds") and hasattr(calc, "bond_tensions"):
         return "fiber"
-    raise ValueError("atoms: its calculator has neither ropes nor bonds; attach a "
-                     "RopeCalculator or FiberCalculator")
+    return None
+
+
+def _model(atoms):
+    model = model_of(atoms)
+    if model is None:
+        raise ValueError("atoms: its calculator has neither ropes nor bonds; attach a "
+                         "RopeCalculator or FiberCalculator")
+    return model
 
 
 def _type_names(names):

@@ -66,6 +66,7 @@ from ase.calculators.singlepoint import SinglePointCalculator
 # The display symbols live with the builders, which put them on the atoms; here
 # they are re-exported (asestiff <= 0.7 defined them in this module).
 from .build.display import FIBER_POINT_SYMBOLS, GUI_RADII_SCALE, GUI_SIZE_RTOL, gui_symbols
+from .export import model_of
 from .protocols.compression import rope_tensions
 
 __all__ = ["FIBER_POINT_SYMBOLS", "GUI_RADII_SCALE", "GUI_SIZE_RTOL", "TrajectoryWriter",
@@ -89,15 +90,6 @@ def trajectory_format(path):
     return fmt
 
 
-def _model(atoms):
-    calc = getattr(atoms, "calc", None)
-    if hasattr(calc, "ropes") and hasattr(calc, "radii"):
-        return "rope"
-    if hasattr(calc, "bonds") and hasattr(calc, "bond_tensions"):
-        return "fiber"
-    return None
-
-
 def per_atom_arrays(atoms):
     """The per-atom arrays a frame carries (module docstring), each (N,).
 
@@ -111,7 +103,7 @@ def per_atom_arrays(atoms):
     -------
     dict of str to ndarray
     """
-    model = _model(atoms)
+    model = model_of(atoms)
     calc = atoms.calc
     if model == "rope":
         _, _, tension_n = rope_tensions(atoms)
@@ -135,7 +127,7 @@ def per_atom_arrays(atoms):
 
 
 def _display_symbols(atoms, arrays):
-    model = _model(atoms)
+    model = model_of(atoms)
     if model == "rope" or (model is None and "radii" in arrays):
         return gui_symbols(arrays["radii"])[0]
     if model == "fiber" and "radius" in arrays:

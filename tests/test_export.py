@@ -19,6 +19,8 @@ from asestiff import (FiberCalculator, RigidBodyFilter, UniaxialCompression, app
 from asestiff.export import GSDWriter, POINT_DIAMETER, read_gsd, write_gsd
 from asestiff.protocols import rope_tensions
 from asestiff.trajectory import TrajectoryWriter, per_atom_arrays
+from test_trajectory import deformed_fiber, deformed_rope
+from test_trajectory import sample as trajectory_sample
 
 #: Positions and the box are single precision in the file (HOOMD's schema):
 #: 2^-24 of a box of side ≤ 16.
@@ -63,21 +65,11 @@ def types(chunk):
 
 
 def deformed(model, dim):
-    if model == "rope":
-        atoms = rope_packing(dim, 30, 0.6, seed=1)
-        apply_strain(atoms, -0.05, gamma=0.2)
-    else:
-        atoms = (fiber_network(z=4, phi0=0.3, L=8, dim=3, seed=0) if dim == 3
-                 else fiber_network(z=3, phi0=0.3, L=10, dim=2, seed=0))
-        RigidBodyFilter(atoms).apply_strain(-0.05, gamma=0.1)
-    return atoms
+    """The deformed samples of test_trajectory.py (ropes stretched, contacts, sheared)."""
+    return (deformed_rope if model == "rope" else deformed_fiber)(dim)
 
 
-@pytest.fixture(scope="module", params=[("rope", 2), ("rope", 3), ("fiber", 2), ("fiber", 3)],
-                ids=lambda p: f"{p[0]}-{p[1]}D")
-def sample(request):
-    model, dim = request.param
-    return model, dim, deformed(model, dim)
+sample = trajectory_sample  # the same four states as test_trajectory.py
 
 
 def bond_vectors(atoms):
