@@ -111,8 +111,8 @@ def report(db, names):
     print(f"\n{db}: {len(data)} curves")
     for name in names[1:]:
         print(f"\n## {name} against {ref}\n")
-        print("| φ0 | branch | seeds | steps | same minimum | |z|<2: log G/G0 | H_S/H | Γ "
-              "| max |Δmean|/sd (log G, H_S/H, Γ) | time ratio |")
+        print("| φ0 | branch | seeds | steps | same minimum | \\|z\\| < 2: log G/G0 | H_S/H | Γ "
+              "| max \\|Δmean\\|/sd (log G, H_S/H, Γ) | time ratio |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         verdicts = []
         for phi0, branch in groups:

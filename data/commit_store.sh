@@ -3,13 +3,13 @@
 #
 #   bash data/commit_store.sh data/fig4/fiber3d_L15_fig4.db [MINUTES] [PID]
 #
-# Every MINUTES (default 15) the store is committed (that path alone, whatever else
+# Every MINUTES (default 30) the store is committed (that path alone, whatever else
 # is staged) when its content changed. A commit that a write could have torn is
 # not made: the staged copy must pass SQLite's integrity check and hold at least
 # the rows of the last commit. Stops after the final commit once process PID
 # (the sweep) has ended. Only committed rows outlast the machine.
 set -uo pipefail
-store=$1; minutes=${2:-15}; pid=${3:-}
+store=$1; minutes=${2:-30}; pid=${3:-}
 cd "$(git -C "$(dirname "$store")" rev-parse --show-toplevel)" || exit 1
 store=$(realpath --relative-to=. "$OLDPWD/$store" 2>/dev/null || echo "$store")
 rows() { python - "$1" <<'PY'
