@@ -15,6 +15,7 @@ import math
 import os
 import sqlite3
 import sys
+import time
 
 from . import __version__
 
@@ -229,9 +230,61 @@ def _kernels_cold():
     return total > 0 and present < total / 2
 
 
+#: Seconds between two lines of compilation progress (:func:`log_compilation`).
+COMPILE_LOG_INTERVAL = 5.0
+
+_compile_log = None
+
+
+def log_compilation(interval=COMPILE_LOG_INTERVAL, file=None):
+    """Report numba's compilations on stderr (or ``file``) while they run.
+
+    A listener of numba's ``numba:compile`` events (real compilations only, not cache
+    loads): a line at the first compilation and then at most one per ``interval``
+    seconds, ``compiling kernels: K compiled in T s, now NAME``. Registered in this
+    process, so forked pool workers inherit it (their lines name their process).
+    Returns the listener (``numba.core.event.unregister('numba:compile', it)`` ends it).
+    """
+    from numba.core import event
+
+    main_pid = os.getpid()
+
+    class CompileLog(event.Listener):
+        def __init__(self):
+            self.count, self.start, self.last = 0, None, -math.inf
+
+        def _line(self, text):
+            now = time.perf_counter()
+            if now - self.last < interval:
+                return
+            self.last = now
+            where = "" if os.getpid() == main_pid else f"[process {os.getpid()}] "
+            print(f"{where}compiling kernels: {self.count} compiled in "
+                  f"{now - self.start:.0f} s, {text}",
+                  file=sys.stderr if file is None else file, flush=True)
+
+        def on_start(self, ev):
+            if self.start is None:
+                self.start = time.perf_counter()
+            func = getattr(ev.data.get("dispatcher"), "py_func", None)
+            name = getattr(func, "__qualname__", "?")
+            module = getattr(func, "__module__", "?")
+            self._line(f"now {name} ({module})")
+
+        def on_end(self, ev):
+            self.count += 1
+
+    listener = CompileLog()
+    event.register("numba:compile", listener)
+    return listener
+
+
 def _note_compiling(args):
+    global _compile_log
     if getattr(args, "scheduler", None) is None and _kernels_cold():
         print("compiling kernels (first run only, ~30 s)...", file=sys.stderr, flush=True)
+        if _compile_log is None:
+            _compile_log = log_compilation()
 
 
 # -- the rope model --------------------------------------------------------------------------

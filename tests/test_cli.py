@@ -6,6 +6,7 @@ so flags, checks and outputs are tested without computing samples; a few tests
 compute real ones (2D, N = 30-40).
 """
 
+import io
 import json
 import os
 import signal
@@ -125,8 +126,11 @@ def test_demo_small(tmp_path, capsys):
     argv = ["demo", "--n", "30", "--phi0", "0.7", "0.8", "--samples", "1", "--workers", "1",
             "--composite-L", "6", "--db", str(db), "--outdir", str(tmp_path / "figs")]
     assert main(argv) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert __version__ in out and "2 samples computed" in out
+    # Progress (issue 29, item 6): a line per rope sample, a line per composite step.
+    assert err.count("PhaseDiagram: ") >= 2
+    assert "rheology seed 0, phi0 0.4, z 4, kappa 0.0001, compression: eps = -0.0500" in err
     assert "RheologySweep(phi0=(0.0, 0.4), dim=3, L=6" in out
     assert "4 tasks (sample branches) computed" in out and "eps_c,ext" in out
     assert (tmp_path / "figs" / "phase_diagram_2d_n30.png").stat().st_size > 0
@@ -229,6 +233,32 @@ def test_first_run_says_the_kernels_compile(tmp_path, capsys, fake_sample, monke
     monkeypatch.setattr(cli, "_kernels_cold", lambda: False)
     assert main(argv) == 0
     assert "compiling" not in capsys.readouterr().err
+
+
+def test_compilation_progress_names_the_kernels():
+    """Issue 29, item 6: numba's compilations are reported while they run (cache loads
+    are not compilations: a function compiled once is not reported again)."""
+    import numba
+    from numba.core import event
+
+    out = io.StringIO()
+    listener = cli.log_compilation(interval=0.0, file=out)
+    try:
+        @numba.njit
+        def add_one(x):
+            return x + 1
+
+        add_one(1)
+        add_one(2)
+        add_one(1.5)
+    finally:
+        event.unregister("numba:compile", listener)
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2 and listener.count == 2
+    assert lines[0] == ("compiling kernels: 0 compiled in 0 s, now "
+                        "test_compilation_progress_names_the_kernels.<locals>.add_one "
+                        f"({__name__})")
+    assert lines[1].startswith("compiling kernels: 1 compiled in ")
 
 
 def test_kernel_cache_detection(monkeypatch):
@@ -649,7 +679,11 @@ def test_rheology_summary_table(tmp_path, capsys, fake_rheo):
 def test_rheology_real_run_resume_and_plot(tmp_path, capsys):
     db = str(tmp_path / "fiber.db")
     assert main(RH + ["--db", db]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
+    # One line per step (issue 29, item 7): ε = 0 and two steps per branch and phi0.
+    assert err.count(": eps = ") == 12
+    assert "rheology seed 0, phi0 0.3, z 4, kappa 0.0001, extension: eps = +0.2000" in err
+    assert not os.path.exists(db + ".checkpoints")     # deleted with their rows
     assert __version__ in out and "4 tasks (sample branches) computed" in out
     assert "RheologySweep(phi0=(0.0, 0.3), dim=3, L=6" in out
     rows = store.read_rows(db)

@@ -31,6 +31,10 @@ and are independent, so a sweep runs them as separate tasks
 :data:`asestiff.store.FIBER_SCHEMA`).
 """
 
+import hashlib
+import os
+import pickle
+import sys
 import time
 import warnings
 
@@ -45,7 +49,7 @@ from .sweep import (SweepRunner, _ModelSweep, as_tuple, check_db, check_protocol
                     check_executor)
 
 __all__ = ["Rheology", "RheologySweep", "nonaffinity", "bridging_bonds", "run_rheology",
-           "BRANCHES", "STEP_FIELDS"]
+           "step_logger", "BRANCHES", "STEP_FIELDS"]
 
 BRANCHES = ("compression", "extension", "both")
 
@@ -167,7 +171,21 @@ class Rheology:
         ``warmup``, ``memory``); default the path's own. Part of a sweep's task key when
         given, so rows of other settings are other tasks.
     callback : callable, optional
-        ``callback(branch, record, path)`` after every step (progress, trajectories).
+        ``callback(branch, record, path)`` after every step (progress, trajectories);
+        on a resumed run only for the steps computed in it.
+    checkpoint : str or path-like, optional
+        A file that keeps the finished steps: after each step the records so far
+        and the paths (:class:`~asestiff.QuasistaticPath`, pickled whole: positions,
+        cell, strain, image tracking, rigid-body frames and neighbour lists) of the
+        branch and of the relaxed ε = 0 state are written to it (atomically: a
+        temporary file, then ``os.replace``). A run
+        that finds it resumes after its last finished step; one of another system or
+        other parameters raises ``ValueError``. The per-step records of a resumed run
+        equal those of an uninterrupted one (their ``seconds`` aside; a path restored
+        from :meth:`QuasistaticPath.save` alone differs by round-off, enough to reach
+        another minimum at a step with contacts);
+        ``seconds`` sums the runs. The file is left in place (delete it once the
+        results are stored).
 
     Attributes (after :meth:`run`)
     ------------------------------
@@ -188,7 +206,7 @@ class Rheology:
 
     def __init__(self, atoms, branch="both", d_eps=0.01, eps_min=-0.4, eps_max=0.5,
                  jam_fraction=0.5, method="finite-difference", dgamma=0.01, fmax=1e-10,
-                 steps=100_000, strategy="auto", relax=None, callback=None):
+                 steps=100_000, strategy="auto", relax=None, callback=None, checkpoint=None):
         if atoms.calc is None:
             raise ValueError("atoms: no calculator attached")
         if branch not in BRANCHES:
@@ -220,6 +238,10 @@ class Rheology:
         self.max_steps = integer_at_least(steps, "steps", 1)
         if callback is not None and not callable(callback):
             raise ValueError(f"callback must be callable, got {callback!r}")
+        if checkpoint is not None and not (isinstance(checkpoint, (str, os.PathLike))
+                                           and os.fspath(checkpoint)):
+            raise ValueError(f"checkpoint must be a file path, got {checkpoint!r}")
+        self.checkpoint = None if checkpoint is None else os.fspath(checkpoint)
         self.branch = branch
         self.strategy = strategy
         self.callback = callback
@@ -232,6 +254,8 @@ class Rheology:
                              f"{_RELAX_OPTIONS}, got {relax!r}")
         self.path = QuasistaticPath(work, strategy=strategy, **relax)
         self.path.require_unstrained("Rheology")
+        self.relax = dict(relax)
+        self._identity = self._fingerprint()
         self._results = None
 
     def __repr__(self):
@@ -335,10 +359,57 @@ class Rheology:
         rec["seconds_G"] = time.perf_counter() - t0
         return rec
 
-    def _branch(self, base, sign, last, centres, radius, x0, records):
-        path = base.copy()
+    # -- checkpoints ----------------------------------------------------------------------
+
+    def _fingerprint(self):
+        """What a checkpoint must match: the parameters and the input system (its
+        positions, cell and species, bit for bit)."""
+        atoms = self.path.atoms
+        digest = hashlib.sha256()
+        for array in (atoms.positions, atoms.cell.array, atoms.numbers):
+            digest.update(np.ascontiguousarray(array).tobytes())
+        return (f"{self!r} jam_fraction={self.jam_fraction!r} steps={self.max_steps} "
+                f"strategy={self.strategy!r} relax={sorted(self.relax.items())!r} "
+                f"atoms={len(atoms)}:{digest.hexdigest()}")
+
+    def _load_checkpoint(self):
+        """The checkpoint's contents, or None when there is none to resume."""
+        if self.checkpoint is None or not os.path.exists(self.checkpoint):
+            return None
+        try:
+            with open(self.checkpoint, "rb") as f:
+                state = pickle.load(f)
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError) as exc:
+            raise ValueError(f"checkpoint {self.checkpoint} cannot be read ({type(exc).__name__}: "
+                             f"{exc}); delete it to start the branch afresh") from None
+        if not isinstance(state, dict) or state.get("identity") != self._identity:
+            raise ValueError(f"checkpoint {self.checkpoint} belongs to another system or other "
+                             "Rheology parameters; delete it or pass another checkpoint path")
+        return state
+
+    def _save_checkpoint(self, state, start):
+        if self.checkpoint is None:
+            return
+        state = dict(state, elapsed=state["elapsed"] + time.perf_counter() - start)
+        tmp = f"{self.checkpoint}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as f:
+            pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, self.checkpoint)
+
+    # -- the sweep ------------------------------------------------------------------------
+
+    def _branch(self, base, sign, last, centres, radius, x0, records, state, start):
+        name = "compression" if sign < 0 else "extension"
+        saved = state["branches"].get(name)
+        if saved is None:
+            path = base.copy()
+        else:
+            records.extend(saved["records"])
+            path = saved["path"]
+            if saved["done"]:
+                return saved["eps_jam"], path
         n = int(np.floor(abs(last) / self.d_eps + 1e-9))
-        for k in range(1, n + 1):
+        for k in range(len(records) + 1, n + 1):
             eps = sign * k * self.d_eps
             path.strain(eps)
             res = path.relax(self.fmax, self.max_steps)
@@ -348,28 +419,46 @@ class Rheology:
                               "iterations); its G is unreliable", RuntimeWarning, stacklevel=3)
             rec = self._measure(path, eps, res, centres, radius, x0)
             records.append(rec)
+            jammed = sign < 0 and rec["repulsion_fraction"] > self.jam_fraction
+            state["branches"][name] = dict(records=list(records), path=path,
+                                           done=jammed or k == n,
+                                           eps_jam=eps if jammed else None)
+            self._save_checkpoint(state, start)
             if self.callback is not None:
-                self.callback("compression" if sign < 0 else "extension", rec, path)
-            if sign < 0 and rec["repulsion_fraction"] > self.jam_fraction:
+                self.callback(name, rec, path)
+            if jammed:
                 return eps, path
         return None, path
 
     def run(self):
-        """Relax ε = 0, then run the branch(es); returns self."""
+        """Relax ε = 0, then run the branch(es); returns self.
+
+        With a ``checkpoint`` file from an interrupted run, resumes after its last
+        finished step instead.
+        """
         start = time.perf_counter()
         base = self.path
-        res = base.relax(self.fmax, self.max_steps)
         centres, radius = self._inclusions()
-        x0 = base.atoms.positions[centres, :base.dim].copy() if centres is not None else None
-        zero = self._measure(base, 0.0, res, centres, radius, x0)
-        if self.callback is not None:
-            self.callback("zero", zero, base)
+        state = self._load_checkpoint()
+        if state is None:
+            res = base.relax(self.fmax, self.max_steps)
+            x0 = base.atoms.positions[centres, :base.dim].copy() if centres is not None else None
+            zero = self._measure(base, 0.0, res, centres, radius, x0)
+            state = dict(identity=self._identity, elapsed=0.0, base=base, zero=zero, x0=x0,
+                         branches={})
+            self._save_checkpoint(state, start)
+            if self.callback is not None:
+                self.callback("zero", zero, base)
+        else:
+            base = self.path = state["base"]
+            zero, x0 = state["zero"], state["x0"]
         compressed, extended, eps_jam, last = [], [], None, base
         if self.branch in ("compression", "both"):
             eps_jam, last = self._branch(base, -1.0, self.eps_min, centres, radius, x0,
-                                         compressed)
+                                         compressed, state, start)
         if self.branch in ("extension", "both"):
-            _, last = self._branch(base, 1.0, self.eps_max, centres, radius, x0, extended)
+            _, last = self._branch(base, 1.0, self.eps_max, centres, radius, x0, extended,
+                                   state, start)
         self.final_path = last
         steps = compressed[::-1] + [zero] + extended
         bad = [s["eps"] for s in steps if not s["G_converged"]]
@@ -382,18 +471,45 @@ class Rheology:
         self._results = dict(
             steps=steps, G0=zero["G"], eps_jam=eps_jam,
             converged=all(s["converged"] and s["G_converged"] for s in steps),
-            seconds=time.perf_counter() - start)
+            seconds=state["elapsed"] + time.perf_counter() - start)
         return self
 
 
+def _log_line(line, file=None):
+    """One progress line on ``file`` (default stderr), through ``tqdm.write`` when tqdm
+    is installed, so that a progress bar of this process stays intact."""
+    out = sys.stderr if file is None else file
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        print(line, file=out, flush=True)
+    else:
+        tqdm.write(line, file=out)
+
+
+def step_logger(label, file=None):
+    """A :class:`Rheology` callback that writes one line per finished step,
+    ``LABEL: eps = …, G = …, … s`` (the seconds of the step's relaxation and
+    measurement), to ``file`` (default stderr)."""
+
+    def log(branch, record, path):
+        _log_line(f"{label}: eps = {record['eps']:+.4f}, G = {record['G']:.4g}, "
+                  f"{record['seconds'] + record['seconds_G']:.1f} s", file)
+
+    return log
+
+
 def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, mu_R=100.0,
-                 radius=2.0, placement="auto", **protocol):
+                 radius=2.0, placement="auto", checkpoint=None, progress=False, **protocol):
     """Build one composite, run :class:`Rheology` on it, and return a record for
     :mod:`asestiff.store` (the task function of :class:`RheologySweep`).
 
     ``placement`` goes to :func:`asestiff.fiber_network` (how the inclusions are
-    placed), ``protocol`` to :class:`Rheology`. Returns ``{'atoms': final state of the
-    last branch run (no calculator), 'key_value_pairs': {...}, 'data': {...}}``:
+    placed), ``protocol`` to :class:`Rheology`. ``checkpoint`` (a file) resumes an
+    interrupted branch (:class:`Rheology`; ``seconds`` then sums the runs);
+    ``progress`` prints one line per step to stderr (:func:`step_logger`). Neither
+    enters the result otherwise. Returns ``{'atoms': final state of the last branch
+    run (no calculator), 'key_value_pairs': {...}, 'data': {...}}``:
     key-value pairs of the parameters, the construction (``n_atoms``,
     ``n_inclusions``, ``phi0_actual``, ``z_actual``, ``z0``, ``n_merged``), and the
     results (``G0``, ``eps_jam`` when jammed, ``converged``, ``n_unconverged``,
@@ -405,7 +521,18 @@ def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, 
     atoms = fiber_network(z=z, phi0=phi0, L=L, dim=dim, seed=seed, radius=radius,
                           kappa=kappa, mu=mu, mu_R=mu_R, attached=attached, placement=placement)
     seconds_build = time.perf_counter() - start
-    rheo = Rheology(atoms, branch=branch, **protocol).run()
+    if not isinstance(progress, bool):
+        raise ValueError(f"progress must be True or False, got {progress!r}")
+    label = f"rheology seed {seed}, phi0 {phi0:g}, z {z:g}, kappa {kappa:g}, {branch}"
+    callback = step_logger(label) if progress else None
+    if progress and checkpoint is not None and os.path.exists(checkpoint):
+        _log_line(f"{label}: resuming from {checkpoint}")
+    rheo = Rheology(atoms, branch=branch, checkpoint=checkpoint, callback=callback,
+                    **protocol)
+    started = time.perf_counter()
+    rheo.run()
+    # The time that earlier, interrupted runs of this branch spent (0 without them).
+    earlier = max(0.0, rheo.seconds - (time.perf_counter() - started))
     result = rheo.to_dict()
     steps = result.pop("steps")
     info = atoms.info
@@ -418,7 +545,7 @@ def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, 
                placement=str(info.get("placement", placement)),
                seconds_build=seconds_build)
     kvp.update(result)
-    kvp["seconds"] = time.perf_counter() - start
+    kvp["seconds"] = time.perf_counter() - start + earlier
     final = rheo.final_path.atoms.copy()
     final.calc = None
     final.info = {}
@@ -462,7 +589,11 @@ class RheologySweep(_ModelSweep):
         schema's parameters (``d_eps``, ``eps_min``, ``method``, ...). Part of each
         task's key.
     workers, scheduler, task, progress
-        As for :class:`~asestiff.PhaseDiagram`.
+        As for :class:`~asestiff.PhaseDiagram`; with ``progress`` the default task
+        also prints a line per strain step (:func:`step_logger`). The default task
+        keeps each branch's finished steps in ``<db>.checkpoints/<task key>.pkl``
+        (a local database, no ``scheduler``), so that a rerun resumes an
+        interrupted branch after its last step (:class:`Rheology`'s ``checkpoint``).
     keep_atoms : bool
         Store each row's final state (default); False: compact rows without
         positions (:class:`~asestiff.protocols.sweep.SweepRunner`).

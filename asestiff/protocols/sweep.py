@@ -56,10 +56,21 @@ runs in the main thread with SIGTERM's default action, SIGTERM
 (:class:`SweepTerminated`, a ``KeyboardInterrupt``) stop the sweep: queued tasks
 are dropped, the workers are terminated, the rows written so far stay, and the
 next run resumes.
+
+Checkpoints: a task function with a ``checkpoint`` parameter (such as
+:func:`asestiff.protocols.rheology.run_rheology`) gets
+``checkpoint=<db>.checkpoints/<task key>.pkl`` for a local database (not with
+dask, whose workers may not share the folder), a file where it keeps its
+finished steps; an interrupted task resumes from it in the next run. The file
+is deleted once the task's row is written. A task function with a ``progress``
+parameter gets the runner's ``progress`` flag (per-step lines). Neither enters
+the task key or the row.
 """
 
 import collections
 import ctypes
+import glob
+import inspect
 import math
 import numbers
 import os
@@ -400,6 +411,13 @@ class SweepRunner(_SweepResults):
         without positions (:func:`asestiff.store.write_result`), e.g. for a
         store that is committed to a repository.
 
+    Attributes
+    ----------
+    checkpoints : str or None
+        The folder ``<db>.checkpoints`` of the tasks' checkpoint files (module
+        docstring), or None: the task function takes no ``checkpoint``, the database
+        is not a local file, or dask runs the tasks.
+
     Attributes (after :meth:`run`)
     ------------------------------
     n_done, n_skipped, n_failed : int
@@ -445,6 +463,11 @@ class SweepRunner(_SweepResults):
         if not isinstance(keep_atoms, bool):
             raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
         self.keep_atoms = keep_atoms
+        accepted = _named_parameters(task)
+        db_file = isinstance(self.db, str) and "://" not in self.db
+        self.checkpoints = (f"{self.db}.checkpoints" if "checkpoint" in accepted and db_file
+                            and self.scheduler is None else None)
+        self._pass_progress = "progress" in accepted
         self._tasks = []
         seen = set()
         for params in tasks:
@@ -500,6 +523,9 @@ class SweepRunner(_SweepResults):
                 db = self.check()
                 done = store.done_keys(db)
                 todo = [(key, params) for key, params in self._tasks if key not in done]
+                for key, _ in self._tasks:
+                    if key in done:   # stored, but stopped before its checkpoint was deleted
+                        self._drop_checkpoint(key)
                 results["n_skipped"] = len(self._tasks) - len(todo)
                 progress = _Progress(len(todo), results["n_skipped"], self.progress, self.name)
                 if todo and self.progress:
@@ -557,28 +583,66 @@ class SweepRunner(_SweepResults):
         except _WRITE_ERRORS:  # unreadable now: compute it; the write will tell
             return False
 
+    def checkpoint_path(self, key):
+        """The checkpoint file of the task of key ``key``, or None (no checkpoints)."""
+        return None if self.checkpoints is None else os.path.join(self.checkpoints,
+                                                                  f"{key}.pkl")
+
+    def _kwargs(self, key, params):
+        """The task function's keyword arguments: its parameters, and the checkpoint file
+        and progress flag where it takes them (not part of its key)."""
+        kwargs = self.schema.kwargs(params)
+        if self.checkpoints is not None:
+            os.makedirs(self.checkpoints, exist_ok=True)
+            kwargs["checkpoint"] = self.checkpoint_path(key)
+        if self._pass_progress:
+            kwargs["progress"] = self.progress
+        return kwargs
+
+    def _drop_checkpoint(self, key):
+        """Delete a stored task's checkpoint (and temporary files that a killed task left),
+        and the folder once it is empty."""
+        path = self.checkpoint_path(key)
+        if path is None or not os.path.isdir(self.checkpoints):
+            return
+        for name in [path] + glob.glob(f"{glob.escape(path)}.*.tmp"):
+            if os.path.exists(name):
+                os.remove(name)
+        try:
+            os.rmdir(self.checkpoints)   # only once empty: other tasks may be in flight
+        except OSError:
+            pass
+
     def _finished(self, db, key, params, result, exc, results, progress):
-        """Store one finished task, or record its failure."""
+        """Store one finished task, or record its failure (its checkpoint stays)."""
         if exc is None:
-            try:
-                row = store.write_result(db, result, params, schema=self.schema,
-                                         keep_atoms=self.keep_atoms)
-            except ValueError as err:
-                raise ValueError(f"the result of task {self.schema.describe(params)} cannot "
-                                 f"be stored: {err}") from err
-            except _WRITE_ERRORS as err:
-                self._write_fallback(db, key, params, result, err, results, progress)
-                progress.update(True)
-                return
-            if row is None:
-                results["n_duplicates"] += 1
-                progress.log(f"{self.name}: task {self.schema.describe(params)} (key {key}) "
-                             "was stored meanwhile by another writer; this result is "
-                             "discarded")
-            else:
-                results["n_done"] += 1
+            self._store(db, key, params, result, results, progress)
+            self._drop_checkpoint(key)
+            return
+        self._failed(key, params, exc, results, progress)
+
+    def _store(self, db, key, params, result, results, progress):
+        """Write one task's result (to the fallback file if the database refuses it)."""
+        try:
+            row = store.write_result(db, result, params, schema=self.schema,
+                                     keep_atoms=self.keep_atoms)
+        except ValueError as err:
+            raise ValueError(f"the result of task {self.schema.describe(params)} cannot "
+                             f"be stored: {err}") from err
+        except _WRITE_ERRORS as err:
+            self._write_fallback(db, key, params, result, err, results, progress)
             progress.update(True)
             return
+        if row is None:
+            results["n_duplicates"] += 1
+            progress.log(f"{self.name}: task {self.schema.describe(params)} (key {key}) "
+                         "was stored meanwhile by another writer; this result is "
+                         "discarded")
+        else:
+            results["n_done"] += 1
+        progress.update(True)
+
+    def _failed(self, key, params, exc, results, progress):
         results["n_failed"] += 1
         text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
         results["failures"].append(dict(params=params, key=key, error=repr(exc),
@@ -614,7 +678,7 @@ class SweepRunner(_SweepResults):
                 progress.skip()
                 continue
             try:
-                result = self.task(**self.schema.kwargs(params))
+                result = self.task(**self._kwargs(key, params))
             # A failing sample must not stop the sweep: record it and go on (the
             # next run retries it). KeyboardInterrupt and SystemExit still stop it.
             except Exception as exc:  # noqa: BLE001
@@ -659,7 +723,7 @@ class SweepRunner(_SweepResults):
                         progress.skip()
                         continue
                     try:
-                        future = executor.submit(self.task, **self.schema.kwargs(params))
+                        future = executor.submit(self.task, **self._kwargs(key, params))
                     except BrokenProcessPool:
                         broken = True
                         break
@@ -707,6 +771,16 @@ class SweepRunner(_SweepResults):
             else:  # dask's executor cancels everything on wait=False
                 executor.shutdown(wait=clean)
                 client.close()
+
+
+def _named_parameters(function):
+    """The parameter names a callable takes by keyword (not through ``**kwargs``)."""
+    try:
+        parameters = inspect.signature(function).parameters.values()
+    except (TypeError, ValueError):  # no signature (some builtins): pass nothing extra
+        return set()
+    return {p.name for p in parameters
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
 
 
 def check_db(db):
