@@ -1120,7 +1120,9 @@ def build_parser():
     rh.add_argument("--z", type=_connectivity, nargs="+", default=None, metavar="X",
                     help="network connectivities, each in (2, z0): z0 = 8 in 3D, 5.5 in 2D "
                          f"(default: {RHEOLOGY_Z[3]:g} in 3D, {RHEOLOGY_Z[2]:g} in 2D, the "
-                         "paper's networks)")
+                         "paper's values; z = 2M/N over every node: the paper's eps_c,ext "
+                         "= 0.3 at z = 4 is ours at 3.5, whose crosslinks have z = 4.08, "
+                         "docs/figures/README.md)")
     rh.add_argument("--phi0", type=_inclusion_fraction, nargs="+", required=True, metavar="X",
                     help=f"inclusion volume (area) fractions, each {_INCLUSION_PHI_RANGE}; "
                          "0 is the network alone")
