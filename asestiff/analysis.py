@@ -255,6 +255,77 @@ def critical_extension_strain(eps, G, stretch_fraction=None):
     return out
 
 
+def empty_network_extension(curves, modulus="G"):
+    """ε_c,ext of the empty networks: every φ0 = 0 extension curve, each reading.
+
+    Parameters
+    ----------
+    curves : list of dict
+        :func:`rheology_curves`; curves with inclusions or without an extension
+        branch are skipped.
+    modulus : str
+        The curves' modulus column read (``'G'``, the first method; ``'G_hessian'``
+        where some curves lack the finite differences).
+
+    Returns
+    -------
+    dict or None
+        None without such a curve. Else ``per_sample`` ({(seed, version):
+        :func:`critical_extension_strain` of that curve}), ``n``, ``networks``
+        (the set of (dim, L, z, kappa, attached) the curves come from: a mean
+        over several is no ε_c,ext of one network), and per reading
+        (``inflection``, ``half_stretch``, ``inflection_linear``) its mean over
+        the samples and ``<reading>_sd`` (NaN below two finite values).
+    """
+    empty = [c for c in curves if c["phi0"] == 0
+             and set(c["branches"].split(",")) & {"extension", "both"}]
+    if not empty:
+        return None
+    per_sample = {(c["seed"], c.get("version")): critical_extension_strain(
+                      c["eps"], c[modulus], c.get("stretch_fraction")) for c in empty}
+    out = dict(per_sample=per_sample, n=len(per_sample),
+               networks={(c["dim"], c["L"], c["z"], c["kappa"], c["attached"]) for c in empty})
+    for name in ("inflection", "half_stretch", "inflection_linear"):
+        values = np.array([v[name] for v in per_sample.values()], dtype=float)
+        values = values[np.isfinite(values)]
+        out[name] = float(values.mean()) if len(values) else float("nan")
+        out[name + "_sd"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
+    return out
+
+
+def predicted_critical_strains(rope_rows, phi0_values, eps_c_ext, dim=3, n=None):
+    """The rope model's prediction of the composites' ε_c: ε_c(φ0, λ_c = 1 + ε_c,ext).
+
+    Parameters
+    ----------
+    rope_rows : list of dict
+        Rope-model rows (:func:`asestiff.store.read_rows`).
+    phi0_values : iterable of float
+        The composites' φ0; φ0 ≤ 0 is skipped.
+    eps_c_ext : float
+        ε_c,ext of the empty network (:func:`empty_network_extension`).
+    dim, n : int
+        The rope model's dimension and size (``n`` None: any).
+
+    Returns
+    -------
+    (dict, list of str)
+        {φ0: :func:`rope_critical_strain` (``mean``, ``sd``, ...)} and one note
+        per φ0 that the rows cannot predict (no rows, λ_c outside their range).
+    """
+    out, notes = {}, []
+    if eps_c_ext is None or not math.isfinite(eps_c_ext):
+        return out, ["no eps_c,ext"]
+    for phi0 in sorted(set(phi0_values)):
+        if phi0 <= 0:
+            continue
+        try:
+            out[phi0] = rope_critical_strain(rope_rows, phi0, 1.0 + eps_c_ext, dim=dim, n=n)
+        except ValueError as exc:
+            notes.append(f"no predicted eps_c at phi0 = {phi0:g}: {exc}")
+    return out, notes
+
+
 def softening_minimum(eps, G):
     """The strain and value of the minimum of G under compression (ε ≤ 0).
 

@@ -601,35 +601,34 @@ def _fiber_rows(rows):
 
 
 def _measured_eps_c_ext(curves):
-    """eps_c,ext of the phi0 = 0 extension curves, means over seeds, as
-    ``plot.rheology_figures`` takes it (``used``: the inflection of log G, the
-    paper's definition); None with a note if there is none or several networks."""
+    """eps_c,ext of the phi0 = 0 extension curves, means over seeds
+    (:func:`asestiff.analysis.empty_network_extension`), as ``plot.rheology_figures``
+    takes it (``used``: the inflection of log G, the paper's definition); None with a
+    note if there is none or several networks."""
     from . import analysis
 
-    empty = [c for c in curves if c["phi0"] == 0 and _has(c, "extension")]
-    if not empty:
+    found = analysis.empty_network_extension(curves)
+    if found is None:
         return None
-    groups = {(c["dim"], c["L"], c["z"], c["kappa"], c["attached"]) for c in empty}
-    if len(groups) > 1:
-        print(f"note: phi0 = 0 extension curves of {len(groups)} networks (dim, L, z, kappa, "
-              "attached) in the database: eps_c,ext not measured (pass --eps-c-ext)")
+    if len(found["networks"]) > 1:
+        print(f"note: phi0 = 0 extension curves of {len(found['networks'])} networks (dim, L, "
+              "z, kappa, attached) in the database: eps_c,ext not measured (pass --eps-c-ext)")
         return None
-    values = [analysis.critical_extension_strain(c["eps"], c["G"], c.get("stretch_fraction"))
-              for c in empty]
-    out = dict(inflection=_mean([v["inflection"] for v in values]),
-               half_stretch=_mean([v["half_stretch"] for v in values]), used="inflection")
+    out = dict(inflection=found["inflection"], half_stretch=found["half_stretch"],
+               used="inflection")
     if not math.isfinite(out["inflection"]):
         print("note: eps_c,ext not resolved by the phi0 = 0 extension curves (fewer than "
               "three strains)")
         return None
     print(f"eps_c,ext = {out['inflection']:.4f} (inflection of log G at phi0 = 0, mean of "
-          f"{len(values)} seeds; H_S/H = 1/2 at {out['half_stretch']:.4f})")
+          f"{found['n']} seeds; H_S/H = 1/2 at {out['half_stretch']:.4f})")
     return out
 
 
 def _predicted_eps_c(curves, rope_db, eps_c_ext):
     """{phi0: {'mean', 'sd'}} of the rope model's eps_c(phi0, lambda_c = 1 + eps_c,ext)
-    from ``rope_db`` (eps_c,ext as the inflection of log G), or None with a note."""
+    from ``rope_db`` (:func:`asestiff.analysis.predicted_critical_strains`; eps_c,ext as
+    the inflection of log G), or None with a note."""
     from . import analysis
     from .store import read_rows
 
@@ -648,14 +647,11 @@ def _predicted_eps_c(curves, rope_db, eps_c_ext):
     if len(sizes) > 1:
         print(f"note: the rope-model database holds N = {sizes} in {dim}D; using N = {n}")
     lambda_c = 1.0 + eps_c_ext["inflection"]
-    eps_c = {}
-    for phi0 in sorted({c["phi0"] for c in curves if c["phi0"] > 0}):
-        try:
-            found = analysis.rope_critical_strain(rows, phi0, lambda_c, dim=dim, n=n)
-        except ValueError as exc:
-            print(f"note: no predicted eps_c at phi0 = {phi0:g}: {exc}")
-            continue
-        eps_c[phi0] = dict(mean=found["mean"], sd=found["sd"])
+    found, notes = analysis.predicted_critical_strains(rows, (c["phi0"] for c in curves),
+                                                       eps_c_ext["inflection"], dim=dim, n=n)
+    for note in notes:
+        print(f"note: {note}")
+    eps_c = {phi0: dict(mean=v["mean"], sd=v["sd"]) for phi0, v in found.items()}
     if not eps_c:
         print("note: no predicted eps_c: no collapse figure")
         return None

@@ -455,3 +455,32 @@ def test_curves_keep_the_newest_version_of_a_sample():
         (0, "0.3"), (0, "0.5"), (1, "0.5")]
     with pytest.raises(ValueError, match="versions"):
         analysis.rheology_curves(rows, versions="newest")
+
+
+def test_empty_network_extension_and_predicted_strains_from_rows():
+    """The Python API of what `asestiff plot` and tutorial 3 print: ε_c,ext of the φ0 = 0
+    extension curves (each reading, mean ± sd over samples, the networks they come from)
+    and the rope model's ε_c(φ0, λ_c = 1 + ε_c,ext), interpolated between stored λ_c."""
+    eps = np.arange(0.0, 0.61, 0.02)
+
+    def curve(seed, center, phi0=0.0, branches="extension"):
+        log_g = -8 + 3 * np.tanh((eps - center) / 0.08)
+        return dict(phi0=phi0, seed=seed, version="0.8", branches=branches, dim=3, L=10,
+                    z=4.0, kappa=1e-4, attached=True, eps=eps, G=np.exp(log_g),
+                    stretch_fraction=1 / (1 + np.exp(-(eps - center) / 0.03)))
+
+    curves = [curve(0, 0.2), curve(1, 0.24), curve(2, 0.3, phi0=0.3),
+              curve(3, 0.5, branches="compression")]
+    out = analysis.empty_network_extension(curves)
+    assert out["n"] == 2 and out["networks"] == {(3, 10, 4.0, 1e-4, True)}
+    assert out["inflection"] == pytest.approx(0.22, abs=0.003)
+    assert out["inflection_sd"] == pytest.approx(np.std([0.2, 0.24], ddof=1), abs=0.003)
+    assert out["half_stretch"] == pytest.approx(0.22, abs=0.003)
+    assert analysis.empty_network_extension(curves[2:]) is None
+
+    rope = [dict(model="rope", dim=3, n=30, phi0=0.3, lambda_c=lam, seed=s, eps_c=e + 0.01 * s,
+                 version="0.6.0") for lam, e in ((1.2, -0.4), (1.3, -0.5)) for s in range(3)]
+    found, notes = analysis.predicted_critical_strains(rope, [0.0, 0.3, 0.4], 0.25)
+    assert set(found) == {0.3} and found[0.3]["mean"] == pytest.approx(-0.44)
+    assert len(notes) == 1 and "0.4" in notes[0]
+    assert analysis.predicted_critical_strains(rope, [0.3], float("nan")) == ({}, ["no eps_c,ext"])

@@ -217,30 +217,22 @@ def linear_protocols(args, phi0):
 
 
 def critical_extension(db, L):
-    """ε_c,ext of the φ0 = 0 extension curves in ``db``: per seed and mean ± sd."""
+    """ε_c,ext of the φ0 = 0 extension curves in ``db``: per seed and mean ± sd
+    (:func:`asestiff.analysis.empty_network_extension`)."""
     if not os.path.exists(db):
         return None
-    curves = [c for c in analysis.rheology_curves(store.read_rows(db, model="fiber", L=L),
-                                                  merge=MERGE)
-              if c["phi0"] == 0.0 and "extension" in c["branches"]]
-    if not curves:
-        return None
+    curves = analysis.rheology_curves(store.read_rows(db, model="fiber", L=L), merge=MERGE)
     # G_hessian: every protocol records it (the further seeds have no G_fd).
     # One entry per sample: a seed that two versions built as different networks is two.
-    per_seed = {(c["seed"], c["version"]): analysis.critical_extension_strain(
-                    c["eps"], c["G_hessian"], c["stretch_fraction"]) for c in curves}
-    out = dict(per_seed=per_seed, n=len(per_seed))
+    out = analysis.empty_network_extension(curves, modulus="G_hessian")
+    if out is None:
+        return None
     for c in curves:
-        if "G_fd" in c:
+        if c["phi0"] == 0.0 and "extension" in c["branches"] and "G_fd" in c:
             fd = analysis.critical_extension_strain(c["eps"], c["G_fd"])
+            linear = out["per_sample"][(c["seed"], c["version"])]["inflection"]
             print(f"eps_c,ext of seed {c['seed']} from the finite-difference G: inflection "
-                  f"{fd['inflection']:.3f} (linear response: "
-                  f"{per_seed[(c['seed'], c['version'])]['inflection']:.3f})")
-    for name in ("inflection", "half_stretch"):
-        values = np.array([v[name] for v in per_seed.values()], dtype=float)
-        values = values[np.isfinite(values)]
-        out[name] = float(values.mean()) if len(values) else float("nan")
-        out[name + "_sd"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
+                  f"{fd['inflection']:.3f} (linear response: {linear:.3f})")
     print(f"eps_c,ext (phi0 = 0, {out['n']} samples): inflection of log G "
           f"{out['inflection']:.3f} ± {out['inflection_sd']:.3f}; H_S/H = 1/2 at "
           f"{out['half_stretch']:.3f} ± {out['half_stretch_sd']:.3f} (paper: ~0.3)")
@@ -248,19 +240,15 @@ def critical_extension(db, L):
 
 
 def predicted_critical_strains(rope_db, phi0_values, eps_c_ext):
-    """{φ0: ε_c(φ0, λ_c = 1 + ε_c,ext)} from the rope rows (φ0 without rows left out)."""
+    """{φ0: ε_c(φ0, λ_c = 1 + ε_c,ext)} from the rope rows (φ0 without rows left out;
+    :func:`asestiff.analysis.predicted_critical_strains`)."""
     if eps_c_ext is None or not math.isfinite(eps_c_ext) or not os.path.exists(rope_db):
         return {}
-    rows = store.read_rows(rope_db)
-    out = {}
-    for phi0 in phi0_values:
-        if phi0 <= 0:
-            continue
-        try:
-            out[phi0] = analysis.rope_critical_strain(rows, phi0, 1.0 + eps_c_ext)["mean"]
-        except ValueError as exc:
-            print(f"note: no prediction at phi0 = {phi0}: {exc}")
-    return out
+    found, notes = analysis.predicted_critical_strains(store.read_rows(rope_db), phi0_values,
+                                                       eps_c_ext)
+    for note in notes:
+        print(f"note: {note}")
+    return {phi0: value["mean"] for phi0, value in found.items()}
 
 
 def figures(args, fig4_db, series_db, fiber2d_db, rope_db, ext):
