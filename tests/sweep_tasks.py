@@ -75,3 +75,17 @@ def killing_task(dim, n, phi0, lambda_c, seed, marker_dir="", kill_seed=1, delay
             os.kill(os.getpid(), signal.SIGKILL)
     time.sleep(delay)
     return rope_result(dim, n, phi0, lambda_c, seed)
+
+
+def sigterm(proc, timeout=60):
+    """Send SIGTERM to a running subprocess (text pipes), wait for it and return its stderr;
+    kill it if it does not end."""
+    import signal
+
+    try:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return err

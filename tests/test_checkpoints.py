@@ -243,7 +243,6 @@ def test_sigterm_of_a_pool_sweep_keeps_the_branches_in_flight(tmp_path, capsys):
     inside a step): the rerun resumes both branches from their checkpoints, and the
     rows equal those of an uninterrupted run. The steps are slowed down (a sleep per
     measurement, which changes no result) so that the signal lands mid-branch."""
-    import signal
     import subprocess
     import sys
     import textwrap
@@ -292,11 +291,8 @@ def test_sigterm_of_a_pool_sweep_keeps_the_branches_in_flight(tmp_path, capsys):
                 break
             time.sleep(0.05)
         assert proc.poll() is None, proc.communicate()[1]
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        err = sweep_tasks.sigterm(proc)
     assert proc.returncode == 143, err
     assert "eps = -0.1000" in err and "Traceback" not in err
     assert not store.read_rows(db)

@@ -9,7 +9,6 @@ compute real ones (2D, N = 30-40).
 import io
 import json
 import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -516,11 +515,8 @@ def test_sigterm_stops_the_command_cleanly(tmp_path):
         while len(os.listdir(piddir)) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert len(os.listdir(piddir)) == 2, proc.stderr.read() if proc.poll() else ""
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        err = sweep_tasks.sigterm(proc)
     assert proc.returncode == 143, err
     assert "terminated by SIGTERM (a rerun resumes where this stopped)" in err
     assert "Traceback" not in err

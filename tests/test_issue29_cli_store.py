@@ -172,7 +172,7 @@ def test_rheology_takes_z_per_dimension(tmp_path, capsys, fake_rheo, monkeypatch
     with pytest.raises(SystemExit):
         main(["rheology", "--help"])
     help_text = " ".join(capsys.readouterr().out.split())
-    assert "(default: 4 in 3D, 3 in 2D, the paper's networks)" in help_text
+    assert "(default: 4 in 3D, 3 in 2D, the paper's values;" in help_text
 
 
 # -- item 4: certain=True is the class default, as in the CLI --------------------------------------
