@@ -54,8 +54,11 @@ class OptimizeResult:
     seconds : float
         Wall time of the run.
     precon_nit, precon_nfev : int
-        Of ``nit`` and ``nfev``, those of a preconditioned stage
+        Of ``nit`` and ``nfev``, those of the exact-Hessian preconditioned stage
         (:meth:`asestiff.QuasistaticPath.relax`); 0 without one.
+    block_nit, block_nfev : int
+        Of ``nit`` and ``nfev``, those of the compiled block-Jacobi stage; 0
+        without one.
     """
 
     converged: bool
@@ -68,6 +71,8 @@ class OptimizeResult:
     seconds: float = 0.0
     precon_nit: int = 0
     precon_nfev: int = 0
+    block_nit: int = 0
+    block_nfev: int = 0
 
 
 class LBFGSMemory:
@@ -174,6 +179,11 @@ class _ArrayObjective:
 
     def fmax(self, g):
         return float(np.sqrt(np.max(np.sum(g.reshape(self.n, self.dim) ** 2, axis=1)))) if self.n else 0.0
+
+    def diagonal_blocks(self, x, psd=True):
+        """``[(dofs (k, w) int, blocks (k, w, w))]``: the Hessian's diagonal blocks per particle."""
+        blocks = self.calc.hessian_blocks(x.reshape(self.n, self.dim), self.cell, psd=psd)
+        return [(np.arange(x.size).reshape(self.n, self.dim), blocks)]
 
     def block_traces(self, diag):
         return diag.reshape(self.n, self.dim).sum(axis=1)
@@ -311,6 +321,33 @@ class _RigidArrayObjective:
     def fmax(self, g):
         return float(_relax.row_norm_max(g, self.dim, self.head))
 
+    def diagonal_blocks(self, q, psd=True):
+        """``[(dofs (k, w) int, blocks (k, w, w))]``: the diagonal blocks of Jᵀ H J per free
+        node, body translation and body rotation, from the atoms' diagonal blocks of H
+        (the anchors' mutual blocks are left out: a preconditioner's approximation)."""
+        dim = self.dim
+        xa_nc = self._atoms_at(q).copy()
+        atom = self.calc.hessian_blocks(xa_nc, self.cell, psd=psd)
+        free, centres, anchors, body, _, _ = self.rigid
+        nf, k = len(free), len(centres)
+        trans = atom[centres].copy()
+        np.add.at(trans, body, atom[anchors])
+        r = xa_nc[anchors] - xa_nc[centres[body]]
+        if dim == 3:
+            z = np.zeros(len(anchors))
+            jac = np.stack([np.stack([z, r[:, 2], -r[:, 1]], 1),
+                            np.stack([-r[:, 2], z, r[:, 0]], 1),
+                            np.stack([r[:, 1], -r[:, 0], z], 1)], 1)  # −[r]×: δx = δω × r
+        else:
+            jac = np.stack([-r[:, 1], r[:, 0]], 1)[:, :, None]  # δx = δθ ẑ × r
+        rot = np.zeros((k, jac.shape[2], jac.shape[2]))
+        np.add.at(rot, body, np.einsum("aji,ajl,alm->aim", jac, atom[anchors], jac))
+        width = jac.shape[2]
+        head = (nf + k) * dim
+        return [(np.arange(nf * dim).reshape(nf, dim), atom[free]),
+                (nf * dim + np.arange(k * dim).reshape(k, dim), trans),
+                (head + np.arange(k * width).reshape(k, width), rot)]
+
     def max_row_norm(self, p):
         return float(_relax.row_norm_max(p, self.dim, self.head))
 
@@ -432,10 +469,10 @@ class LBFGS:
 
     def __init__(self, atoms, logfile=None, trajectory=None, memory=20, maxstep=None,
                  precon=None, precon_shift=1e-3, precon_refresh=10, precon_max_age=None,
-                 precon_dtype="float32", precon_order="auto", c1=1e-4, c2=0.9,
+                 precon_dtype="float32", precon_order="auto", precon_floor=0.1, c1=1e-4, c2=0.9,
                  max_linesearch=40):
-        if precon not in ("hessian", "exact", None):
-            raise ValueError(f"precon must be 'hessian', 'exact' or None, got {precon!r}")
+        if precon not in ("hessian", "exact", "block", None):
+            raise ValueError(f"precon must be 'hessian', 'exact', 'block' or None, got {precon!r}")
         if not 0 < c1 < 0.5 or not c1 < c2 < 1:
             raise ValueError(f"need 0 < c1 < 0.5 and c1 < c2 < 1, got c1={c1}, c2={c2}")
         self.atoms = atoms
@@ -466,6 +503,11 @@ class LBFGS:
         self.precon_shift = float(precon_shift)
         self.precon_refresh = int(precon_refresh)
         self.precon_max_age = np.inf if precon_max_age is None else int(precon_max_age)
+        self._block_age = 50 if precon_max_age is None else integer_at_least(
+            precon_max_age, "precon_max_age", 1)
+        if not (np.isfinite(precon_floor) and 0 < precon_floor <= 1):
+            raise ValueError(f"precon_floor must be in (0, 1], got {precon_floor!r}")
+        self.precon_floor = float(precon_floor)
         if precon_dtype not in ("float64", "float32"):
             raise ValueError(f"precon_dtype must be 'float64' or 'float32', got {precon_dtype!r}")
         self.precon_dtype = np.dtype(precon_dtype)
@@ -480,6 +522,7 @@ class LBFGS:
         self.c1, self.c2 = float(c1), float(c2)
         self.max_linesearch = int(max_linesearch)
         self.observers = []
+        self._nfact = 0
         self.nsteps = 0
         self.result = None
         self._logfile = self._open_log(logfile)
@@ -563,7 +606,7 @@ class LBFGS:
         """The compiled loop serves plain runs: no observers, log, or preconditioner."""
         obj = self._obj
         return (isinstance(obj, (_ArrayObjective, _RigidArrayObjective)) and not self.observers
-                and self._logfile is None and self.precon is None
+                and self._logfile is None and self.precon in (None, "block")
                 and obj.calc.verlet.default_skin > 0)
 
     def _run_compiled(self, fmax, steps, energy_target, stop, check_every=10):
@@ -592,6 +635,13 @@ class LBFGS:
         rho_k, alpha_k = np.zeros(m), np.zeros(m)
         ring = np.zeros(2, np.int64)
         counters = np.zeros(3, np.int64)
+        self._nfact = 0
+        h0 = _NO_PRECON
+        refresh = 0
+        if self.precon == "block":
+            h0 = self._block_inverse(x)
+            refresh = self._block_age
+        last_refresh = 0
         out = np.array([e, _relax.row_norm_max(g, dim, head)])
         # Adaptive skin (_next_skin): every trial point stays within half a skin of
         # the list's reference, so steps are capped by it, and a rebuild costs
@@ -616,8 +666,14 @@ class LBFGS:
                 ring, verlet.x_ref.ravel(), 0.5 * verlet.skin,
                 float(fmax),
                 target, self.maxstep, int(steps), check_every if stop is not None else 0,
-                self.c1, self.c2, self.max_linesearch, out, counters)
+                self.c1, self.c2, self.max_linesearch, out, counters, *h0, refresh)
             e = float(out[0])
+            if refresh and counters[0] - last_refresh >= refresh and status in (
+                    _relax.REFRESH, _relax.CHECK, _relax.REBUILD):
+                h0 = self._block_inverse(x)
+                last_refresh = counters[0]
+                if status == _relax.REFRESH:
+                    status = None
             if status == _relax.REBUILD:
                 skin = _next_skin(verlet.skin, counters[0] - last_build, skin0, wide, skin_max)
                 terms = verlet.rebuild(xa_nc, cell, skin=skin)
@@ -648,6 +704,7 @@ class LBFGS:
         obj.compiled_finish(x, xa, final)
         self.result = OptimizeResult(converged=bool(converged), nit=nit, nfev=nfev, fmax=fm,
                                      energy=float(e), message=message,
+                                     n_factorizations=self._nfact,
                                      seconds=time.perf_counter() - start)
         return bool(converged)
 
@@ -729,6 +786,12 @@ class LBFGS:
         """Return ``q -> (H̃ + s I)⁻¹ q`` or None (see the class docstring, ``precon``)."""
         if not use:
             return None
+        if self.precon == "block":
+            if self._lu is None or self._lu_age >= self._block_age:
+                indptr, indices, data = self._block_inverse(x)
+                self._lu = sp.csr_matrix((data, indices, indptr), shape=(x.size, x.size))
+                self._lu_age = 0
+            return self._lu.__matmul__
         obj = self._obj
         sig = obj.signature()
         stale = (self._lu is None or self._lu_age >= self.precon_max_age
@@ -767,6 +830,42 @@ class LBFGS:
             self._lu_age = 0
             self._lu_signature = sig
         return self._lu.solve
+
+    def _block_inverse(self, x):
+        """CSR arrays ``(indptr, indices, data)`` of the block-Jacobi preconditioner at x.
+
+        The inverse of each diagonal block of the positive semidefinite Hessian
+        (one per particle, body translation or body rotation), its eigenvalues
+        raised to at least ``precon_floor`` × the block's largest (or, for a block
+        without stiffness, × the median of those): a node held by one bond has a
+        rank-one block, whose soft directions the floor keeps finite.
+        """
+        self._nfact += 1
+        parts = self._obj.diagonal_blocks(x, psd=True)
+        evals = [np.linalg.eigh(b) if len(b) else (np.zeros((0, b.shape[1])), b)
+                 for _, b in parts]
+        tops = np.concatenate([np.abs(w).max(axis=1) for w, _ in evals if w.size])
+        typical = float(np.median(tops[tops > 0])) if np.any(tops > 0) else 1.0
+        ndof = x.size
+        indptr = np.zeros(ndof + 1, np.int64)
+        indices = np.empty(0, np.int64).reshape(0)
+        rows, cols, vals = [], [], []
+        for (dofs, _), (w, v) in zip(parts, evals):
+            if not len(dofs):
+                continue
+            top = np.abs(w).max(axis=1, keepdims=True)
+            lower = self.precon_floor * np.where(top > 0, top, typical)
+            inv = np.einsum("kij,kj,klj->kil", v, 1.0 / np.maximum(np.abs(w), lower), v)
+            width = dofs.shape[1]
+            rows.append(np.repeat(dofs, width, axis=1).ravel())
+            cols.append(np.tile(dofs, (1, width)).ravel())
+            vals.append(inv.ravel())
+        rows, cols, vals = (np.concatenate(a) for a in (rows, cols, vals))
+        order = np.lexsort((cols, rows))
+        indices = np.ascontiguousarray(cols[order])
+        data = np.ascontiguousarray(vals[order])
+        indptr[1:] = np.cumsum(np.bincount(rows, minlength=ndof))
+        return indptr, indices, data
 
     # -- line search ---------------------------------------------------------------
 
@@ -840,6 +939,9 @@ class LBFGS:
             return (True,) + best
         return False, None, np.nan if not np.isfinite(f_hi) else f_lo, None
 
+
+#: The compiled loop's "no preconditioner" (empty CSR arrays).
+_NO_PRECON = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
 
 #: Fill-reducing orderings of the preconditioner (:class:`LBFGS` ``precon_order``).
 PRECON_ORDERS = ("auto", "mmd", "metis")

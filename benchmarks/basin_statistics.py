@@ -39,6 +39,8 @@ SETTINGS = {
     "0.8 (metis, float32)": dict(precon_order="metis", precon_dtype="float32"),
     "0.8 + warm-up 3e-5": dict(precon_order="metis", precon_dtype="float32",
                                warmup_fmax=3e-5),
+    "0.9 block-Jacobi stage": dict(precon_order="metis", precon_dtype="float32",
+                                   precon="block"),
 }
 BASE = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.5, method=["hessian"])
 EQUILIBRATED = {0.4: dict(placement="equilibrated", jam_fraction=0.95),

@@ -28,6 +28,14 @@ SETTINGS = {
     "asestiff 0.8": dict(precon_order="metis", precon_dtype="float32"),
     "metis order": dict(precon_order="metis", precon_dtype="float64"),
     "0.8, warm-up 3e-5": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=3e-5),
+    "0.8, warm-up 1e-5": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=1e-5),
+    "0.8, warm-up 1e-6": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=1e-6,
+                              warmup=200_000),
+    "compiled only": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=1e-10,
+                          warmup=1_000_000),
+    "compiled only, memory 20": dict(precon_order="metis", precon_dtype="float32",
+                                     warmup_fmax=1e-10, warmup=1_000_000, memory=20),
+    "block-Jacobi stage": dict(precon_order="metis", precon_dtype="float32", precon="block"),
     "float32 precon": dict(precon_order="mmd", precon_dtype="float32"),
     "float32, warm-up 3e-5": dict(precon_order="mmd", precon_dtype="float32", warmup_fmax=3e-5),
     "float32, age 100": dict(precon_order="mmd", precon_dtype="float32", precon_max_age=100),
@@ -95,14 +103,15 @@ def main(argv=None):
             times[name].append(sec)
             records[name] = res
     base = statistics.median(times[args.settings[0]])
-    print(f"\n| setting | iterations | preconditioned | evaluations/it | factorisations | "
-          f"energy | converged | s (median of {args.repeat}) | speed-up |")
+    print(f"\n| setting | iterations | block-Jacobi (evaluations/it) | exact-Hessian "
+          f"(evaluations/it) | factorisations | energy | converged | "
+          f"s (median of {args.repeat}) | speed-up |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name in args.settings:
         res, sec = records[name], statistics.median(times[name])
-        stage = getattr(res, "precon_nit", None)
-        print(f"| {name} | {res.nit} | {stage if stage is not None else '—'} | "
-              f"{res.precon_nfev / max(res.precon_nit, 1):.2f} | {res.n_factorizations} | "
+        print(f"| {name} | {res.nit} | {res.block_nit} ({res.block_nfev / max(res.block_nit, 1):.2f}) | "
+              f"{res.precon_nit} ({res.precon_nfev / max(res.precon_nit, 1):.2f}) | "
+              f"{res.n_factorizations} | "
               f"{res.energy:.12g} | {res.converged} | {sec:.2f} | {base / sec:.2f}× |")
 
 

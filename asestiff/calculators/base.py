@@ -85,8 +85,10 @@ from ase.calculators.calculator import Calculator, all_changes
 from ase.stress import full_3x3_to_voigt_6_stress
 
 from ..cell import cell_volume, reduced_cell, system_dimension
-from ..kernels.bend import bend_terms, bend_terms_affine, bend_terms_hessian
-from ..kernels.central import pair_terms, pair_terms_affine, pair_terms_hessian
+from ..kernels.bend import (bend_terms, bend_terms_affine, bend_terms_hessian,
+                            bend_terms_hessian_blocks)
+from ..kernels.central import (pair_terms, pair_terms_affine, pair_terms_hessian,
+                               pair_terms_hessian_blocks)
 from ..kernels.neighbors import _bin_table, bin_layout, check_cell, max_displacement_sq
 
 __all__ = ["StiffCalculator", "VerletList", "CellGeometry", "empty_central", "empty_bends", "as_float_array",
@@ -793,6 +795,24 @@ class StiffCalculator(Calculator):
             (np.concatenate([p[2] for p in parts]),
              (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))),
             shape=(ndof, ndof)).tocsr()
+
+    def hessian_blocks(self, x_nc, cell, psd=True):
+        """Diagonal blocks ∂²E/∂x_n∂x_n of the Hessian, shape (N, dim, dim).
+
+        The blocks of :meth:`hessian` (same ``psd`` rule) on its diagonal,
+        computed in one compiled pass over the terms without assembling the
+        matrix (a block-Jacobi preconditioner, refreshed every few dozen
+        iterations, needs them at the cost of about one evaluation).
+        """
+        x_nc, cell = self._check_arrays(x_nc, cell)
+        n, dim = x_nc.shape
+        pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
+        blocks = np.zeros((n, dim, dim))
+        for lst in (pairs, bonds):
+            pair_terms_hessian_blocks(x_nc, *lst[:5], lst[5], psd, blocks)
+        if len(bends[0]):
+            bend_terms_hessian_blocks(x_nc, *bends, psd, blocks)
+        return blocks
 
     def affine_response(self, x_nc, cell):
         """Ξ = ∂²H/∂x∂γ, shape (N, dim), and ∂²H/∂γ² for the protocol's shear.

@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["bend_terms", "bend_terms_2d", "bend_terms_3d", "bend_terms_hessian",
-           "bend_terms_affine", "bend_angles", "angle", "angles_into"]
+           "bend_terms_hessian_blocks", "bend_terms_affine", "bend_angles", "angle", "angles_into"]
 
 
 # Cephes' atan (S. L. Moshier): range reduction to |x| ≤ 0.66 and a rational
@@ -434,6 +434,35 @@ def bend_terms_hessian(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, ps
                         vals[cnt] = val
                         cnt += 1
     return rows[:cnt], cols[:cnt], vals[:cnt]
+
+
+@njit(cache=True)
+def bend_terms_hessian_blocks(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, psd,
+                              blocks_ndd):
+    """Add the diagonal atom blocks of the bends' Hessian to ``blocks_ndd`` (N, dim, dim).
+
+    The (a, a) = M_uu, (b, b) = M_vv and (c, c) = M_uu + M_uv + M_vu + M_vv
+    blocks of :func:`bend_terms_hessian` (same ``psd`` rule), in place.
+    """
+    dim = x_nc.shape[1]
+    u = np.empty(dim)
+    v = np.empty(dim)
+    m = np.empty((2 * dim, 2 * dim))
+    for t in range(c_t.shape[0]):
+        _segments(x_nc, c_t[t], a_t[t], b_t[t], offa_tc[t], offb_tc[t], u, v)
+        if not _local_hessian(u, v, theta0_t[t], kb_t[t], m, psd):
+            continue
+        a = a_t[t]
+        b = b_t[t]
+        c = c_t[t]
+        for r in range(dim):
+            for e in range(dim):
+                muu = m[r, e]
+                mvv = m[dim + r, dim + e]
+                blocks_ndd[a, r, e] += muu
+                blocks_ndd[b, r, e] += mvv
+                blocks_ndd[c, r, e] += muu + mvv + m[r, dim + e] + m[dim + r, e]
+    return blocks_ndd
 
 
 @njit(cache=True)

@@ -32,7 +32,7 @@ undefined there and zero is the symmetric, deterministic choice.
 import numpy as np
 from numba import njit
 
-__all__ = ["pair_terms", "pair_terms_2d", "pair_terms_3d", "pair_terms_hessian", "pair_terms_affine",
+__all__ = ["pair_terms", "pair_terms_2d", "pair_terms_3d", "pair_terms_hessian", "pair_terms_hessian_blocks", "pair_terms_affine",
            "filter_ropes", "select_ropes", "SPRING", "REPULSIVE", "ROPE"]
 
 #: List modes: which branch of φ is active.
@@ -261,6 +261,37 @@ def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd):
                 vals[m + 3] = -v
                 m += 4
     return rows[:m], cols[:m], vals[:m]
+
+
+@njit(cache=True)
+def pair_terms_hessian_blocks(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd, blocks_ndd):
+    """Add the diagonal blocks ∂²φ/∂x_i∂x_i of one list of central terms to ``blocks_ndd``.
+
+    The (i, i) and (j, j) blocks K of :func:`pair_terms_hessian` (same ``psd``
+    rule), accumulated into ``blocks_ndd`` (N, dim, dim) in place: the
+    block-Jacobi part of the Hessian, at the cost of one pass over the terms
+    instead of the 4 dim² triplets per term of the full matrix.
+    """
+    dim = x_nc.shape[1]
+    d = np.empty(dim)
+    for a in range(i_p.shape[0]):
+        i = i_p[a]
+        j = j_p[a]
+        thr = thr_p[a]
+        r2 = _active_vector(x_nc, i, j, off_pc[a], thr, mode, d)
+        if r2 <= 0.0:
+            continue
+        ell = np.sqrt(r2)
+        k = k_p[a]
+        tangential = k * (ell - thr) / ell
+        if psd and tangential < 0.0:
+            tangential = 0.0
+        for c in range(dim):
+            for e in range(dim):
+                nn = d[c] * d[e] / r2
+                v = k * nn + tangential * ((1.0 if c == e else 0.0) - nn)
+                blocks_ndd[i, c, e] += v
+                blocks_ndd[j, c, e] += v
 
 
 @njit(cache=True)

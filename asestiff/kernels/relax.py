@@ -9,7 +9,13 @@ status code when Python has to act:
     CONVERGED (max_n |F_n| ≤ fmax), TARGET (energy ≤ target), MAX_ITER,
     REBUILD (the Verlet lists must be rebuilt before the next step),
     CHECK (every ``check_every`` iterations, for a protocol's stop test),
-    LS_FAILED (three line searches in a row failed), NONFINITE.
+    LS_FAILED (three line searches in a row failed), NONFINITE,
+    REFRESH (every ``refresh_every`` iterations, for a new preconditioner).
+
+Preconditioner: the initial inverse Hessian H0 of the two-loop recursion is a
+sparse matrix in CSR form (``h0_indptr``, ``h0_indices``, ``h0_data``), e.g.
+the inverse of the Hessian's diagonal blocks; with an empty ``h0_indptr`` it
+is (s·y / y·y) I of the newest pair, as on the Python path without ``precon``.
 
 Verlet safety: a trial point never moves any particle by more than
 ``half_skin`` from the positions ``x_ref`` the lists were built at (the step
@@ -25,15 +31,26 @@ this module only removes the per-iteration Python overhead (~300 µs on a
 import numpy as np
 from numba import njit
 
-from .lbfgs import REDUCE, two_loop_direction
+from .lbfgs import REDUCE, two_loop_direction, two_loop_first, two_loop_second
 from .rigid import generalized_forces, rigid_positions
 from .bend import bend_terms_2d, bend_terms_3d
 from .central import pair_terms_2d, pair_terms_3d
 
 __all__ = ["lbfgs_iterations", "energy_gradient", "energy_gradient_virial", "objective", "identity_map", "row_norm_max", "CONVERGED", "TARGET", "MAX_ITER",
-           "REBUILD", "CHECK", "LS_FAILED", "NONFINITE"]
+           "REBUILD", "CHECK", "LS_FAILED", "NONFINITE", "REFRESH", "csr_apply"]
 
-CONVERGED, TARGET, MAX_ITER, REBUILD, CHECK, LS_FAILED, NONFINITE = range(7)
+CONVERGED, TARGET, MAX_ITER, REBUILD, CHECK, LS_FAILED, NONFINITE, REFRESH = range(8)
+
+
+@njit(cache=True)
+def csr_apply(indptr, indices, data, v, out):
+    """out = A v for A in CSR form (``indptr`` of length n + 1)."""
+    for r in range(indptr.shape[0] - 1):
+        acc = 0.0
+        for k in range(indptr[r], indptr[r + 1]):
+            acc += data[k] * v[indices[k]]
+        out[r] = acc
+    return out
 
 
 @njit(cache=True)
@@ -217,9 +234,22 @@ def _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid, pairs, bond
 
 
 @njit(cache=True)
+def _steepest(g, p, precon, h0_indptr, h0_indices, h0_data):
+    """p = −H0 g (−g without a preconditioner)."""
+    if precon:
+        csr_apply(h0_indptr, h0_indices, h0_data, g, p)
+        for a in range(g.shape[0]):
+            p[a] = -p[a]
+    else:
+        for a in range(g.shape[0]):
+            p[a] = -g[a]
+
+
+@njit(cache=True)
 def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipschitz, s_kn, y_kn,
                      rho_k, alpha_k, ring, x_ref, half_skin, fmax, target, maxstep, max_iter,
-                     check_every, c1, c2, max_ls, out, counters):
+                     check_every, c1, c2, max_ls, out, counters, h0_indptr, h0_indices, h0_data,
+                     refresh_every):
     """Run L-BFGS iterations from (x, g, e0) in place until a status is reached.
 
     ``x`` are the generalized coordinates of ``rigid`` (:func:`objective`),
@@ -231,7 +261,9 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
     are kept within the Verlet skin. ``ring`` = [count, next] of the (s, y)
     ring buffer ``s_kn``, ``y_kn``, ``rho_k`` (kept across calls);
     ``counters`` = [nit, nfev, failures] (accumulated); ``out`` =
-    [energy, fmax] on return. Returns the status.
+    [energy, fmax] on return. ``h0_*``: the preconditioner (module docstring);
+    ``refresh_every`` > 0 returns REFRESH after every that many iterations
+    (counted by ``counters[0]``). Returns the status.
 
     The current, trial and best points live in three sets of buffers whose
     roles are swapped, not copied, when a point is accepted or kept as the
@@ -242,6 +274,7 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
     ndof = x.shape[0]
     m = s_kn.shape[0]
     identity = rigid[0].shape[0] == 0 and rigid[1].shape[0] == 0
+    precon = h0_indptr.shape[0] > 0
     p = np.empty(ndof)
     xc, gc = x, g
     xt, gt = np.empty(ndof), np.empty(ndof)
@@ -256,11 +289,16 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
     out[1] = row_norm_max(gc, dim, head)
     status = -1
     while status < 0:
-        # -- direction: two-loop recursion, H0 = (s·y / y·y) I of the newest pair --
+        # -- direction: two-loop recursion, H0 = the preconditioner or (s·y / y·y) I --
         count = ring[0]
         if count == 0:
-            for a in range(ndof):
-                p[a] = -gc[a]
+            _steepest(gc, p, precon, h0_indptr, h0_indices, h0_data)
+        elif precon:
+            for k in range(count):
+                order[k] = (ring[1] - count + k) % m
+            q = two_loop_first(gc, s_kn, y_kn, rho_k, order[:count], alpha_k)
+            csr_apply(h0_indptr, h0_indices, h0_data, q, p)
+            two_loop_second(p, s_kn, y_kn, rho_k, order[:count], alpha_k)
         else:
             for k in range(count):
                 order[k] = (ring[1] - count + k) % m
@@ -268,8 +306,7 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
         slope = _dot(gc, p)
         if not (slope < 0 and np.isfinite(slope)):
             ring[0] = 0
-            for a in range(ndof):
-                p[a] = -gc[a]
+            _steepest(gc, p, precon, h0_indptr, h0_indices, h0_data)
             slope = _dot(gc, p)
         # -- step cap: maxstep and the Verlet skin ---------------------------------
         allowed = half_skin - _displacement_max(xac, x_ref, dim)
@@ -278,7 +315,9 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
             break
         pnorm = row_norm_max(p, dim, head)
         amax = min(maxstep, allowed / lipschitz) / max(pnorm, 1e-300)
-        alpha = amax if ring[0] == 0 else min(1.0, amax)
+        # A preconditioned direction has the Hessian's scale; steepest descent has
+        # none (the first step is maxstep long).
+        alpha = amax if ring[0] == 0 and not precon else min(1.0, amax)
         # -- strong-Wolfe line search (N&W Alg. 3.5/3.6, round-off safe) -----------
         # A point kept as the best swaps buffers with the trial point (the next
         # trial overwrites the old best's buffers): no copies.
@@ -386,6 +425,8 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
             status = MAX_ITER
         elif check_every > 0 and counters[0] % check_every == 0:
             status = CHECK
+        elif refresh_every > 0 and counters[0] % refresh_every == 0:
+            status = REFRESH
     # Whichever buffers hold the current point now (a self-copy costs one pass per call).
     x[:] = xc
     g[:] = gc

@@ -42,6 +42,31 @@ def has_rigid_bodies(atoms):
     return body is not None and bool(np.any(np.asarray(body) >= 0))
 
 
+#: Iteration budget of the compiled block-Jacobi stage before the exact Hessian's
+#: preconditioner takes over (its relaxations take ~2000-4000 at 3D L = 15).
+_BLOCK_STEPS = 50_000
+#: Where the block-Jacobi stage hands over to the exact Hessian's: near the minimum the
+#: Hessian is positive definite and its preconditioner converges like Newton (3D L = 15,
+#: φ0 = 0.4, 1e-6 → 1e-10: 31 iterations and one factorisation, against ~1600
+#: block-Jacobi iterations).
+_BLOCK_FMAX = 1e-6
+
+
+def _joined(first, second, stage):
+    """The record of two stages run one after the other: sums, the second's outcome,
+    and the second's iterations and evaluations counted as ``stage`` ('block' or
+    'precon', the :class:`asestiff.OptimizeResult` fields ``<stage>_nit/_nfev``)."""
+    counts = {f"{name}_{kind}": getattr(first, f"{name}_{kind}")
+              for name in ("block", "precon") for kind in ("nit", "nfev")}
+    counts[f"{stage}_nit"] += second.nit
+    counts[f"{stage}_nfev"] += second.nfev
+    return OptimizeResult(converged=second.converged, nit=first.nit + second.nit,
+                          nfev=first.nfev + second.nfev, fmax=second.fmax, energy=second.energy,
+                          message=second.message,
+                          n_factorizations=first.n_factorizations + second.n_factorizations,
+                          seconds=first.seconds + second.seconds, **counts)
+
+
 class QuasistaticPath:
     """A system on a quasistatic strain path.
 
@@ -88,7 +113,7 @@ class QuasistaticPath:
 
     def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
                  warmup_fmax=1e-4, precon_max_age=50, precon_dtype="float32",
-                 precon_order="auto"):
+                 precon_order="auto", precon="exact"):
         if getattr(atoms, "calc", None) is None:
             raise ValueError("atoms: no calculator attached")
         self.atoms = atoms
@@ -115,6 +140,9 @@ class QuasistaticPath:
         if precon_order not in ("auto", "mmd", "metis"):
             raise ValueError(f"precon_order must be 'auto', 'mmd' or 'metis', got {precon_order!r}")
         self.precon_order = precon_order
+        if precon not in ("exact", "block"):
+            raise ValueError(f"precon must be 'exact' or 'block', got {precon!r}")
+        self.precon = precon
         # The strain of the state as given (a sample strained before, e.g. by
         # RigidBodyFilter.apply_strain, which records its reference cell).
         self.eps, self.gamma = strain_of_cell(atoms.cell.array, self.reference_cell, self.dim)
@@ -180,18 +208,23 @@ class QuasistaticPath:
         if (res.converged and (res.fmax <= fmax or res.message != "converged")) \
                 or steps <= res.nit:
             return res
+        if self.precon == "block":
+            opt_b = self.optimizer(precon="block", memory=20, precon_max_age=self.precon_max_age)
+            opt_b.run(fmax=max(fmax, _BLOCK_FMAX), steps=min(steps - res.nit, _BLOCK_STEPS),
+                      energy_target=energy_target, stop=stop, stop_every=stop_every)
+            res = _joined(res, opt_b.result, "block")
+            # The exact Hessian's preconditioner takes over from where it stopped: at
+            # _BLOCK_FMAX, or if its iterations ran out or its line search failed.
+            if (res.converged and (res.fmax <= fmax or res.message != "converged")) \
+                    or steps <= res.nit or "non-finite" in res.message:
+                return res
         opt2 = self.optimizer(precon="exact", memory=10, precon_shift=1e-4,
                               precon_max_age=self.precon_max_age,
                               precon_dtype=self.precon_dtype,
                               precon_order=self.precon_order)
         opt2.run(fmax=fmax, steps=steps - res.nit, energy_target=energy_target, stop=stop,
                  stop_every=stop_every)
-        res2 = opt2.result
-        return OptimizeResult(converged=res2.converged, nit=res.nit + res2.nit,
-                              nfev=res.nfev + res2.nfev, fmax=res2.fmax, energy=res2.energy,
-                              message=res2.message, n_factorizations=res2.n_factorizations,
-                              seconds=res.seconds + res2.seconds, precon_nit=res2.nit,
-                              precon_nfev=res2.nfev)
+        return _joined(res, opt2.result, "precon")
 
     def positions(self):
         """Contiguous (N, dim) positions of the current state."""
@@ -230,6 +263,6 @@ class QuasistaticPath:
         atoms.calc = self.atoms.calc.copy()
         new = QuasistaticPath(atoms, self.reference_cell, self.memory, self.strategy,
                               self.warmup, self.warmup_fmax, self.precon_max_age,
-                              self.precon_dtype, self.precon_order)
+                              self.precon_dtype, self.precon_order, self.precon)
         new.eps, new.gamma = self.eps, self.gamma
         return new

@@ -54,7 +54,7 @@ __all__ = ["Rheology", "RheologySweep", "nonaffinity", "bridging_bonds", "run_rh
 BRANCHES = ("compression", "extension", "both")
 
 #: The :class:`~asestiff.QuasistaticPath` options that ``Rheology(relax=...)`` passes on.
-_RELAX_OPTIONS = ("warmup_fmax", "precon_max_age", "precon_dtype", "precon_order", "warmup",
+_RELAX_OPTIONS = ("warmup_fmax", "precon_max_age", "precon_dtype", "precon_order", "precon", "warmup",
                   "memory")
 
 #: H/V at or below which a state's energy is round-off (a stress-free network is
