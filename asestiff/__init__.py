@@ -12,6 +12,7 @@ from .cell import apply_strain, deformation_gradient
 from .optimize import LBFGS, OptimizeResult
 from .protocols import (PhaseDiagram, QuasistaticPath, Rheology, RheologySweep, ShearModulus,
                         UniaxialCompression, nonaffinity)
+from .protocols.stiffening import ShearStiffening
 from .rigid import RigidBodyFilter
 
 __all__ = [
@@ -24,6 +25,7 @@ __all__ = [
     "RigidBodyFilter",
     "QuasistaticPath",
     "ShearModulus",
+    "ShearStiffening",
     "UniaxialCompression",
     "PhaseDiagram",
     "Rheology",

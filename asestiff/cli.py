@@ -552,6 +552,73 @@ def _rheology(args):
     return _sweep_exit_code(_run_rheology(args, sweep))
 
 
+
+def _shear_stiffening(args):
+    """One fiber network (or composite) under quasistatic simple shear at fixed eps:
+    sigma(gamma), the differential modulus K = dsigma/dgamma and the critical strain
+    gamma_c (the inflection of log K vs log gamma)."""
+    import json
+
+    import numpy as np
+
+    from .build import fiber_network
+    from .protocols.stiffening import ShearStiffening
+
+    if args.z is None:
+        args.z = RHEOLOGY_Z[args.dim]
+    _check_composite(argparse.Namespace(dim=args.dim, phi0=[args.phi0], z=[args.z]))
+    if not args.gamma_min < args.gamma_max:
+        raise _UsageError(f"argument --gamma-max: {args.gamma_max:g} not above --gamma-min "
+                          f"{args.gamma_min:g}")
+    if args.out:
+        _check_output_file("--out", args.out, (".json",))
+    if args.outdir:
+        _check_outdir(args.outdir)
+    params = dict(dim=args.dim, L=args.L, z=args.z, kappa=args.kappa, phi0=args.phi0,
+                  seed=args.seed, eps=args.eps, gamma_min=args.gamma_min,
+                  gamma_max=args.gamma_max, n_gamma=args.n_gamma, fmax=args.fmax,
+                  steps=args.steps)
+    print(f"asestiff {__version__} shear-stiffening: "
+          + " ".join(f"{k}={v}" for k, v in params.items()), flush=True)
+    _note_compiling(args)
+    atoms = fiber_network(z=args.z, phi0=args.phi0, L=args.L, dim=args.dim, seed=args.seed,
+                          kappa=args.kappa)
+
+    def progress(rec, path):
+        print(f"shear-stiffening: gamma = {rec['gamma']:.4g}, K = {rec['K']:.4g}, "
+              f"{rec['seconds']:.1f} s", file=sys.stderr, flush=True)
+
+    run = ShearStiffening(atoms, eps=args.eps, gamma_min=args.gamma_min,
+                          gamma_max=args.gamma_max, n_gamma=args.n_gamma, fmax=args.fmax,
+                          steps=args.steps, callback=progress).run()
+    a = run.arrays()
+    print(f"{'gamma':>10} {'sigma':>11} {'K':>11} {'K_fd':>11} {'H_S/H':>6} {'ok':>3}")
+    for g, sig, k, kfd, hs, ok in zip(a["gamma"], a["sigma"], a["K"], a["K_fd"],
+                                      a["stretch_fraction"], a["converged"] & a["K_converged"]):
+        ok = "yes" if ok else "NO"
+        print(f"{g:10.4g} {sig:11.4e} {k:11.4e} {kfd:11.4e} {hs:6.3f} {ok:>3}")
+    crit = "not resolved" if not np.isfinite(run.gamma_c) else f"{run.gamma_c:.4g}"
+    print(f"G0 = {run.G0:.4e}, K(gamma = {a['gamma'][-1]:g}) / G0 = {a['K'][-1] / run.G0:.4g}, "
+          f"gamma_c = {crit} (inflection of log K vs log gamma)")
+    print("sigma = (1/V) dH/dgamma (sigma_xz in 3D, sigma_xy in 2D; > 0 resists gamma > 0); "
+          "K by linear response, K_fd = dsigma/dgamma by finite differences")
+    done = "all relaxations and K converged" if run.converged else "SOME STATES DID NOT CONVERGE"
+    print(f"{done}, {run.seconds:.1f} s")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(dict(version=__version__, parameters=params, **run.to_dict()), f)
+        print(f"wrote {args.out}")
+    if args.outdir:
+        from .plot_stiffening import save_stiffening_figure
+
+        name = (f"shear_stiffening_{args.dim}d_L{args.L}_z{args.z:g}_kappa{args.kappa:g}"
+                f"_phi{args.phi0:g}_eps{args.eps:g}_seed{args.seed}.png")
+        path = save_stiffening_figure(run, os.path.join(args.outdir, name),
+                                      title=f"{args.dim}D L = {args.L}, z = {args.z:g}, "
+                                            f"kappa = {args.kappa:g}, phi0 = {args.phi0:g}")
+        print(f"wrote {path}")
+    return 0 if run.converged else 1
+
 # -- figures ---------------------------------------------------------------------------------
 
 def _minor(row):
@@ -979,12 +1046,12 @@ def _rope(args):
                       seed=args.seed, protocol=protocol)
         try:
             row = store.write_result(db, result, params)
-        except (OSError, sqlite3.Error) as exc:
+        except store.StoreIOError as exc:    # one line, naming no password
             fallback = store.fallback_path(args.db)
             store.write_fallback(fallback, result, params)
-            print(f"asestiff rope: error: cannot write to {args.db} ({type(exc).__name__}: "
-                  f"{exc}); the result is in {fallback} (merge it with: ase db {fallback} "
-                  f"--insert-into {args.db})", file=sys.stderr)
+            print(f"asestiff rope: error: {exc}; the result is in {fallback} (the next "
+                  f"phase-diagram sweep on {store.display_url(args.db)} puts it in; or: ase db "
+                  f"{fallback} --insert-into {store.display_url(args.db)})", file=sys.stderr)
             return 1
         if row is None:
             print(f"this task is already stored in {args.db} (same parameters, protocol and "
@@ -1167,6 +1234,40 @@ def build_parser():
                     default=RHEOLOGY_DEFAULTS["jam_fraction"], metavar="F",
                     help="compression stops after the first step with H_R/H > F, in (0, 1]")
     rh.set_defaults(func=_rheology)
+
+    ss = command("shear-stiffening", _shear_stiffening,
+                 "one network's sigma(gamma), K(gamma) and gamma_c under simple shear")
+    ss.add_argument("--dim", type=int, choices=(2, 3), default=3,
+                    help="dimension: 2 (disk inclusions) or 3 (spheres)")
+    ss.add_argument("--L", type=_int_type(_L_MIN), default=15, metavar="L",
+                    help=f"box side in node spacings (L^dim nodes), >= {_L_MIN}")
+    ss.add_argument("--z", type=_connectivity, default=None, metavar="X",
+                    help=f"network connectivity, in (2, z0) (default: {RHEOLOGY_Z[3]:g} in 3D, "
+                         f"{RHEOLOGY_Z[2]:g} in 2D)")
+    ss.add_argument("--kappa", type=_positive, default=1e-4, metavar="X",
+                    help="bending modulus kappa, > 0 (stretching modulus mu = 1)")
+    ss.add_argument("--phi0", type=_inclusion_fraction, default=0.0, metavar="X",
+                    help=f"inclusion volume (area) fraction, {_INCLUSION_PHI_RANGE}; 0 is the "
+                         "network alone")
+    ss.add_argument("--seed", type=_seed, default=0, metavar="S",
+                    help="random seed of the network, >= 0")
+    ss.add_argument("--eps", type=_float(lambda v: v > -1, "> -1"), default=0.0, metavar="X",
+                    help="fixed uniaxial strain during the shear, > -1")
+    ss.add_argument("--gamma-min", type=_positive, default=1e-3, metavar="X",
+                    help="first shear strain, > 0")
+    ss.add_argument("--gamma-max", type=_positive, default=1.0, metavar="X",
+                    help="last shear strain, > --gamma-min")
+    ss.add_argument("--n-gamma", type=_int_type(2), default=31, metavar="K",
+                    help="logarithmically spaced shear strains, >= 2 (after gamma = 0)")
+    ss.add_argument("--fmax", type=_positive, default=1e-10, metavar="F",
+                    help="force tolerance of every relaxation, > 0")
+    ss.add_argument("--steps", type=_positive_int, default=100_000, metavar="K",
+                    help="iteration limit of every relaxation")
+    ss.add_argument("--out", default=None, metavar="FILE",
+                    help="write parameters and per-step results to this .json file")
+    ss.add_argument("--outdir", default=None, metavar="DIR",
+                    help="write the figure (K/G0 vs sigma/G0, K vs gamma) into this folder")
+    ss.set_defaults(func=_shear_stiffening)
 
     pl = command("plot", _plot, "figures from a results database")
     pl.add_argument("--db", required=True, metavar="FILE", help="results database to read")

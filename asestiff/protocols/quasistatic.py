@@ -93,6 +93,17 @@ class QuasistaticPath:
         ε −0.01 → −0.02: 0.6 % lower in energy with 500 warm-up iterations,
         while plain L-BFGS, ASE's LBFGS and SciPy's L-BFGS-B all reach the
         one that the warm-up to 1e-4 then gives, in half the time).
+        With ``precon='block'`` a compiled stage comes between the two: L-BFGS
+        (memory 20) whose initial inverse Hessian is the inverse of the Hessian's
+        diagonal blocks (:class:`asestiff.LBFGS`, ``precon='block'``), run to
+        fmax 1e-6, after which the exact Hessian is positive definite and its
+        stage converges like Newton (3D L = 15, φ0 = 0.4, fmax 1e-6 → 1e-10: 31
+        iterations and one factorisation, against ~1600 block iterations). The
+        slide out of the warm-up's saddle, which took the exact stage hundreds
+        of iterations at 4–7 evaluations each, costs 1.3–1.6 evaluations per
+        cheap compiled iteration: one strain step is 3.6× 0.7's on issue 27's
+        benchmark (``benchmarks/composite_step.py``). ``precon='exact'``
+        (default): no block stage, asestiff 0.8's relaxations.
         ``'auto'``: preconditioned for systems with bending terms (fiber
         networks: κ/μ = 1e-4 makes them stiff ODEs that plain L-BFGS needs
         >2·10⁵ iterations for at L = 15, against ~500 preconditioned; see
@@ -266,3 +277,18 @@ class QuasistaticPath:
                               self.precon_dtype, self.precon_order, self.precon)
         new.eps, new.gamma = self.eps, self.gamma
         return new
+
+    def sweep(self, strains, measure, fmax, steps, stop=None):
+        """Step through ``strains``, a sequence of (ε, γ) from the reference cell: each is
+        applied (:meth:`strain`), relaxed (:meth:`relax` to ``fmax`` in at most ``steps``
+        iterations) and measured, ``record = measure(path, result)`` with ``result`` the
+        relaxation's :class:`asestiff.OptimizeResult` (an unconverged state is the
+        measurer's to flag). ``stop(record)`` true ends the sweep after that step.
+        Returns the list of records."""
+        records = []
+        for eps, gamma in strains:
+            self.strain(eps, gamma)
+            records.append(measure(self, self.relax(fmax, steps)))
+            if stop is not None and stop(records[-1]):
+                break
+        return records
