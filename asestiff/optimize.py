@@ -25,6 +25,7 @@ from .calculators.base import StiffCalculator, integer_at_least
 from .kernels.rigid import rigid_positions
 from .rigid import RigidBodyFilter, rigid_jacobian
 
+from .kernels import blocks as _blocks
 from .kernels import relax as _relax
 from .kernels.lbfgs import two_loop_first, two_loop_second
 
@@ -332,17 +333,9 @@ class _RigidArrayObjective:
         nf, k = len(free), len(centres)
         trans = atom[centres].copy()
         np.add.at(trans, body, atom[anchors])
-        r = xa_nc[anchors] - xa_nc[centres[body]]
-        if dim == 3:
-            z = np.zeros(len(anchors))
-            jac = np.stack([np.stack([z, r[:, 2], -r[:, 1]], 1),
-                            np.stack([-r[:, 2], z, r[:, 0]], 1),
-                            np.stack([r[:, 1], -r[:, 0], z], 1)], 1)  # −[r]×: δx = δω × r
-        else:
-            jac = np.stack([-r[:, 1], r[:, 0]], 1)[:, :, None]  # δx = δθ ẑ × r
-        rot = np.zeros((k, jac.shape[2], jac.shape[2]))
-        np.add.at(rot, body, np.einsum("aji,ajl,alm->aim", jac, atom[anchors], jac))
-        width = jac.shape[2]
+        lever = np.ascontiguousarray(xa_nc[anchors] - xa_nc[centres[body]])
+        width = 3 if dim == 3 else 1
+        rot = _blocks.rotation_blocks(atom, anchors, body, lever, np.zeros((k, width, width)))
         head = (nf + k) * dim
         return [(np.arange(nf * dim).reshape(nf, dim), atom[free]),
                 (nf * dim + np.arange(k * dim).reshape(k, dim), trans),
@@ -427,10 +420,20 @@ class LBFGS:
         networks need (κ/μ = 1e-4: plain L-BFGS did not reach fmax = 1e-10
         in 2·10⁵ iterations at L = 15, this takes ~500; ``benchmarks/fiber.py``),
         and it also works through a :class:`asestiff.RigidBodyFilter`
-        (Hessian Jᵀ H J in the filter's coordinates).
+        (Hessian Jᵀ H J in the filter's coordinates). ``'block'``: the
+        inverse of the positive semidefinite Hessian's diagonal blocks (one
+        per particle, and per body translation and rotation through a
+        :class:`asestiff.RigidBodyFilter`), their eigenvalues raised to at
+        least ``precon_floor`` × the block's largest, refreshed every
+        ``precon_max_age`` iterations (default 50). It costs one compiled pass
+        over the terms per refresh and a block product per iteration, and runs
+        on the compiled loop: no factorisation. On 3D L = 15 composites it
+        takes the slide after the warm-up in 1.3–1.6 evaluations per iteration
+        (:class:`asestiff.QuasistaticPath`'s ``precon='block'``;
+        ``benchmarks/composite_step.py``).
     precon_max_age : int, optional
         Refactorise the preconditioner at least every this many iterations
-        (default: only when the active set changes).
+        (default: only when the active set changes; for ``'block'``: 50).
     precon_dtype : {'float32', 'float64'}
         Precision of the preconditioner's factorisation and solves (default
         single; asestiff ≤ 0.7: double). A preconditioner needs no more than
@@ -449,6 +452,11 @@ class LBFGS:
         factorisation 2.1× and a solve 4.4× faster on a network of 9288 dofs
         (no inclusions); 1.57 M instead of 1.84 M, 1.5× and 1.2× on a
         composite of 5430 (``benchmarks/composite_step.py``).
+    precon_floor : float
+        ``precon='block'``: the smallest eigenvalue of a block, relative to its
+        largest, in (0, 1] (default 0.1: a node held by one bond has a rank-one
+        block). Measured on the step of ``benchmarks/composite_step.py``:
+        0.03, 0.1 and 0.3 take 2509, 2675 and 4148 iterations to fmax 1e-10.
     c1, c2 : float
         Wolfe constants (sufficient decrease, strong curvature).
 
@@ -840,22 +848,16 @@ class LBFGS:
         without stiffness, × the median of those): a node held by one bond has a
         rank-one block, whose soft directions the floor keeps finite.
         """
-        self._nfact += 1
-        parts = self._obj.diagonal_blocks(x, psd=True)
-        evals = [np.linalg.eigh(b) if len(b) else (np.zeros((0, b.shape[1])), b)
-                 for _, b in parts]
-        tops = np.concatenate([np.abs(w).max(axis=1) for w, _ in evals if w.size])
+        parts = [(dofs, b) for dofs, b in self._obj.diagonal_blocks(x, psd=True) if len(dofs)]
+        evals = [_blocks.block_eigh(np.ascontiguousarray(b)) for _, b in parts]
+        tops = np.concatenate([np.abs(w).max(axis=1) for w, _ in evals])
         typical = float(np.median(tops[tops > 0])) if np.any(tops > 0) else 1.0
         ndof = x.size
         indptr = np.zeros(ndof + 1, np.int64)
-        indices = np.empty(0, np.int64).reshape(0)
         rows, cols, vals = [], [], []
-        for (dofs, _), (w, v) in zip(parts, evals):
-            if not len(dofs):
-                continue
-            top = np.abs(w).max(axis=1, keepdims=True)
-            lower = self.precon_floor * np.where(top > 0, top, typical)
-            inv = np.einsum("kij,kj,klj->kil", v, 1.0 / np.maximum(np.abs(w), lower), v)
+        for (dofs, b), (w, v) in zip(parts, evals):
+            inv = _blocks.floored_inverse_blocks(w, v, self.precon_floor, typical,
+                                                 np.empty_like(b))
             width = dofs.shape[1]
             rows.append(np.repeat(dofs, width, axis=1).ravel())
             cols.append(np.tile(dofs, (1, width)).ravel())

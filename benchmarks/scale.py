@@ -2,8 +2,8 @@
 
 For each L (3D, z = 4, κ = 1e-4, φ0 = 0.4, equilibrated placement, seed 0), in a fresh
 process: build the sample, relax ε = −0.01, then time the step −0.01 → −0.02 (fmax 1e-10)
-from that same state with asestiff 0.7's preconditioner (minimum degree, double) and 0.8's
-(METIS, single), and the preconditioner's parts on the Hessian of the relaxed −0.02
+from that same state with asestiff 0.7's preconditioner (minimum degree, double), 0.8's
+(METIS, single) and 0.9's compiled block-Jacobi stage before 0.8's (``precon='block'``), and the preconditioner's parts on the Hessian of the relaxed −0.02
 state: assembly, factorisation, one solve, the fill. Prints a Markdown table and the
 fitted exponent t ∝ dofs^a of the 0.8 step.
 
@@ -20,7 +20,8 @@ import time
 import numpy as np
 
 SETTINGS = {"0.7": dict(precon_order="mmd", precon_dtype="float64"),
-            "0.8": dict(precon_order="metis", precon_dtype="float32")}
+            "0.8": dict(precon_order="metis", precon_dtype="float32"),
+            "block": dict(precon_order="metis", precon_dtype="float32", precon="block")}
 
 
 def one(L, phi0, seed):
@@ -47,8 +48,8 @@ def one(L, phi0, seed):
         p.strain(-0.02)
         res = p.relax(1e-10, 10**6)
         out[name] = dict(seconds=res.seconds, nit=res.nit, precon_nit=res.precon_nit,
-                         nfact=res.n_factorizations, converged=res.converged,
-                         energy=res.energy)
+                         block_nit=res.block_nit, nfact=res.n_factorizations,
+                         converged=res.converged, energy=res.energy)
         last = p
     obj = _RigidArrayObjective(last.rigid)
     t = time.perf_counter()
@@ -88,18 +89,20 @@ def main(argv=None):
         print(json.dumps(one(args.one, args.phi0, args.seed)))
         return
     rows = []
-    print("| L | atoms | dofs | build s | step s 0.7 | step s 0.8 | speed-up | precon it 0.7/0.8 "
-          "| factorisation s 0.7/0.8 | solve ms 0.7/0.8 | fill 0.7/0.8 | Hessian s | max RSS MB |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| L | atoms | dofs | build s | step s 0.7 | step s 0.8 | step s block | speed-up 0.8, "
+          "block | precon it 0.7/0.8 | factorisation s 0.7/0.8 | solve ms 0.7/0.8 | fill 0.7/0.8 "
+          "| Hessian s | max RSS MB |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for L in args.L:
         text = subprocess.run([sys.executable, __file__, "--one", str(L), "--phi0", str(args.phi0),
                                "--seed", str(args.seed)], capture_output=True, text=True,
                               check=True).stdout.strip().splitlines()[-1]
         r = json.loads(text)
         rows.append(r)
-        a, b = r["0.7"], r["0.8"]
+        a, b, c = r["0.7"], r["0.8"], r["block"]
         print(f"| {L} | {r['atoms']} | {r['dofs']} | {r['build']:.1f} | {a['seconds']:.2f} | "
-              f"{b['seconds']:.2f} | {a['seconds'] / b['seconds']:.2f}× | "
+              f"{b['seconds']:.2f} | {c['seconds']:.2f} | {a['seconds'] / b['seconds']:.2f}×, "
+              f"{a['seconds'] / c['seconds']:.2f}× | "
               f"{a['precon_nit']}/{b['precon_nit']} | {a['factorisation']:.3f}/"
               f"{b['factorisation']:.3f} | {a['solve'] * 1e3:.2f}/{b['solve'] * 1e3:.2f} | "
               f"{a['fill'] / 1e6:.2f}M/{b['fill'] / 1e6:.2f}M | {r['hessian']:.3f} | "
@@ -108,9 +111,11 @@ def main(argv=None):
         dofs = np.array([r["dofs"] for r in rows], float)
         for name in SETTINGS:
             t = np.array([r[name]["seconds"] for r in rows])
-            f = np.array([r[name]["factorisation"] for r in rows])
-            print(f"{name}: step time ∝ dofs^{np.polyfit(np.log(dofs), np.log(t), 1)[0]:.2f}, "
-                  f"factorisation ∝ dofs^{np.polyfit(np.log(dofs), np.log(f), 1)[0]:.2f}")
+            line = f"{name}: step time ∝ dofs^{np.polyfit(np.log(dofs), np.log(t), 1)[0]:.2f}"
+            if "factorisation" in rows[0][name]:
+                f = np.array([r[name]["factorisation"] for r in rows])
+                line += f", factorisation ∝ dofs^{np.polyfit(np.log(dofs), np.log(f), 1)[0]:.2f}"
+            print(line)
 
 
 if __name__ == "__main__":

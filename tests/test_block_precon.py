@@ -133,7 +133,7 @@ def test_compiled_and_python_block_stages_agree(dim):
     assert fast._compiled_path_ok() and not slow._compiled_path_ok()
     assert fast.run(fmax=1e-10, steps=50000) and slow.run(fmax=1e-10, steps=50000)
     rf, rs = fast.result, slow.result
-    assert rf.n_factorizations >= 1 and rs.nit > 0
+    assert rf.n_factorizations == 0 and rf.nit > 0 and rs.nit > 0  # no factorisation
     # Both within fmax = 1e-10 of the same minimum: the energies agree far below the
     # round-off of one step's energy change (1e-10 relative is the round-off test).
     assert rf.energy == pytest.approx(rs.energy, rel=1e-12)
@@ -196,3 +196,50 @@ def test_rheology_takes_the_block_stage_as_a_relax_option():
                   relax=dict(precon="block"))
     assert rh.path.precon == "block"
     assert rh.relax == dict(precon="block")
+
+
+def test_the_compiled_block_stage_refreshes_every_precon_max_age_iterations():
+    """The kernel returns REFRESH after every ``precon_max_age`` iterations and the driver
+    rebuilds the blocks there (once at the start, then at iterations age, 2 age, ...)."""
+    path = QuasistaticPath(_network(3))
+    path.strain(-0.03)
+    opt = path.optimizer(precon="block", memory=20, precon_max_age=7)
+    assert opt._compiled_path_ok()
+    calls = []
+    build = opt._block_inverse
+    opt._block_inverse = lambda x: calls.append(x.copy()) or build(x)
+    assert opt.run(fmax=1e-8, steps=10**5)
+    nit = opt.result.nit
+    assert nit > 30
+    assert len(calls) == 1 + (nit - 1) // 7
+    assert not np.array_equal(calls[0], calls[-1])  # rebuilt at the moving state
+
+
+@settings(max_examples=60, deadline=None)
+@given(width=st.integers(1, 4), seed=st.integers(0, 10**6),
+       kind=st.sampled_from(["random", "degenerate", "rank one", "zero", "diagonal"]))
+def test_jacobi_eigh_matches_lapack(width, seed, kind):
+    """The compiled cyclic-Jacobi eigen-solver of the blocks, against LAPACK's: the same
+    spectrum, orthonormal vectors, and V diag(λ) Vᵀ = A (degenerate and singular too)."""
+    from asestiff.kernels.blocks import block_eigh
+
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((5, width, width))
+    if kind == "random":
+        a = a + np.swapaxes(a, 1, 2)
+    elif kind == "degenerate":
+        q, _ = np.linalg.qr(a)
+        a = np.einsum("kij,j,klj->kil", q, np.full(width, 2.5), q)
+    elif kind == "rank one":
+        a = np.einsum("ki,kj->kij", a[:, 0], a[:, 0])
+    elif kind == "zero":
+        a = np.zeros_like(a)
+    else:
+        a = np.stack([np.diag(rng.standard_normal(width)) for _ in range(5)])
+    a = np.ascontiguousarray(a)
+    w, v = block_eigh(a.copy())
+    scale = max(np.abs(a).max(), 1e-300)
+    np.testing.assert_allclose(np.sort(w, axis=1), np.linalg.eigvalsh(a), atol=1e-13 * scale)
+    eye = np.broadcast_to(np.eye(width), v.shape)
+    np.testing.assert_allclose(np.einsum("kji,kjl->kil", v, v), eye, atol=1e-13)
+    np.testing.assert_allclose(np.einsum("kij,kj,klj->kil", v, w, v), a, atol=1e-13 * scale)

@@ -437,6 +437,45 @@ def bend_terms_hessian(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, ps
 
 
 @njit(cache=True)
+def _bend_gradient(u, v, gu, gv):
+    """∇θ with respect to u and v into ``gu``, ``gv``; False where θ's plane is undefined."""
+    dim = u.shape[0]
+    uu = 0.0
+    vv = 0.0
+    uv = 0.0
+    for k in range(dim):
+        uu += u[k] * u[k]
+        vv += v[k] * v[k]
+        uv += u[k] * v[k]
+    if uu == 0.0 or vv == 0.0:
+        return False
+    if dim == 3:
+        nx = u[1] * v[2] - u[2] * v[1]
+        ny = u[2] * v[0] - u[0] * v[2]
+        nz = u[0] * v[1] - u[1] * v[0]
+        s = np.sqrt(nx * nx + ny * ny + nz * nz)
+    else:
+        s = abs(u[0] * v[1] - u[1] * v[0])
+    if s <= 0.0:
+        return False
+    for k in range(dim):
+        gu[k] = -(v[k] - uv / uu * u[k]) / s
+        gv[k] = -(u[k] - uv / vv * v[k]) / s
+    return True
+
+
+@njit(cache=True)
+def _add_outer(blocks_ndd, a, b, c, gu, gv, kb):
+    """blocks[a] += k_b gu guᵀ, blocks[b] += k_b gv gvᵀ, blocks[c] += k_b (gu+gv)(gu+gv)ᵀ."""
+    dim = gu.shape[0]
+    for r in range(dim):
+        for e in range(dim):
+            blocks_ndd[a, r, e] += kb * gu[r] * gu[e]
+            blocks_ndd[b, r, e] += kb * gv[r] * gv[e]
+            blocks_ndd[c, r, e] += kb * (gu[r] + gv[r]) * (gu[e] + gv[e])
+
+
+@njit(cache=True)
 def bend_terms_hessian_blocks(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, psd,
                               blocks_ndd):
     """Add the diagonal atom blocks of the bends' Hessian to ``blocks_ndd`` (N, dim, dim).
@@ -448,8 +487,18 @@ def bend_terms_hessian_blocks(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, k
     u = np.empty(dim)
     v = np.empty(dim)
     m = np.empty((2 * dim, 2 * dim))
+    gu = np.empty(dim)
+    gv = np.empty(dim)
     for t in range(c_t.shape[0]):
         _segments(x_nc, c_t[t], a_t[t], b_t[t], offa_tc[t], offb_tc[t], u, v)
+        if psd:
+            # Gauss-Newton: M = k_b ∇θ ∇θᵀ with ∇_u θ = −(v − (u·v/u·u) u)/s and
+            # ∇_v θ = −(u − (u·v/v·v) v)/s, s = |u × v|; so the blocks are rank one
+            # and (c, c) is k_b (∇_u θ + ∇_v θ)(…)ᵀ. Written out here because
+            # _local_hessian's scratch arrays cost more than the arithmetic.
+            if _bend_gradient(u, v, gu, gv):
+                _add_outer(blocks_ndd, a_t[t], b_t[t], c_t[t], gu, gv, kb_t[t])
+            continue
         if not _local_hessian(u, v, theta0_t[t], kb_t[t], m, psd):
             continue
         a = a_t[t]
