@@ -243,3 +243,24 @@ def test_jacobi_eigh_matches_lapack(width, seed, kind):
     eye = np.broadcast_to(np.eye(width), v.shape)
     np.testing.assert_allclose(np.einsum("kji,kjl->kil", v, v), eye, atol=1e-13)
     np.testing.assert_allclose(np.einsum("kij,kj,klj->kil", v, w, v), a, atol=1e-13 * scale)
+
+
+def test_finite_difference_modulus_relaxes_as_its_path_does(monkeypatch):
+    """ShearModulus on a path builds its ±dγ paths with the path's options, the block
+    stage included (QuasistaticPath.options), and copy() keeps them too."""
+    from asestiff import ShearModulus
+
+    path = QuasistaticPath(_network(3), precon="block", warmup_fmax=3e-5, precon_max_age=40)
+    assert path.copy().options == path.options
+    made = []
+    original = QuasistaticPath.__init__
+
+    def spy(self, atoms, reference_cell=None, **kwargs):
+        made.append(kwargs)
+        original(self, atoms, reference_cell, **kwargs)
+
+    monkeypatch.setattr(QuasistaticPath, "__init__", spy)
+    shear = ShearModulus(path, method="finite-difference", dgamma=1e-3, fmax=1e-8)
+    shear.run()
+    assert made and all(k == path.options for k in made)
+    assert shear.converged

@@ -268,13 +268,20 @@ class QuasistaticPath:
             self.atoms.calc.set_image_state(image)
         self.rigid = self._new_filter()
 
+    @property
+    def options(self):
+        """The relaxation options of this path (constructor keywords), e.g. for a path on
+        another copy of the system that must relax the same way."""
+        return dict(memory=self.memory, strategy=self.strategy, warmup=self.warmup,
+                    warmup_fmax=self.warmup_fmax, precon_max_age=self.precon_max_age,
+                    precon_dtype=self.precon_dtype, precon_order=self.precon_order,
+                    precon=self.precon)
+
     def copy(self):
         """An independent path at the same state, with its own calculator (``calc.copy()``)."""
         atoms = self.atoms.copy()
         atoms.calc = self.atoms.calc.copy()
-        new = QuasistaticPath(atoms, self.reference_cell, self.memory, self.strategy,
-                              self.warmup, self.warmup_fmax, self.precon_max_age,
-                              self.precon_dtype, self.precon_order, self.precon)
+        new = QuasistaticPath(atoms, self.reference_cell, **self.options)
         new.eps, new.gamma = self.eps, self.gamma
         return new
 

@@ -393,10 +393,7 @@ class ShearModulus:
             atoms = path.atoms
             if reference_cell is None:
                 reference_cell = path.reference_cell
-            options = dict(strategy=path.strategy, memory=path.memory, warmup=path.warmup,
-                           precon_max_age=path.precon_max_age,
-                           warmup_fmax=path.warmup_fmax, precon_dtype=path.precon_dtype,
-                           precon_order=path.precon_order)
+            options = path.options  # the ±dγ relaxations relax as the path does
         if strategy is not None:
             options["strategy"] = strategy
         if memory is not None:
