@@ -609,7 +609,7 @@ def _shear_stiffening(args):
             json.dump(dict(version=__version__, parameters=params, **run.to_dict()), f)
         print(f"wrote {args.out}")
     if args.outdir:
-        from .plot_stiffening import save_stiffening_figure
+        from .plot import save_stiffening_figure
 
         name = (f"shear_stiffening_{args.dim}d_L{args.L}_z{args.z:g}_kappa{args.kappa:g}"
                 f"_phi{args.phi0:g}_eps{args.eps:g}_seed{args.seed}.png")

@@ -67,7 +67,7 @@ import numpy as np
 from ase import Atoms
 
 from .cell import system_dimension
-from .protocols.compression import rope_tensions
+from .calculators.rope import rope_tensions
 
 __all__ = ["GSDWriter", "POINT_DIAMETER", "frame_chunks", "hoomd_box", "read_gsd", "write_gsd"]
 

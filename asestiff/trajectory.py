@@ -30,7 +30,7 @@ composite, in either format ASE offers, or as GSD for OVITO:
 Per-atom arrays (:func:`per_atom_arrays`)
 -----------------------------------------
 Rope model: ``radii`` (N,) and ``tension`` (N,), the summed tension of the
-ropes at each particle (:func:`asestiff.protocols.rope_tensions`; ≥ 0, 0 for
+ropes at each particle (:func:`asestiff.calculators.rope.rope_tensions`; ≥ 0, 0 for
 slack ropes). Fiber composite: ``radius`` (N,) (the inclusion radius at the
 centres, 0 elsewhere), ``body`` (N,) and ``kind`` (N,) as built by
 :func:`asestiff.fiber_network`, ``tension`` (N,), the *signed* sum of the
@@ -66,8 +66,8 @@ from ase.calculators.singlepoint import SinglePointCalculator
 # The display symbols live with the builders, which put them on the atoms; here
 # they are re-exported (asestiff <= 0.7 defined them in this module).
 from .build.display import FIBER_POINT_SYMBOLS, GUI_RADII_SCALE, GUI_SIZE_RTOL, gui_symbols
-from .export import model_of
-from .protocols.compression import rope_tensions
+from .calculators.rope import rope_tensions
+from .export import GSDWriter, model_of
 
 __all__ = ["FIBER_POINT_SYMBOLS", "GUI_RADII_SCALE", "GUI_SIZE_RTOL", "TrajectoryWriter",
            "gui_symbols", "per_atom_arrays", "read_trajectory", "trajectory_frame"]
@@ -290,8 +290,6 @@ class TrajectoryWriter:
         self.gui_sizes = bool(gui_sizes)
         self.frames = 0
         if fmt == "gsd":
-            from .export import GSDWriter
-
             self._file = GSDWriter(self.path, atoms, append=append)
         elif fmt == "traj":
             from ase.io import Trajectory

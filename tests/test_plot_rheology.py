@@ -73,7 +73,7 @@ def captured(monkeypatch):
         figures[path.name] = fig
         return path
 
-    monkeypatch.setattr(plot, "save_figure", capture)
+    monkeypatch.setattr(plot.fig4, "save_figure", capture)  # where rheology_figures finds it
     yield figures
     for fig in figures.values():
         plt.close(fig)

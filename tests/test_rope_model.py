@@ -186,12 +186,19 @@ def test_protocol_plot_and_record():
     pytest.importorskip("matplotlib")
     import matplotlib.pyplot as plt
 
+    from asestiff import plot
+
     atoms = rope_packing(2, 40, 0.75, seed=1)
     comp = UniaxialCompression(atoms, d_eps=-0.05).run()
-    ax = comp.plot()
+    ax = plot.compression_plot(comp)  # the protocol gives the row, asestiff.plot draws it
     curves = [line for line in ax.lines if line.get_gid() == "curve"]
     assert len(curves) == 1
     assert len(curves[0].get_xdata()) == np.sum(comp.steps["energy_density"] > 0)
+    # The protocol's plot(ax=None) (STYLE.md 7) draws the same curve into a given Axes.
+    _, own = plt.subplots()
+    assert comp.plot(ax=own) is own
+    mine = [line for line in own.lines if line.get_gid() == "curve"]
+    np.testing.assert_array_equal(mine[0].get_ydata(), curves[0].get_ydata())
     record = comp.to_dict()
     assert record["eps_j"] == comp.eps_j and len(record["steps"]["eps"]) == len(comp.steps["eps"])
     assert "UniaxialCompression(" in repr(comp)

@@ -180,3 +180,18 @@ def test_cli_bad_arguments(argv, flag, capsys):
     assert main(["shear-stiffening", "--dim", "2", "--L", "5"] + argv) == 2
     err = capsys.readouterr().err
     assert flag in err and "Traceback" not in err
+
+
+def test_plot_draws_K_against_sigma_and_gamma(curve):
+    """plot() (STYLE.md 7): two panels, K/G0 against σ/G0 and K against γ, from the run's
+    own arrays, γ_c marked where it is resolved."""
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    _, _, run, arrays = curve
+    axes = run.plot()
+    assert len(axes) == 2
+    xs = [np.asarray(line.get_xdata(), float) for line in axes[1].lines]
+    assert any(np.array_equal(x, arrays["gamma"][arrays["gamma"] > 0]) or
+               np.array_equal(x, arrays["gamma"]) for x in xs)
+    plt.close("all")

@@ -12,13 +12,14 @@ expressions in :mod:`asestiff.kernels.central`; conventions are in
 
 import numpy as np
 
+from ..cell import system_dimension
 from ..kernels.central import REPULSIVE, ROPE, select_ropes
 from ..kernels.neighbors import (_basis_shift_offsets, _pair_search_table, _shift_offsets,
                                  check_fractional_range)
 from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_array,
                    empty_bends, image_shifts)
 
-__all__ = ["RopeCalculator"]
+__all__ = ["RopeCalculator", "rope_tensions"]
 
 
 class RopeCalculator(StiffCalculator):
@@ -213,3 +214,32 @@ class RopeCalculator(StiffCalculator):
         out = StiffCalculator.evaluate(self, x_nc, cell, forces=forces, stress=stress)
         out["n_contacts"], out["n_taut"] = out["n_active"][0], out["n_active"][1]
         return out
+
+
+def rope_tensions(atoms):
+    """Per-rope stretch ℓ/ℓ_0 and tension, and per-particle summed tension, of ``atoms``
+    with a :class:`RopeCalculator` attached.
+
+    Tension of a taut rope: μ (ℓ − L)/L with L = λ_c ℓ_0 (the force it
+    exerts on each end), 0 when slack.
+
+    Returns
+    -------
+    stretch_m : (M,) float
+    tension_m : (M,) float
+    tension_n : (N,) float
+        Sum of the tensions of the ropes attached to each particle (for
+        colouring trajectories).
+    """
+    calc = atoms.calc
+    dim = system_dimension(atoms.cell.array, atoms.pbc)
+    x = atoms.positions[:, :dim]
+    i, j = calc.ropes[:, 0], calc.ropes[:, 1]
+    # The shifts for the images the positions hold now (atoms may have been wrapped).
+    d = x[j] - x[i] + calc.rope_shifts(atoms)[:, :dim] @ atoms.cell.array[:dim, :dim]
+    length = np.linalg.norm(d, axis=1)
+    slack = calc.lambda_c * calc.rest_lengths
+    tension = calc.mu * np.maximum(length - slack, 0.0) / slack
+    per_particle = (np.bincount(i, tension, minlength=len(atoms))
+                    + np.bincount(j, tension, minlength=len(atoms)))
+    return length / calc.rest_lengths, tension, per_particle

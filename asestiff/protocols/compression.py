@@ -90,6 +90,7 @@ to the reference's finer grid) at 1/24 (3D) and 1/15 (2D) of the reference's
 cost. Two samples per case only.
 """
 
+import hashlib
 import os
 import sys
 import time
@@ -97,47 +98,19 @@ from pathlib import Path
 
 import numpy as np
 
+from ..build import rope_packing
 from ..calculators.base import finite_float, integer_at_least
-from ..cell import system_dimension
+from ..calculators.rope import rope_tensions
+from ..trajectory import TrajectoryWriter, trajectory_format
 from .quasistatic import QuasistaticPath
 
 __all__ = ["UniaxialCompression", "run_sample", "rope_tensions", "sample_digest"]
-
-
-def rope_tensions(atoms):
-    """Per-rope stretch ℓ/ℓ_0 and tension, and per-particle summed tension.
-
-    Tension of a taut rope: μ (ℓ − L)/L with L = λ_c ℓ_0 (the force it
-    exerts on each end), 0 when slack.
-
-    Returns
-    -------
-    stretch_m : (M,) float
-    tension_m : (M,) float
-    tension_n : (N,) float
-        Sum of the tensions of the ropes attached to each particle (for
-        colouring trajectories).
-    """
-    calc = atoms.calc
-    dim = system_dimension(atoms.cell.array, atoms.pbc)
-    x = atoms.positions[:, :dim]
-    i, j = calc.ropes[:, 0], calc.ropes[:, 1]
-    # The shifts for the images the positions hold now (atoms may have been wrapped).
-    d = x[j] - x[i] + calc.rope_shifts(atoms)[:, :dim] @ atoms.cell.array[:dim, :dim]
-    length = np.linalg.norm(d, axis=1)
-    slack = calc.lambda_c * calc.rest_lengths
-    tension = calc.mu * np.maximum(length - slack, 0.0) / slack
-    per_particle = (np.bincount(i, tension, minlength=len(atoms))
-                    + np.bincount(j, tension, minlength=len(atoms)))
-    return length / calc.rest_lengths, tension, per_particle
 
 
 def _check_trajectory(trajectory):
     """``trajectory`` as given, or ``ValueError`` naming it (before any work is done)."""
     if trajectory is None:
         return None
-    from ..trajectory import trajectory_format
-
     trajectory_format(trajectory)
     path = Path(trajectory)
     if not path.parent.is_dir():
@@ -658,17 +631,24 @@ class UniaxialCompression:
                     + sum(not r["converged"] for r in self.refinements),
                     seconds=self.seconds, steps=dict(self.steps))
 
-    def plot(self, ax=None, quantity="energy_density"):
-        """Per-step ``quantity`` against ε with ε_c and ε_j marked; returns the Axes."""
-        from .. import plot
-
+    def row(self):
+        """The result as one row of the rope-model figures (:mod:`asestiff.plot`): the
+        scalars of :meth:`to_dict` with ``dim``, ``n``, ``phi0``, ``lambda_c``, and the
+        per-step arrays as ``data``. :func:`asestiff.plot.compression_plot` draws it (the
+        per-step H/V against ε with ε_c and ε_j marked)."""
         result = self.to_dict()
         steps = result.pop("steps")
-        row = dict(result, dim=self.dim, n=len(self.atoms), data=steps,
-                   phi0=self.atoms.info.get("phi0", float("nan")),
-                   lambda_c=self.atoms.calc.lambda_c)
-        return plot.compression_curves([row], ax=ax, quantity=quantity,
-                                       threshold=self.energy_threshold)
+        return dict(result, dim=self.dim, n=len(self.atoms), data=steps,
+                    phi0=self.atoms.info.get("phi0", float("nan")),
+                    lambda_c=self.atoms.calc.lambda_c)
+
+    def plot(self, ax=None, quantity="energy_density"):
+        """Per-step ``quantity`` against ε with ε_c and ε_j marked; returns the Axes
+        (:func:`asestiff.plot.compression_plot`). matplotlib is imported here, on use:
+        a protocol does not depend on the figures."""
+        from ..plot.rope import compression_plot
+
+        return compression_plot(self, ax=ax, quantity=quantity)
 
     # -- output ----------------------------------------------------------------------------
 
@@ -688,8 +668,6 @@ class UniaxialCompression:
         self._close = None
         if self.trajectory is None:
             return None
-        from ..trajectory import TrajectoryWriter
-
         writer = TrajectoryWriter(self.trajectory, self.atoms)
         self._close = writer.close
 
@@ -712,8 +690,6 @@ def sample_digest(atoms):
     the packing code gives other samples for the same seed (asestiff 0.1 and
     0.2 did), and comparisons between protocols must be made on one sample.
     """
-    import hashlib
-
     calc = atoms.calc
     h = hashlib.sha1()
     for array in (atoms.positions, atoms.cell.array, calc.radii, calc.ropes, calc.shifts,
@@ -745,8 +721,6 @@ def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_ste
     results under those keys. Name it in the protocol (the CLI passes
     ``certain=True``).
     """
-    from ..build import rope_packing
-
     start = time.perf_counter()
     atoms = rope_packing(dim, n, phi0, seed, lambda_c=lambda_c, mu=mu, mu_p=mu_p,
                          growth_steps=growth_steps)

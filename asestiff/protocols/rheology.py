@@ -41,8 +41,10 @@ import warnings
 import numpy as np
 
 from .. import store
+from ..build import fiber_network
 from ..cell import deformation_gradient
 from ..calculators.base import finite_float, integer_at_least
+from ..defaults import RHEOLOGY_DGAMMA, RHEOLOGY_METHOD
 from .quasistatic import QuasistaticPath
 from .shear import METHODS, ShearModulus
 from .sweep import (SweepRunner, _ModelSweep, as_tuple, check_db, check_protocol, check_task,
@@ -205,7 +207,7 @@ class Rheology:
     """
 
     def __init__(self, atoms, branch="both", d_eps=0.01, eps_min=-0.4, eps_max=0.5,
-                 jam_fraction=0.5, method="finite-difference", dgamma=0.01, fmax=1e-10,
+                 jam_fraction=0.5, method=RHEOLOGY_METHOD, dgamma=RHEOLOGY_DGAMMA, fmax=1e-10,
                  steps=100_000, strategy="auto", relax=None, callback=None, checkpoint=None):
         if atoms.calc is None:
             raise ValueError("atoms: no calculator attached")
@@ -515,8 +517,6 @@ def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, 
     results (``G0``, ``eps_jam`` when jammed, ``converged``, ``n_unconverged``,
     ``seconds``); data ``steps`` (per-step arrays, :data:`STEP_FIELDS`).
     """
-    from ..build import fiber_network
-
     start = time.perf_counter()
     atoms = fiber_network(z=z, phi0=phi0, L=L, dim=dim, seed=seed, radius=radius,
                           kappa=kappa, mu=mu, mu_R=mu_R, attached=attached, placement=placement)

@@ -210,6 +210,13 @@ class ShearStiffening:
                     converged=self.converged, seconds=self.seconds,
                     steps={k: v.tolist() for k, v in self.arrays().items()})
 
+    def plot(self, axes=None, title=None):
+        """Both panels (K/G0 against σ/G0, K against γ with γ_c); returns the two Axes
+        (:func:`asestiff.plot.stiffening_figure`, matplotlib imported here, on use)."""
+        from ..plot.stiffening import stiffening_figure
+
+        return stiffening_figure(self, axes=axes, title=title)
+
     def onset_strain(self, factor=2.0):
         """The first γ where K exceeds ``factor`` · G0 (log-interpolated between steps);
         NaN if never. The threshold reading of the stiffening onset."""
@@ -223,12 +230,6 @@ class ShearStiffening:
             return float("nan") if not above[j] else float(g[j])
         t = np.log(factor * self.G0 / k[j - 1]) / np.log(k[j] / k[j - 1])
         return float(np.exp(np.log(g[j - 1]) + t * np.log(g[j] / g[j - 1])))
-
-    def plot(self, ax=None):
-        """Both panels of :func:`asestiff.plot_stiffening.stiffening_figure`; the Axes."""
-        from ..plot_stiffening import stiffening_figure
-
-        return stiffening_figure(self, axes=ax)
 
     # -- the sweep --------------------------------------------------------------------------
 

@@ -1,0 +1,81 @@
+"""The package's import graph (``benchmarks/import_graph.py``, read with ``ast``): no circle
+among module-level imports, and the layers STYLE.md principle 2 names where they meet the
+figures: no protocol imports :mod:`asestiff.plot`, and the figures import no protocol."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "import_graph.py"
+
+
+@pytest.fixture(scope="module")
+def graph():
+    spec = importlib.util.spec_from_file_location("import_graph", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def edges(graph):
+    return graph.imports()
+
+
+def _is(name, package):
+    return name == package or name.startswith(package + ".")
+
+
+def test_the_graph_sees_the_imports(graph, edges):
+    # not vacuous: known arrows of both kinds are found, with the line of the import
+    pairs = {(s, d, f is None) for s, d, _, f in edges}
+    assert ("asestiff.protocols.compression", "asestiff.protocols.quasistatic", True) in pairs
+    assert ("asestiff.plot.network", "asestiff.cell", True) in pairs
+    assert ("asestiff.plot.fig4", "asestiff.defaults", True) in pairs
+    assert any(s == "asestiff.cli" and _is(d, "asestiff.plot") and f is not None
+               for s, d, _, f in edges)
+    assert "asestiff.plot.rope" in graph.modules()
+
+
+def test_cycles_are_found(graph):
+    adjacency = {"a": {"b"}, "b": {"c", "a"}, "c": {"a"}, "d": {"a"}}
+    assert graph.cycles(adjacency) == [["a", "b"], ["a", "b", "c"]]
+    assert graph.cycles({"a": {"b"}, "b": {"c"}}) == []
+
+
+def test_a_module_level_circle_fails_and_a_function_level_one_does_not(graph, tmp_path):
+    pkg = tmp_path / "asestiff"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from .sub.b import f\n")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "b.py").write_text("def f():\n    from .. import a\n")
+    assert graph.module_cycles(pkg) == []
+    (pkg / "sub" / "b.py").write_text("from ..a import f\n")
+    assert graph.module_cycles(pkg) == [["asestiff.a", "asestiff.sub.b"]]
+    assert graph.main(["--quiet", "--root", str(pkg)]) == 1
+
+
+def test_no_cycle_among_module_level_imports(graph):
+    assert graph.module_cycles() == []
+    assert graph.main(["--quiet"]) == 0
+
+
+def test_no_protocol_imports_plot(edges):
+    """Protocols reach the figures only inside their ``plot()`` methods (STYLE.md 7), where
+    matplotlib, a heavy dependency the protocols do not need, is imported on use."""
+    bad = [(s, d, line, f) for s, d, line, f in edges if _is(s, "asestiff.protocols")
+           and (_is(d, "asestiff.plot") or d == "asestiff.plot_stiffening")
+           and f != "plot"]
+    assert bad == []
+    lazy = {s for s, d, _, f in edges if _is(s, "asestiff.protocols") and f == "plot"
+            and _is(d, "asestiff.plot")}
+    assert lazy == {"asestiff.protocols.compression", "asestiff.protocols.stiffening"}
+
+
+def test_plot_imports_no_protocol(edges):
+    bad = [(s, d, line) for s, d, line, _ in edges
+           if (_is(s, "asestiff.plot") or s == "asestiff.plot_stiffening")
+           and (_is(d, "asestiff.protocols") or d == "asestiff")]
+    assert bad == []
