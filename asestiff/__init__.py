@@ -4,7 +4,7 @@ Conventions (units, cells, strain, stress sign) are written once, in
 :mod:`asestiff.cell`.
 """
 
-__version__ = "0.9.0.dev0"
+from ._version import __version__
 
 from .build import fiber_network, packing_network, rope_packing
 from .calculators import FiberCalculator, RopeCalculator

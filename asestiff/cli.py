@@ -17,7 +17,7 @@ import sqlite3
 import sys
 import time
 
-from . import __version__
+from . import __version__, store
 
 __all__ = ["main", "build_parser"]
 
@@ -924,11 +924,11 @@ def _summary(args):
     ropes, fibers = _rope_rows(rows), _fiber_rows(rows)
     foreign = len(rows) - len(ropes) - len(fibers)
     if not ropes and not fibers:
-        raise _UsageError(f"argument --db: {args.db!r} holds no asestiff rope-model or "
-                          "composite rows")
+        raise _UsageError(f"argument --db: {store.display_url(args.db)!r} holds no asestiff "
+                          "rope-model or composite rows")
     ropes, dup_r = unique_rows(ropes)
     fibers, dup_f = unique_rows(fibers)
-    print(f"{args.db}: {len(ropes)} rope-model samples, {len(fibers)} composite sample "
+    print(f"{store.display_url(args.db)}: {len(ropes)} rope-model samples, {len(fibers)} composite sample "
           "branches")
     if foreign:
         print(f"note: {foreign} rows are not asestiff results and are left out")
@@ -1040,7 +1040,6 @@ def _rope(args):
         print(f"trajectory: {args.trajectory} (view with: {viewer})")
     code = 0 if kvp["converged"] else 1
     if db is not None:
-        from . import store
 
         params = dict(dim=args.dim, n=args.n, phi0=args.phi0, lambda_c=args.lambda_c,
                       seed=args.seed, protocol=protocol)
@@ -1054,10 +1053,10 @@ def _rope(args):
                   f"{fallback} --insert-into {store.display_url(args.db)})", file=sys.stderr)
             return 1
         if row is None:
-            print(f"this task is already stored in {args.db} (same parameters, protocol and "
+            print(f"this task is already stored in {store.display_url(args.db)} (same parameters, protocol and "
                   f"asestiff {store.ROPE_SCHEMA.code_version()}); not written again")
         else:
-            print(f"row {row} written to {args.db}")
+            print(f"row {row} written to {store.display_url(args.db)}")
     return code
 
 
@@ -1084,10 +1083,10 @@ def _plot(args):
               "(--overwrite replaces it)")
     if not paths and not composite and not keep:
         if args.phi0 is not None:
-            raise _UsageError(f"argument --phi0: {args.db!r} holds no rope-model rows at "
+            raise _UsageError(f"argument --phi0: {store.display_url(args.db)!r} holds no rope-model rows at "
                               f"phi0 = {' '.join(f'{p:g}' for p in args.phi0)} that make "
                               "a figure")
-        raise _UsageError(f"argument --db: {args.db!r} holds no asestiff rope-model or "
+        raise _UsageError(f"argument --db: {store.display_url(args.db)!r} holds no asestiff rope-model or "
                           "composite rows that make a figure")
     return 0 if paths and not keep else 1
 

@@ -35,7 +35,7 @@ Chunks of each frame (HOOMD schema 1.4)
     (``atoms.arrays['body']``); 0 node, 1 merged node, 2 anchor, 3 centre.
 ``log/particles/tension`` (float64)
     Summed tension of the bonds at each atom
-    (:func:`asestiff.trajectory.per_atom_arrays`; fiber also ``tension_abs``).
+    (:func:`per_atom_arrays`; fiber also ``tension_abs``).
 ``log/bonds/tension``, ``log/bonds/stretch`` (float64)
     Per bond: fiber μ(ℓ − ℓ0)/ℓ0 (> 0 stretched), rope μ(ℓ − λ_c ℓ0)/(λ_c ℓ0)
     (0 when slack); ℓ/ℓ0 (a rope is taut above λ_c).
@@ -66,10 +66,12 @@ from pathlib import Path
 import numpy as np
 from ase import Atoms
 
+from . import _version as _package
 from .cell import system_dimension
 from .calculators.rope import rope_tensions
 
-__all__ = ["GSDWriter", "POINT_DIAMETER", "frame_chunks", "hoomd_box", "read_gsd", "write_gsd"]
+__all__ = ["GSDWriter", "POINT_DIAMETER", "frame_chunks", "hoomd_box", "per_atom_arrays", "read_gsd",
+           "write_gsd"]
 
 #: Display diameter of the point-like atoms of a fiber network (nodes, anchors),
 #: in length units: small against the mean bond length (≈ 1.09).
@@ -109,6 +111,42 @@ def model_of(atoms):
     if hasattr(calc, "bonds") and hasattr(calc, "bond_tensions"):
         return "fiber"
     return None
+
+
+def per_atom_arrays(atoms):
+    """The per-atom arrays a frame carries (module docstring), each (N,).
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A rope-model sample (``RopeCalculator``) or a fiber composite
+        (``FiberCalculator``). Other atoms give their ``radii`` array, if any.
+
+    Returns
+    -------
+    dict of str to ndarray
+    """
+    model = model_of(atoms)
+    calc = atoms.calc
+    if model == "rope":
+        _, _, tension_n = rope_tensions(atoms)
+        return {"radii": np.array(calc.radii, dtype=float), "tension": tension_n}
+    if model == "fiber":
+        n = len(atoms)
+        _, tension_b = calc.bond_tensions(atoms)
+        i, j = calc.bonds[:, 0], calc.bonds[:, 1]
+        out = {}
+        for name in ("radius", "body", "kind"):
+            if name in atoms.arrays:
+                value = atoms.arrays[name]
+                out[name] = np.array(value, dtype=float if name == "radius" else np.int64)
+        out["tension"] = np.bincount(i, tension_b, n) + np.bincount(j, tension_b, n)
+        magnitude = np.abs(tension_b)
+        out["tension_abs"] = np.bincount(i, magnitude, n) + np.bincount(j, magnitude, n)
+        return out
+    if "radii" in atoms.arrays:
+        return {"radii": np.array(atoms.arrays["radii"], dtype=float)}
+    return {}
 
 
 def _model(atoms):
@@ -178,8 +216,6 @@ def frame_chunks(atoms, info=None, step=0):
     dict of str to ndarray
         Chunk name → array, in the dtypes the file stores.
     """
-    from .trajectory import per_atom_arrays
-
     model = _model(atoms)
     calc = atoms.calc
     dim = system_dimension(atoms.cell.array, atoms.pbc)
@@ -313,11 +349,10 @@ class _GSDFile:
             self._fd = open(self.path, "w+b")
             index_at = _HEADER.size
             names_at = index_at + _ENTRY.size * _INITIAL_ENTRIES
-            from . import __version__
 
             self._header = [_MAGIC, index_at, _INITIAL_ENTRIES, names_at,
                             _INITIAL_NAME_BLOCKS, _version(SCHEMA_VERSION),
-                            _version(GSD_VERSION), f"asestiff {__version__}".encode(),
+                            _version(GSD_VERSION), f"asestiff {_package.__version__}".encode(),
                             b"hoomd", b""]
             self._fd.write(_HEADER.pack(*self._header))
             self._fd.write(b"\0" * (_ENTRY.size * _INITIAL_ENTRIES

@@ -1,8 +1,26 @@
 """Results store: one ``ase.db`` row per task, unique under concurrent writers, and resume.
 
-Any ``ase.db`` URL works (:func:`open_store` is ``ase.db.connect``): a plain path
-is an SQLite file (``rope.db``), ``postgresql://user@host/name`` goes through the
-``ase-db-backends`` package, and so on.
+Backends
+--------
+The store is an interface of a few operations, the same for every kind of
+database: :func:`check_store` (open it up front or say why not), :func:`done_keys`
+(the tasks stored), :func:`write_result` (write a task's row unless it is
+stored), :func:`read_rows` / :func:`read_atoms`, and one error type,
+:class:`StoreIOError`, for a database that cannot be read or written now. Each
+kind of database is a :class:`Backend` (:data:`BACKENDS`, asked in order):
+
+``rope.db`` (a path ending in ``.db``): :class:`SQLiteBackend`
+    an ``ase.db`` SQLite file; nothing to install.
+``postgresql://user:password@host:port/dbname``: :class:`PostgreSQLBackend`
+    a PostgreSQL server through ase.db's ``ase-db-backends`` package and
+    psycopg2 (``pip install -e ".[postgres]"``). libpq's other URL forms work
+    too (``postgresql://user@/dbname?host=/run/postgresql`` for a local socket).
+any other ``ase.db`` name (``rope.json``, ``mysql://...``): :class:`Backend`
+    whatever ``ase.db.connect`` opens, with the one-row-per-task check made just
+    before writing.
+
+The backends know no model: rows and task keys are those below, whatever the
+backend.
 
 Task schemas
 ------------
@@ -75,8 +93,11 @@ One row per task
 stored (it returns None otherwise), so two sweeps writing into one database at
 once store each task once. With SQLite the check and the insert are one
 ``BEGIN IMMEDIATE`` transaction (SQLite's own lock, released by the OS if the
-process dies); other backends check just before writing, which leaves a narrow
-race. Databases written before this rule may hold duplicates:
+process dies). In PostgreSQL a unique index on the task key (created with the
+tables, under an advisory lock so that two first writers do not collide) makes
+a second row of a task impossible: the later writer's insert fails and counts
+as "stored already". Other backends check just before writing, which leaves a
+narrow race. Databases written before this rule may hold duplicates:
 :func:`unique_rows` and :func:`summary` count each task once and report the
 extra rows. SQLite stores are opened without ase.db's ``.lock`` file (SQLite
 locks by itself; a lock file left behind by a killed process would block every
@@ -86,9 +107,13 @@ Failures
 --------
 :func:`check_store` opens a database up front and raises :class:`StoreError`
 for what can be known before any work (no such directory, not writable, not an
-ase.db file). A write that fails later (disk full, permissions changed) raises
-the backend's ``OSError`` / ``sqlite3.Error``; the sweep runner then keeps the
-result in :func:`write_fallback`'s JSON database next to the original.
+ase.db file, a PostgreSQL server that is down or unreachable: named by host and
+port, never with the URL's password). A read or write that fails later (disk
+full, permissions changed, the server stopped) raises :class:`StoreIOError`
+(an ``OSError``) from the backend's error; the sweep runner then keeps the
+result in :func:`write_fallback`'s JSON database (:func:`fallback_path`), and
+its next run puts those results into the database (:func:`merge_fallback`).
+Messages show a server URL through :func:`display_url` (password as ``***``).
 
 Summary statistics of critical strains over samples: :func:`summary`.
 """
@@ -103,7 +128,8 @@ import sqlite3
 import tempfile
 import warnings
 from collections import defaultdict
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
+from urllib.parse import parse_qsl, unquote, urlsplit, urlunsplit
 
 import ase.db
 import numpy as np
@@ -112,20 +138,30 @@ from ase.db.core import reserved_keys as _ase_reserved_keys
 from ase.formula import Formula
 from ase.io.formats import UnknownFileTypeError
 
+from . import _version
+
 __all__ = [
+    "BACKENDS",
+    "Backend",
     "FIBER_SCHEMA",
     "PARAMETER_KEYS",
+    "PostgreSQLBackend",
     "RESERVED_KEYS",
     "ROPE_SCHEMA",
+    "SQLiteBackend",
     "StoreError",
+    "StoreIOError",
     "TIME_KEYS",
     "TaskSchema",
+    "backend",
     "canonical_json",
     "check_store",
     "code_version",
+    "display_url",
     "done_keys",
     "fallback_path",
     "is_stored",
+    "merge_fallback",
     "open_store",
     "read_atoms",
     "read_rows",
@@ -409,16 +445,407 @@ FIBER_SCHEMA = TaskSchema("fiber", [("dim", int), ("L", int), ("z", float), ("ph
                                     ("seed", int)], code="0.7")
 
 
+# -- backends ---------------------------------------------------------------------------
+
+class StoreIOError(OSError):
+    """A results database that cannot be read or written now.
+
+    The one error type of a failed read or write for every backend: a disk that
+    is full, permissions that changed, a PostgreSQL server that is down or
+    unreachable. The backend's own exception (``OSError``, ``sqlite3.Error``,
+    ``psycopg2.Error``) is ``__cause__``; the message is one line, names the
+    database (a server by host and port) and never shows a password. An
+    ``OSError``, so that code which caught the backend's ``OSError`` still does.
+    """
+
+
+#: Seconds that a PostgreSQL connection attempt may take (libpq's
+#: ``connect_timeout``) unless the URL or ``PGCONNECT_TIMEOUT`` says otherwise:
+#: without it, a host that drops packets would hang the up-front check.
+_CONNECT_TIMEOUT = 10
+
+#: Name of the unique index on the task key that asestiff adds to a PostgreSQL store.
+_TASK_INDEX = "asestiff_task_key"
+
+def _lock_key(name):
+    """A 64-bit PostgreSQL advisory lock key (advisory locks are per database)."""
+    return int.from_bytes(hashlib.sha1(name.encode()).digest()[:8], "big", signed=True)
+
+
+#: Serialises the creation of ase.db's tables and of :data:`_TASK_INDEX` by
+#: concurrent first writers.
+_SETUP_LOCK = _lock_key("asestiff.store tables")
+
+#: Serialises asestiff's writes into one PostgreSQL database: ase-db-backends takes
+#: a new row's id as the id sequence's ``last_value``, which is the latest id that
+#: *any* session drew, so two concurrent inserts would file their key-value pairs
+#: under one row (or fail on a foreign key). Held to the end of each write's
+#: transaction, it also makes the check and the insert of a unique write atomic.
+_WRITE_LOCK = _lock_key("asestiff.store writes")
+
+
+def display_url(url):
+    """``url`` fit for a message: the password of a server URL replaced by ``***``.
+
+    Accepts a path, a URL or an open ase.db Database (shown by its file name or
+    URL). A path or a URL without a password is returned as it is.
+    """
+    text = _url_text(url)
+    parts = urlsplit(text) if "://" in text else None
+    if parts is None:
+        return text
+    netloc = parts.netloc
+    if parts.password is not None:
+        userinfo, _, hostport = netloc.rpartition("@")
+        netloc = f"{userinfo.partition(':')[0]}:***@{hostport}"
+    query = "&".join(f"{k}=***" if k == "password" else f"{k}={v}"
+                     for k, v in parse_qsl(parts.query, keep_blank_values=True))
+    return urlunsplit((parts.scheme, netloc, parts.path, query, parts.fragment))
+
+
+def _url_text(url):
+    """The path or URL of ``url`` (a string, path-like or open Database) as a string."""
+    if isinstance(url, ase.db.core.Database):
+        return str(url.filename)
+    return os.fspath(url)
+
+
+def _passwords(url):
+    """The password strings of a server URL (as written and decoded), longest first."""
+    parts = urlsplit(_url_text(url))
+    found = {dict(parse_qsl(parts.query)).get("password")}
+    if parts.password:
+        found |= {parts.password, unquote(parts.password)}
+    return sorted((p for p in found if p), key=len, reverse=True)
+
+
+def _one_line(exc, url):
+    """The text of ``exc`` as one line, with any password of ``url`` replaced by ``***``."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    for secret in _passwords(url):
+        text = text.replace(secret, "***")
+    return text
+
+
+class Backend:
+    """What asestiff needs of one kind of ``ase.db`` database: the plug-in interface.
+
+    The store's public functions (:func:`open_store`, :func:`check_store`,
+    :func:`done_keys`, :func:`write_result`, :func:`read_rows`, ...) find the
+    backend of a database in :data:`BACKENDS` and call these methods; rows and
+    task keys are the same for every backend. This base class is the plain
+    ``ase.db`` file (JSON, and any other type that ``ase.db.connect`` opens):
+    a unique write checks just before writing, which leaves a narrow race.
+    Subclasses override what their kind does better.
+    """
+
+    def __repr__(self):
+        return f"{type(self).__name__}()"
+
+    def claims_url(self, url):
+        """Whether this backend serves the path or URL ``url`` (a string)."""
+        return "://" not in url
+
+    def claims(self, db):
+        """Whether this backend serves the open Database ``db``."""
+        return True
+
+    def errors(self):
+        """The exceptions of this kind that mean "cannot be read or written now"."""
+        return (OSError,)
+
+    def label(self, url):
+        """The database as messages name it (no password)."""
+        return repr(display_url(url))
+
+    def check(self, url, write):
+        """Raise :class:`StoreError` for what is wrong before connecting (local files:
+        the folder exists and is writable, the file exists when only read)."""
+        if _local_path(url) is not None:
+            _check_local_file(os.fspath(url), write)
+
+    def open(self, url):
+        """Open (or create) the database; return the ase.db Database."""
+        return ase.db.connect(url)
+
+    def unreadable(self, url, exc):
+        """The :class:`StoreError` message for ``exc`` raised while first opening ``url``."""
+        return (f"{display_url(url)!r} cannot be read as an ase.db database "
+                f"({type(exc).__name__}: {_one_line(exc, url)})")
+
+    def session(self, db):
+        """Context manager: one connection for many reads, unless one is open already."""
+        if getattr(db, "connection", None) is not None:
+            return nullcontext()
+        return db
+
+    def write(self, db, atoms, kvp, data, unique):
+        """Write one row; with ``unique``, only if no row has its task key (the row id,
+        or None when the task is stored)."""
+        if unique and db.count(task=kvp["task"]):
+            return None
+        return db.write(atoms, key_value_pairs=kvp, data=data)
+
+
+class SQLiteBackend(Backend):
+    """``ase.db`` SQLite files (``*.db``): the check and the insert of a unique write
+    are one ``BEGIN IMMEDIATE`` transaction (SQLite's own lock, released by the OS if
+    the process dies), and the tables of a new file are created under that lock.
+    Files are used without ase.db's ``.lock`` file (SQLite locks by itself; a lock
+    file left behind by a killed process would block every later write)."""
+
+    def claims(self, db):
+        from ase.db.sqlite import SQLite3Database
+
+        return isinstance(db, SQLite3Database)
+
+    def errors(self):
+        return (OSError, sqlite3.Error)
+
+    def open(self, url):
+        db = ase.db.connect(url)
+        if not self.claims(db):           # another file type (e.g. .json)
+            return db
+        db.lock = None
+        path = db.filename
+        if path != ":memory:" and (not os.path.exists(path) or os.path.getsize(path) == 0):
+            _create_tables(db)
+        elif path != ":memory:":
+            _check_ase_sqlite(path, url)
+        return db
+
+    def write(self, db, atoms, kvp, data, unique):
+        key = kvp["task"]
+        if not unique:
+            return db.write(atoms, key_value_pairs=kvp, data=data)
+        if db.count(task=key):          # also creates the tables of a new SQLite file
+            return None
+        own = db.connection is None
+        with (db if own else nullcontext()):
+            con = db.connection
+            if not con.in_transaction:
+                # Takes SQLite's write lock now (waiting up to ase's 20 s busy
+                # timeout): between here and the commit no other writer can insert.
+                con.execute("BEGIN IMMEDIATE")
+            if db.count(task=key):
+                return None
+            return db.write(atoms, key_value_pairs=kvp, data=data)
+
+
+class PostgreSQLBackend(Backend):
+    """PostgreSQL through ``ase-db-backends`` (``pip install -e ".[postgres]"``), for
+    URLs ``postgresql://user:password@host:port/dbname``.
+
+    Every task key is unique in the database: asestiff adds the unique index
+    :data:`_TASK_INDEX` on the ``task`` values of ase.db's ``text_key_values``
+    table, so a second writer of a task gets PostgreSQL's unique violation
+    (taken as "stored already") instead of a second row. The tables and the
+    index are created under a PostgreSQL advisory lock, so that two sweeps that
+    start at once on a new database do not both create them, and each write
+    (its check and its insert) holds another one (:data:`_WRITE_LOCK`: without
+    it, ase-db-backends would file two concurrent rows' key-value pairs under
+    one of them). Writers other than asestiff's (``ase db --insert-into``) do
+    not take it: let them write only while no sweep does. A database that
+    already holds duplicate rows of a task (written by asestiff <= 0.8) keeps
+    them and gets no index, with a ``RuntimeWarning``; writes are then checked
+    just before writing, as for :class:`Backend`.
+    """
+
+    schemes = ("postgresql", "postgres")
+
+    def claims_url(self, url):
+        return urlsplit(url).scheme in self.schemes
+
+    def claims(self, db):
+        try:
+            from ase_db_backends.postgresql import PostgreSQLDatabase
+        except ImportError:
+            return False
+        return isinstance(db, PostgreSQLDatabase)
+
+    def errors(self):
+        try:
+            import psycopg2
+        except ImportError:             # then nothing of psycopg2 can be raised
+            return (OSError,)
+        return (OSError, psycopg2.Error)
+
+    def address(self, url):
+        """``(host, port, dbname, user)`` of ``url`` as libpq reads it (defaults:
+        ``PGHOST`` or the local socket, ``PGPORT`` or 5432, ``PGDATABASE``, ``PGUSER``)."""
+        parts = urlsplit(_url_text(url))
+        query = dict(parse_qsl(parts.query))
+        host = parts.hostname or query.get("host") or os.environ.get("PGHOST") or "local socket"
+        port = parts.port or query.get("port") or os.environ.get("PGPORT") or 5432
+        dbname = unquote(parts.path.lstrip("/")) or query.get("dbname") or os.environ.get(
+            "PGDATABASE") or "(default)"
+        user = (unquote(parts.username) if parts.username else None) or query.get(
+            "user") or os.environ.get("PGUSER") or "(default)"
+        return host, port, dbname, user
+
+    def label(self, url):
+        host, port, dbname, user = self.address(url)
+        return f"PostgreSQL database {dbname!r} at {host}:{port} (user {user!r})"
+
+    def check(self, url, write):
+        url = os.fspath(url)
+        try:
+            self.address(url)             # a port that is not a number raises here
+        except ValueError as exc:
+            raise StoreError(f"{display_url(url)!r} is not a valid PostgreSQL URL "
+                             f"({_one_line(exc, url)}); the form is "
+                             "postgresql://user:password@host:port/dbname") from None
+        try:
+            import ase_db_backends.postgresql  # noqa: F401  (imports psycopg2 too)
+        except ImportError as exc:
+            raise StoreError(f"a PostgreSQL database needs ase-db-backends and psycopg2 "
+                             f"({exc}): pip install -e \".[postgres]\"") from None
+
+    def unreadable(self, url, exc):
+        import psycopg2
+
+        host, port, dbname, user = self.address(url)
+        if isinstance(exc, psycopg2.OperationalError):
+            return (f"cannot connect to the PostgreSQL server at {host}:{port} (database "
+                    f"{dbname!r}, user {user!r}): {_one_line(exc, url)}")
+        return f"cannot use the {self.label(url)}: {type(exc).__name__}: {_one_line(exc, url)}"
+
+    def open(self, url):
+        url = _with_connect_timeout(url)
+        db = ase.db.connect(url, type="postgresql")
+        self._set_up(db)
+        return db
+
+    def _set_up(self, db):
+        """Create ase.db's tables and the unique task index, one process at a time.
+
+        ase.db looks for its tables and creates them if missing; two processes
+        doing so at once on a new database collide (``UniqueViolation`` on
+        ``pg_type_typname_nsp_index``). The advisory lock, held by a connection
+        of its own, makes the second wait and then find them.
+        """
+        import psycopg2
+
+        con = psycopg2.connect(db.filename)
+        try:
+            con.autocommit = True
+            with con.cursor() as cur:
+                cur.execute("SELECT pg_advisory_lock(%s)", (_SETUP_LOCK,))
+                db.count()                # ase.db creates its tables (its own connection)
+                self._ensure_index(cur, db)
+        finally:
+            con.close()                   # also releases the advisory lock
+
+    def _ensure_index(self, cur, db):
+        cur.execute("SELECT 1 FROM pg_indexes WHERE indexname = %s "
+                    "AND schemaname = current_schema()", (_TASK_INDEX,))
+        if cur.fetchone():
+            return
+        from psycopg2 import errors
+
+        try:
+            cur.execute(f"CREATE UNIQUE INDEX {_TASK_INDEX} ON text_key_values (value) "
+                        "WHERE key = 'task'")
+        except (errors.UniqueViolation, errors.InsufficientPrivilege) as exc:
+            reason = ("it holds several rows of one task (see asestiff.store.unique_rows)"
+                      if isinstance(exc, errors.UniqueViolation)
+                      else "this user may not create indexes")
+            warnings.warn(f"{self.label(db)}: no unique index on the task key, {reason}; "
+                          "two sweeps writing at once may store a task twice",
+                          RuntimeWarning, stacklevel=4)
+
+    def session(self, db):
+        if getattr(db, "connection", None) is not None:
+            return nullcontext()
+        return _pg_transaction(db)
+
+    def write(self, db, atoms, kvp, data, unique):
+        from psycopg2 import errors
+
+        try:
+            with self.session(db):
+                cur = db.connection.cursor()
+                cur.execute("SELECT pg_advisory_xact_lock(%s)", (_WRITE_LOCK,))
+                if unique and db.count(task=kvp["task"]):
+                    return None
+                return db.write(atoms, key_value_pairs=kvp, data=data)
+        except errors.UniqueViolation as exc:
+            # A writer that does not take the lock (asestiff <= 0.8, or within a
+            # transaction of the caller's) stored this task first: the index refuses
+            # the second row.
+            if exc.diag.constraint_name != _TASK_INDEX:
+                raise
+            return None
+
+
+@contextmanager
+def _pg_transaction(db):
+    """One PostgreSQL connection and transaction for the block, committed at its end.
+
+    ``with db:`` would do this, but ase-db-backends' connection wrapper has no
+    ``rollback``, so an error inside it raises ``AttributeError`` instead and
+    leaves ``db`` holding a dead connection. Here a failed block closes the
+    connection uncommitted (PostgreSQL rolls it back) and ``db`` is left clean.
+    """
+    con = db._connect()
+    db.connection = con           # ase's backends use an open db.connection when set
+    db.change_count = 0
+    try:
+        yield
+        con.commit()
+    finally:
+        db.connection = None
+        con.close()
+
+
+def _with_connect_timeout(url):
+    """``url`` with ``connect_timeout`` (:data:`_CONNECT_TIMEOUT`) unless it or the
+    environment sets one."""
+    parts = urlsplit(url)
+    if "PGCONNECT_TIMEOUT" in os.environ or "connect_timeout" in dict(parse_qsl(parts.query)):
+        return url
+    query = "&".join(q for q in (parts.query, f"connect_timeout={_CONNECT_TIMEOUT}") if q)
+    return urlunsplit((parts.scheme, parts.netloc, parts.path, query, parts.fragment))
+
+
+#: The backends, in the order they are asked (:func:`backend`): the first that
+#: claims a URL or an open Database serves it; the plain file backend claims the rest.
+BACKENDS = (PostgreSQLBackend(), SQLiteBackend(), Backend())
+
+
+def backend(db):
+    """The :class:`Backend` of ``db`` (a path, a URL or an open ase.db Database)."""
+    if isinstance(db, ase.db.core.Database):
+        return next(b for b in BACKENDS if b.claims(db))
+    url = os.fspath(db)
+    return next((b for b in BACKENDS if b.claims_url(url)), BACKENDS[-1])
+
+
+@contextmanager
+def _io_errors(db, action):
+    """Raise the backend's errors within the block as :class:`StoreIOError`:
+    ``cannot <action> <database>: <Error>: <text>`` (one line, no password)."""
+    kind = backend(db)
+    try:
+        yield
+    except StoreIOError:
+        raise
+    except kind.errors() as exc:
+        raise StoreIOError(f"cannot {action} {kind.label(db)}: {type(exc).__name__}: "
+                           f"{_one_line(exc, db)}") from exc
+
+
 # -- opening ------------------------------------------------------------------------
 
 def open_store(url):
-    """Open (or create) a results database: ``ase.db.connect(url)``.
+    """Open (or create) a results database through its :class:`Backend`.
 
     Parameters
     ----------
     url : str or path-like
         Any ``ase.db`` name: a path (``.db`` → SQLite, ``.json`` → JSON) or a
-        server URL (``postgresql://...``, needs ``ase-db-backends``).
+        server URL (``postgresql://user:password@host:port/dbname``, with
+        ``pip install -e ".[postgres]"``).
 
     Raises
     ------
@@ -427,18 +854,16 @@ def open_store(url):
         database (another program's: it lacks ase.db's tables). ase.db would
         add its tables to it; only its schema is read, and the file is left as
         it was (:func:`_check_ase_sqlite`).
+    StoreIOError
+        The database cannot be opened now (its ``__cause__`` says why: a file
+        that is not SQLite, a server that does not answer).
 
-    SQLite databases are used without ase.db's ``.lock`` file (module docstring).
+    SQLite databases are used without ase.db's ``.lock`` file; a new PostgreSQL
+    database gets its tables and the unique task index (module docstring).
     """
-    db = ase.db.connect(os.fspath(url) if isinstance(url, os.PathLike) else url)
-    if _is_sqlite(db):
-        db.lock = None
-        path = db.filename
-        if path != ":memory:" and (not os.path.exists(path) or os.path.getsize(path) == 0):
-            _create_tables(db)
-        elif path != ":memory:":
-            _check_ase_sqlite(path, os.fspath(url))
-    return db
+    url = os.fspath(url)
+    with _io_errors(url, "open"):
+        return backend(url).open(url)
 
 
 #: The tables of every ``ase.db`` SQLite file that ase can still read (format version
@@ -489,12 +914,6 @@ def _create_tables(db):
         db.count()
 
 
-def _is_sqlite(db):
-    from ase.db.sqlite import SQLite3Database
-
-    return isinstance(db, SQLite3Database)
-
-
 def _store(db):
     """An open database from a URL/path or an already-open database."""
     if isinstance(db, ase.db.core.Database):
@@ -503,16 +922,14 @@ def _store(db):
 
 
 def _session(db):
-    """``with db:`` (one connection for many reads, ~4x faster for SQLite),
-    unless the caller already holds one (ase's SQLite backend cannot nest them)."""
-    if getattr(db, "connection", None) is not None:
-        return nullcontext()
-    return db
+    """One connection for many reads (~4x faster for SQLite), unless the caller
+    already holds one (ase's SQLite backend cannot nest them)."""
+    return backend(db).session(db)
 
 
 def _local_path(url):
     """The file of a local database URL, or None for a server URL."""
-    url = os.fspath(url)
+    url = _url_text(url)
     return None if "://" in url else url
 
 
@@ -521,15 +938,35 @@ _READ_ERRORS = (sqlite3.DatabaseError, OSError, ValueError, KeyError, IndexError
                 json.JSONDecodeError)
 
 
+def _check_local_file(path, write):
+    """The checks of :func:`check_store` that need no open database, for a local file."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise StoreError(f"{path!r} is a directory, not a database file")
+    if not os.path.isdir(folder):
+        raise StoreError(f"{path!r}: the directory {folder!r} does not exist")
+    exists = os.path.exists(path)
+    if not write and not exists:
+        raise StoreError(f"no such database {path!r}")
+    if write and not os.access(folder, os.W_OK | os.X_OK):
+        raise StoreError(f"{path!r}: the directory {folder!r} is not writable (the "
+                         "database and its journal are written there)")
+    if write and exists and not os.access(path, os.W_OK):
+        raise StoreError(f"{path!r} is not writable")
+
+
 def check_store(url, *, write=True):
     """Open a results database now, or raise :class:`StoreError` saying why not.
 
-    What can be known before any work is checked: the folder exists (and, with
-    ``write``, is writable: SQLite needs to create a journal next to the file),
-    the file is readable as an ``ase.db`` database of its type (not a truncated
-    or foreign file; an SQLite file without ase.db's tables, such as another
-    program's, is refused and left as it was), and, without ``write``, that it
-    exists.
+    What can be known before any work is checked. A local file: the folder
+    exists (and, with ``write``, is writable: SQLite needs to create a journal
+    next to the file), the file is readable as an ``ase.db`` database of its
+    type (not a truncated or foreign file; an SQLite file without ase.db's
+    tables, such as another program's, is refused and left as it was), and,
+    without ``write``, that it exists. A PostgreSQL URL: the URL is well formed,
+    the backend is installed, and the server takes a connection (a server that
+    is down or unreachable is named by host and port, never with the URL's
+    password).
 
     Parameters
     ----------
@@ -547,29 +984,16 @@ def check_store(url, *, write=True):
         return url
     if not isinstance(url, (str, os.PathLike)) or not os.fspath(url):
         raise StoreError(f"{url!r} is not a database path or URL")
-    path = _local_path(url)
-    if path is not None:
-        folder = os.path.dirname(os.path.abspath(path))
-        if os.path.isdir(path):
-            raise StoreError(f"{path!r} is a directory, not a database file")
-        if not os.path.isdir(folder):
-            raise StoreError(f"{path!r}: the directory {folder!r} does not exist")
-        exists = os.path.exists(path)
-        if not write and not exists:
-            raise StoreError(f"no such database {path!r}")
-        if write and not os.access(folder, os.W_OK | os.X_OK):
-            raise StoreError(f"{path!r}: the directory {folder!r} is not writable (the "
-                             "database and its journal are written there)")
-        if write and exists and not os.access(path, os.W_OK):
-            raise StoreError(f"{path!r} is not writable")
+    url = os.fspath(url)
+    kind = backend(url)
+    kind.check(url, write)
     try:
-        db = open_store(url)
+        db = kind.open(url)
         db.count()                       # reads the schema: fails for a non-ase.db file
     except StoreError:
         raise
-    except _READ_ERRORS + (UnknownFileTypeError,) as exc:
-        raise StoreError(f"{os.fspath(url)!r} cannot be read as an ase.db database "
-                         f"({type(exc).__name__}: {exc})") from exc
+    except _READ_ERRORS + (UnknownFileTypeError,) + kind.errors() as exc:
+        raise StoreError(kind.unreadable(url, exc)) from exc
     return db
 
 
@@ -599,9 +1023,8 @@ def code_version():
     changelog in README.md); patch versions do not. A sweep therefore reuses
     rows written by the same major.minor and recomputes the others.
     """
-    from . import __version__
 
-    return ".".join(str(__version__).split(".")[:2])
+    return ".".join(str(_version.__version__).split(".")[:2])
 
 
 def task_key(params, code=_CURRENT, *, schema=None):
@@ -660,23 +1083,29 @@ def done_keys(db):
     Reads only the key-value pairs (no atoms, no data), in one connection:
     about 0.1 s per 1000 rows with SQLite (measured on a busy 2-core machine).
     """
-    db = _store(db)
-    with _session(db):
-        return {row.key_value_pairs["task"]
-                for row in db.select("task", columns=["key_value_pairs"], include_data=False)}
+    return {kvp["task"] for kvp in _task_rows(db)}
 
 
 def is_stored(db, key):
     """Whether a row with task key ``key`` is stored in ``db`` now (one query)."""
-    return _store(db).count(task=key) > 0
+    with _io_errors(db, "read"):
+        return _store(db).count(task=key) > 0
 
 
 def stored_versions(db):
     """Set of the asestiff versions that wrote rows of ``db``."""
-    db = _store(db)
-    with _session(db):
-        return {row.key_value_pairs.get("version", "0.0")
-                for row in db.select("task", columns=["key_value_pairs"], include_data=False)}
+    return {kvp.get("version", "0.0") for kvp in _task_rows(db)}
+
+
+def _task_rows(db):
+    """The key-value pairs of every row with a task key (no atoms, no data), read in
+    one connection; raises :class:`StoreIOError` if the database cannot be read."""
+    with _io_errors(db, "read"):
+        db = _store(db)
+        with _session(db):
+            return [row.key_value_pairs
+                    for row in db.select("task", columns=["key_value_pairs"],
+                                         include_data=False)]
 
 
 # -- writing ----------------------------------------------------------------------
@@ -689,7 +1118,6 @@ def _row_content(result, params, schema, keep_atoms=True):
     store committed to a repository (``data/``), a few kB instead of ~150 kB for
     an L = 15 composite.
     """
-    from . import __version__
 
     if not isinstance(result, dict):
         raise ValueError(f"result must be a dict, got {type(result).__name__}")
@@ -719,7 +1147,7 @@ def _row_content(result, params, schema, keep_atoms=True):
     kvp["model"] = schema.model
     kvp["protocol"] = canonical_json(typed["protocol"])
     kvp["task"] = task_key(params, schema=schema)
-    kvp["version"] = str(__version__)
+    kvp["version"] = str(_version.__version__)
 
     data = dict(data_in)
     if not keep_atoms:
@@ -731,25 +1159,6 @@ def _row_content(result, params, schema, keep_atoms=True):
                              "keeps the atoms' extra per-atom arrays there)")
         data["atoms_arrays"] = extra
     return atoms, kvp, data
-
-
-def _write_unique(db, atoms, kvp, data):
-    """Insert the row unless its task key is stored; the row id or None."""
-    key = kvp["task"]
-    if db.count(task=key):              # also creates the tables of a new SQLite file
-        return None
-    if not _is_sqlite(db):
-        return db.write(atoms, key_value_pairs=kvp, data=data)
-    own = db.connection is None
-    with (db if own else nullcontext()):
-        con = db.connection
-        if not con.in_transaction:
-            # Takes SQLite's write lock now (waiting up to ase's 20 s busy
-            # timeout): between here and the commit no other writer can insert.
-            con.execute("BEGIN IMMEDIATE")
-        if db.count(task=key):
-            return None
-        return db.write(atoms, key_value_pairs=kvp, data=data)
 
 
 def write_result(db, result, params, *, schema=None, unique=True, keep_atoms=True):
@@ -771,7 +1180,9 @@ def write_result(db, result, params, *, schema=None, unique=True, keep_atoms=Tru
         The model's task schema; default :data:`ROPE_SCHEMA`.
     unique : bool
         Write only if no row of the same task key is stored (atomically with
-        SQLite, see the module docstring); False writes regardless.
+        SQLite and PostgreSQL, see the module docstring); False writes
+        regardless, except into a PostgreSQL store with its unique task index,
+        which never takes a second row of a task (None is returned).
     keep_atoms : bool
         Store the final state (default). False stores an empty ``Atoms`` with
         the final cell instead: every key-value pair and ``data`` array is
@@ -781,25 +1192,25 @@ def write_result(db, result, params, *, schema=None, unique=True, keep_atoms=Tru
     Returns
     -------
     int or None
-        The new row's id; None if ``unique`` and the task was already stored
-        (e.g. by another sweep writing into the same database).
+        The new row's id; None if the task was already stored (e.g. by another
+        sweep writing into the same database).
 
     Raises
     ------
     ValueError
         A key name that ase.db rejects or would misread, a value that is not a
         scalar, or a malformed ``result`` / ``params``; nothing is written then.
-    OSError, sqlite3.Error
-        The database cannot be written (nothing is written then either).
+    StoreIOError
+        The database cannot be written now (disk full, server down; nothing is
+        written then either). An ``OSError``.
     """
     schema = ROPE_SCHEMA if schema is None else schema
     if not isinstance(keep_atoms, bool):
         raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
     atoms, kvp, data = _row_content(result, params, schema, keep_atoms)
-    db = _store(db)
-    if not unique:
-        return db.write(atoms, key_value_pairs=kvp, data=data)
-    return _write_unique(db, atoms, kvp, data)
+    with _io_errors(db, "write to"):
+        db = _store(db)
+        return backend(db).write(db, atoms, kvp, data, unique)
 
 
 def fallback_path(url):
@@ -807,11 +1218,14 @@ def fallback_path(url):
 
     ``<db>.unsaved.json`` next to a local database when its folder is
     writable, else ``<name>.unsaved.json`` in the current folder, else in the
-    temporary folder; ``asestiff-unsaved.json`` there for a server URL.
+    temporary folder. For a server URL, the current folder (else the temporary
+    one) holds ``asestiff-unsaved-<host>-<port>-<dbname>.json``: one file per
+    database, so that :func:`merge_fallback` puts each result back where it
+    belongs.
     """
-    path = None if isinstance(url, ase.db.core.Database) else _local_path(url)
+    path = _local_path(url)
     if path is None:
-        name = "asestiff-unsaved.json"
+        name = "asestiff-unsaved-" + _server_slug(url) + ".json"
         folders = [os.getcwd(), tempfile.gettempdir()]
     else:
         name = os.path.basename(path) + ".unsaved.json"
@@ -823,16 +1237,76 @@ def fallback_path(url):
     return os.path.join(folders[-1], name)
 
 
+def _server_slug(url):
+    """``host-port-dbname`` of a server URL as a file name part (no user, no password)."""
+    parts = urlsplit(_url_text(url))
+    text = f"{parts.hostname or 'local'}-{parts.port or 'default'}-{parts.path.lstrip('/')}"
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "server"
+
+
 def write_fallback(path, result, params, *, schema=None, keep_atoms=True):
     """Write one result into the ``ase.db`` JSON file ``path``; return the row id.
 
     For results whose database write failed: the rows are those
-    :func:`write_result` writes (not checked for uniqueness), and ``ase db PATH
-    --insert-into DB`` merges them into the database once it can be written.
+    :func:`write_result` writes (not checked for uniqueness). The next sweep on
+    the database puts them in (:func:`merge_fallback`); ``ase db PATH
+    --insert-into DB`` does too, without the one-row-per-task check.
+
+    Raises ``OSError`` if ``path`` cannot be written either.
     """
     schema = ROPE_SCHEMA if schema is None else schema
     atoms, kvp, data = _row_content(result, params, schema, keep_atoms)
     return ase.db.connect(path, type="json").write(atoms, key_value_pairs=kvp, data=data)
+
+
+def merge_fallback(db, path):
+    """Write the rows of the fallback file ``path`` into ``db``, each task once.
+
+    Each row goes in as :func:`write_result` would have written it (its key-value
+    pairs, task key and version included), unless a row of its task is stored
+    already. Once every row is in ``db``, the file (and the ``.lock`` file that
+    ase.db's JSON backend leaves next to it) is deleted; if a write fails, the
+    file stays as it was and a later call resumes (rows written already are then
+    found stored).
+
+    Parameters
+    ----------
+    db : str or ase.db Database
+        The results database.
+    path : str
+        A file written by :func:`write_fallback`; nothing happens if it does not
+        exist.
+
+    Returns
+    -------
+    (int, int)
+        Rows written, and rows whose task was stored already.
+
+    Raises
+    ------
+    StoreIOError
+        ``db`` cannot be written (the file is kept).
+    """
+    if not os.path.exists(path):
+        return 0, 0
+    rows = list(ase.db.connect(path, type="json").select())
+    written = stored = 0
+    with _io_errors(db, "write to"):
+        db = _store(db)
+        kind = backend(db)
+        for row in rows:
+            kvp = dict(row.key_value_pairs)
+            if "task" not in kvp:
+                raise ValueError(f"{path}: row {row.id} has no task key; not a file that "
+                                 "asestiff.store.write_fallback wrote")
+            if kind.write(db, row.toatoms(), kvp, dict(row.data), True) is None:
+                stored += 1
+            else:
+                written += 1
+    for name in (path, path + ".lock"):
+        if os.path.exists(name):
+            os.remove(name)
+    return written, stored
 
 
 # -- reading ------------------------------------------------------------------------
@@ -863,14 +1337,15 @@ def read_rows(db, **selection):
         is absent (use ``row.get('eps_c')``). Duplicate rows of one task (see
         :func:`unique_rows`) are all returned.
     """
-    db = _store(db)
     out = []
-    with _session(db):
-        for row in _rows(db, selection):
-            record = dict(row.key_value_pairs)
-            record["id"] = row.id
-            record["data"] = dict(row.data)
-            out.append(record)
+    with _io_errors(db, "read"):
+        db = _store(db)
+        with _session(db):
+            for row in _rows(db, selection):
+                record = dict(row.key_value_pairs)
+                record["id"] = row.id
+                record["data"] = dict(row.data)
+                out.append(record)
     return out
 
 
@@ -880,15 +1355,16 @@ def read_atoms(db, **selection):
     Selection as in :func:`read_rows`; each Atoms carries its row's key-value
     pairs in ``atoms.info``.
     """
-    db = _store(db)
     out = []
-    with _session(db):
-        for row in _rows(db, selection):
-            atoms = row.toatoms()
-            for name, values in row.data.get("atoms_arrays", {}).items():
-                atoms.arrays[name] = np.array(values)
-            atoms.info.update(row.key_value_pairs)
-            out.append(atoms)
+    with _io_errors(db, "read"):
+        db = _store(db)
+        with _session(db):
+            for row in _rows(db, selection):
+                atoms = row.toatoms()
+                for name, values in row.data.get("atoms_arrays", {}).items():
+                    atoms.arrays[name] = np.array(values)
+                atoms.info.update(row.key_value_pairs)
+                out.append(atoms)
     return out
 
 

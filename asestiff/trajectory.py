@@ -66,8 +66,7 @@ from ase.calculators.singlepoint import SinglePointCalculator
 # The display symbols live with the builders, which put them on the atoms; here
 # they are re-exported (asestiff <= 0.7 defined them in this module).
 from .build.display import FIBER_POINT_SYMBOLS, GUI_RADII_SCALE, GUI_SIZE_RTOL, gui_symbols
-from .calculators.rope import rope_tensions
-from .export import GSDWriter, model_of
+from .export import GSDWriter, model_of, per_atom_arrays
 
 __all__ = ["FIBER_POINT_SYMBOLS", "GUI_RADII_SCALE", "GUI_SIZE_RTOL", "TrajectoryWriter",
            "gui_symbols", "per_atom_arrays", "read_trajectory", "trajectory_frame"]
@@ -88,42 +87,6 @@ def trajectory_format(path):
         raise ValueError(f"trajectory path must end in .traj, .xyz, .extxyz or .gsd, "
                          f"got {str(path)!r}")
     return fmt
-
-
-def per_atom_arrays(atoms):
-    """The per-atom arrays a frame carries (module docstring), each (N,).
-
-    Parameters
-    ----------
-    atoms : ase.Atoms
-        A rope-model sample (``RopeCalculator``) or a fiber composite
-        (``FiberCalculator``). Other atoms give their ``radii`` array, if any.
-
-    Returns
-    -------
-    dict of str to ndarray
-    """
-    model = model_of(atoms)
-    calc = atoms.calc
-    if model == "rope":
-        _, _, tension_n = rope_tensions(atoms)
-        return {"radii": np.array(calc.radii, dtype=float), "tension": tension_n}
-    if model == "fiber":
-        n = len(atoms)
-        _, tension_b = calc.bond_tensions(atoms)
-        i, j = calc.bonds[:, 0], calc.bonds[:, 1]
-        out = {}
-        for name in ("radius", "body", "kind"):
-            if name in atoms.arrays:
-                value = atoms.arrays[name]
-                out[name] = np.array(value, dtype=float if name == "radius" else np.int64)
-        out["tension"] = np.bincount(i, tension_b, n) + np.bincount(j, tension_b, n)
-        magnitude = np.abs(tension_b)
-        out["tension_abs"] = np.bincount(i, magnitude, n) + np.bincount(j, magnitude, n)
-        return out
-    if "radii" in atoms.arrays:
-        return {"radii": np.array(atoms.arrays["radii"], dtype=float)}
-    return {}
 
 
 def _display_symbols(atoms, arrays):

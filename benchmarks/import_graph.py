@@ -40,6 +40,9 @@ PACKAGE = "asestiff"
 #: Layer of each module (longest matching prefix wins); an import from a lower to a higher
 #: layer is an upward arrow. Equal layers may import each other (one way).
 LAYERS = {
+    "asestiff._version": 0,          # a leaf: the version string
+    "asestiff.store": 0,             # rows, task keys and backends; knows no model, imports
+                                     # nothing of ours but the version (the sweeps write to it)
     "asestiff.defaults": 0,
     "asestiff.cell": 0,
     "asestiff.analysis": 0,          # pure functions on stored rows; imports nothing of ours
@@ -51,7 +54,6 @@ LAYERS = {
     "asestiff.export": 5,            # file formats of a state (extxyz, GSD, ...)
     "asestiff.trajectory": 5,
     "asestiff.protocols": 6,
-    "asestiff.store": 7,
     "asestiff.plot": 7,
     "asestiff.plot_stiffening": 7,
     "asestiff.cli": 8,

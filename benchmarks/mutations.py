@@ -166,9 +166,9 @@ MUTANTS = [
            (f"{AUDIT}::test_dilution_returns_the_candidate_nearer_to_the_target",),
            "dilution keeps the candidate farther from the target z"),
     Mutant("write_unique_no_locked_recheck", "asestiff/store.py",
-           "        if db.count(task=key):\n            return None\n"
-           "        return db.write(atoms, key_value_pairs=kvp, data=data)",
-           "        return db.write(atoms, key_value_pairs=kvp, data=data)",
+           "            if db.count(task=key):\n                return None\n"
+           "            return db.write(atoms, key_value_pairs=kvp, data=data)",
+           "            return db.write(atoms, key_value_pairs=kvp, data=data)",
            (f"{AUDIT}::test_write_is_rechecked_inside_the_lock",),
            "the duplicate check under the write lock removed"),
 ]

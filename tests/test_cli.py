@@ -53,7 +53,7 @@ def test_plot_leaves_out_rows_of_older_versions(tmp_path, capsys, monkeypatch):
     db = tmp_path / "mixed.db"
     argv = ["phase-diagram", "--dim", "2", "--n", "30", "--phi0", "0.7", "0.75",
             "--samples", "1", "--db", str(db), "--workers", "1", "--d-eps", "-0.04"]
-    monkeypatch.setattr(asestiff, "__version__", "0.2.0")
+    monkeypatch.setattr(asestiff._version, "__version__", "0.2.0")
     assert main(argv) == 0
     monkeypatch.undo()
     assert main(argv + ["--refine", "2"]) == 0
@@ -942,7 +942,7 @@ def test_summary_counts_samples_certainty_and_times(tmp_path, capsys, monkeypatc
                    eps_c_reason="" if certain else "eps_c: capped (a test's reason)")
         store.write_result(db, result, dict(dim=3, n=20, phi0=0.3, lambda_c=1.3, seed=seed))
         made.append(kvp)
-    monkeypatch.setattr(asestiff, "__version__", "0.2.0")         # an older minor version
+    monkeypatch.setattr(asestiff._version, "__version__", "0.2.0")         # an older minor version
     store.write_result(db, sweep_tasks.rope_result(3, 20, 0.3, 1.3, 0),
                        dict(dim=3, n=20, phi0=0.3, lambda_c=1.3, seed=0, protocol={"x": 1}))
     monkeypatch.undo()

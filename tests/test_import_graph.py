@@ -79,3 +79,16 @@ def test_plot_imports_no_protocol(edges):
            if (_is(s, "asestiff.plot") or s == "asestiff.plot_stiffening")
            and (_is(d, "asestiff.protocols") or d == "asestiff")]
     assert bad == []
+
+
+def test_no_cycle_even_through_function_level_imports(graph, edges):
+    """Not only the module-level graph: no circle is hidden inside a function either."""
+    assert graph.cycles(graph.graph(edges, module_level_only=False)) == []
+
+
+def test_the_only_upward_arrows_are_the_protocols_plot_methods(graph, edges):
+    """Arrows point down the layers of STYLE.md principle 2 (benchmarks/import_graph.py's
+    LAYERS); the one exception is a protocol's plot() reaching the figures on use."""
+    up = graph.upward(edges)
+    assert up, "the compression and stiffening plot() methods are upward by design"
+    assert all(func == "plot" and _is(dst, "asestiff.plot") for _, dst, _, func in up)

@@ -253,21 +253,21 @@ def test_rows_of_another_minor_version_are_kept_not_reused(db_path, capsys, monk
     import asestiff
     # A model whose code is not pinned: its keys follow the installed minor version.
     monkeypatch.setattr(ROPE_SCHEMA, "code", None)
-    monkeypatch.setattr(asestiff, "__version__", "0.2.0")     # rows as 0.2 wrote them
+    monkeypatch.setattr(asestiff._version, "__version__", "0.2.0")     # rows as 0.2 wrote them
     assert code_version() == "0.2"
     sweep(db_path, samples=2).run()
-    monkeypatch.setattr(asestiff, "__version__", "0.3.1")
+    monkeypatch.setattr(asestiff._version, "__version__", "0.3.1")
     assert code_version() == "0.3"
     again = sweep(db_path, samples=2, progress=True).run()
     assert (again.n_done, again.n_skipped) == (8, 0)
     assert "8 of the tasks to run have rows written by asestiff 0.2.0" in capsys.readouterr().err
     assert len(read_rows(db_path)) == 16
     assert {r["version"] for r in read_rows(db_path)} == {"0.2.0", "0.3.1"}
-    monkeypatch.setattr(asestiff, "__version__", "0.3.2")      # a patch release reuses them
+    monkeypatch.setattr(asestiff._version, "__version__", "0.3.2")      # a patch release reuses them
     assert sweep(db_path, samples=2).run().n_skipped == 8
     # A model pinned at 0.3 reuses its 0.3 rows under a later minor version.
     monkeypatch.setattr(ROPE_SCHEMA, "code", "0.3")
-    monkeypatch.setattr(asestiff, "__version__", "0.4.0")
+    monkeypatch.setattr(asestiff._version, "__version__", "0.4.0")
     assert sweep(db_path, samples=2).run().n_skipped == 8
 
 

@@ -46,10 +46,13 @@ A task that raises is logged to stderr with its parameters and counted in
 ``n_failed``; it gets no row, so the next run retries it. A result that cannot
 be stored (a key name ase.db rejects, a non-scalar value: a bug in the task
 function, the same for every task) stops the sweep with a ``ValueError``. A
-database that cannot be written any more (``OSError``, ``sqlite3.Error``) loses
-nothing: each result then goes to :func:`asestiff.store.fallback_path`, a JSON
-``ase.db`` file (``n_unsaved``, ``fallback``), to be merged with ``ase db
-FALLBACK --insert-into DB``.
+database that cannot be written any more (:class:`asestiff.store.StoreIOError`:
+a full disk, a PostgreSQL server that stopped) loses nothing: each result then
+goes to :func:`asestiff.store.fallback_path`, a JSON ``ase.db`` file
+(``n_unsaved``, ``fallback``), and the sweep goes on. The next run puts the
+results of that file into the database before anything else
+(:func:`asestiff.store.merge_fallback`: each task once, the file deleted once
+all are in), so those tasks are not run again.
 
 Interruptions: Ctrl-C (``KeyboardInterrupt``) and, while :meth:`SweepRunner.run`
 runs in the main thread with SIGTERM's default action, SIGTERM
@@ -76,7 +79,6 @@ import numbers
 import os
 import pickle
 import signal
-import sqlite3
 import sys
 import threading
 import time
@@ -91,9 +93,9 @@ from .. import store
 
 __all__ = ["PhaseDiagram", "SweepRunner", "SweepTerminated", "sigterm_as_interrupt"]
 
-#: Errors of a database that cannot be written (as opposed to a result that
-#: cannot be stored, a ValueError).
-_WRITE_ERRORS = (OSError, sqlite3.Error)
+#: Errors of a database that cannot be read or written now (as opposed to a result
+#: that cannot be stored, a ValueError): the store's one normalised error type.
+_WRITE_ERRORS = (store.StoreIOError,)
 
 #: Rebuilds of a process pool after a worker died, per run; beyond, the
 #: remaining tasks are left for the next run.
@@ -480,7 +482,8 @@ class SweepRunner(_SweepResults):
 
     def __repr__(self):
         task = getattr(self.task, "__qualname__", repr(self.task))
-        return (f"SweepRunner(task={task}, tasks={len(self._tasks)}, db={self.db!r}, "
+        return (f"SweepRunner(task={task}, tasks={len(self._tasks)}, "
+                f"db={store.display_url(self.db)!r}, "
                 f"schema={self.schema!r}, workers={self.workers}, "
                 f"scheduler={self.scheduler!r}, progress={self.progress})")
 
@@ -521,6 +524,7 @@ class SweepRunner(_SweepResults):
         with sigterm_as_interrupt():
             try:
                 db = self.check()
+                self._merge_fallback(db)
                 done = store.done_keys(db)
                 todo = [(key, params) for key, params in self._tasks if key not in done]
                 for key, _ in self._tasks:
@@ -656,20 +660,39 @@ class SweepRunner(_SweepResults):
         try:
             store.write_fallback(path, result, params, schema=self.schema,
                                  keep_atoms=self.keep_atoms)
-        except (*_WRITE_ERRORS, ValueError) as err2:
+        except (OSError, ValueError) as err2:
             raise store.StoreError(
                 f"the result of task {self.schema.describe(params)} could be written "
-                f"neither to {self._db_name()} ({type(err).__name__}: {err}) nor to "
-                f"{path} ({type(err2).__name__}: {err2})") from err
+                f"neither to {self._db_name()} ({err}) nor to {path} "
+                f"({type(err2).__name__}: {err2})") from err
         if self._fallback is None:
-            progress.log(f"{self.name}: cannot write to {self._db_name()} "
-                         f"({type(err).__name__}: {err}); results go to {path} instead "
-                         f"(merge them later: ase db {path} --insert-into {self._db_name()})")
+            progress.log(f"{self.name}: {err}; results go to {path} instead (the next run "
+                         f"of this sweep puts them in; or: ase db {path} --insert-into "
+                         f"{self._db_name()})")
         self._fallback = path
         results["n_unsaved"] += 1
 
     def _db_name(self):
-        return self.db if isinstance(self.db, str) else repr(self.db)
+        """The database for messages (a server URL without its password)."""
+        return store.display_url(self.db)
+
+    def _merge_fallback(self, db):
+        """Put the results that an earlier run left in the fallback file into ``db``."""
+        path = store.fallback_path(self.db)
+        if not os.path.exists(path):
+            return
+        try:
+            written, stored = store.merge_fallback(db, path)
+        # The sweep can go on without them (they stay in the file, and new results
+        # that the database refuses join them there): say so, do not stop it.
+        except (OSError, ValueError) as err:
+            print(f"{self.name}: the results that an earlier run kept in {path} could not "
+                  f"be put in {self._db_name()} ({err}); they stay there", file=sys.stderr,
+                  flush=True)
+            return
+        print(f"{self.name}: {written + stored} results that an earlier run kept in {path} "
+              f"are in {self._db_name()} now ({written} written, {stored} stored already); "
+              "file removed", file=sys.stderr, flush=True)
 
     def _run_serial(self, todo, db, results, progress):
         for key, params in todo:
@@ -934,14 +957,15 @@ class PhaseDiagram(_ModelSweep):
                                                               repr(self.task))
         return (f"PhaseDiagram(dim={self.dim}, n={self.n}, phi0={self.phi0}, "
                 f"lambda_c={self.lambda_c}, samples={self.samples}, seed0={self.seed0}, "
-                f"db={self.db!r}, protocol={self.protocol!r}, workers={self.workers}, "
+                f"db={store.display_url(self.db)!r}, protocol={self.protocol!r}, "
+                f"workers={self.workers}, "
                 f"scheduler={self.scheduler!r}, task={task}, progress={self.progress})")
 
     def to_dict(self):
         """Parameters and, after :meth:`run`, the counts (for logs and storage)."""
         out = dict(dim=self.dim, n=self.n, phi0=list(self.phi0), lambda_c=list(self.lambda_c),
                    samples=self.samples, seed0=self.seed0,
-                   db=self.db if isinstance(self.db, str) else repr(self.db),
+                   db=store.display_url(self.db),
                    protocol=dict(self.protocol))
         if self._results is not None:
             out.update({k: v for k, v in self._results.items() if k != "failures"})
