@@ -6,7 +6,7 @@ Conventions (units, cells, strain, stress sign) are written once, in
 
 from ._version import __version__
 
-from .build import fiber_network, packing_network, rope_packing
+from .structures import fiber_network, packing_network, rope_packing
 from .calculators import FiberCalculator, RopeCalculator
 from .cell import apply_strain, deformation_gradient
 from .optimize import LBFGS, OptimizeResult

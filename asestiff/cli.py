@@ -72,8 +72,8 @@ _factor = _int_type(1, _FACTOR_LIMIT)
 _fraction = _float(lambda v: 0 < v < 1, "in (0, 1)")
 
 #: The largest phi0 of each dimension that radius growth reaches
-#: (:data:`asestiff.build.rope_packing.PHI_MAX`; a test checks that they agree), and
-#: of the composite's inclusions (:data:`asestiff.build.inclusions.PHI_MAX`; 2D: the
+#: (:data:`asestiff.structures.rope_packing.PHI_MAX`; a test checks that they agree), and
+#: of the composite's inclusions (:data:`asestiff.structures.inclusions.PHI_MAX`; 2D: the
 #: CLI takes them below it). Written here so that the help and the messages quote them
 #: without importing the builders (and numba) to parse arguments.
 _ROPE_PHI_MAX = {3: 0.62, 2: 0.82}
@@ -133,7 +133,7 @@ class _UsageError(ValueError):
 
 def _check_phi0(args):
     """--phi0 within what radius growth reaches in this dimension (once, up front)."""
-    from .build.rope_packing import PHI_MAX
+    from .structures.rope_packing import PHI_MAX
 
     values = args.phi0 if isinstance(args.phi0, list) else [args.phi0]
     limit = PHI_MAX[args.dim]
@@ -180,8 +180,8 @@ def _check_db(path, write=True, flag="--db"):
 
 def _check_composite(args):
     """--phi0 and --z within what the composite builder makes in this dimension."""
-    from .build.inclusions import PHI_MAX
-    from .build.network import Z0_TARGET
+    from .structures.inclusions import PHI_MAX
+    from .structures.network import Z0_TARGET
 
     high = [v for v in args.phi0 if v > PHI_MAX[args.dim]]
     if high:
@@ -561,7 +561,7 @@ def _shear_stiffening(args):
 
     import numpy as np
 
-    from .build import fiber_network
+    from .structures import fiber_network
     from .protocols.stiffening import ShearStiffening
 
     if args.z is None:
@@ -1018,7 +1018,7 @@ def _rope(args):
     except RuntimeError as exc:
         if not str(exc).startswith("radius growth"):
             raise
-        # The packing failed (asestiff.build.rope_packing.grow_packing): say what to change.
+        # The packing failed (asestiff.structures.rope_packing.grow_packing): say what to change.
         raise RuntimeError(f"{exc}; no packing of n = {args.n} at phi0 = {args.phi0:g} for "
                            f"seed {args.seed}: try another --seed, more particles (--n) or a "
                            f"lower --phi0 (radius growth reaches at most "

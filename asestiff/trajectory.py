@@ -44,7 +44,7 @@ True sizes in ``ase gui``
 radii_scale`` (``ase.gui.images.Images.get_radii``; ``radii_scale`` = 0.89
 by default) and reads no per-atom radius array, so every particle of element
 X is a dot of radius 0.178. The builders already give their atoms display
-symbols (:mod:`asestiff.build.display`), so any writer shows true sizes;
+symbols (:mod:`asestiff.structures.display`), so any writer shows true sizes;
 with ``gui_sizes=True`` (default) the frames get them from the arrays again,
 whatever symbols the atoms carry (:func:`gui_symbols`): for each particle
 the element whose drawn radius is nearest its true radius (radius 1 → Si, drawn at 0.988;
@@ -65,7 +65,7 @@ from ase.calculators.singlepoint import SinglePointCalculator
 
 # The display symbols live with the builders, which put them on the atoms; here
 # they are re-exported (asestiff <= 0.7 defined them in this module).
-from .build.display import FIBER_POINT_SYMBOLS, GUI_RADII_SCALE, GUI_SIZE_RTOL, gui_symbols
+from .structures.display import FIBER_POINT_SYMBOLS, GUI_RADII_SCALE, GUI_SIZE_RTOL, gui_symbols
 from .export import GSDWriter, model_of, per_atom_arrays
 
 __all__ = ["FIBER_POINT_SYMBOLS", "GUI_RADII_SCALE", "GUI_SIZE_RTOL", "TrajectoryWriter",

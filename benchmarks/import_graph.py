@@ -50,7 +50,8 @@ LAYERS = {
     "asestiff.calculators": 2,
     "asestiff.rigid": 2,
     "asestiff.optimize": 3,
-    "asestiff.build": 4,
+    "asestiff.structures": 4,
+    "asestiff.build": 4,             # the deprecated alias of asestiff.structures
     "asestiff.export": 5,            # file formats of a state (extxyz, GSD, ...)
     "asestiff.trajectory": 5,
     "asestiff.protocols": 6,

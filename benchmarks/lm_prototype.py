@@ -7,7 +7,7 @@ quadratic model is wrong beyond a small trust radius. Kept as the evidence for i
 """
 import sys, time
 import numpy as np, scipy.sparse as sp, scipy.sparse.linalg as spla
-from asestiff.build import rope_packing
+from asestiff.structures import rope_packing
 from asestiff.cell import apply_strain, cell_volume
 from asestiff.optimize import LBFGS
 

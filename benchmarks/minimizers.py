@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from asestiff import LBFGS, RopeCalculator, apply_strain
-from asestiff.build import delaunay_ropes, random_packing
+from asestiff.structures import delaunay_ropes, random_packing
 
 sys.path.insert(0, os.path.dirname(__file__))
 
@@ -50,7 +50,7 @@ def stretched_rope_case(seed=0, n=1000, phi0=0.15, eps=-0.5):
 def critical_rope_case(seed=0, n=1000, phi0=0.1, eps_c=-0.58, d_eps=-0.01):
     """The rope protocol's dearest scene: the first stressed state, next to the threshold.
 
-    A Fig. 2b sample (3D, λ_c = 1; :func:`asestiff.build.rope_packing` with the
+    A Fig. 2b sample (3D, λ_c = 1; :func:`asestiff.structures.rope_packing` with the
     CLI's parameters) stepped by ``d_eps`` up to the step before ``eps_c``, each
     floppy state relaxed until H/V ≤ ½ threshold (the protocol's floppy stop),
     then strained to ``eps_c``: φ0 = 0.1, seed 0 is stressed there with relaxed
@@ -59,7 +59,7 @@ def critical_rope_case(seed=0, n=1000, phi0=0.1, eps_c=-0.58, d_eps=-0.01):
     the protocol's own iterates: L-BFGS (m = 5) takes 232 155 iterations on
     this state and 222 750 on the protocol's.
     """
-    from asestiff.build import rope_packing
+    from asestiff.structures import rope_packing
     from asestiff.protocols.quasistatic import QuasistaticPath
 
     atoms = rope_packing(3, n, phi0, seed, lambda_c=1.0, mu=1e-5, mu_p=1.0, growth_steps=20)

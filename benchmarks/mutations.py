@@ -160,7 +160,7 @@ MUTANTS = [
            "slope = np.diff(values) / np.diff(e)", "slope = np.diff(values)",
            (f"{AUDIT}::test_max_slope_is_dlogG_deps",),
            "ε_c,ext: slope of log G not divided by the strain step"),
-    Mutant("dilution_keeps_farther", "asestiff/build/network.py",
+    Mutant("dilution_keeps_farther", "asestiff/structures/network.py",
            "if stop and abs(history[stop - 1] - z) < abs(history[stop] - z):",
            "if stop and abs(history[stop - 1] - z) > abs(history[stop] - z):",
            (f"{AUDIT}::test_dilution_returns_the_candidate_nearer_to_the_target",),

@@ -1,7 +1,7 @@
 """Building a rope-model sample: the Delaunay ropes from the halo against all images.
 
 For each case a packing is grown as :func:`asestiff.rope_packing` grows it, then
-:func:`asestiff.build.delaunay_ropes` is timed (CPU time, best of 3) with its default
+:func:`asestiff.structures.delaunay_ropes` is timed (CPU time, best of 3) with its default
 halo (the images within 0.3 cell widths, kept when its circumsphere test holds) and with
 ``halo=None`` (all 3^dim images, asestiff ≤ 0.6.3), and the two results are compared
 array by array. The whole :func:`rope_packing` is timed too.
@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from asestiff import rope_packing
-from asestiff.build import delaunay_ropes
+from asestiff.structures import delaunay_ropes
 
 CASES = [(3, 1000, 0.05), (3, 1000, 0.3), (3, 1000, 0.6), (2, 900, 0.4), (2, 900, 0.8)]
 

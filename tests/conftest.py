@@ -17,7 +17,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from reference import reference_rope_model, threshold_margin  # noqa: E402
 
 from asestiff import RopeCalculator, apply_strain  # noqa: E402
-from asestiff.build import delaunay_ropes, random_packing  # noqa: E402
+from asestiff.structures import delaunay_ropes, random_packing  # noqa: E402
 
 try:
     from hypothesis import settings

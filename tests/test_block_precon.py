@@ -7,7 +7,7 @@ from hypothesis import given, settings, strategies as st
 
 import asestiff.protocols.quasistatic as quasistatic
 from asestiff import LBFGS, QuasistaticPath, Rheology, fiber_network
-from asestiff.build import rope_packing
+from asestiff.structures import rope_packing
 from asestiff.rigid import rigid_jacobian
 
 

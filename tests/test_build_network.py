@@ -1,4 +1,4 @@
-"""Packing-derived networks and fiber composites (asestiff.build.network, .inclusions).
+"""Packing-derived networks and fiber composites (asestiff.structures.network, .inclusions).
 
 Small seeded samples (3D L = 6-8, 2D L = 12-16): each build takes ~0.1-1 s.
 """
@@ -6,9 +6,9 @@ Small seeded samples (3D L = 6-8, 2D L = 12-16): each build takes ~0.1-1 s.
 import numpy as np
 import pytest
 
-from asestiff.build import fiber_network, packing_network
-from asestiff.build.inclusions import PHI_MAX
-from asestiff.build.network import Z0_TARGET, dilute
+from asestiff.structures import fiber_network, packing_network
+from asestiff.structures.inclusions import PHI_MAX
+from asestiff.structures.network import Z0_TARGET, dilute
 
 #: The builder compresses the packing until |z0 − z0_target| ≤ z0_tol = 0.1
 #: (its default); one contact more or less changes z0 by 2/N ≈ 0.004 at
@@ -344,7 +344,7 @@ def test_a_small_box_without_inclusions_needs_no_radius_below_half_of_it(dim):
 def test_equilibrated_placement_leaves_no_touching_inclusions():
     # Radius growth ends with spheres touching; hard-sphere Monte Carlo moves them apart
     # without overlap (3D, φ0 = 0.5, 50 spheres of radius 2 in a box of side 15).
-    from asestiff.build.inclusions import _min_image, place_inclusions
+    from asestiff.structures.inclusions import _min_image, place_inclusions
 
     cell = np.diag([15.0, 15.0, 15.0])
     inv = np.linalg.inv(cell)
@@ -366,3 +366,26 @@ def test_equilibrated_placement_leaves_no_touching_inclusions():
     again, _ = place_inclusions(cell, 3, 50, 2.0, np.random.default_rng(0),
                                 placement="equilibrated")
     np.testing.assert_array_equal(again, eq)  # reproducible by seed
+
+
+def test_the_old_package_name_is_a_warned_alias():
+    """asestiff ≤ 0.8's ``asestiff.build`` (renamed ``asestiff.structures``: tools skip
+    folders named build) still imports, submodules included, with a DeprecationWarning."""
+    import importlib
+    import sys
+    import warnings
+
+    import asestiff.structures
+    import asestiff.structures.network
+    import asestiff.structures.inclusions
+
+    sys.modules.pop("asestiff.build", None)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        old = importlib.import_module("asestiff.build")
+    assert any(issubclass(w.category, DeprecationWarning) for w in caught)
+    assert old.fiber_network is asestiff.structures.fiber_network
+    from asestiff.build.inclusions import fiber_network
+    from asestiff.build.network import packing_network
+    assert fiber_network is asestiff.structures.inclusions.fiber_network
+    assert packing_network is asestiff.structures.network.packing_network

@@ -1,4 +1,4 @@
-"""Cell geometry (asestiff.cell) and sample builders (asestiff.build)."""
+"""Cell geometry (asestiff.cell) and sample builders (asestiff.structures)."""
 
 import numpy as np
 import pytest
@@ -8,8 +8,8 @@ from hypothesis import given, settings, strategies as st
 from conftest import make_atoms
 
 from asestiff import apply_strain, deformation_gradient
-from asestiff.build import delaunay_ropes, random_packing
-from asestiff.build.packing import box_length, default_radii
+from asestiff.structures import delaunay_ropes, random_packing
+from asestiff.structures.packing import box_length, default_radii
 from asestiff.cell import (
     cell_volume,
     check_strain,
@@ -348,7 +348,7 @@ def test_delaunay_ropes_halo_property(dim, n, seed, halo):
 
 def test_circumsphere_certificate():
     """The halo's test on simplices whose circumspheres are known."""
-    from asestiff.build.ropes import _spheres_inside
+    from asestiff.structures.ropes import _spheres_inside
 
     square = np.eye(2)
     # Right triangle: circumcentre at the hypotenuse's midpoint (0.5, 0.5), radius √2/2.

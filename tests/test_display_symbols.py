@@ -14,7 +14,7 @@ import pytest
 from ase.gui.images import Images
 
 from asestiff import RigidBodyFilter, apply_strain, fiber_network, packing_network, rope_packing
-from asestiff.build import random_packing
+from asestiff.structures import random_packing
 from asestiff.protocols.compression import sample_digest
 
 #: ase gui draws covalent_radii[Z] × 0.89: the nearest elements to radii 1, 1.4 and 2

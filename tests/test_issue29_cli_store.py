@@ -289,8 +289,8 @@ def test_demo_with_one_phi0_draws_its_phase_diagram(tmp_path, capsys, monkeypatc
 def test_the_rope_model_builders_limits_are_the_clis():
     import importlib
 
-    packing = importlib.import_module("asestiff.build.rope_packing")
-    inclusions = importlib.import_module("asestiff.build.inclusions")
+    packing = importlib.import_module("asestiff.structures.rope_packing")
+    inclusions = importlib.import_module("asestiff.structures.inclusions")
 
     assert cli._ROPE_PHI_MAX == packing.PHI_MAX
     assert cli._INCLUSION_PHI_MAX == inclusions.PHI_MAX

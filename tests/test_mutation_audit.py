@@ -17,7 +17,7 @@ import scipy.sparse as sp
 import sweep_tasks
 from asestiff import Rheology, fiber_network, nonaffinity, store
 from asestiff import analysis
-from asestiff.build.network import dilute
+from asestiff.structures.network import dilute
 from asestiff.cell import cell_volume, deformation_gradient
 from asestiff.protocols import QuasistaticPath
 from asestiff.protocols.shear import linear_shear_modulus, shear_stress

@@ -25,7 +25,7 @@ from conftest import (
 )
 
 from asestiff import RopeCalculator
-from asestiff.build import delaunay_ropes, random_packing
+from asestiff.structures import delaunay_ropes, random_packing
 
 NO_ROPES = np.zeros((0, 2), np.int64)
 

@@ -8,7 +8,7 @@ from ase.filters import Filter
 from ase.io import Trajectory, read
 
 from asestiff import LBFGS, OptimizeResult, RopeCalculator
-from asestiff.build import delaunay_ropes, random_packing
+from asestiff.structures import delaunay_ropes, random_packing
 
 NO_ROPES = np.zeros((0, 2), np.int64)
 

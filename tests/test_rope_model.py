@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from asestiff import LBFGS, UniaxialCompression, rope_packing
-from asestiff.build.rope_packing import GROWTH_ENERGY_TOL, PHI_MAX
+from asestiff.structures.rope_packing import GROWTH_ENERGY_TOL, PHI_MAX
 from asestiff.calculators import RopeCalculator
 from asestiff.cell import cell_volume
 
@@ -263,7 +263,7 @@ def test_compiled_and_python_paths_agree():
 
 def test_compiled_path_rebuilds_lists_and_reports_true_energy():
     """Particles move many skins from a random start; the final energy is exact."""
-    from asestiff.build import random_packing
+    from asestiff.structures import random_packing
     atoms = random_packing(2, 200, 0.7, seed=2)
     radii = atoms.arrays["radii"]
     atoms.calc = RopeCalculator(radii, np.zeros((0, 2), np.int64), np.zeros(0))

@@ -12,7 +12,7 @@ from ase.build import bulk
 from ase.neighborlist import neighbor_list
 
 from asestiff import FiberCalculator, fiber_network
-from asestiff.build import packing_network
+from asestiff.structures import packing_network
 from asestiff.protocols import QuasistaticPath
 from asestiff.protocols.shear import ShearModulus, shear_stress, strain_of_cell
 

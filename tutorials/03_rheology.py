@@ -384,7 +384,7 @@ def collapse_report(curves, eps_c, eps_c_ext):
 
 def placement_of(row):
     """How a row's inclusions were placed (rows before the key existed: the 'auto' rule)."""
-    from asestiff.build.inclusions import PHI_RSA
+    from asestiff.structures.inclusions import PHI_RSA
 
     if "placement" in row:
         return row["placement"]

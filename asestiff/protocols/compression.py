@@ -98,7 +98,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..build import rope_packing
+from ..structures import rope_packing
 from ..calculators.base import finite_float, integer_at_least
 from ..calculators.rope import rope_tensions
 from ..trajectory import TrajectoryWriter, trajectory_format

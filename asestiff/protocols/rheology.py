@@ -41,7 +41,7 @@ import warnings
 import numpy as np
 
 from .. import store
-from ..build import fiber_network
+from ..structures import fiber_network
 from ..cell import deformation_gradient
 from ..calculators.base import finite_float, integer_at_least
 from ..defaults import RHEOLOGY_DGAMMA, RHEOLOGY_METHOD

@@ -915,7 +915,7 @@ class PhaseDiagram(_ModelSweep):
     def _check_growth_limit(self):
         """φ0 above what the default task's packings reach fails once, here, not per task."""
         try:
-            from ..build.rope_packing import PHI_MAX
+            from ..structures.rope_packing import PHI_MAX
         except ImportError:  # the task reports it then
             return
         high = [v for v in self.phi0 if v > PHI_MAX[self.dim]]

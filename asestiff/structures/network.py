@@ -4,7 +4,7 @@ A dense soft-sphere packing gives a contact network of mean connectivity
 z0 ≈ 8 (3D); random bond dilution with removal of dangling ends brings it
 down to the target z. The topology helpers here (:func:`dilute`,
 :func:`prune`, :func:`bend_pairs`) are shared with
-:mod:`asestiff.build.inclusions`.
+:mod:`asestiff.structures.inclusions`.
 """
 
 import warnings
@@ -38,7 +38,7 @@ PHI_START = {3: 0.705, 2: 1.03}
 _PHI_C = {3: 0.648, 2: 0.842}
 
 #: Chemical symbol of network nodes, a display symbol
-#: (:data:`asestiff.build.display.FIBER_POINT_SYMBOLS`: ase gui draws H at
+#: (:data:`asestiff.structures.display.FIBER_POINT_SYMBOLS`: ase gui draws H at
 #: radius 0.28, a small dot next to bonds of length ~1); the model ignores it.
 NODE_SYMBOL = FIBER_POINT_SYMBOLS[0]
 
@@ -480,7 +480,7 @@ def packing_network(dim=3, L=15, z=4.0, seed=0, mu=1.0, kappa=1e-4, z0_target=No
         Target connectivity, 2 < z < z0.
     seed : int
         Seeds three independent streams (packing, dilution, inclusions of
-        :func:`~asestiff.build.fiber_network`): the same seed at another z
+        :func:`~asestiff.structures.fiber_network`): the same seed at another z
         is a nested dilution of the same packing.
     mu, kappa : float
         Stretching and bending moduli of the calculator.

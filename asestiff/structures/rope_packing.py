@@ -118,8 +118,8 @@ def rope_packing(dim, n=None, phi0=0.3, seed=0, lambda_c=1.0, mu=1e-5, mu_p=1.0,
         With a :class:`~asestiff.RopeCalculator` attached,
         ``atoms.arrays['radii']``, and ``atoms.info`` holding dim, phi0, seed,
         lambda_c and the growth record (``packing``). The chemical symbols
-        are display symbols (set by :func:`~asestiff.build.random_packing`,
-        :mod:`asestiff.build.display`: Si for radius 1, Ti for 1.4), so that
+        are display symbols (set by :func:`~asestiff.structures.random_packing`,
+        :mod:`asestiff.structures.display`: Si for radius 1, Ti for 1.4), so that
         ``ase gui`` draws true sizes whatever wrote the atoms; the model
         ignores them.
     """

@@ -50,7 +50,7 @@ def random_packing(dim, n, phi, seed, radii=None):
     -------
     ase.Atoms
         With ``atoms.arrays['radii']`` set, display symbols for them
-        (:mod:`asestiff.build.display`) and no calculator. 2D systems
+        (:mod:`asestiff.structures.display`) and no calculator. 2D systems
         follow the conventions of :mod:`asestiff.cell`.
     """
     if int(n) < 1:

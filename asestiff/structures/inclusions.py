@@ -1,6 +1,6 @@
 """Fiber networks with rigid spherical inclusions (the paper's composite).
 
-A packing-derived network (:func:`asestiff.build.packing_network`) is cut
+A packing-derived network (:func:`asestiff.structures.packing_network`) is cut
 by non-overlapping spheres (disks in 2D): the parts of bonds outside every
 inclusion stay, and each end that lies on an inclusion surface becomes an
 *anchor* atom of that inclusion, a freely rotating joint that moves rigidly
@@ -36,7 +36,7 @@ PLACEMENTS = ("auto", "rsa", "growth", "equilibrated")
 #: Hard-sphere Monte Carlo sweeps of ``placement='equilibrated'``.
 MC_SWEEPS = 200
 
-#: Display symbol of anchors and merged nodes (:mod:`asestiff.build.display`):
+#: Display symbol of anchors and merged nodes (:mod:`asestiff.structures.display`):
 #: network nodes are ``'H'``, anchors ``'X'`` (distinct, so that ase gui colours
 #: them apart; both small dots), and each inclusion centre gets the element that
 #: ase gui draws at the inclusion radius (``'Ra'`` for r = 2), so that any
@@ -82,7 +82,7 @@ def place_inclusions(cell, dim, count, radius, rng, placement="auto", phi0=None,
         no overlap; at most ``max_attempts`` trials per sphere). ``'growth'``:
         uniform centres, radii grown from 0 with a relaxation of their
         harmonic repulsion after each step
-        (:func:`asestiff.build.rope_packing.grow_packing`), as the rope
+        (:func:`asestiff.structures.rope_packing.grow_packing`), as the rope
         model's packings: the spheres end touching. ``'equilibrated'``: growth,
         then :func:`hard_sphere_mc` (no touching pairs left; above the RSA limit
         the closest to the paper's random non-intersecting placement).
@@ -464,7 +464,7 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
                   z0_target=None, **network_options):
     """A packing-derived fiber network with rigid inclusions (paper, Methods).
 
-    1. The network: :func:`asestiff.build.packing_network` (dim, L, z, seed).
+    1. The network: :func:`asestiff.structures.packing_network` (dim, L, z, seed).
     2. K = round(φ0 V / v) inclusions of volume v = 4/3 π r³ (area π r²)
        placed without overlap (:func:`place_inclusions`: random sequential
        addition up to φ0 = :data:`PHI_RSA`, radius growth above).
@@ -537,7 +537,7 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
     placement : {'auto', 'rsa', 'growth', 'equilibrated'}
         See :func:`place_inclusions`.
     z0_target, **network_options
-        Passed to :func:`asestiff.build.network.network_arrays`.
+        Passed to :func:`asestiff.structures.network.network_arrays`.
 
     Returns
     -------
@@ -546,7 +546,7 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
         first, then cut anchors), then one centre per inclusion (the element
         ase gui draws at the inclusion radius, ``'Ra'`` for r = 2; centre of
         inclusion k at ``centres[k]``); the symbols are for display only
-        (:mod:`asestiff.build.display`). ``atoms.arrays['body']``
+        (:mod:`asestiff.structures.display`). ``atoms.arrays['body']``
         (int: −1 free node, k for the anchors and centre of inclusion k),
         ``atoms.arrays['radius']`` (inclusion radius at centres, else 0),
         ``atoms.arrays['kind']`` (0 node, 1 merged node, 2 anchor, 3 centre).
@@ -561,7 +561,7 @@ def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, 
     ValueError
         Naming the argument: phi0 outside [0, PHI_MAX], radius ≤ 0 or
         (with inclusions, phi0 > 0) ≥ L/2, min_segment < 0, and the checks of
-        :func:`~asestiff.build.packing_network` (z, L, dim).
+        :func:`~asestiff.structures.packing_network` (z, L, dim).
     """
     L = _check_common(dim, L)
     if not isinstance(attached, (bool, np.bool_)):
