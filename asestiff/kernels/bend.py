@@ -314,6 +314,19 @@ def _segments(x_nc, c, a, b, offa, offb, u, v):
 
 
 @njit(cache=True)
+def _dots(u, v):
+    """u·u, v·v, u·v of the two segments of a bend."""
+    uu = 0.0
+    vv = 0.0
+    uv = 0.0
+    for k in range(u.shape[0]):
+        uu += u[k] * u[k]
+        vv += v[k] * v[k]
+        uv += u[k] * v[k]
+    return uu, vv, uv
+
+
+@njit(cache=True)
 def _local_hessian(u, v, theta0, kb, m, gauss_newton=False):
     """∂²E/∂(u, v)² of one bend into ``m`` (2 dim, 2 dim); returns False if undefined.
 
@@ -325,13 +338,7 @@ def _local_hessian(u, v, theta0, kb, m, gauss_newton=False):
     """
     dim = u.shape[0]
     m[:, :] = 0.0
-    uu = 0.0
-    vv = 0.0
-    uv = 0.0
-    for k in range(dim):
-        uu += u[k] * u[k]
-        vv += v[k] * v[k]
-        uv += u[k] * v[k]
+    uu, vv, uv = _dots(u, v)
     if uu == 0.0 or vv == 0.0:
         return False
     a = np.sqrt(uu)
@@ -440,13 +447,7 @@ def bend_terms_hessian(x_nc, c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t, ps
 def _bend_gradient(u, v, gu, gv):
     """∇θ with respect to u and v into ``gu``, ``gv``; False where θ's plane is undefined."""
     dim = u.shape[0]
-    uu = 0.0
-    vv = 0.0
-    uv = 0.0
-    for k in range(dim):
-        uu += u[k] * u[k]
-        vv += v[k] * v[k]
-        uv += u[k] * v[k]
+    uu, vv, uv = _dots(u, v)
     if uu == 0.0 or vv == 0.0:
         return False
     if dim == 3:

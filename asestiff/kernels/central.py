@@ -206,6 +206,21 @@ def _active_vector(x_nc, i, j, off_c, thr, mode, d):
 
 
 @njit(cache=True)
+def _stiffness_block(d, r2, thr, k, psd, blk):
+    """K = φ'' n nᵀ + (φ'/ℓ)(I − n nᵀ) of one active term (d = x_j − x_i + off, r2 = |d|²)
+    into ``blk`` (dim, dim); ``psd`` drops a negative geometric term φ'/ℓ < 0."""
+    ell = np.sqrt(r2)
+    tangential = k * (ell - thr) / ell
+    if psd and tangential < 0.0:
+        tangential = 0.0
+    dim = d.shape[0]
+    for c in range(dim):
+        for e in range(dim):
+            nn = d[c] * d[e] / r2
+            blk[c, e] = k * nn + tangential * ((1.0 if c == e else 0.0) - nn)
+
+
+@njit(cache=True)
 def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd):
     """COO entries of the exact Hessian of one list of central terms.
 
@@ -235,15 +250,7 @@ def pair_terms_hessian(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd):
         r2 = _active_vector(x_nc, i, j, off_pc[a], thr, mode, d)
         if r2 <= 0.0:
             continue
-        ell = np.sqrt(r2)
-        k = k_p[a]
-        tangential = k * (ell - thr) / ell
-        if psd and tangential < 0.0:
-            tangential = 0.0
-        for c in range(dim):
-            for e in range(dim):
-                nn = d[c] * d[e] / r2
-                blk[c, e] = k * nn + tangential * ((1.0 if c == e else 0.0) - nn)
+        _stiffness_block(d, r2, thr, k_p[a], psd, blk)
         for c in range(dim):
             for e in range(dim):
                 v = blk[c, e]
@@ -274,6 +281,7 @@ def pair_terms_hessian_blocks(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd, blo
     """
     dim = x_nc.shape[1]
     d = np.empty(dim)
+    blk = np.empty((dim, dim))
     for a in range(i_p.shape[0]):
         i = i_p[a]
         j = j_p[a]
@@ -281,17 +289,11 @@ def pair_terms_hessian_blocks(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd, blo
         r2 = _active_vector(x_nc, i, j, off_pc[a], thr, mode, d)
         if r2 <= 0.0:
             continue
-        ell = np.sqrt(r2)
-        k = k_p[a]
-        tangential = k * (ell - thr) / ell
-        if psd and tangential < 0.0:
-            tangential = 0.0
+        _stiffness_block(d, r2, thr, k_p[a], psd, blk)
         for c in range(dim):
             for e in range(dim):
-                nn = d[c] * d[e] / r2
-                v = k * nn + tangential * ((1.0 if c == e else 0.0) - nn)
-                blocks_ndd[i, c, e] += v
-                blocks_ndd[j, c, e] += v
+                blocks_ndd[i, c, e] += blk[c, e]
+                blocks_ndd[j, c, e] += blk[c, e]
 
 
 @njit(cache=True)
