@@ -12,6 +12,7 @@ stops on relative energy changes that are pure round-off here.
 """
 
 import numbers
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -505,9 +506,11 @@ class LBFGS:
             raise ValueError(f"maxstep must be > 0, got {maxstep}")
         self.maxstep = float(maxstep)
         self.memory = LBFGSMemory(memory)
-        if precon == "hessian" and not self._obj.has_hessian:
-            raise ValueError("precon='hessian' needs an asestiff calculator on plain Atoms")
-        self.precon = precon if self._obj.has_hessian else None
+        if precon is not None and not self._obj.has_hessian:
+            raise ValueError(f"precon={precon!r} needs an asestiff calculator on plain Atoms "
+                             f"(no constraints) or on a RigidBodyFilter's atoms; "
+                             f"{type(atoms).__name__} offers no Hessian")
+        self.precon = precon
         self.precon_shift = float(precon_shift)
         self.precon_refresh = int(precon_refresh)
         self.precon_max_age = np.inf if precon_max_age is None else int(precon_max_age)
@@ -533,13 +536,27 @@ class LBFGS:
         self._nfact = 0
         self.nsteps = 0
         self.result = None
+        self._owned = []  # files this optimizer opened: close() closes them, as ASE's does
         self._logfile = self._open_log(logfile)
         self._trajectory = None
         if trajectory is not None:
             self._trajectory = self._open_trajectory(trajectory)
+            if isinstance(trajectory, (str, os.PathLike)):
+                self._owned.append(self._trajectory)
             self.attach(self._trajectory.write, 1, self._trajectory_atoms())
 
     # -- ASE-style driver -----------------------------------------------------------
+
+    def close(self):
+        """Close the log and trajectory files this optimizer opened (not those passed open)."""
+        while self._owned:
+            self._owned.pop().close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
     def _open_log(self, logfile):
         if logfile is None:
@@ -548,14 +565,16 @@ class LBFGS:
             return sys.stdout
         if hasattr(logfile, "write"):
             return logfile
-        return open(logfile, "a")
+        f = open(logfile, "a")
+        self._owned.append(f)
+        return f
 
     def _trajectory_atoms(self):
         atoms = self.atoms
         return getattr(atoms, "atoms", atoms)  # a filter writes its Atoms
 
     def _open_trajectory(self, trajectory):
-        if isinstance(trajectory, str):
+        if isinstance(trajectory, (str, os.PathLike)):
             from ase.io import Trajectory
 
             return Trajectory(trajectory, "w")
@@ -611,10 +630,11 @@ class LBFGS:
         return converged
 
     def _compiled_path_ok(self):
-        """The compiled loop serves plain runs: no observers, log, or preconditioner."""
+        """The compiled loop serves every run on an asestiff objective without a factorised
+        preconditioner; observers, log and trajectory are served at its status returns."""
         obj = self._obj
-        return (isinstance(obj, (_ArrayObjective, _RigidArrayObjective)) and not self.observers
-                and self._logfile is None and self.precon in (None, "block")
+        return (isinstance(obj, (_ArrayObjective, _RigidArrayObjective))
+                and not getattr(self, "_python_loop", False) and self.precon in (None, "block")
                 and obj.calc.verlet.default_skin > 0)
 
     def _run_compiled(self, fmax, steps, energy_target, stop, check_every=10):
@@ -663,6 +683,15 @@ class LBFGS:
         last_build = 0
         message = ""
         status = None
+        # Observers and the log see every iteration: the kernel then returns after each
+        # one (CHECK), and stop() keeps its own stride.
+        observing = bool(self.observers) or self._logfile is not None
+        every = 1 if observing else (check_every if stop is not None else 0)
+        base = self.nsteps
+        seen = -1
+        if observing:
+            self._observe_compiled(x, xa, e, float(out[1]), 0, base)
+            seen = 0
         if out[1] <= fmax or e <= target:
             status = _relax.CONVERGED if out[1] <= fmax else _relax.TARGET
         while status is None:
@@ -673,9 +702,12 @@ class LBFGS:
                 x, g, e, dim, rigid, *terms, xa, head, lipschitz, s_kn, y_kn, rho_k, alpha_k,
                 ring, verlet.x_ref.ravel(), 0.5 * verlet.skin,
                 float(fmax),
-                target, self.maxstep, int(steps), check_every if stop is not None else 0,
+                target, self.maxstep, int(steps), every,
                 self.c1, self.c2, self.max_linesearch, out, counters, *h0, refresh)
             e = float(out[0])
+            if observing and counters[0] > seen and status != _relax.REBUILD:
+                seen = int(counters[0])
+                self._observe_compiled(x, xa, e, float(out[1]), seen, base)
             if refresh and counters[0] - last_refresh >= refresh and status in (
                     _relax.REFRESH, _relax.CHECK, _relax.REBUILD):
                 h0 = self._block_inverse(x)
@@ -690,7 +722,8 @@ class LBFGS:
                 # point evaluated lies within half a skin of their reference).
                 status = None
             elif status == _relax.CHECK:
-                message = stop(e, g, x) or ""
+                due = stop is not None and counters[0] % check_every == 0
+                message = (stop(e, g, x) or "") if due else ""
                 status = "stop" if message else None
         nit = int(counters[0])
         nfev += int(counters[1])
@@ -706,7 +739,7 @@ class LBFGS:
             message = "line search failed three times in a row"
         elif status == _relax.NONFINITE:
             message = "energy became non-finite"
-        self.nsteps += nit
+        self.nsteps = base + nit
         final = calc.evaluate(xa_nc, cell, forces=True)
         nfev += 1
         obj.compiled_finish(x, xa, final)
@@ -715,6 +748,22 @@ class LBFGS:
                                      n_factorizations=self._nfact,
                                      seconds=time.perf_counter() - start)
         return bool(converged)
+
+    def _observe_compiled(self, x, xa, energy, fmax, nit, base):
+        """Log and call the due observers at the compiled loop's current point (iteration
+        ``nit`` of this run), the atoms and calculator results synchronised first."""
+        self.nsteps = base + nit
+        self._log(energy, fmax)
+        if any(self.nsteps % obs[1] == 0 for obs in self.observers):
+            obj = self._obj
+            # Pinned lists: neither this evaluation nor an observer that asks the atoms
+            # for results may rebuild them under the loop (see VerletList.pinned).
+            with obj.calc.verlet.pinned():
+                out = obj.calc.evaluate(xa.reshape(obj.n, obj.dim), obj.cell, forces=True)
+                obj.compiled_finish(x, xa, out)
+                for function, interval, args, kwargs in self.observers:
+                    if self.nsteps % interval == 0:
+                        function(*args, **kwargs)
 
     def irun(self, fmax=0.05, steps=100_000, energy_target=None, stop=None, stop_every=10):
         """Generator form of :meth:`run`; yields the convergence flag each iteration."""

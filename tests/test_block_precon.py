@@ -129,7 +129,7 @@ def test_compiled_and_python_block_stages_agree(dim):
     twin.restore(state)
     fast = path.optimizer(precon="block", memory=20)
     slow = twin.optimizer(precon="block", memory=20)
-    slow.attach(lambda: None)  # an observer forces the Python loop
+    slow._python_loop = True  # the Python loop, for the comparison
     assert fast._compiled_path_ok() and not slow._compiled_path_ok()
     assert fast.run(fmax=1e-10, steps=50000) and slow.run(fmax=1e-10, steps=50000)
     rf, rs = fast.result, slow.result

@@ -282,3 +282,66 @@ def test_lbfgs_takes_ase_cell_filters(dim, filter_name):
 def test_lbfgs_refuses_what_it_cannot_drive():
     with pytest.raises(TypeError, match="Optimizable"):
         LBFGS(object())
+
+
+def test_observers_log_and_trajectory_stay_on_the_compiled_loop(tmp_path, dim):
+    """Side options do not switch algorithms: with a log, a trajectory and an observer the
+    run is the compiled loop's, with the same iterates as a plain run."""
+    atoms = _packing(dim, 50, 0.8, seed=7)
+    twin = atoms.copy()
+    twin.calc = atoms.calc.copy()
+    plain = LBFGS(twin)
+    assert plain.run(fmax=1e-9, steps=5000)
+    seen = []
+    with LBFGS(atoms, logfile=str(tmp_path / "log"), trajectory=str(tmp_path / "t.traj")) as opt:
+        opt.attach(lambda: seen.append(atoms.get_potential_energy()))
+        assert opt._compiled_path_ok()
+        assert opt.run(fmax=1e-9, steps=5000)
+    assert opt.result.nit == plain.result.nit and opt.result.energy == plain.result.energy
+    np.testing.assert_array_equal(atoms.positions, twin.positions)
+    assert len(seen) == opt.result.nit + 1 and seen[-1] == opt.result.energy
+
+
+def test_close_closes_the_files_it_opened_and_no_others(tmp_path):
+    atoms = _packing(2, 30, 0.8, seed=9)
+    given = open(tmp_path / "given.log", "w")
+    opt = LBFGS(atoms, logfile=given, trajectory=str(tmp_path / "t.traj"))
+    opt.run(fmax=1e-6, steps=200)
+    handle = opt._trajectory.backend.fd  # the file under ASE's trajectory writer
+    assert not handle.closed
+    opt.close()
+    assert handle.closed  # opened from a path: the optimizer's to close
+    assert not given.closed  # passed open: the caller's to close
+    given.close()
+    with LBFGS(atoms, logfile=str(tmp_path / "own.log")) as opt2:
+        opt2.run(fmax=1e-6, steps=200)
+        log = opt2._logfile
+        assert not log.closed
+    assert log.closed
+
+
+@pytest.mark.parametrize("precon", ["exact", "hessian", "block"])
+def test_a_preconditioner_without_a_hessian_is_refused(precon):
+    """precon on an object that offers no Hessian (here a constrained system, which runs
+    through ASE's interface) fails loudly instead of being dropped."""
+    from ase.constraints import FixAtoms
+
+    atoms = _packing(2, 30, 0.8, seed=9)
+    atoms.set_constraint(FixAtoms(indices=[0]))
+    with pytest.raises(ValueError, match="precon"):
+        LBFGS(atoms, precon=precon)
+
+
+def test_pinned_lists_are_kept_wherever_the_caller_evaluates():
+    """VerletList.pinned(): ensure() keeps the current lists inside the block (the caller
+    vouches for them), and rebuilds as usual after it."""
+    atoms = _packing(2, 30, 0.8, seed=9)
+    calc, v = atoms.calc, atoms.calc.verlet
+    x = np.ascontiguousarray(atoms.positions[:, :2])
+    cell = atoms.cell.array
+    terms = v.ensure(x, cell)
+    far = x + v.skin  # every particle beyond half a skin: the lists are not exact here
+    builds = v.n_builds
+    with v.pinned():
+        assert v.ensure(far, cell) is terms and v.n_builds == builds
+    assert v.ensure(far, cell) is not terms and v.n_builds == builds + 1

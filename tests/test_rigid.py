@@ -319,7 +319,7 @@ def _relaxed(dim, optimizer, fmax=RELAX_FMAX):
     if optimizer in ("asestiff", "asestiff-python"):
         opt = LBFGS(filt)
         if optimizer == "asestiff-python":
-            opt.attach(lambda: None)  # an observer keeps the run on the Python loop
+            opt._python_loop = True  # the Python loop, for the comparison
         ok = opt.run(fmax=fmax, steps=5000)
     else:
         opt = optimizer(filt, logfile=None)

@@ -248,7 +248,7 @@ def test_compiled_and_python_paths_agree():
     fast = LBFGS(atoms)
     assert fast._compiled_path_ok()
     slow = LBFGS(twin)
-    slow.attach(lambda: None)  # an observer forces the Python loop
+    slow._python_loop = True  # the Python loop, for the comparison
     assert not slow._compiled_path_ok()
     assert fast.run(fmax=1e-11) and slow.run(fmax=1e-11)
     e_fast, e_slow = atoms.get_potential_energy(), twin.get_potential_energy()
@@ -301,7 +301,7 @@ def test_stop_every_is_the_same_on_both_paths(stop_every):
         apply_strain(atoms, -0.15)
         opt = LBFGS(atoms)
         if path == "python":
-            opt.attach(lambda: None)
+            opt._python_loop = True  # the Python loop, for the comparison
         calls = []
 
         def stop(energy, gradient, x, calls=calls, opt=opt):

@@ -79,6 +79,8 @@ before flipping its rows (the shear itself moves particles by up to a row).
 ``bond_shifts`` return shifts in the rows of the current cell.
 """
 
+from contextlib import contextmanager
+
 import numpy as np
 import scipy.sparse as sp
 from ase.calculators.calculator import Calculator, all_changes
@@ -334,6 +336,7 @@ class VerletList:
 
     def invalidate(self):
         """Forget the lists (after a topology or parameter change)."""
+        self._pinned = False
         self.terms = None
         self.x_ref = None
         self.cell = None
@@ -358,10 +361,24 @@ class VerletList:
         return skin
 
     def ensure(self, x_nc, cell):
-        """The lists for ``x_nc`` in ``cell``, rebuilt only if needed."""
-        if not self.valid(x_nc, cell):
+        """The lists for ``x_nc`` in ``cell``, rebuilt only if needed (never while
+        :meth:`pinned`)."""
+        if not self._pinned and not self.valid(x_nc, cell):
             self.rebuild(x_nc, cell)
         return self.terms
+
+    @contextmanager
+    def pinned(self):
+        """Within this block :meth:`ensure` keeps the current lists. For a caller that
+        knows them exact at the point it evaluates: the compiled loop's points lie within
+        ``skin / 2`` of :attr:`x_ref`, up to the round-off by which a step capped at
+        exactly ``skin / 2`` can exceed it, and an observer's evaluation there must not
+        rebuild the lists under the loop (another skin: another path)."""
+        self._pinned, before = True, self._pinned
+        try:
+            yield self
+        finally:
+            self._pinned = before
 
     def rebuild(self, x_nc, cell, skin=None):
         """Build the lists at ``x_nc`` (with ``skin``, default :meth:`skin_for` the cell)."""
