@@ -1,7 +1,7 @@
 r"""Analysis of stored results: G(ε) curves, critical strains, the rope-model collapse.
 
-The composite's rows (:data:`asestiff.store.FIBER_SCHEMA`, one per strain
-branch) are joined into curves by :func:`rheology_curves`; the paper's
+The composite's rheology rows (its task spec
+:data:`asestiff.protocols.rheology.FIBER_RHEOLOGY`, one row per strain branch) are joined into curves by :func:`rheology_curves`; the paper's
 derived quantities are computed from them:
 
 - :func:`critical_extension_strain`: ε_c,ext of a curve under extension, both
@@ -29,7 +29,10 @@ __all__ = ["rheology_curves", "critical_extension_strain", "softening_minimum",
            "rope_critical_strain", "collapse_spread", "protocol_of", "CURVE_KEYS"]
 
 #: The parameters that identify one composite sample (its curve joins the rows of
-#: its branches).
+#: its branches): the rheology task's parameters (``FIBER_RHEOLOGY.names``) without
+#: ``branch``, with ``protocol`` and ``version``. Written out, not read from the spec:
+#: this module imports nothing of ours (benchmarks/import_graph.py's layers);
+#: tests/test_task_specs.py checks that the two agree.
 CURVE_KEYS = ("dim", "L", "z", "phi0", "kappa", "attached", "seed", "protocol", "version")
 
 
@@ -74,7 +77,9 @@ def rheology_curves(rows, merge=BRANCH_KEYS, versions="latest", unconverged="mas
     Parameters
     ----------
     rows : list of dict
-        Rows of :func:`asestiff.store.read_rows`; rows of other models are skipped.
+        Rows of :func:`asestiff.store.read_rows`; rows of other models, and rows of
+        another protocol of the composite (those with a ``protocol_name``: the
+        rheology task's rows have none, its protocol is implied), are skipped.
     merge : sequence of str
         Protocol keys that do not separate curves: rows whose protocols differ only
         in them are joined into one curve. Default :data:`BRANCH_KEYS`: a
@@ -114,7 +119,8 @@ def rheology_curves(rows, merge=BRANCH_KEYS, versions="latest", unconverged="mas
         raise ValueError(f"unconverged must be 'mask' or 'keep', got {unconverged!r}")
     groups = defaultdict(list)
     for row in rows:
-        if row.get("model") != "fiber" or "data" not in row:
+        if (row.get("model") != "fiber" or row.get("protocol_name") is not None
+                or "data" not in row):
             continue
         key = tuple(_minor(row.get(k)) if k == "version"
                     else _protocol_key(row.get(k), merge) if k == "protocol" else row.get(k)
@@ -379,7 +385,9 @@ def rope_critical_strain(rows, phi0, lambda_c, dim=3, n=None, versions="latest")
         raise ValueError(f"versions must be 'latest' or 'all', got {versions!r}")
     chosen = []
     for row in rows:
-        if row.get("model", "rope") != "rope" or row.get("dim") != dim:
+        # rope rows of the compression task (no protocol_name: its protocol is implied)
+        if (row.get("model", "rope") != "rope" or row.get("protocol_name") is not None
+                or row.get("dim") != dim):
             continue
         if n is not None and row.get("n") != n:
             continue

@@ -652,19 +652,20 @@ def _one_version(rows, what=""):
 
 
 def _rope_rows(rows):
-    # Rope-model rows: rows of another model, or of another program, lack the rope
-    # parameters (rows of asestiff <= 0.3 have no 'model' key).
-    from .store import PARAMETER_KEYS
+    # Rope-model rows of the compression task (its spec's parameters, read from
+    # run_sample): rows of another model, protocol or program fail the spec's match or
+    # lack numeric parameters (rows of asestiff <= 0.3 have no 'model' key: rope rows).
+    from .protocols.compression import ROPE_COMPRESSION as spec
 
-    return [r for r in rows if r.get("model", "rope") == "rope" and "task" in r
-            and all(isinstance(r.get(k), (int, float)) for k in PARAMETER_KEYS)]
+    return [r for r in rows if spec.matches(r)
+            and all(isinstance(r.get(k), (int, float)) for k in spec.names)]
 
 
 def _fiber_rows(rows):
-    from .store import FIBER_SCHEMA
+    # The composite's rheology rows (not those of another fiber protocol).
+    from .protocols.rheology import FIBER_RHEOLOGY as spec
 
-    return [r for r in rows if r.get("model") == "fiber" and "task" in r
-            and "steps" in r.get("data", {}) and all(k in r for k in FIBER_SCHEMA.names)]
+    return [r for r in rows if spec.matches(r) and "steps" in r.get("data", {})]
 
 
 def _measured_eps_c_ext(curves):
@@ -1040,21 +1041,22 @@ def _rope(args):
         print(f"trajectory: {args.trajectory} (view with: {viewer})")
     code = 0 if kvp["converged"] else 1
     if db is not None:
+        from .protocols.compression import ROPE_COMPRESSION as spec
 
-        params = dict(dim=args.dim, n=args.n, phi0=args.phi0, lambda_c=args.lambda_c,
-                      seed=args.seed, protocol=protocol)
+        params = spec.params(dim=args.dim, n=args.n, phi0=args.phi0, lambda_c=args.lambda_c,
+                             seed=args.seed, protocol=protocol)
         try:
-            row = store.write_result(db, result, params)
+            row = store.write_result(db, result, params, schema=spec.schema)
         except store.StoreIOError as exc:    # one line, naming no password
             fallback = store.fallback_path(args.db)
-            store.write_fallback(fallback, result, params)
+            store.write_fallback(fallback, result, params, schema=spec.schema)
             print(f"asestiff rope: error: {exc}; the result is in {fallback} (the next "
                   f"phase-diagram sweep on {store.display_url(args.db)} puts it in; or: ase db "
                   f"{fallback} --insert-into {store.display_url(args.db)})", file=sys.stderr)
             return 1
         if row is None:
             print(f"this task is already stored in {store.display_url(args.db)} (same parameters, protocol and "
-                  f"asestiff {store.ROPE_SCHEMA.code_version()}); not written again")
+                  f"asestiff {spec.schema.code_version()}); not written again")
         else:
             print(f"row {row} written to {store.display_url(args.db)}")
     return code

@@ -24,25 +24,28 @@ backend.
 
 Task schemas
 ------------
-A *task* is one sample of one model at one parameter point, run with one set of
-protocol keyword arguments. Which parameters define a task, and their types, is
-the model's :class:`TaskSchema`; the store and the sweep runner
+A *task* is one sample of one model at one parameter point, run by one protocol
+with one set of protocol keyword arguments. Which parameters define a task, and
+their types, is a :class:`TaskSchema`; the store and the sweep runner
 (:class:`asestiff.protocols.sweep.SweepRunner`) know nothing else about a model.
-The rope model's schema is :data:`ROPE_SCHEMA`::
-
-    TaskSchema("rope", [("dim", int), ("n", int), ("phi0", float),
-                        ("lambda_c", float), ("seed", int)], key_includes_model=False)
-
-and a second model declares its own, e.g. the fiber composite's
-``TaskSchema("fiber", [("dim", int), ("L", int), ("z", float), ("phi0", float),
-("kappa", float), ("seed", int)])``. Every function below that needs the
-parameters takes ``schema=`` (default :data:`ROPE_SCHEMA`). A task's ``params``
-dict holds exactly the schema's parameters plus, optionally, ``protocol`` (a dict
-of the task function's further keyword arguments; missing or None means ``{}``).
-The task key hashes the typed parameters, the protocol, the code's minor version
-and the model name; the rope schema leaves the model name out
-(``key_includes_model=False``), so its keys are those that asestiff ≤ 0.3 wrote
-and old databases still resume. One database may hold rows of several models.
+The store declares no schema itself: each (model, protocol) declares its task
+beside its protocol (:class:`asestiff.protocols.tasks.TaskSpec`, whose
+``schema`` is a :class:`TaskSchema`) and registers it
+(:func:`asestiff.protocols.tasks.register`), which also hands the store its
+*default schema* (:func:`set_default_schema`, the rope model's compression task,
+for the callers that predate schemas) and the compatibility names
+``asestiff.store.ROPE_SCHEMA``, ``FIBER_SCHEMA`` and ``PARAMETER_KEYS`` (the
+default schema's parameter names), registered through :func:`register_schema`.
+Every function below that needs the parameters takes ``schema=`` (default the
+default schema). A task's ``params`` dict holds exactly the schema's parameters
+plus, optionally, ``protocol`` (a dict of the task function's further keyword
+arguments; missing or None means ``{}``). The task key hashes the typed
+parameters, the protocol, the code's minor version, the model name (unless
+``key_includes_model=False``: the rope model's keys predate it) and the protocol
+name (``protocol_name``; None for a model's first protocol, the rope model's
+compression and the composite's rheology, whose keys predate protocol names: it
+is implied there, so their keys are those written before). One database may hold
+rows of several models and protocols.
 
 Schema of a row
 ---------------
@@ -58,6 +61,9 @@ key-value pairs (str, int, float or bool only; ase.db rejects anything else)
     ``model``
         the schema's model name (``'rope'``); rows of asestiff ≤ 0.3 lack it and
         are rope rows.
+    ``protocol_name``
+        the schema's protocol name, only where it has one (a model's later
+        protocols; the first one's rows lack it, their protocol is implied).
     ``protocol``
         the protocol keyword arguments of the task as canonical JSON (sorted
         keys, floats written with ``repr``), e.g. ``'{"d_eps":-0.01}'``; ``'{}'``
@@ -143,11 +149,8 @@ from . import _version
 __all__ = [
     "BACKENDS",
     "Backend",
-    "FIBER_SCHEMA",
-    "PARAMETER_KEYS",
     "PostgreSQLBackend",
     "RESERVED_KEYS",
-    "ROPE_SCHEMA",
     "SQLiteBackend",
     "StoreError",
     "StoreIOError",
@@ -157,6 +160,7 @@ __all__ = [
     "canonical_json",
     "check_store",
     "code_version",
+    "default_schema",
     "display_url",
     "done_keys",
     "fallback_path",
@@ -165,6 +169,8 @@ __all__ = [
     "open_store",
     "read_atoms",
     "read_rows",
+    "register_schema",
+    "set_default_schema",
     "stored_versions",
     "summary",
     "task_key",
@@ -176,11 +182,12 @@ __all__ = [
 #: Keys a result may not use: ase.db's reserved names, plus the names that a
 #: selection maps to system columns (``db.select(volume=...)`` compares the
 #: cell volume, not a key-value pair), plus the ones this module writes itself
-#: (``task``, ``protocol``, ``version``, ``model`` are set by :func:`write_result`).
+#: (``task``, ``protocol``, ``version``, ``model``, ``protocol_name`` are set by
+#: :func:`write_result`).
 RESERVED_KEYS = frozenset(_ase_reserved_keys) | {"volume", "mass", "charge"}
 
 #: Key-value pairs that the store writes itself.
-_OWN_KEYS = frozenset({"task", "protocol", "version", "model"})
+_OWN_KEYS = frozenset({"task", "protocol", "version", "model", "protocol_name"})
 
 #: Per-atom arrays that an ase.db row keeps by itself; any other entry of
 #: ``atoms.arrays`` goes to ``data['atoms_arrays']``.
@@ -277,10 +284,17 @@ class TaskSchema:
     parameters : sequence of (str, type)
         Parameter names in order, each with ``int``, ``float``, ``str`` or
         ``bool``. Names follow the key rules of the module docstring and may not
-        be ``protocol``, ``task``, ``version``, ``model`` or ``code``.
+        be ``protocol``, ``task``, ``version``, ``model``, ``protocol_name`` or
+        ``code``.
     key_includes_model : bool
         Hash the model name into the task key (default). False only for the rope
         model, whose keys predate schemas and must not change.
+    protocol_name : str, optional
+        The protocol whose task this is (an identifier), hashed into the task key
+        and written to every row as ``protocol_name``. None (default): the model's
+        first protocol, implied (its keys predate protocol names and must not
+        change); a model's second protocol names itself, so that its tasks and
+        rows never mix with the first one's.
     code : str, optional
         The code version this model's results depend on, ``'major.minor'``:
         the asestiff minor version in which they last changed. Default None:
@@ -299,12 +313,17 @@ class TaskSchema:
     True
     """
 
-    def __init__(self, model, parameters, *, key_includes_model=True, code=None):
+    def __init__(self, model, parameters, *, key_includes_model=True, code=None,
+                 protocol_name=None):
         if code is not None and not (isinstance(code, str)
                                      and re.fullmatch(r"\d+\.\d+", code)):
             raise ValueError(f"code must be None or a 'major.minor' version, got {code!r}")
         if not isinstance(model, str) or not model.isidentifier():
             raise ValueError(f"model must be an identifier, got {model!r}")
+        if protocol_name is not None and not (isinstance(protocol_name, str)
+                                              and protocol_name.isidentifier()):
+            raise ValueError(f"protocol_name must be None or an identifier, got "
+                             f"{protocol_name!r}")
         params = tuple(parameters)
         if not params:
             raise ValueError("parameters must name at least one parameter")
@@ -327,22 +346,26 @@ class TaskSchema:
         self.names = tuple(names)
         self.key_includes_model = bool(key_includes_model)
         self.code = code
+        self.protocol_name = protocol_name
 
     def __repr__(self):
         params = ", ".join(f"({n!r}, {k.__name__})" for n, k in self.parameters)
         extra = "" if self.key_includes_model else ", key_includes_model=False"
         if self.code is not None:
             extra += f", code={self.code!r}"
+        if self.protocol_name is not None:
+            extra += f", protocol_name={self.protocol_name!r}"
         return f"TaskSchema({self.model!r}, [{params}]{extra})"
 
     def __eq__(self, other):
         return (isinstance(other, TaskSchema) and self.model == other.model
                 and self.parameters == other.parameters
                 and self.key_includes_model == other.key_includes_model
-                and self.code == other.code)
+                and self.code == other.code and self.protocol_name == other.protocol_name)
 
     def __hash__(self):
-        return hash((self.model, self.parameters, self.key_includes_model, self.code))
+        return hash((self.model, self.parameters, self.key_includes_model, self.code,
+                     self.protocol_name))
 
     def code_version(self):
         """The code part of this model's task keys: ``code``, else :func:`code_version`."""
@@ -418,31 +441,59 @@ class TaskSchema:
         return text
 
 
-#: The rope model's task: a packing of ``n`` particles in ``dim`` dimensions at
-#: initial fraction ``phi0`` with rope slack ``lambda_c``, seed ``seed``.
-#: Its code is pinned at 0.6: asestiff 0.7 changed the composite's results only (which
-#: linear-response moduli are flagged). Bump the pin with any change to the rope
-#: model's results.
-ROPE_SCHEMA = TaskSchema("rope", [("dim", int), ("n", int), ("phi0", float),
-                                  ("lambda_c", float), ("seed", int)],
-                         key_includes_model=False, code="0.6")
+# -- the default schema and the compatibility names ----------------------------------
 
-#: The parameters that, with the protocol dict, define one rope-model task.
-PARAMETER_KEYS = ROPE_SCHEMA.names
+#: The schema of ``schema=None`` (:func:`set_default_schema`), and the names that
+#: :func:`register_schema` gave schemas as attributes of this module.
+_DEFAULT_SCHEMA = None
+_SCHEMA_NAMES = {}
 
-#: The fiber composite's rheology task (:func:`asestiff.protocols.rheology.run_rheology`):
-#: a ``dim``-dimensional network of L^dim nodes diluted to ``z``, bending ``kappa``,
-#: inclusions at ``phi0`` (attached by free joints or not), one strain ``branch``
-#: (``'compression'``, ``'extension'`` or ``'both'``), seed ``seed``. Its code is pinned
-#: at 0.7: asestiff 0.6 changed the rope model's protocol only, 0.7 which linear-response
-#: moduli are flagged as not converged (marginal negative curvatures are not an
-#: instability). 0.8 keeps it: its preconditioner (METIS ordering, single precision)
-#: moves the relaxations' round-off only, like another CPU, and the paired statistics of
-#: ``benchmarks/basin_statistics.py`` pass (README, "Basin policy"). Bump the pin with any
-#: other change to the composite's results (builders, calculator, optimizer, Rheology).
-FIBER_SCHEMA = TaskSchema("fiber", [("dim", int), ("L", int), ("z", float), ("phi0", float),
-                                    ("kappa", float), ("attached", bool), ("branch", str),
-                                    ("seed", int)], code="0.7")
+
+def set_default_schema(schema):
+    """Make ``schema`` (a :class:`TaskSchema`) the one of every ``schema=None`` below.
+
+    The protocols set it when they register their tasks
+    (:func:`asestiff.protocols.tasks.register`): the rope model's compression task,
+    whose callers predate schemas. The store itself names no model.
+    """
+    global _DEFAULT_SCHEMA
+    if not isinstance(schema, TaskSchema):
+        raise ValueError(f"schema must be a TaskSchema, got {schema!r}")
+    _DEFAULT_SCHEMA = schema
+
+
+def default_schema():
+    """The schema of ``schema=None`` (:func:`set_default_schema`); ``ValueError`` if none."""
+    if _DEFAULT_SCHEMA is None:
+        raise ValueError("no default task schema is registered (import asestiff.protocols, "
+                         "or pass schema=)")
+    return _DEFAULT_SCHEMA
+
+
+def _schema(schema):
+    return default_schema() if schema is None else schema
+
+
+def register_schema(name, schema):
+    """Make ``schema`` readable as ``asestiff.store.<name>`` (compatibility names such as
+    ``ROPE_SCHEMA``, registered by the protocols that declare the schemas)."""
+    if not (isinstance(name, str) and name.isidentifier() and name.isupper()):
+        raise ValueError(f"name must be an upper-case identifier, got {name!r}")
+    if not isinstance(schema, TaskSchema):
+        raise ValueError(f"schema must be a TaskSchema, got {schema!r}")
+    if name in globals():
+        raise ValueError(f"asestiff.store.{name} exists already")
+    _SCHEMA_NAMES[name] = schema
+
+
+def __getattr__(name):
+    # The compatibility names: registered schemas, and PARAMETER_KEYS, the default
+    # schema's parameter names (the rope model's, as before schemas).
+    if name in _SCHEMA_NAMES:
+        return _SCHEMA_NAMES[name]
+    if name == "PARAMETER_KEYS" and _DEFAULT_SCHEMA is not None:
+        return _DEFAULT_SCHEMA.names
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # -- backends ---------------------------------------------------------------------------
@@ -1033,7 +1084,7 @@ def task_key(params, code=_CURRENT, *, schema=None):
     Parameters
     ----------
     params : dict
-        The schema's parameters (rope model: ``dim, n, phi0, lambda_c, seed``)
+        The schema's parameters (e.g. ``dim, n, phi0, lambda_c, seed``)
         and optionally ``protocol`` (a dict of the protocol's keyword
         arguments; missing or None means ``{}``). Other keys are an error, so
         that results never leak into the key.
@@ -1044,21 +1095,22 @@ def task_key(params, code=_CURRENT, *, schema=None):
         without it, as written by asestiff ≤ 0.2 (those rows are kept but not
         resumed by later versions: their algorithms differ).
     schema : TaskSchema, optional
-        The model's task schema; default :data:`ROPE_SCHEMA`.
+        The task's schema; default :func:`default_schema` (the rope model's
+        compression task).
 
     Returns
     -------
     str
         The first 16 hex digits of the SHA-1 of :func:`canonical_json` of the
         typed parameters (ints as ints, floats rounded to 12 significant digits),
-        the code version and (unless the schema says otherwise, as the rope
-        schema does) the model name. Independent of dict order, of
-        int-versus-float for float parameters, and of numpy-versus-Python
-        scalars. A digest that reads as a number (all decimal digits, or like
+        the code version, (unless the schema says otherwise, as the rope
+        schema does) the model name and (where the schema has one) the protocol
+        name. Independent of dict order, of int-versus-float for float
+        parameters, and of numpy-versus-Python scalars. A digest that reads as a number (all decimal digits, or like
         ``81167963491e1222``) gets the prefix ``'t'``: ase.db refuses to store
         such strings as text.
     """
-    schema = ROPE_SCHEMA if schema is None else schema
+    schema = _schema(schema)
     typed = schema.typed(params)
     if code is _CURRENT:
         code = schema.code_version()
@@ -1068,6 +1120,8 @@ def task_key(params, code=_CURRENT, *, schema=None):
         typed["code"] = code
     if schema.key_includes_model:
         typed["model"] = schema.model
+    if schema.protocol_name is not None:
+        typed["protocol_name"] = schema.protocol_name
     text = canonical_json(typed)
     key = hashlib.sha1(text.encode()).hexdigest()[:16]
     try:
@@ -1145,6 +1199,8 @@ def _row_content(result, params, schema, keep_atoms=True):
             kvp[key] = value
     kvp.update({key: typed[key] for key in schema.names})
     kvp["model"] = schema.model
+    if schema.protocol_name is not None:
+        kvp["protocol_name"] = schema.protocol_name
     kvp["protocol"] = canonical_json(typed["protocol"])
     kvp["task"] = task_key(params, schema=schema)
     kvp["version"] = str(_version.__version__)
@@ -1177,7 +1233,8 @@ def write_result(db, result, params, *, schema=None, unique=True, keep_atoms=Tru
         The task's parameters, as for :func:`task_key`; written as key-value
         pairs with ``model``, ``protocol``, ``task`` and ``version``.
     schema : TaskSchema, optional
-        The model's task schema; default :data:`ROPE_SCHEMA`.
+        The task's schema; default :func:`default_schema` (the rope model's
+        compression task).
     unique : bool
         Write only if no row of the same task key is stored (atomically with
         SQLite and PostgreSQL, see the module docstring); False writes
@@ -1204,7 +1261,7 @@ def write_result(db, result, params, *, schema=None, unique=True, keep_atoms=Tru
         The database cannot be written now (disk full, server down; nothing is
         written then either). An ``OSError``.
     """
-    schema = ROPE_SCHEMA if schema is None else schema
+    schema = _schema(schema)
     if not isinstance(keep_atoms, bool):
         raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
     atoms, kvp, data = _row_content(result, params, schema, keep_atoms)
@@ -1254,7 +1311,7 @@ def write_fallback(path, result, params, *, schema=None, keep_atoms=True):
 
     Raises ``OSError`` if ``path`` cannot be written either.
     """
-    schema = ROPE_SCHEMA if schema is None else schema
+    schema = _schema(schema)
     atoms, kvp, data = _row_content(result, params, schema, keep_atoms)
     return ase.db.connect(path, type="json").write(atoms, key_value_pairs=kvp, data=data)
 

@@ -37,7 +37,8 @@ arrays (``eps``, ``energy_density`` = H/V, ``rope_fraction`` = H_rope/H,
 ``max_stretch``, ``converged``).
 
 The composite's figures (:func:`rheology_curve_plot`, :func:`rheology_figures`)
-read rows of :data:`asestiff.store.FIBER_SCHEMA` instead, one per strain
+read rows of the composite's rheology task
+(:data:`asestiff.protocols.rheology.FIBER_RHEOLOGY`) instead, one per strain
 branch, joined into curves by :func:`asestiff.analysis.rheology_curves`.
 
 Means and error bars are over the samples that reached a strain; the count

@@ -103,8 +103,10 @@ from ..calculators.base import finite_float, integer_at_least
 from ..calculators.rope import rope_tensions
 from ..trajectory import TrajectoryWriter, trajectory_format
 from .quasistatic import QuasistaticPath
+from .tasks import TaskSpec, register
 
-__all__ = ["UniaxialCompression", "run_sample", "rope_tensions", "sample_digest"]
+__all__ = ["UniaxialCompression", "run_sample", "rope_tensions", "sample_digest",
+           "ROPE_COMPRESSION"]
 
 
 def _check_trajectory(trajectory):
@@ -744,3 +746,19 @@ def run_sample(dim, n, phi0, lambda_c=1.0, seed=0, mu=1e-5, mu_p=1.0, growth_ste
     data = dict(steps)
     final.arrays["radii"] = atoms.calc.radii.copy()
     return dict(atoms=final, key_value_pairs=kvp, data=data)
+
+
+#: The rope model's compression task (:func:`run_sample`): a packing of ``n`` particles
+#: in ``dim`` dimensions at initial fraction ``phi0`` with rope slack ``lambda_c``, seed
+#: ``seed`` (defaults from :func:`run_sample`'s signature). The model's first protocol:
+#: the protocol name is implied and, like the model name, not in the key, so the keys are
+#: those asestiff <= 0.3 wrote. The store's default schema and ``asestiff.store.ROPE_SCHEMA``.
+#: Its code is pinned at 0.6: asestiff 0.7 changed the composite's results only (which
+#: linear-response moduli are flagged). Bump the pin with any change to the rope
+#: model's results.
+ROPE_COMPRESSION = register(
+    TaskSpec("rope", "compression", run_sample,
+             [("dim", int), ("n", int), ("phi0", float), "lambda_c", "seed"],
+             implied_protocol=True, key_includes_model=False, code="0.6",
+             rows_without_model=True),
+    store_name="ROPE_SCHEMA", default=True)

@@ -27,8 +27,8 @@ and are independent, so a sweep runs them as separate tasks
 (``branch='compression'`` or ``'extension'``) and either can be rerun alone.
 
 :func:`run_rheology` is the task function of a sweep
-(:class:`RheologySweep`, rows as in :mod:`asestiff.store` with
-:data:`asestiff.store.FIBER_SCHEMA`).
+(:class:`RheologySweep`, rows as in :mod:`asestiff.store`; its task spec
+:data:`FIBER_RHEOLOGY`, whose schema is ``asestiff.store.FIBER_SCHEMA``).
 """
 
 import hashlib
@@ -40,18 +40,17 @@ import warnings
 
 import numpy as np
 
-from .. import store
 from ..structures import fiber_network
 from ..cell import deformation_gradient
 from ..calculators.base import finite_float, integer_at_least
 from ..defaults import RHEOLOGY_DGAMMA, RHEOLOGY_METHOD
 from .quasistatic import QuasistaticPath
 from .shear import METHODS, ShearModulus
-from .sweep import (SweepRunner, _ModelSweep, as_tuple, check_db, check_protocol, check_task,
-                    check_executor)
+from .sweep import ProductSweep, _parameter, as_tuple
+from .tasks import TaskSpec, register
 
 __all__ = ["Rheology", "RheologySweep", "nonaffinity", "bridging_bonds", "run_rheology",
-           "step_logger", "BRANCHES", "STEP_FIELDS"]
+           "step_logger", "BRANCHES", "STEP_FIELDS", "FIBER_RHEOLOGY"]
 
 BRANCHES = ("compression", "extension", "both")
 
@@ -501,8 +500,9 @@ def step_logger(label, file=None):
     return log
 
 
-def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, mu_R=100.0,
-                 radius=2.0, placement="auto", checkpoint=None, progress=False, **protocol):
+def run_rheology(dim: int, L: int, z: float, phi0: float, kappa: float, attached: bool,
+                 seed: int, branch: str = "both", mu=1.0, mu_R=100.0, radius=2.0,
+                 placement="auto", checkpoint=None, progress=False, **protocol):
     """Build one composite, run :class:`Rheology` on it, and return a record for
     :mod:`asestiff.store` (the task function of :class:`RheologySweep`).
 
@@ -552,11 +552,32 @@ def run_rheology(dim, L, z, phi0, kappa, attached, seed, branch="both", mu=1.0, 
     return dict(atoms=final, key_value_pairs=kvp, data=dict(steps=steps))
 
 
-class RheologySweep(_ModelSweep):
+#: The composite's rheology task (:func:`run_rheology`): a ``dim``-dimensional network of
+#: L^dim nodes diluted to ``z``, bending ``kappa``, inclusions at ``phi0`` (attached by
+#: free joints or not), one strain ``branch`` (``'compression'``, ``'extension'`` or
+#: ``'both'``), seed ``seed``; names, types and defaults from :func:`run_rheology`'s
+#: signature. The model's first protocol: the protocol name is implied (not in the key,
+#: not in the rows), so the keys are those written before task specs.
+#: ``asestiff.store.FIBER_SCHEMA``. Its code is pinned at 0.7: asestiff 0.6 changed the
+#: rope model's protocol only, 0.7 which linear-response moduli are flagged as not
+#: converged (marginal negative curvatures are not an instability). 0.8 keeps it: its
+#: preconditioner (METIS ordering, single precision) moves the relaxations' round-off
+#: only, like another CPU, and the paired statistics of ``benchmarks/basin_statistics.py``
+#: pass (README, "Basin policy"). Bump the pin with any other change to the composite's
+#: results (builders, calculator, optimizer, Rheology).
+FIBER_RHEOLOGY = register(
+    TaskSpec("fiber", "rheology", run_rheology,
+             ["dim", "L", "z", "phi0", "kappa", "attached", "branch", "seed"],
+             implied_protocol=True, code="0.7"),
+    store_name="FIBER_SCHEMA")
+
+
+class RheologySweep(ProductSweep):
     """G(ε) curves over φ0, z, κ, branches and seeds, stored in an ``ase.db`` database.
 
-    The composite's sweep: its tasks (:data:`asestiff.store.FIBER_SCHEMA`) run on
-    the same :class:`~asestiff.protocols.sweep.SweepRunner` as the rope model's
+    The composite's sweep: a :class:`~asestiff.protocols.sweep.ProductSweep` of its
+    rheology task (:data:`FIBER_RHEOLOGY`), run on the same
+    :class:`~asestiff.protocols.sweep.SweepRunner` as the rope model's
     :class:`~asestiff.PhaseDiagram` (execution, resume, one row per task). The
     tasks are the product
 
@@ -599,37 +620,31 @@ class RheologySweep(_ModelSweep):
         positions (:class:`~asestiff.protocols.sweep.SweepRunner`).
     """
 
+    dim, L, attached, phi0, z, kappa = (_parameter(k) for k in
+                                        ("dim", "L", "attached", "phi0", "z", "kappa"))
+    branches = _parameter("branch")
+
     def __init__(self, phi0, *, dim=3, L=15, z=4.0, kappa=1e-4, attached=True,
                  branches=("compression", "extension"), samples=1, seed0=0, db="fiber.db",
                  protocol=None, workers=None, scheduler=None, task=None, progress=True,
                  keep_atoms=True):
         if isinstance(dim, bool) or dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, got {dim!r}")
-        self.dim = int(dim)
-        self.L = integer_at_least(L, "L", 4)
-        self.phi0 = as_tuple(phi0, "phi0", lambda v: 0.0 <= v < 0.7)
-        self.z = as_tuple(z, "z", lambda v: v > 2.0)
-        self.kappa = as_tuple(kappa, "kappa", lambda v: v > 0.0)
+        L = integer_at_least(L, "L", 4)
+        axes = dict(phi0=as_tuple(phi0, "phi0", lambda v: 0.0 <= v < 0.7),
+                    z=as_tuple(z, "z", lambda v: v > 2.0),
+                    kappa=as_tuple(kappa, "kappa", lambda v: v > 0.0))
         if not isinstance(attached, bool):
             raise ValueError(f"attached must be True or False, got {attached!r}")
-        self.attached = attached
         branches = (branches,) if isinstance(branches, str) else tuple(branches)
         if not branches or any(b not in BRANCHES for b in branches):
             raise ValueError(f"branches must be a sequence of {BRANCHES}, got {branches!r}")
-        self.branches = tuple(dict.fromkeys(branches))
-        self.samples = integer_at_least(samples, "samples", 1)
-        self.seed0 = integer_at_least(seed0, "seed0", 0)
-        self.db = check_db(db)
-        self.protocol = check_protocol(protocol, store.FIBER_SCHEMA)
-        self.workers, self.scheduler = check_executor(workers, scheduler)
-        self.task = check_task(task, workers, scheduler)
-        if not isinstance(progress, bool):
-            raise ValueError(f"progress must be True or False, got {progress!r}")
-        self.progress = progress
-        if not isinstance(keep_atoms, bool):
-            raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
-        self.keep_atoms = keep_atoms
-        self._results = None
+        axes["branch"] = tuple(dict.fromkeys(branches))
+        super().__init__(FIBER_RHEOLOGY, dict(dim=int(dim), L=L, attached=attached), axes,
+                         samples=samples, seed0=seed0, db=db, protocol=protocol,
+                         workers=workers, scheduler=scheduler, task=task, progress=progress,
+                         keep_atoms=keep_atoms, selection=("dim", "L"),
+                         integer=integer_at_least)
 
     def __repr__(self):
         return (f"RheologySweep(phi0={self.phi0}, dim={self.dim}, L={self.L}, z={self.z}, "
@@ -637,39 +652,3 @@ class RheologySweep(_ModelSweep):
                 f"samples={self.samples}, seed0={self.seed0}, db={self.db!r}, "
                 f"protocol={self.protocol!r}, workers={self.workers}, "
                 f"scheduler={self.scheduler!r})")
-
-    @property
-    def seeds(self):
-        return range(self.seed0, self.seed0 + self.samples)
-
-    def tasks(self):
-        """The distinct tasks, seed-major: list of ``(key, params)``."""
-        out, seen = [], set()
-        for seed in self.seeds:
-            for phi0 in self.phi0:
-                for z in self.z:
-                    for kappa in self.kappa:
-                        for branch in self.branches:
-                            params = dict(dim=self.dim, L=self.L, z=z, phi0=phi0, kappa=kappa,
-                                          attached=self.attached, branch=branch, seed=seed,
-                                          protocol=dict(self.protocol))
-                            key = store.task_key(params, schema=store.FIBER_SCHEMA)
-                            if key not in seen:
-                                seen.add(key)
-                                out.append((key, params))
-        return out
-
-    def rows(self):
-        """This sweep's stored rows, in row order."""
-        keys = {key for key, _ in self.tasks()}
-        return [row for row in store.read_rows(self.db, model="fiber", dim=self.dim, L=self.L)
-                if row.get("task") in keys]
-
-    def runner(self):
-        """The :class:`~asestiff.protocols.sweep.SweepRunner` of this sweep's tasks."""
-        task = run_rheology if self.task is None else self.task
-        return SweepRunner(task, [params for _, params in self.tasks()], self.db,
-                           store.FIBER_SCHEMA, workers=self.workers, scheduler=self.scheduler,
-                           progress=self.progress, name="RheologySweep",
-                           keep_atoms=self.keep_atoms)
-

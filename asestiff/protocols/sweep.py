@@ -1,11 +1,14 @@
 """Parameter sweeps: many tasks of one model, one ``ase.db`` row each, resumable.
 
 :class:`SweepRunner` runs any model's tasks: a task function, the tasks'
-parameter dicts, a results database and the model's
-:class:`~asestiff.store.TaskSchema` (which parameters define a task). It owns
-the execution (serial, process pool, dask), the progress display, resume and
-the one-row-per-task writes. :class:`PhaseDiagram` is the rope model's sweep
-on it: the Cartesian product
+parameter dicts, a results database and the task's
+:class:`~asestiff.store.TaskSchema` (which parameters define a task; the
+``schema`` of a (model, protocol)'s :class:`~asestiff.protocols.tasks.TaskSpec`).
+It owns the execution (serial, process pool, dask), the progress display, resume
+and the one-row-per-task writes. :class:`ProductSweep` is the one sweep over
+parameter products of any task spec; :class:`PhaseDiagram` is the rope model's
+(and :class:`~asestiff.RheologySweep` the composite's) thin subclass of it:
+the Cartesian product
 
     seeds (seed0 .. seed0 + samples − 1) × φ0 values × λ_c values
 
@@ -74,6 +77,7 @@ import collections
 import ctypes
 import glob
 import inspect
+import itertools
 import math
 import numbers
 import os
@@ -91,7 +95,8 @@ import numpy as np
 
 from .. import store
 
-__all__ = ["PhaseDiagram", "SweepRunner", "SweepTerminated", "sigterm_as_interrupt"]
+__all__ = ["PhaseDiagram", "ProductSweep", "SweepRunner", "SweepTerminated",
+           "sigterm_as_interrupt"]
 
 #: Errors of a database that cannot be read or written now (as opposed to a result
 #: that cannot be stored, a ValueError): the store's one normalised error type.
@@ -103,14 +108,6 @@ _POOL_REBUILDS = 3
 
 #: Seconds between checks of the parent by a worker's fallback watchdog thread.
 _WATCH_INTERVAL = 1.0
-
-
-def _default_task():
-    # Imported here, not at module level: the compression module may be absent or
-    # broken while a sweep (with another task) is still usable.
-    from .compression import run_sample
-
-    return run_sample
 
 
 def as_tuple(value, name, check):
@@ -396,8 +393,10 @@ class SweepRunner(_SweepResults):
         are run once, in first-seen order.
     db : str, path-like or ase.db Database
         Results database (any ``ase.db`` URL); see :mod:`asestiff.store`.
-    schema : asestiff.store.TaskSchema
-        The model's task schema; default the rope model's.
+    schema : asestiff.store.TaskSchema or asestiff.protocols.tasks.TaskSpec
+        The task's schema (of a spec: its ``schema``); default the store's
+        default schema (:func:`asestiff.store.default_schema`, the rope model's
+        compression task).
     workers : int, optional
         1: serially in this process. None (all CPUs) or more: a process pool.
         Not allowed together with ``scheduler``.
@@ -446,7 +445,8 @@ class SweepRunner(_SweepResults):
 
     def __init__(self, task, tasks, db, schema=None, *, workers=None, scheduler=None,
                  progress=True, name="sweep", keep_atoms=True):
-        self.schema = store.ROPE_SCHEMA if schema is None else schema
+        schema = getattr(schema, "schema", schema)    # a TaskSpec: its schema
+        self.schema = store.default_schema() if schema is None else schema
         if not isinstance(self.schema, store.TaskSchema):
             raise ValueError(f"schema must be an asestiff.store.TaskSchema, got {schema!r}")
         if not callable(task):
@@ -822,11 +822,155 @@ def _check_picklable(task):
                          f"(use a module-level function, or workers=1): {exc}") from None
 
 
-class PhaseDiagram(_ModelSweep):
+class ProductSweep(_ModelSweep):
+    """A sweep over the Cartesian product of parameter values × seeds, for any task spec.
+
+    The one sweep body of :class:`PhaseDiagram` and :class:`~asestiff.RheologySweep`
+    (thin subclasses that validate their model's parameters): the tasks are
+
+        seeds × axis 1 × axis 2 × ...
+
+    seed-major (an interrupted sweep leaves every point with about the same number of
+    samples), at the ``fixed`` parameter values, each ``spec.params(...)`` with one
+    ``protocol`` dict, keyed by the spec's schema (:meth:`TaskSpec.key
+    <asestiff.protocols.tasks.TaskSpec.key>`), and run by a :class:`SweepRunner`.
+
+    Parameters
+    ----------
+    spec : asestiff.protocols.tasks.TaskSpec
+        The (model, protocol) task.
+    fixed : dict
+        Task parameters held fixed (validated values).
+    axes : dict of sequence
+        Task parameters swept, in product order (outermost first after the seed).
+        ``fixed``, ``axes`` and ``seed`` together are the spec's parameters.
+    samples, seed0 : int
+        Seeds ``seed0 .. seed0 + samples − 1``.
+    db, protocol, workers, scheduler, task, progress, keep_atoms
+        As for :class:`PhaseDiagram`; ``task`` None runs the spec's function.
+    name : str
+        Label of the progress display (default the class name).
+    selection : sequence of str
+        The ``fixed`` parameters that :meth:`rows` selects on in the database (with
+        ``model`` unless the spec keeps rows without one).
+    integer : callable, optional
+        ``integer(value, name, minimum)`` → int, the check of ``samples`` and
+        ``seed0`` (default: Python integers only).
+
+    Examples
+    --------
+    >>> from asestiff.protocols.rheology import FIBER_RHEOLOGY
+    >>> sweep = ProductSweep(FIBER_RHEOLOGY, dict(dim=3, L=6, attached=True),
+    ...                      dict(phi0=(0.0, 0.3), z=(4.0,), kappa=(1e-4,),
+    ...                           branch=("extension",)), samples=2, db="fiber.db")
+    >>> len(sweep.tasks())
+    4
+    """
+
+    def __init__(self, spec, fixed, axes, *, samples=1, seed0=0, db, protocol=None,
+                 workers=None, scheduler=None, task=None, progress=True, keep_atoms=True,
+                 name=None, selection=(), integer=None):
+        integer = _int if integer is None else integer
+        self.spec = spec
+        self.fixed, self.axes = dict(fixed), {k: tuple(v) for k, v in axes.items()}
+        given = list(self.fixed) + list(self.axes) + ["seed"]
+        if sorted(given) != sorted(spec.names):
+            raise ValueError(f"fixed {sorted(self.fixed)}, axes {list(self.axes)} and seed "
+                             f"must be the task parameters {list(spec.names)} of {spec!r}")
+        self.selection = tuple(selection)
+        self.samples = integer(samples, "samples", 1)
+        self.seed0 = integer(seed0, "seed0", 0)
+        self.db = check_db(db)
+        self.protocol = check_protocol(protocol, spec.schema)
+        self.workers, self.scheduler = check_executor(workers, scheduler)
+        self.task = check_task(task, workers, scheduler)
+        self._check()
+        if not isinstance(progress, bool):
+            raise ValueError(f"progress must be True or False, got {progress!r}")
+        self.progress = progress
+        if not isinstance(keep_atoms, bool):
+            raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
+        self.keep_atoms = keep_atoms
+        self.name = type(self).__name__ if name is None else name
+        self._results = None
+
+    def _check(self):
+        """A subclass's checks after the executor's and the task's (none here)."""
+
+    @property
+    def seeds(self):
+        """The seeds, ``range(seed0, seed0 + samples)``."""
+        return range(self.seed0, self.seed0 + self.samples)
+
+    def tasks(self):
+        """The distinct tasks, seed-major: list of ``(key, params)``.
+
+        ``params`` is the dict that :func:`asestiff.store.task_key` and
+        :func:`asestiff.store.write_result` take (the spec's parameters in its
+        order, then ``protocol``). Repeated values give one task.
+        """
+        out, seen = [], set()
+        for seed in self.seeds:
+            for values in itertools.product(*self.axes.values()):
+                params = self.spec.params(protocol=self.protocol, seed=seed, **self.fixed,
+                                          **dict(zip(self.axes, values, strict=True)))
+                key = self.spec.key(params)
+                if key not in seen:
+                    seen.add(key)
+                    out.append((key, params))
+        return out
+
+    def _task_function(self):
+        return self.spec.function if self.task is None else self.task
+
+    def rows(self):
+        """This sweep's stored rows (:func:`asestiff.store.read_rows`), in row order."""
+        keys = {key for key, _ in self.tasks()}
+        selection = {} if self.spec.rows_without_model else {"model": self.spec.model}
+        selection.update({name: self.fixed[name] for name in self.selection})
+        return [row for row in store.read_rows(self.db, **selection)
+                if row.get("task") in keys]
+
+    def runner(self):
+        """The :class:`SweepRunner` of this sweep's tasks."""
+        return SweepRunner(self._task_function(), [params for _, params in self.tasks()],
+                           self.db, self.spec.schema, workers=self.workers,
+                           scheduler=self.scheduler, progress=self.progress,
+                           name=self.name, keep_atoms=self.keep_atoms)
+
+    def __repr__(self):
+        task = getattr(self._task_function(), "__qualname__", repr(self.task))
+        return (f"{self.name}(spec=({self.spec.model!r}, {self.spec.protocol!r}), "
+                f"fixed={self.fixed!r}, axes={self.axes!r}, samples={self.samples}, "
+                f"seed0={self.seed0}, db={store.display_url(self.db)!r}, "
+                f"protocol={self.protocol!r}, workers={self.workers}, "
+                f"scheduler={self.scheduler!r}, task={task}, progress={self.progress})")
+
+
+def _parameter(name):
+    """A read-only attribute of a :class:`ProductSweep` subclass: the value(s) of one task
+    parameter (fixed: the value; swept: the tuple of values)."""
+
+    def get(self):
+        return self.fixed[name] if name in self.fixed else self.axes[name]
+
+    return property(get, doc=f"The task parameter ``{name}`` (fixed value or swept values).")
+
+
+def _rope_compression():
+    # Imported here, not at module level: the compression module (and its compiled
+    # kernels) loads with the first rope sweep, not with every sweep of another task.
+    from .compression import ROPE_COMPRESSION
+
+    return ROPE_COMPRESSION
+
+
+class PhaseDiagram(ProductSweep):
     """Critical strains over (φ0, λ_c) and seeds, stored in an ``ase.db`` database.
 
-    The rope model's sweep: its tasks (:data:`asestiff.store.ROPE_SCHEMA`) run
-    on a :class:`SweepRunner`, which does the execution, resume and writing.
+    The rope model's sweep: a :class:`ProductSweep` over seeds × φ0 × λ_c of
+    its compression task (:data:`asestiff.protocols.compression.ROPE_COMPRESSION`),
+    run on a :class:`SweepRunner`, which does the execution, resume and writing.
 
     Parameters
     ----------
@@ -887,33 +1031,25 @@ class PhaseDiagram(_ModelSweep):
     >>> sweep.run().summary()              # doctest: +SKIP
     """
 
+    dim, n, phi0, lambda_c = (_parameter(k) for k in ("dim", "n", "phi0", "lambda_c"))
+
     def __init__(self, dim, n, phi0, *, lambda_c=(1.0,), samples=15, seed0=0, db="rope.db",
                  protocol=None, workers=None, scheduler=None, task=None, progress=True,
                  keep_atoms=True):
         if isinstance(dim, bool) or dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, got {dim!r}")
-        self.dim = int(dim)
-        self.n = _int(n, "n", 1)
-        self.phi0 = as_tuple(phi0, "phi0", lambda v: 0.0 < v < 1.0)
-        self.lambda_c = as_tuple(lambda_c, "lambda_c", lambda v: v > 0.0)
-        self.samples = _int(samples, "samples", 1)
-        self.seed0 = _int(seed0, "seed0", 0)
-        self.db = check_db(db)
-        self.protocol = check_protocol(protocol, store.ROPE_SCHEMA)
-        self.workers, self.scheduler = check_executor(workers, scheduler)
-        self.task = check_task(task, workers, scheduler)
-        if task is None:
-            self._check_growth_limit()
-        if not isinstance(progress, bool):
-            raise ValueError(f"progress must be True or False, got {progress!r}")
-        self.progress = progress
-        if not isinstance(keep_atoms, bool):
-            raise ValueError(f"keep_atoms must be True or False, got {keep_atoms!r}")
-        self.keep_atoms = keep_atoms
-        self._results = None
+        fixed = dict(dim=int(dim), n=_int(n, "n", 1))
+        axes = dict(phi0=as_tuple(phi0, "phi0", lambda v: 0.0 < v < 1.0),
+                    lambda_c=as_tuple(lambda_c, "lambda_c", lambda v: v > 0.0))
+        super().__init__(_rope_compression(), fixed, axes, samples=samples, seed0=seed0,
+                         db=db, protocol=protocol, workers=workers, scheduler=scheduler,
+                         task=task, progress=progress, keep_atoms=keep_atoms,
+                         selection=("dim", "n"))
 
-    def _check_growth_limit(self):
+    def _check(self):
         """φ0 above what the default task's packings reach fails once, here, not per task."""
+        if self.task is not None:
+            return
         try:
             from ..structures.rope_packing import PHI_MAX
         except ImportError:  # the task reports it then
@@ -922,35 +1058,6 @@ class PhaseDiagram(_ModelSweep):
         if high:
             raise ValueError(f"phi0 = {high} above {PHI_MAX[self.dim]}, the largest phi0 "
                              f"that radius growth reaches in {self.dim}D")
-
-    # -- parameters ------------------------------------------------------------------
-
-    @property
-    def seeds(self):
-        """The seeds, ``range(seed0, seed0 + samples)``."""
-        return range(self.seed0, self.seed0 + self.samples)
-
-    def tasks(self):
-        """The distinct tasks, seed-major: list of ``(key, params)``.
-
-        ``params`` is the dict that :func:`asestiff.store.task_key` and
-        :func:`asestiff.store.write_result` take. Repeated φ0 or λ_c values
-        give one task.
-        """
-        out, seen = [], set()
-        for seed in self.seeds:
-            for phi0 in self.phi0:
-                for lambda_c in self.lambda_c:
-                    params = dict(dim=self.dim, n=self.n, phi0=phi0, lambda_c=lambda_c,
-                                  seed=seed, protocol=dict(self.protocol))
-                    key = store.task_key(params)
-                    if key not in seen:
-                        seen.add(key)
-                        out.append((key, params))
-        return out
-
-    def _task_function(self):
-        return _default_task() if self.task is None else self.task
 
     def __repr__(self):
         task = "run_sample" if self.task is None else getattr(self.task, "__qualname__",
@@ -971,27 +1078,9 @@ class PhaseDiagram(_ModelSweep):
             out.update({k: v for k, v in self._results.items() if k != "failures"})
         return out
 
-    # -- results ------------------------------------------------------------------------
-
-    def rows(self):
-        """This sweep's stored rows (:func:`asestiff.store.read_rows`), in row order."""
-        keys = {key for key, _ in self.tasks()}
-        return [row for row in store.read_rows(self.db, dim=self.dim, n=self.n)
-                if row.get("task") in keys]
-
     def summary(self, by=("dim", "phi0", "lambda_c")):
         """:func:`asestiff.store.summary` of :meth:`rows`: ε_c, ε_j mean, sd, counts."""
         return store.summary(self.rows(), by=by)
-
-    # -- running ------------------------------------------------------------------------
-
-    def runner(self):
-        """The :class:`SweepRunner` of this sweep's tasks."""
-        return SweepRunner(self._task_function(), [params for _, params in self.tasks()],
-                           self.db, store.ROPE_SCHEMA, workers=self.workers,
-                           scheduler=self.scheduler, progress=self.progress,
-                           name="PhaseDiagram", keep_atoms=self.keep_atoms)
-
 
 
 def check_protocol(protocol, schema):
