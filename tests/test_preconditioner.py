@@ -80,7 +80,7 @@ def test_auto_order_falls_back_to_minimum_degree_without_pymetis(monkeypatch):
     def missing():
         raise ImportError("no pymetis")
 
-    monkeypatch.setattr(optimize, "_import_pymetis", missing)
+    monkeypatch.setattr(optimize.factor, "_import_pymetis", missing)
     assert path.optimizer(precon="exact", precon_order="auto").precon_order == "mmd"
     with pytest.raises(ImportError):
         path.optimizer(precon="exact", precon_order="metis")
