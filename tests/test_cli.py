@@ -224,12 +224,13 @@ def test_phi0_above_the_growth_limit_fails_once_before_any_work(argv, tmp_path, 
 
 def test_first_run_says_the_kernels_compile(tmp_path, capsys, fake_sample, monkeypatch):
     argv = ["rope", "--dim", "2", "--n", "30", "--phi0", "0.7"]
-    monkeypatch.setattr(cli, "_kernels_cold", lambda: True)
+    # patched where _note_compiling looks it up (asestiff/cli/common.py)
+    monkeypatch.setattr(cli.common, "_kernels_cold", lambda: True)
     assert main(argv) == 0
     assert capsys.readouterr().err.count("compiling kernels (first run only, ~30 s)") == 1
     assert main(PD + ["--db", str(tmp_path / "x.db")]) == 0
     assert "compiling kernels" in capsys.readouterr().err
-    monkeypatch.setattr(cli, "_kernels_cold", lambda: False)
+    monkeypatch.setattr(cli.common, "_kernels_cold", lambda: False)
     assert main(argv) == 0
     assert "compiling" not in capsys.readouterr().err
 
@@ -405,7 +406,7 @@ def test_output_paths_are_checked_before_any_work(argv, flag, tmp_path, capsys, 
 def test_a_read_only_folder_is_reported_before_any_work(tmp_path, capsys, fake_sample,
                                                        monkeypatch):
     real_access = os.access       # simulated: root may write anywhere
-    monkeypatch.setattr(store.os, "access",
+    monkeypatch.setattr(store.backends.os, "access",
                         lambda p, mode: False if mode & os.W_OK else real_access(p, mode))
     assert main(PD + ["--db", str(tmp_path / "x.db")]) == 2
     err = capsys.readouterr().err

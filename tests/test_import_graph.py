@@ -33,7 +33,7 @@ def test_the_graph_sees_the_imports(graph, edges):
     assert ("asestiff.protocols.compression", "asestiff.protocols.quasistatic", True) in pairs
     assert ("asestiff.plot.network", "asestiff.cell", True) in pairs
     assert ("asestiff.plot.fig4", "asestiff.defaults", True) in pairs
-    assert any(s == "asestiff.cli" and _is(d, "asestiff.plot") and f is not None
+    assert any(_is(s, "asestiff.cli") and _is(d, "asestiff.plot") and f is not None
                for s, d, _, f in edges)
     assert "asestiff.plot.rope" in graph.modules()
 

@@ -1,0 +1,7 @@
+"""``python -m asestiff.cli``: the ``asestiff`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

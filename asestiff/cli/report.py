@@ -1,0 +1,369 @@
+"""Reading a results database: the ``plot`` and ``summary`` subcommands, and the row
+filters and tables that the sweep commands print with."""
+
+import math
+import os
+
+from .. import store
+from .common import _UsageError, _check_db, _check_outdir
+
+
+# -- figures ---------------------------------------------------------------------------------
+
+def _minor(row):
+    """(major, minor) of the version that wrote a row; (0, 0) for one asestiff did not write."""
+    from ..store import minor_version
+
+    return minor_version(row.get("version", "0.0"))
+
+
+def _one_version(rows, what=""):
+    """The rows of the newest minor version (older ones, other algorithms, left out, said);
+    mixed protocols are named."""
+    from ..store import unique_rows
+
+    rows, duplicates = unique_rows(rows)
+    if duplicates:
+        print(f"note: {duplicates} duplicate {what}rows (a sample stored twice) counted once")
+    if not rows:
+        return rows
+    newest = max(_minor(r) for r in rows)
+    old = [r for r in rows if _minor(r) != newest]
+    if old:
+        print(f"note: {len(old)} {what}rows of asestiff < {newest[0]}.{newest[1]} left out "
+              f"(plotting the {len(rows) - len(old)} rows of {newest[0]}.{newest[1]})")
+        rows = [r for r in rows if _minor(r) == newest]
+    protocols = sorted({r.get("protocol", "{}") for r in rows})
+    if len(protocols) > 1:
+        print(f"note: the {what}rows come from {len(protocols)} protocols, plotted "
+              "together: " + "; ".join(protocols))
+    return rows
+
+
+def _rope_rows(rows):
+    # Rope-model rows of the compression task (its spec's parameters, read from
+    # run_sample): rows of another model, protocol or program fail the spec's match or
+    # lack numeric parameters (rows of asestiff <= 0.3 have no 'model' key: rope rows).
+    from ..protocols.compression import ROPE_COMPRESSION as spec
+
+    return [r for r in rows if spec.matches(r)
+            and all(isinstance(r.get(k), (int, float)) for k in spec.names)]
+
+
+def _fiber_rows(rows):
+    # The composite's rheology rows (not those of another fiber protocol).
+    from ..protocols.rheology import FIBER_RHEOLOGY as spec
+
+    return [r for r in rows if spec.matches(r) and "steps" in r.get("data", {})]
+
+
+def _measured_eps_c_ext(curves):
+    """eps_c,ext of the phi0 = 0 extension curves, means over seeds
+    (:func:`asestiff.analysis.empty_network_extension`), as ``plot.rheology_figures``
+    takes it (``used``: the inflection of log G, the paper's definition); None with a
+    note if there is none or several networks."""
+    from .. import analysis
+
+    found = analysis.empty_network_extension(curves)
+    if found is None:
+        return None
+    if len(found["networks"]) > 1:
+        print(f"note: phi0 = 0 extension curves of {len(found['networks'])} networks (dim, L, "
+              "z, kappa, attached) in the database: eps_c,ext not measured (pass --eps-c-ext)")
+        return None
+    out = dict(inflection=found["inflection"], half_stretch=found["half_stretch"],
+               used="inflection")
+    if not math.isfinite(out["inflection"]):
+        print("note: eps_c,ext not resolved by the phi0 = 0 extension curves (fewer than "
+              "three strains)")
+        return None
+    print(f"eps_c,ext = {out['inflection']:.4f} (inflection of log G at phi0 = 0, mean of "
+          f"{found['n']} seeds; H_S/H = 1/2 at {out['half_stretch']:.4f})")
+    return out
+
+
+def _predicted_eps_c(curves, rope_db, eps_c_ext):
+    """{phi0: {'mean', 'sd'}} of the rope model's eps_c(phi0, lambda_c = 1 + eps_c,ext)
+    from ``rope_db`` (:func:`asestiff.analysis.predicted_critical_strains`; eps_c,ext as
+    the inflection of log G), or None with a note."""
+    from .. import analysis
+    from ..store import read_rows
+
+    if eps_c_ext is None:
+        print("note: no eps_c,ext (no phi0 = 0 extension curve; pass --eps-c-ext): no "
+              "predicted eps_c, no collapse figure")
+        return None
+    rows = _one_version(_rope_rows(read_rows(rope_db)), what="rope-model ")
+    dims = {c["dim"] for c in curves}
+    if len(dims) > 1:
+        print("note: composite curves of 2D and 3D: no predicted eps_c, no collapse figure")
+        return None
+    (dim,) = dims
+    sizes = sorted({r["n"] for r in rows if r.get("dim") == dim})
+    n = sizes[-1] if sizes else None
+    if len(sizes) > 1:
+        print(f"note: the rope-model database holds N = {sizes} in {dim}D; using N = {n}")
+    lambda_c = 1.0 + eps_c_ext["inflection"]
+    found, notes = analysis.predicted_critical_strains(rows, (c["phi0"] for c in curves),
+                                                       eps_c_ext["inflection"], dim=dim, n=n)
+    for note in notes:
+        print(f"note: {note}")
+    eps_c = {phi0: dict(mean=v["mean"], sd=v["sd"]) for phi0, v in found.items()}
+    if not eps_c:
+        print("note: no predicted eps_c: no collapse figure")
+        return None
+    print(f"predicted eps_c(phi0, lambda_c = {lambda_c:.4f}) of the {dim}D rope model "
+          f"(N = {n}): " + ", ".join(f"{p:g}: {e['mean']:.4f}" for p, e in eps_c.items()))
+    return eps_c
+
+
+def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=None, keep=None):
+    """The composite's figures (``plot.rheology_figures``) of fiber rows; list of paths.
+
+    ``eps_c_ext``: a given eps_c,ext (float) instead of the one measured from the
+    phi0 = 0 extension curves.
+    """
+    from .. import analysis, plot
+
+    rows = _one_version(rows, what="composite ")
+    if not rows:
+        return []
+    figures = plot.rheology_figures
+    curves = analysis.rheology_curves(rows)
+    if eps_c_ext is None:
+        eps_c_ext = _measured_eps_c_ext(curves)
+    else:
+        print(f"eps_c,ext = {eps_c_ext:g} (given)")
+        eps_c_ext = dict(inflection=eps_c_ext, half_stretch=float("nan"), used="inflection")
+    eps_c = None if rope_db is None else _predicted_eps_c(curves, rope_db, eps_c_ext)
+    paths = figures(rows, outdir, eps_c=eps_c, eps_c_ext=eps_c_ext, source=source, keep=keep)
+    for path in paths:
+        print(f"wrote {path}")
+    return paths
+
+
+def _rope_figures(rows, outdir, *, source=None, keep=None):
+    from .. import plot
+
+    rows = _one_version(rows)
+    if not rows:
+        return []
+    paths = plot.paper_figures(rows, outdir, source=source, keep=keep)
+    for path in paths:
+        print(f"wrote {path}")
+    return paths
+
+
+def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=None,
+             keep=None, phi0=None):
+    """The figures of a results database: rope-model and composite rows, each by its own
+    functions. Returns ``(paths, composite rows found)``.
+
+    Each PNG records the database's file name as its source; with ``keep`` (a
+    list) a figure drawn from another database is kept, not replaced
+    (:func:`asestiff.plot.save_figure`). ``phi0`` (a list) keeps only the
+    rope-model rows at those φ0 (a figure of some of a database's φ0, such as
+    Fig. S3's two beside a sweep of others in the same file)."""
+    from ..store import read_rows
+
+    rows = read_rows(db)
+    ropes, fibers = _rope_rows(rows), _fiber_rows(rows)
+    foreign = len(rows) - len(ropes) - len(fibers)
+    if foreign:
+        print(f"note: {foreign} rows are not asestiff rope-model results and are left out")
+    if phi0 is not None:
+        kept = [r for r in ropes if any(abs(float(r["phi0"]) - p) <= 1e-9 for p in phi0)]
+        print(f"note: --phi0: {len(kept)} of {len(ropes)} rope-model rows are at "
+              f"phi0 = {' '.join(f'{p:g}' for p in phi0)}")
+        ropes = kept
+    source = os.path.basename(os.fspath(db))
+    paths = _rope_figures(ropes, outdir, source=source, keep=keep) if rope else []
+    if composite:
+        paths += _composite_figures(fibers, outdir, rope_db=rope_db, eps_c_ext=eps_c_ext,
+                                    source=source, keep=keep)
+    return paths, bool(fibers)
+
+
+def _plot(args):
+    """Figures from a results database: rope-model phase diagrams, lambda_c diagrams and
+    eps_c families; the composite's G(eps) figures."""
+    _check_db(args.db, write=False)
+    if args.rope_db is not None:
+        _check_db(args.rope_db, write=False, flag="--rope-db")
+    _check_outdir(args.outdir)
+    keep = None if args.overwrite else []
+    paths, composite = _figures(args.db, args.outdir, rope_db=args.rope_db,
+                                eps_c_ext=args.eps_c_ext, keep=keep, phi0=args.phi0)
+    for path, source in keep or ():
+        print(f"kept {path}: drawn from {source}, not {os.path.basename(args.db)} "
+              "(--overwrite replaces it)")
+    if not paths and not composite and not keep:
+        if args.phi0 is not None:
+            raise _UsageError(f"argument --phi0: {store.display_url(args.db)!r} holds no rope-model rows at "
+                              f"phi0 = {' '.join(f'{p:g}' for p in args.phi0)} that make "
+                              "a figure")
+        raise _UsageError(f"argument --db: {store.display_url(args.db)!r} holds no asestiff rope-model or "
+                          "composite rows that make a figure")
+    return 0 if paths and not keep else 1
+
+
+# -- the summary of a database ---------------------------------------------------------------
+
+def _seed_ranges(seeds):
+    """'0-4,8,10-12' for a sorted list of seeds ('-' if none)."""
+    spans = []
+    for s in seeds:
+        if spans and s == spans[-1][1] + 1:
+            spans[-1][1] = s
+        else:
+            spans.append([s, s])
+    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in spans) or "-"
+
+
+def _certain(group, q):
+    """'certain/reached' of one transition ('-' where no row says)."""
+    known = group[f"{q}_certain"] + group[f"{q}_uncertain"]
+    return f"{group[f'{q}_certain']}/{group[f'{q}_reached']}" if known else "-"
+
+
+def _duration(seconds):
+    """Seconds as s, min or h, whichever reads best."""
+    if seconds < 120:
+        return f"{seconds:.1f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.2f} h"
+
+
+#: What the s/sample column is: the rows' own times, which include numba's compilation.
+TIME_NOTE = ("s/sample: wall time per sample as its row recorded it (build and protocol); "
+             "the first sample\nof each process includes loading or compiling the numba "
+             "kernels (~30 s with a cold cache)")
+
+
+def _per_sample(group):
+    return group["seconds"] / group["count"] if group["count"] else math.nan
+
+
+def _version_blocks(rows):
+    """{(major, minor): rows}, newest first; each row gets ``_p``, a letter for its protocol
+    within its block ('' when the block has one), and the block's list of protocols."""
+    blocks = {}
+    for row in rows:
+        blocks.setdefault(_minor(row), []).append(row)
+    out = {}
+    for version, block in sorted(blocks.items(), reverse=True):
+        protocols = sorted({r.get("protocol", "{}") for r in block})
+        letters = ({p: "" for p in protocols} if len(protocols) == 1 else
+                   {p: chr(ord("a") + i) if i < 26 else str(i) for i, p in enumerate(protocols)})
+        out[version] = ([dict(r, _p=letters[r.get("protocol", "{}")]) for r in block],
+                        [] if len(protocols) == 1 else [(letters[p], p) for p in protocols])
+    return out
+
+
+def _protocol_lines(protocols):
+    return [f"  protocol {letter}: {text}" for letter, text in protocols]
+
+
+def _summary_blocks(rows, by, quantities, title, what):
+    """Per minor version, newest first: its header line, its :func:`asestiff.store.summary`
+    groups (by ``by`` and the protocol letter ``_p``), its rows and its protocols."""
+    from ..store import summary
+
+    for (major, minor), (block, protocols) in _version_blocks(rows).items():
+        groups = summary(block, by=(*by, "_p"), quantities=quantities)
+        seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
+        header = (f"{title}, asestiff {major}.{minor}: {len(block)} {what}, "
+                  f"{_duration(seconds)} of per-sample time")
+        yield header, groups, block, protocols
+
+
+def _rope_summary_lines(rows):
+    lines = []
+    blocks = _summary_blocks(rows, ("dim", "n", "phi0", "lambda_c"), ("eps_c", "eps_j"),
+                             "rope model", "samples")
+    for header, groups, block, protocols in blocks:
+        lines += ["", header,
+                  f"{'dim':>3} {'n':>5} {'phi0':>6} {'lambda_c':>8} {'p':>1} {'samples':>7} "
+                  f"{'seeds':<12} {'eps_c':>8} {'sd':>6} {'certain':>7} {'eps_j':>8} {'sd':>6} "
+                  f"{'certain':>7} {'s/sample':>8}"]
+        for g in groups:
+            lines.append(f"{g['dim']:>3} {g['n']:>5} {g['phi0']:6.3f} {g['lambda_c']:8.3f} "
+                         f"{g['_p'] or '-':>1} {g['count']:>7} {_seed_ranges(g['seeds']):<12} "
+                         f"{g['eps_c_mean']:8.4f} {g['eps_c_sd']:6.4f} "
+                         f"{_certain(g, 'eps_c'):>7} {g['eps_j_mean']:8.4f} "
+                         f"{g['eps_j_sd']:6.4f} {_certain(g, 'eps_j'):>7} "
+                         f"{_per_sample(g):8.1f}")
+        for r in block:
+            for q in ("eps_c", "eps_j"):
+                if r.get(f"{q}_certain") is not None and not r[f"{q}_certain"]:
+                    lines.append(f"  not certain: {q} of phi0 = {r['phi0']:g}, lambda_c = "
+                                 f"{r['lambda_c']:g}, seed {r['seed']}: "
+                                 f"{r.get(f'{q}_reason') or '?'}")
+        lines += _protocol_lines(protocols)
+    return lines
+
+
+#: What each shear-modulus method measures, for the lines that print G0.
+_G_METHODS = {"finite-difference": "the paper's secant over +-dgamma of shear",
+              "hessian": "the tangent at the relaxed state, exact linear response"}
+
+
+def _g0_lines(methods):
+    """Lines saying which modulus a printed G0 is, and when the two methods differ."""
+    methods = list(dict.fromkeys(methods))
+    which = " or ".join(f"by {m} ({_G_METHODS.get(m, m)})" for m in methods)
+    return [f"G0: G at eps = 0 {which}" + (", the protocol's first method" if len(methods) > 1
+                                             else ""),
+            "The methods differ where G changes within +-dgamma of the state: at phi0 ~ 0.4 "
+            "the composite",
+            "at rest sits at the onset of stiffening (README: G0 0.0185 by finite-difference, "
+            "0.0089 by hessian)"]
+
+
+def _fiber_summary_lines(rows):
+    lines = []
+    blocks = _summary_blocks(rows, ("dim", "L", "z", "kappa", "attached", "branch", "phi0"),
+                             ("G0",), "fiber composite", "sample branches")
+    for header, groups, block, protocols in blocks:
+        lines += ["", header,
+                  f"{'dim':>3} {'L':>3} {'z':>5} {'kappa':>7} {'attached':>8} {'branch':>11} "
+                  f"{'phi0':>6} {'p':>1} {'samples':>7} {'seeds':<12} {'converged':>9} "
+                  f"{'G0':>10} {'s/sample':>8}"]
+        for g in groups:
+            converged = f"{g['converged']}/{g['count']}"
+            lines.append(f"{g['dim']:>3} {g['L']:>3} {g['z']:5.2f} {g['kappa']:7.0e} "
+                         f"{str(g['attached']):>8} {g['branch']:>11} {g['phi0']:6.3f} "
+                         f"{g['_p'] or '-':>1} {g['count']:>7} {_seed_ranges(g['seeds']):<12} "
+                         f"{converged:>9} {g['G0_mean']:10.3e} {_per_sample(g):8.1f}")
+        # G0 is the row's G at eps = 0 by its protocol's first method (Rheology.G0).
+        lines += _g0_lines(sorted({str(r.get("method") or "finite-difference").split(",")[0]
+                                   for r in block}))
+        lines += _protocol_lines(protocols)
+    return lines
+
+
+def _summary(args):
+    """What a results database holds, per asestiff minor version and parameter point:
+    samples and seeds, eps_c and eps_j (mean, sd, how many certain) or the composite's
+    G0, and the time per sample (what a resumed sweep has done so far)."""
+    from ..store import read_rows, unique_rows
+
+    _check_db(args.db, write=False)
+    rows = read_rows(args.db)
+    ropes, fibers = _rope_rows(rows), _fiber_rows(rows)
+    foreign = len(rows) - len(ropes) - len(fibers)
+    if not ropes and not fibers:
+        raise _UsageError(f"argument --db: {store.display_url(args.db)!r} holds no asestiff "
+                          "rope-model or composite rows")
+    ropes, dup_r = unique_rows(ropes)
+    fibers, dup_f = unique_rows(fibers)
+    print(f"{store.display_url(args.db)}: {len(ropes)} rope-model samples, {len(fibers)} composite sample "
+          "branches")
+    if foreign:
+        print(f"note: {foreign} rows are not asestiff results and are left out")
+    if dup_r + dup_f:
+        print(f"note: {dup_r + dup_f} duplicate rows (a sample stored twice) counted once")
+    lines = _rope_summary_lines(ropes) + _fiber_summary_lines(fibers)
+    print("\n".join(lines[1:] + ["", TIME_NOTE]))
+    return 0
