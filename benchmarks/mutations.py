@@ -165,7 +165,7 @@ MUTANTS = [
            "if stop and abs(history[stop - 1] - z) > abs(history[stop] - z):",
            (f"{AUDIT}::test_dilution_returns_the_candidate_nearer_to_the_target",),
            "dilution keeps the candidate farther from the target z"),
-    Mutant("write_unique_no_locked_recheck", "asestiff/store.py",
+    Mutant("write_unique_no_locked_recheck", "asestiff/store/backends.py",
            "            if db.count(task=key):\n                return None\n"
            "            return db.write(atoms, key_value_pairs=kvp, data=data)",
            "            return db.write(atoms, key_value_pairs=kvp, data=data)",

@@ -227,7 +227,7 @@ def test_summary_counts_a_duplicated_task_once(db_path):
 
 def test_results_survive_a_database_that_stops_taking_writes(db_path, monkeypatch, capsys):
     """Every finished result lands in the fallback JSON database; nothing is lost."""
-    real_write = store.ase.db.sqlite.SQLite3Database.write
+    real_write = store.backends.ase.db.sqlite.SQLite3Database.write
     calls = []
 
     def failing_write(self, *args, **kwargs):
@@ -236,7 +236,7 @@ def test_results_survive_a_database_that_stops_taking_writes(db_path, monkeypatc
             raise OSError(28, "No space left on device")
         return real_write(self, *args, **kwargs)
 
-    monkeypatch.setattr(store.ase.db.sqlite.SQLite3Database, "write", failing_write)
+    monkeypatch.setattr(store.backends.ase.db.sqlite.SQLite3Database, "write", failing_write)
     run = PhaseDiagram(2, 4, (0.5, 0.6), samples=2, db=db_path, task=sweep_tasks.rope_result,
                        workers=1, progress=False).run()
     assert (run.n_done, run.n_unsaved, run.n_failed) == (1, 3, 0)
@@ -278,7 +278,7 @@ def test_check_store_folders(tmp_path, monkeypatch):
         store.check_store(tmp_path / "none.db", write=False)
     # A read-only folder (simulated: root may write anywhere).
     real_access = os.access
-    monkeypatch.setattr(store.os, "access",
+    monkeypatch.setattr(store.backends.os, "access",
                         lambda p, mode: False if mode & os.W_OK else real_access(p, mode))
     with pytest.raises(store.StoreError, match="not writable"):
         store.check_store(tmp_path / "x.db")

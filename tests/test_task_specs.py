@@ -120,7 +120,7 @@ def test_rows_are_written_as_before():
 
 
 def test_store_names_no_model_and_keeps_its_compatibility_names():
-    source = Path(store.__file__).read_text()
+    source = "".join(p.read_text() for p in Path(store.__file__).parent.glob("*.py"))
     assert "TaskSchema(\"rope\"" not in source and "TaskSchema(\"fiber\"" not in source
     assert store.ROPE_SCHEMA is ROPE_COMPRESSION.schema
     assert store.FIBER_SCHEMA is FIBER_RHEOLOGY.schema
