@@ -125,7 +125,7 @@ MUTANTS = [
            "return np.floor(rc / (width / nb)).astype(np.int64)",
            (f"{ROPE}::test_matches_numpy_reference", "tests/test_numerics.py"),
            "cell list scans one bin too few"),
-    Mutant("verlet_full_skin", "asestiff/calculators/base.py",
+    Mutant("verlet_full_skin", "asestiff/calculators/verlet.py",
            "<= (0.5 * self.skin) ** 2)", "<= (1.0 * self.skin) ** 2)",
            (f"{ROPE}::test_verlet_lists_follow_moves_of_half_a_skin",),
            "Verlet lists kept for moves up to a whole skin"),

@@ -79,8 +79,6 @@ before flipping its rows (the shear itself moves particles by up to a row).
 ``bond_shifts`` return shifts in the rows of the current cell.
 """
 
-from contextlib import contextmanager
-
 import numpy as np
 import scipy.sparse as sp
 from ase.calculators.calculator import Calculator, all_changes
@@ -91,7 +89,10 @@ from ..kernels.bend import (bend_terms, bend_terms_affine, bend_terms_hessian,
                             bend_terms_hessian_blocks)
 from ..kernels.central import (pair_terms, pair_terms_affine, pair_terms_hessian,
                                pair_terms_hessian_blocks)
-from ..kernels.neighbors import _bin_table, bin_layout, check_cell, max_displacement_sq
+from ..kernels.neighbors import _bin_table, bin_layout, check_cell
+from .checks import (as_float_array, as_index_array, as_shift_array, finite_float,  # noqa: F401
+                     integer_at_least, positive_scalar)
+from .verlet import VerletList  # noqa: F401  (re-exported)
 
 __all__ = ["StiffCalculator", "VerletList", "CellGeometry", "empty_central", "empty_bends", "as_float_array",
            "finite_float", "integer_at_least",
@@ -103,82 +104,6 @@ __all__ = ["StiffCalculator", "VerletList", "CellGeometry", "empty_central", "em
 #: that the image flags take for motion; beyond it, a cell that is a change of
 #: lattice basis is looked for (module docstring).
 _MOTION_RESIDUAL = 0.25
-
-
-def as_float_array(value, name, shape=None):
-    """Contiguous finite float64 array, or ``ValueError`` naming ``name``."""
-    try:
-        arr = np.ascontiguousarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be an array of numbers: {exc}") from None
-    if shape is not None and arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite")
-    return arr
-
-
-def finite_float(value, name):
-    """``value`` as a finite float (not a bool or string), or ``ValueError`` naming ``name``."""
-    if isinstance(value, (bool, np.bool_, str, bytes)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(out):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return out
-
-
-def integer_at_least(value, name, minimum):
-    """``value`` as an int ≥ ``minimum`` (integral floats such as 2e5 accepted)."""
-    out = finite_float(value, name)
-    if out != int(out) or out < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(out)
-
-
-def positive_scalar(value, name, allow_zero=True):
-    """A finite float ≥ 0 (or > 0), or ``ValueError`` naming ``name``."""
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be finite and {bound}, got {value}")
-    return value
-
-
-def as_index_array(value, name, columns, n_max, what="particles"):
-    """(M, columns) int64 indices in ``0..n_max-1``, or ``ValueError`` naming ``name``."""
-    arr = np.asarray(value)
-    if arr.size == 0:
-        arr = arr.reshape(0, columns)
-    if arr.ndim != 2 or arr.shape[1] != columns:
-        raise ValueError(f"{name} must have shape (M, {columns}), got {arr.shape}")
-    if not np.issubdtype(arr.dtype, np.integer):
-        raise ValueError(f"{name} must be integer indices")
-    arr = np.ascontiguousarray(arr, dtype=np.int64)
-    if len(arr) and (arr.min() < 0 or arr.max() >= n_max):
-        raise ValueError(f"{name} index {what} outside 0..{n_max - 1}")
-    return arr
-
-
-def as_shift_array(value, name, m):
-    """(M, 3) int64 lattice shifts (zeros if None), or ``ValueError`` naming ``name``."""
-    if value is None:
-        return np.zeros((m, 3), np.int64)
-    arr = np.asarray(value)
-    if arr.size == 0:
-        arr = arr.reshape(0, 3)
-    if arr.shape != (m, 3):
-        raise ValueError(f"{name} must have shape ({m}, 3), got {arr.shape}")
-    if not (np.issubdtype(arr.dtype, np.integer)
-            or (np.all(np.isfinite(arr)) and np.array_equal(arr, np.rint(arr)))):
-        raise ValueError(f"{name} must be integers")
-    return np.ascontiguousarray(arr, dtype=np.int64)
 
 
 def image_shifts(shift_mc, i_m, j_m, flags_nc):
@@ -298,98 +223,6 @@ class CellGeometry:
                     self._layouts.clear()
                 self._layouts[key] = out
         return out
-
-
-class VerletList:
-    """Term lists valid near the positions and in the cell they were built for.
-
-    Pair lists include every pair within cutoff + ``skin``; they stay exact
-    while no particle has moved more than ``skin / 2`` from :attr:`x_ref` and
-    the cell is unchanged. The optimizer's compiled loop relies on exactly
-    this contract: it caps its steps by ``skin / 2 − max displacement`` and
-    calls :meth:`rebuild` when the margin runs out.
-
-    Parameters
-    ----------
-    build : callable
-        ``build(x_nc, cell, skin) -> (pairs, bonds, bends)``.
-    skin : float
-        Default skin (length).
-
-    Attributes
-    ----------
-    terms : tuple or None
-        ``(pairs, bonds, bends)`` of the last build.
-    x_ref : (N, dim) float
-        Positions of the last build.
-    skin : float
-        Skin of the last build (a build may widen it, see :meth:`rebuild`).
-    n_builds : int
-        Builds since the list was created or invalidated.
-    """
-
-    def __init__(self, build, skin, limit=None):
-        self._build = build
-        self.default_skin = float(skin)
-        self._limit = limit
-        self.invalidate()
-
-    def invalidate(self):
-        """Forget the lists (after a topology or parameter change)."""
-        self._pinned = False
-        self.terms = None
-        self.x_ref = None
-        self.cell = None
-        self.skin = self.default_skin
-        self.n_builds = 0
-
-    def valid(self, x_nc, cell):
-        """True if the lists are exact for ``x_nc`` in ``cell``."""
-        return (self.terms is not None and self.x_ref.shape == x_nc.shape
-                and np.array_equal(self.cell, cell)
-                and max_displacement_sq(x_nc, self.x_ref) <= (0.5 * self.skin) ** 2)
-
-    def skin_for(self, cell, dim):
-        """The default skin, or 0.9 of the ``limit(cell, dim)`` given at construction
-        where that is smaller (a cell so thin that the default skin cannot be built in
-        it: lists with a narrower skin are as exact, only rebuilt more often)."""
-        skin = self.default_skin
-        if self._limit is not None:
-            limit = self._limit(np.asarray(cell, dtype=float), dim)
-            if 0 < limit <= skin:
-                skin = 0.9 * limit
-        return skin
-
-    def ensure(self, x_nc, cell):
-        """The lists for ``x_nc`` in ``cell``, rebuilt only if needed (never while
-        :meth:`pinned`)."""
-        if not self._pinned and not self.valid(x_nc, cell):
-            self.rebuild(x_nc, cell)
-        return self.terms
-
-    @contextmanager
-    def pinned(self):
-        """Within this block :meth:`ensure` keeps the current lists. For a caller that
-        knows them exact at the point it evaluates: the compiled loop's points lie within
-        ``skin / 2`` of :attr:`x_ref`, up to the round-off by which a step capped at
-        exactly ``skin / 2`` can exceed it, and an observer's evaluation there must not
-        rebuild the lists under the loop (another skin: another path)."""
-        self._pinned, before = True, self._pinned
-        try:
-            yield self
-        finally:
-            self._pinned = before
-
-    def rebuild(self, x_nc, cell, skin=None):
-        """Build the lists at ``x_nc`` (with ``skin``, default :meth:`skin_for` the cell)."""
-        cell = np.array(cell, dtype=float)
-        skin = self.skin_for(cell, np.shape(x_nc)[-1]) if skin is None else float(skin)
-        self.terms = self._build(x_nc, cell, skin)
-        self.x_ref = np.array(x_nc, dtype=float)
-        self.cell = cell
-        self.skin = skin
-        self.n_builds += 1
-        return self.terms
 
 
 class StiffCalculator(Calculator):
