@@ -61,6 +61,7 @@ __all__ = [
     "cell_volume",
     "deformation_gradient",
     "strained_cell",
+    "reference_cell_of",
     "apply_strain",
     "reduced_cell",
     "check_strain",
@@ -146,6 +147,23 @@ def strained_cell(reference_cell, eps, gamma=0.0, dim=3):
     return cell
 
 
+def reference_cell_of(atoms, reference_cell=None, record=False):
+    """The cell of zero strain, (3, 3) float: ``reference_cell``, else
+    ``atoms.info['reference_cell']``, else the current cell, checked as a cell of
+    ``atoms``' periodicity (:func:`system_dimension`). ``record=True`` stores the
+    current cell under that key when it is missing, so that a sequence of strains
+    measures from the cell the atoms had before the first. The one statement of this
+    rule: :func:`apply_strain`, the rigid-body filter and the protocols use it."""
+    if reference_cell is None:
+        if record:
+            reference_cell = atoms.info.setdefault("reference_cell", atoms.cell.array.copy())
+        else:
+            reference_cell = atoms.info.get("reference_cell", atoms.cell.array)
+    reference_cell = np.array(reference_cell, dtype=float)
+    system_dimension(reference_cell, atoms.pbc)
+    return reference_cell
+
+
 def apply_strain(atoms, eps, gamma=0.0, reference_cell=None):
     """Set the cell of ``atoms`` to Λ(γ, ε) applied to ``reference_cell``.
 
@@ -171,10 +189,7 @@ def apply_strain(atoms, eps, gamma=0.0, reference_cell=None):
         The new cell.
     """
     dim = system_dimension(atoms.cell.array, atoms.pbc)
-    if reference_cell is None:
-        reference_cell = atoms.info.setdefault("reference_cell", atoms.cell.array.copy())
-    reference_cell = np.asarray(reference_cell, dtype=float)
-    system_dimension(reference_cell, atoms.pbc)
+    reference_cell = reference_cell_of(atoms, reference_cell, record=True)
     cell = strained_cell(reference_cell, eps, gamma, dim)
     atoms.set_cell(cell, scale_atoms=True)
     return cell

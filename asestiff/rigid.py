@@ -13,7 +13,7 @@ import scipy.sparse as sp
 from ase.calculators.calculator import PropertyNotImplementedError
 from ase.utils.abc import Optimizable
 
-from .cell import strained_cell, system_dimension
+from .cell import reference_cell_of, strained_cell, system_dimension
 from .kernels.rigid import body_matrices, dof_count, generalized_forces, rigid_positions
 
 __all__ = ["RigidBodyFilter", "rigid_jacobian"]
@@ -313,10 +313,7 @@ class RigidBodyFilter:
         self._check_rigid()
         atoms, dim = self.atoms, self.dim
         old = atoms.cell.array.copy()
-        if reference_cell is None:
-            reference_cell = atoms.info.setdefault("reference_cell", old.copy())
-        reference_cell = np.asarray(reference_cell, dtype=float)
-        system_dimension(reference_cell, atoms.pbc)
+        reference_cell = reference_cell_of(atoms, reference_cell, record=True)
         cell = strained_cell(reference_cell, eps, gamma, dim)
         t = np.linalg.solve(old, cell)[:dim, :dim]
         q = self._dofs()

@@ -406,3 +406,23 @@ def test_delaunay_ropes_bad_images():
     atoms = random_packing(2, 20, 0.5, 1)
     with pytest.raises(ValueError, match="images"):
         delaunay_ropes(atoms.positions, atoms.cell.array, 2, images=0)
+
+
+def test_the_reference_cell_rule_is_stated_once():
+    """reference_cell_of: the given cell, else atoms.info['reference_cell'], else the current
+    cell; record=True stores it on first use (apply_strain's rule), record=False does not."""
+    from asestiff.cell import reference_cell_of
+
+    atoms = Atoms("H2", positions=[[0, 0, 0], [1, 1, 1]], cell=np.diag([4.0, 5.0, 6.0]),
+                  pbc=True)
+    np.testing.assert_array_equal(reference_cell_of(atoms), atoms.cell.array)
+    assert "reference_cell" not in atoms.info
+    given = np.diag([2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(reference_cell_of(atoms, given), given)
+    assert "reference_cell" not in atoms.info
+    first = reference_cell_of(atoms, record=True)
+    np.testing.assert_array_equal(atoms.info["reference_cell"], first)
+    atoms.set_cell(np.diag([4.0, 5.0, 5.5]), scale_atoms=True)
+    np.testing.assert_array_equal(reference_cell_of(atoms), first)  # the stored one wins
+    with pytest.raises(ValueError):
+        reference_cell_of(atoms, np.zeros((3, 3)))

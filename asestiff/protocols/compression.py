@@ -98,6 +98,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cell import reference_cell_of
 from ..structures import rope_packing
 from ..calculators.base import finite_float, integer_at_least
 from ..calculators.rope import rope_tensions
@@ -314,7 +315,7 @@ class UniaxialCompression:
         self._k_min = calc.mu / longest
         self.trajectory = _check_trajectory(trajectory)
         self.logfile = _check_logfile(logfile)
-        self.reference_cell = atoms.info.get("reference_cell", atoms.cell.array.copy())
+        self.reference_cell = reference_cell_of(atoms)
         self.path = QuasistaticPath(atoms, self.reference_cell, memory=self.memory)
         self.path.require_unstrained("UniaxialCompression")
         self.steps = None

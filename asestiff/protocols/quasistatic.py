@@ -15,7 +15,8 @@ the main path.
 
 import numpy as np
 
-from ..cell import apply_strain, cell_volume, strain_of_cell, system_dimension
+from ..cell import (apply_strain, cell_volume, reference_cell_of, strain_of_cell,  # noqa: F401
+                    system_dimension)
 from ..optimize import LBFGS, OptimizeResult
 
 __all__ = ["QuasistaticPath", "has_rigid_bodies", "reference_cell_of"]
@@ -23,17 +24,6 @@ __all__ = ["QuasistaticPath", "has_rigid_bodies", "reference_cell_of"]
 #: |ε|, |γ| read off a cell below which a state counts as unstrained (round-off of
 #: Λ = ref⁻¹ cell; a strain step is ≥ 1e-4).
 _ZERO_STRAIN = 1e-12
-
-
-def reference_cell_of(atoms, reference_cell=None):
-    """The cell of zero strain, (3, 3) float: ``reference_cell``, else
-    ``atoms.info['reference_cell']``, else the current cell; checked as a cell of
-    ``atoms``' periodicity (:func:`asestiff.cell.system_dimension`)."""
-    if reference_cell is None:
-        reference_cell = atoms.info.get("reference_cell", atoms.cell.array)
-    reference_cell = np.array(reference_cell, dtype=float)
-    system_dimension(reference_cell, atoms.pbc)
-    return reference_cell
 
 
 def has_rigid_bodies(atoms):
