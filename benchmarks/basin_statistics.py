@@ -19,7 +19,8 @@ samples of log10(G/G0), H_S/H and Γ:
     python benchmarks/basin_statistics.py --report-only --db results/basin_L10.db
 
 The run-time ratio of the settings (per-curve seconds, summed over the same samples) is
-printed too; it is only meaningful when the settings ran side by side on one machine.
+printed too, over the seeds whose two curves ran side by side (their run times overlap
+or lie within :data:`SAME_RUN_GAP_HOURS`: one run, one load; how many seeds, in brackets).
 """
 
 import argparse
@@ -79,9 +80,30 @@ def setting_of(row):
     return None
 
 
+#: Two curves count as run side by side when their run times (the row's ctime back by its
+#: ``seconds``) overlap or lie at most this many hours apart: only such pairs give a time
+#: ratio, since the machine's load differs from run to run.
+SAME_RUN_GAP_HOURS = 0.25
+
+
+def _side_by_side(a, b):
+    """True if the (start, end) hours ``a`` and ``b`` overlap or nearly touch."""
+    return max(a[0], b[0]) - min(a[1], b[1]) < SAME_RUN_GAP_HOURS
+
+
+def _written_at(db):
+    """{row id: ctime in hours} of an ase.db store."""
+    import ase.db
+
+    with ase.db.connect(db) as con:
+        return {row.id: row.ctime * 365.25 * 24 for row in con.select(include_data=False)}
+
+
 def curves(db):
-    """{(setting, phi0, branch, seed): {eps: (logG/G0, HS/H, Gamma, energy)}} and seconds."""
-    out, seconds = {}, {}
+    """{(setting, phi0, branch, seed): {eps: (logG/G0, HS/H, Gamma, energy)}}, seconds and
+    the hour each row was written."""
+    out, seconds, written = {}, {}, {}
+    ctime = _written_at(db)
     for row in store.read_rows(db, model="fiber"):
         name = setting_of(row)
         if name is None:
@@ -103,18 +125,20 @@ def curves(db):
                                           float(steps["energy_density"][i]))
         out[key] = values
         seconds[key] = float(row.get("seconds", np.nan))
-    return out, seconds
+        end = ctime.get(row.get("id"), np.nan)
+        written[key] = (end - seconds[key] / 3600.0, end)
+    return out, seconds, written
 
 
 def report(db, names):
-    data, seconds = curves(db)
+    data, seconds, written = curves(db)
     ref = names[0]
     groups = sorted({(phi0, branch) for (_, phi0, branch, _) in data})
     print(f"\n{db}: {len(data)} curves")
     for name in names[1:]:
         print(f"\n## {name} against {ref}\n")
         print("| φ0 | branch | seeds | steps | same minimum | \\|z\\| < 2: log G/G0 | H_S/H | Γ "
-              "| max \\|Δmean\\|/sd (log G, H_S/H, Γ) | time ratio |")
+              "| max \\|Δmean\\|/sd (log G, H_S/H, Γ) | time ratio (seeds run side by side) |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         verdicts = []
         for phi0, branch in groups:
@@ -146,12 +170,15 @@ def report(db, names):
                     worst[q] = max(worst[q], abs(diff) / spread if diff else 0.0)
             frac = np.where(counted > 0, passes / np.maximum(counted, 1), np.nan)
             verdicts.append(bool(np.all((frac >= 0.95) | np.isnan(frac))))
-            ta = sum(seconds[(ref, phi0, branch, s)] for s in seeds)
-            tb = sum(seconds[(name, phi0, branch, s)] for s in seeds)
+            paired = [s for s in seeds if _side_by_side(written[(ref, phi0, branch, s)],
+                                                         written[(name, phi0, branch, s)])]
+            ta = sum(seconds[(ref, phi0, branch, s)] for s in paired)
+            tb = sum(seconds[(name, phi0, branch, s)] for s in paired)
+            ratio = f"{ta / tb:.2f}× ({len(paired)} of {len(seeds)})" if paired else "— (0)"
             print(f"| {phi0:g} | {branch} | {len(seeds)} | {len(common)} | "
                   f"{same}/{total} | " + " | ".join("—" if np.isnan(f) else f"{f:.0%}"
                                                     for f in frac) + " | "
-                  f"{worst[0]:.2f}, {worst[1]:.2f}, {worst[2]:.2f} | {ta / tb:.2f}× |")
+                  f"{worst[0]:.2f}, {worst[1]:.2f}, {worst[2]:.2f} | {ratio} |")
         if verdicts:
             print(f"\nverdict: {'PASS' if all(verdicts) else 'FAIL'} "
                   f"({sum(verdicts)} of {len(verdicts)} groups)")
