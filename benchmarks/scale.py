@@ -24,7 +24,7 @@ SETTINGS = {"0.7": dict(precon_order="mmd", precon_dtype="float64"),
             "block": dict(precon_order="metis", precon_dtype="float32", precon="block")}
 
 
-def one(L, phi0, seed):
+def one(L, phi0, seed, settings=tuple(SETTINGS), prepare="0.8"):
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
@@ -35,12 +35,13 @@ def one(L, phi0, seed):
     atoms = fiber_network(z=4.0, phi0=phi0, L=L, dim=3, seed=seed,
                           placement="equilibrated" if phi0 > 0.3 else "auto")
     build = time.perf_counter() - start
-    path = QuasistaticPath(atoms, **SETTINGS["0.8"])
+    path = QuasistaticPath(atoms, **SETTINGS[prepare])
     path.strain(-0.01)
     path.relax(1e-10, 10**6)
     state = path.save()
     out = dict(L=L, atoms=len(atoms), build=build)
-    for name, options in SETTINGS.items():
+    for name in settings:
+        options = SETTINGS[name]
         a = atoms.copy()
         a.calc = atoms.calc.copy()
         p = QuasistaticPath(a, **options)
@@ -59,6 +60,8 @@ def one(L, phi0, seed):
     shift = 1e-3 * np.median(h.diagonal())
     eye = sp.identity(h.shape[0], format="csr")
     for name, (order, dtype) in (("0.7", (None, np.float64)), ("0.8", ("metis", np.float32))):
+        if name not in out:
+            continue
         t = time.perf_counter()
         m = h
         if order:
@@ -83,10 +86,15 @@ def main(argv=None):
     p.add_argument("--L", type=int, nargs="+", default=[8, 10, 15, 20])
     p.add_argument("--phi0", type=float, default=0.4)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--settings", nargs="+", default=list(SETTINGS),
+                   help="of %(default)s (L = 25: 0.7 alone takes ~10 min a step here)")
+    p.add_argument("--prepare", default="0.8",
+                   help="the setting that relaxes the start state (ε = −0.01); default 0.8, "
+                        "as in the committed table")
     p.add_argument("--one", type=int, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.one is not None:
-        print(json.dumps(one(args.one, args.phi0, args.seed)))
+        print(json.dumps(one(args.one, args.phi0, args.seed, args.settings, args.prepare)))
         return
     rows = []
     print("| L | atoms | dofs | build s | step s 0.7 | step s 0.8 | step s block | speed-up 0.8, "
@@ -95,11 +103,14 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for L in args.L:
         text = subprocess.run([sys.executable, __file__, "--one", str(L), "--phi0", str(args.phi0),
-                               "--seed", str(args.seed)], capture_output=True, text=True,
+                               "--seed", str(args.seed), "--prepare", args.prepare,
+                               "--settings", *args.settings], capture_output=True, text=True,
                               check=True).stdout.strip().splitlines()[-1]
         r = json.loads(text)
         rows.append(r)
-        a, b, c = r["0.7"], r["0.8"], r["block"]
+        missing = dict(seconds=np.nan, precon_nit=0, factorisation=np.nan, solve=np.nan,
+                       fill=np.nan)
+        a, b, c = (r.get(name, missing) for name in ("0.7", "0.8", "block"))
         print(f"| {L} | {r['atoms']} | {r['dofs']} | {r['build']:.1f} | {a['seconds']:.2f} | "
               f"{b['seconds']:.2f} | {c['seconds']:.2f} | {a['seconds'] / b['seconds']:.2f}×, "
               f"{a['seconds'] / c['seconds']:.2f}× | "
@@ -109,7 +120,7 @@ def main(argv=None):
               f"{r['max_rss_mb']:.0f} |", flush=True)
     if len(rows) >= 3:
         dofs = np.array([r["dofs"] for r in rows], float)
-        for name in SETTINGS:
+        for name in args.settings:
             t = np.array([r[name]["seconds"] for r in rows])
             line = f"{name}: step time ∝ dofs^{np.polyfit(np.log(dofs), np.log(t), 1)[0]:.2f}"
             if "factorisation" in rows[0][name]:
