@@ -36,13 +36,17 @@ from asestiff.protocols.sweep import SweepRunner
 
 #: Relaxation settings compared (Rheology's ``relax``); the first is the reference.
 SETTINGS = {
-    "0.7 (mmd, float64)": dict(precon_order="mmd", precon_dtype="float64"),
-    "0.8 (metis, float32)": dict(precon_order="metis", precon_dtype="float32"),
-    "0.8 + warm-up 3e-5": dict(precon_order="metis", precon_dtype="float32",
+    "0.7 (mmd, float64)": dict(precon="exact", precon_order="mmd", precon_dtype="float64"),
+    "0.8 (metis, float32)": dict(precon="exact", precon_order="metis", precon_dtype="float32"),
+    "0.8 + warm-up 3e-5": dict(precon="exact", precon_order="metis", precon_dtype="float32",
                                warmup_fmax=3e-5),
     "0.9 block-Jacobi stage": dict(precon_order="metis", precon_dtype="float32",
                                    precon="block"),
 }
+#: What a stored ``relax`` that does not name ``precon`` ran with: the rows committed
+#: before asestiff 0.9 made ``precon='block'`` the default (``data/basin/``) ran
+#: ``precon='exact'``, and SETTINGS now name it, so such rows are read as its settings.
+LEGACY_RELAX = dict(precon="exact")
 BASE = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.5, method=["hessian"])
 EQUILIBRATED = {0.4: dict(placement="equilibrated", jam_fraction=0.95),
                 0.5: dict(placement="equilibrated", jam_fraction=0.95, eps_min=-0.25)}
@@ -74,6 +78,7 @@ def setting_of(row):
     import json
 
     relax = json.loads(row["protocol"]).get("relax", {})
+    relax = dict(LEGACY_RELAX, **relax)
     for name, value in SETTINGS.items():
         if store.canonical_json(value) == store.canonical_json(relax):
             return name

@@ -24,21 +24,21 @@ from asestiff import QuasistaticPath, fiber_network
 #: so that a change of defaults does not change what a row means; 'asestiff 0.7' is 0.7's
 #: default, 'asestiff 0.8' 0.8's (with pymetis installed).
 SETTINGS = {
-    "asestiff 0.7": dict(precon_order="mmd", precon_dtype="float64"),
-    "asestiff 0.8": dict(precon_order="metis", precon_dtype="float32"),
-    "metis order": dict(precon_order="metis", precon_dtype="float64"),
-    "0.8, warm-up 3e-5": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=3e-5),
-    "0.8, warm-up 1e-5": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=1e-5),
-    "0.8, warm-up 1e-6": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=1e-6,
+    "asestiff 0.7": dict(precon="exact", precon_order="mmd", precon_dtype="float64"),
+    "asestiff 0.8": dict(precon="exact", precon_order="metis", precon_dtype="float32"),
+    "metis order": dict(precon="exact", precon_order="metis", precon_dtype="float64"),
+    "0.8, warm-up 3e-5": dict(precon="exact", precon_order="metis", precon_dtype="float32", warmup_fmax=3e-5),
+    "0.8, warm-up 1e-5": dict(precon="exact", precon_order="metis", precon_dtype="float32", warmup_fmax=1e-5),
+    "0.8, warm-up 1e-6": dict(precon="exact", precon_order="metis", precon_dtype="float32", warmup_fmax=1e-6,
                               warmup=200_000),
-    "compiled only": dict(precon_order="metis", precon_dtype="float32", warmup_fmax=1e-10,
+    "compiled only": dict(precon="exact", precon_order="metis", precon_dtype="float32", warmup_fmax=1e-10,
                           warmup=1_000_000),
-    "compiled only, memory 20": dict(precon_order="metis", precon_dtype="float32",
+    "compiled only, memory 20": dict(precon="exact", precon_order="metis", precon_dtype="float32",
                                      warmup_fmax=1e-10, warmup=1_000_000, memory=20),
     "block-Jacobi stage": dict(precon_order="metis", precon_dtype="float32", precon="block"),
-    "float32 precon": dict(precon_order="mmd", precon_dtype="float32"),
-    "float32, warm-up 3e-5": dict(precon_order="mmd", precon_dtype="float32", warmup_fmax=3e-5),
-    "float32, age 100": dict(precon_order="mmd", precon_dtype="float32", precon_max_age=100),
+    "float32 precon": dict(precon="exact", precon_order="mmd", precon_dtype="float32"),
+    "float32, warm-up 3e-5": dict(precon="exact", precon_order="mmd", precon_dtype="float32", warmup_fmax=3e-5),
+    "float32, age 100": dict(precon="exact", precon_order="mmd", precon_dtype="float32", precon_max_age=100),
 }
 
 

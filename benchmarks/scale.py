@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-SETTINGS = {"0.7": dict(precon_order="mmd", precon_dtype="float64"),
-            "0.8": dict(precon_order="metis", precon_dtype="float32"),
+SETTINGS = {"0.7": dict(precon="exact", precon_order="mmd", precon_dtype="float64"),
+            "0.8": dict(precon="exact", precon_order="metis", precon_dtype="float32"),
             "block": dict(precon_order="metis", precon_dtype="float32", precon="block")}
 
 

@@ -56,7 +56,8 @@ def test_preconditioned_and_plain_lbfgs_and_fire_reach_one_minimum(dim):
     atoms = composite(dim)
     path = QuasistaticPath(atoms, warmup=100)
     path.strain(-0.02)
-    path.relax(1e-5, 20_000)  # into the basin
+    path.relax(1e-7, 20_000)  # into the basin: at 1e-5 the block stage leaves the soft
+    # modes farther from the minimum than FIRE's 1e-4 energy test allows (it did not with 0.8)
     energies = {}
     for name in ("exact", "plain", "fire"):
         a = atoms.copy()

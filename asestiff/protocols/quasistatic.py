@@ -92,8 +92,10 @@ class QuasistaticPath:
         slide out of the warm-up's saddle, which took the exact stage hundreds
         of iterations at 4–7 evaluations each, costs 1.3–1.6 evaluations per
         cheap compiled iteration: one strain step is 3.6× 0.7's on issue 27's
-        benchmark (``benchmarks/composite_step.py``). ``precon='exact'``
-        (default): no block stage, asestiff 0.8's relaxations.
+        benchmark (``benchmarks/composite_step.py``). ``precon='block'`` is the
+        default from asestiff 0.9: it passed the paired basin test at L = 10 and
+        15 (README, "Basin policy"). ``precon='exact'``: no block stage, asestiff
+        0.8's relaxations (as fast at L ≤ 10, where the factorisation is cheap).
         ``'auto'``: preconditioned for systems with bending terms (fiber
         networks: κ/μ = 1e-4 makes them stiff ODEs that plain L-BFGS needs
         >2·10⁵ iterations for at L = 15, against ~500 preconditioned; see
@@ -114,7 +116,7 @@ class QuasistaticPath:
 
     def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
                  warmup_fmax=1e-4, precon_max_age=50, precon_dtype="float32",
-                 precon_order="auto", precon="exact"):
+                 precon_order="auto", precon="block"):
         if getattr(atoms, "calc", None) is None:
             raise ValueError("atoms: no calculator attached")
         self.atoms = atoms
