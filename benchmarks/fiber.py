@@ -46,7 +46,8 @@ def evaluation_table(atoms, repeat=200):
     calc = atoms.calc
     x = np.ascontiguousarray(atoms.positions)
     cell = atoms.cell.array
-    pairs, bonds, bends = calc.verlet.ensure(x, cell)
+    lists = calc.verlet.ensure(x, cell)
+    pairs, bonds, bends = (lists.by_name[name] for name in calc.part_names)
     f = np.zeros_like(x)
     vir = np.zeros((3, 3))
     rows = [
@@ -59,7 +60,7 @@ def evaluation_table(atoms, repeat=200):
     q, xa, rigid, _, _ = obj.compiled_start()
     g = np.empty_like(q)
     rows.append(("objective (rigid map + all terms)", len(q),
-                 timed(lambda: objective(q, 3, rigid, pairs, bonds, bends, xa, g), repeat)))
+                 timed(lambda: objective(q, 3, rigid, *lists, xa, g), repeat)))
     rows.append(("Verlet rebuild", len(pairs[0]), timed(lambda: calc.verlet.rebuild(x, cell), 10)))
     print("\n## One evaluation (3D composite)\n")
     print(f"{'part':36s} {'terms':>7s} {'us':>9s}")

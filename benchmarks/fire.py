@@ -42,7 +42,7 @@ def _max_disp(xa, x_ref, dim):
 
 
 @njit(cache=True)
-def fire_iterations(x, g, v, state, dim, rigid, pairs, bonds, bends, xa, head, lipschitz, x_ref,
+def fire_iterations(x, g, v, state, dim, rigid, central, bends, xa, head, lipschitz, x_ref,
                     half_skin, fmax, max_iter, maxstep, dt0, out, counters):
     """FIRE 2.0 steps in place until converged, the iteration cap, or a list rebuild.
 
@@ -104,7 +104,7 @@ def fire_iterations(x, g, v, state, dim, rigid, pairs, bonds, bends, xa, head, l
         scale = dt if step <= cap else dt * cap / step
         for a in range(ndof):
             xt[a] = x[a] + scale * v[a]
-        e = objective(xt, dim, rigid, pairs, bonds, bends, xat, g)
+        e = objective(xt, dim, rigid, central, bends, xat, g)
         counters[1] += 1
         counters[0] += 1
         x[:] = xt

@@ -89,7 +89,8 @@ def main(argv=None):
         verlet = calc.verlet
         rebuild = best_cpu(lambda: verlet.rebuild(x, cell), args.reps)
         evaluation = min(evaluation_cpu(atoms) for _ in range(3))
-        pairs, ropes = verlet.terms[0][0].shape[0], verlet.terms[1][0].shape[0]
+        pairs = len(verlet.terms.by_name["energy_repulsion"][0])
+        ropes = len(verlet.terms.by_name["energy_rope"][0])
         parts = pair_search_parts(atoms, verlet.skin, args.reps) or {}
         print(f"{name:<26} {len(atoms):5d} {pairs:6d} {ropes:6d} {rebuild * 1e3:10.3f} "
               f"{evaluation * 1e6:8.1f} {rebuild / evaluation:6.1f} "

@@ -56,7 +56,7 @@ def contact_state(path):
     Keys are (i, j, lattice shift) with i < j; gap = ℓ/σ − 1 (< 0: in contact).
     """
     path.evaluate()
-    i, j, off, thr = path.atoms.calc.verlet.terms[0][:4]
+    i, j, off, thr = path.atoms.calc.term_list("energy_repulsion")[:4]
     x = path.positions()
     dim = path.dim
     cell = path.atoms.cell.array[:dim, :dim]

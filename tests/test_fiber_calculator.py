@@ -91,7 +91,7 @@ def test_test_networks_load_every_term(dim):
     for part in ("energy_stretch", "energy_bend", "energy_repulsion"):
         assert calc.results[part] > 1e-4, part
     n_pair = calc.evaluate(np.ascontiguousarray(atoms.positions[:, :dim]),
-                           atoms.cell.array)["n_active"][0]
+                           atoms.cell.array)["n_active"]["energy_repulsion"]
     assert n_pair >= 2  # the two centres overlap each other and at least one node
     assert repulsion_margin(atoms) > FD_MARGIN
 
@@ -315,7 +315,7 @@ def test_optimizer_kernel_is_the_calculator_to_the_bit(dim, seed):
     calc = atoms.calc
     x_nc = np.ascontiguousarray(atoms.positions[:, :dim])
     out = calc.evaluate(x_nc, atoms.cell.array)
-    assert out["energy_bend"] > 0 and out["n_active"][0] > 0
+    assert out["energy_bend"] > 0 and out["n_active"]["energy_repulsion"] > 0
     terms = calc.verlet.ensure(x_nc, atoms.cell.array)
     g = np.empty(x_nc.size)
     energy = energy_gradient(x_nc.ravel().copy(), dim, *terms, g)

@@ -345,3 +345,27 @@ def test_pinned_lists_are_kept_wherever_the_caller_evaluates():
     with v.pinned():
         assert v.ensure(far, cell) is terms and v.n_builds == builds
     assert v.ensure(far, cell) is not terms and v.n_builds == builds + 1
+
+
+def test_lists_pickled_by_an_older_version_are_rebuilt_on_use():
+    """A path checkpointed by asestiff < 0.9 holds a VerletList without ``_pinned`` and
+    with (pairs, bonds, bends) lists (the Fig. 4 run's resume failed on the first):
+    unpickled, it has the defaults and no lists, and the next evaluation rebuilds them
+    and gives the same energy as the calculator it came from."""
+    import pickle
+
+    atoms = _packing(2, 30, 0.8, seed=9)
+    calc = atoms.calc
+    x = np.ascontiguousarray(atoms.positions[:, :2])
+    cell = atoms.cell.array
+    energy = calc.evaluate(x, cell)["energy"]
+    old = pickle.loads(pickle.dumps(calc))
+    lists = old.verlet.terms
+    del old.verlet.__dict__["_pinned"]
+    old.verlet.terms = (lists.by_name["energy_repulsion"], lists.by_name["energy_rope"],
+                        (np.zeros(0, np.int64),) * 3 + (np.zeros((0, 2)),) * 2
+                        + (np.zeros(0),) * 2)
+    restored = pickle.loads(pickle.dumps(old))
+    assert restored.verlet.terms is None and restored.verlet._pinned is False
+    assert restored.evaluate(x, cell)["energy"] == energy
+    assert hasattr(restored.verlet.terms, "by_name")

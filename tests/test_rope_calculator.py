@@ -468,7 +468,7 @@ def test_verlet_lists_follow_moves_of_half_a_skin(dim):
     atoms = _pair(dim, 5.0, 5.0 + gap, [1.0, 1.0], skin=skin)
     assert atoms.get_potential_energy() == 0.0
     assert atoms.calc.evaluate(np.ascontiguousarray(atoms.positions[:, :dim]),
-                               atoms.cell.array)["n_active"][0] == 0
+                               atoms.cell.array)["n_active"]["energy_repulsion"] == 0
     atoms.positions[0, 0] += 0.7 * skin
     atoms.positions[1, 0] -= 0.7 * skin
     ell = gap - 1.4 * skin

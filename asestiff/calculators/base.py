@@ -1,24 +1,24 @@
-"""What every asestiff calculator shares: term lists, validation, ASE plumbing.
+"""What every asestiff calculator shares: terms, validation, ASE plumbing.
 
-A model is three lists of terms (the accumulation contract of
-:mod:`asestiff.kernels`):
+A model is a set of terms (:mod:`asestiff.calculators.terms`): each a named
+energy part (``energy_repulsion``, ``energy_rope``, ``energy_stretch``,
+``energy_bend``) whose list of a kind of compiled law is built from the
+calculator's topology and parameters. The kinds are
 
-``pairs``
-    central terms found by a cutoff search (repulsion), rebuilt by the Verlet
-    list;
-``bonds``
-    central terms of a fixed topology (ropes, network bonds);
-``bends``
-    angle terms of a fixed topology (network bending).
+``'central'``
+    functions of one distance (:mod:`asestiff.kernels.central`: repulsion,
+    ropes, network bonds), lists ``(i_p, j_p, off_pc, thr_p, k_p, mode)``;
+``'bend'``
+    angles at a shared node (:mod:`asestiff.kernels.bend`), lists
+    ``(c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t)``.
 
-Each list is a tuple of contiguous arrays that the numba kernels take as
-they are: central lists ``(i_p, j_p, off_pc, thr_p, k_p, mode)``, bend lists
-``(c_t, a_t, b_t, offa_tc, offb_tc, theta0_t, kb_t)`` (see
-:mod:`asestiff.kernels.central` and :mod:`asestiff.kernels.bend`). A model
-subclass only says how its lists are built (:meth:`StiffCalculator.build_terms`)
-and which energy part each list is; energies, forces, stress, the Hessian,
-the nonaffine force Ξ and the optimizer's compiled loop
-(:mod:`asestiff.kernels.relax`) are the same code for every model.
+A model subclass says which terms it has (:attr:`StiffCalculator.terms`, in
+the order of the energy sum) and holds their topology; its parameters and
+their defaults are the union of its terms' (:func:`~asestiff.calculators.terms.parameters_of`).
+Energies, forces, stress, the Hessian and its diagonal blocks, the nonaffine
+force Ξ and the optimizer's compiled loop (:mod:`asestiff.kernels.relax`) are
+the same code for every term of a kind and every model; results and active
+counts are keyed by the terms' names.
 
 Image flags
 -----------
@@ -85,13 +85,10 @@ from ase.calculators.calculator import Calculator, all_changes
 from ase.stress import full_3x3_to_voigt_6_stress
 
 from ..cell import cell_volume, reduced_cell, system_dimension
-from ..kernels.bend import (bend_terms, bend_terms_affine, bend_terms_hessian,
-                            bend_terms_hessian_blocks)
-from ..kernels.central import (pair_terms, pair_terms_affine, pair_terms_hessian,
-                               pair_terms_hessian_blocks)
 from ..kernels.neighbors import _bin_table, bin_layout, check_cell
 from .checks import (as_float_array, as_index_array, as_shift_array, finite_float,  # noqa: F401
                      integer_at_least, positive_scalar)
+from .terms import KINDS, BuildContext, TermLists, empty_list, parameters_of
 from .verlet import VerletList  # noqa: F401  (re-exported)
 
 __all__ = ["StiffCalculator", "VerletList", "CellGeometry", "empty_central", "empty_bends", "as_float_array",
@@ -134,14 +131,12 @@ def perpendicular_widths(h):
 
 def empty_central(dim, mode):
     """A central term list with no terms."""
-    return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, dim)), np.zeros(0),
-            np.zeros(0), int(mode))
+    return KINDS["central"].empty(dim, mode)
 
 
 def empty_bends(dim):
     """A bend list with no terms."""
-    return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
-            np.zeros((0, dim)), np.zeros((0, dim)), np.zeros(0), np.zeros(0))
+    return empty_list("bend", dim)
 
 
 class CellGeometry:
@@ -228,29 +223,48 @@ class CellGeometry:
 class StiffCalculator(Calculator):
     """Base of the asestiff calculators (see the module docstring).
 
-    Subclasses define :attr:`parameter_names` (scalar parameters, validated
-    by :meth:`set`), :attr:`part_names` (the result name of the energy of each
-    list: pairs, bonds, bends; None for a list the model does not have),
-    :meth:`build_terms`, :meth:`copy` and :attr:`n_atoms`.
+    Subclasses define :attr:`terms` (:class:`~asestiff.calculators.terms.Term`
+    instances, in the order of the energy sum), :meth:`copy` and
+    :attr:`n_atoms`; :attr:`default_parameters`, :attr:`parameter_names`
+    (validated by :meth:`set`), :attr:`zero_allowed` and :attr:`part_names`
+    (the energy parts' result names) follow from the terms.
 
     Properties: ``energy``, ``free_energy`` (equal: no entropy), ``forces``,
     ``stress`` (ASE Voigt, σ = (1/V) ∂E/∂ε) and the energy parts. Only what
     is requested is computed: an energy-only request skips forces and virial.
     """
 
+    #: The model's terms, in the order of the energy sum.
+    terms = ()
+    #: Verlet skin (length) of the term lists, a parameter of every model.
+    default_skin = 0.3
+    default_parameters = {"skin": default_skin}
+    zero_allowed = ("skin",)
     parameter_names = ("skin",)
-    part_names = (None, None, None)
+    part_names = ()
     #: What fixes the number of particles (for error messages).
     size_name = "the topology"
-    #: Parameters that may be zero (the others must be > 0).
-    zero_allowed = ("skin",)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # One source for the parameters: the terms' defaults (and the skin).
+        defaults, zero = parameters_of(cls.terms, skin=cls.default_skin)
+        cls.default_parameters = defaults
+        cls.parameter_names = tuple(defaults)
+        cls.zero_allowed = zero + ("skin",)
+        cls.part_names = tuple(term.name for term in cls.terms)
 
     def _init_base(self, kwargs):
+        """ASE's set-up; returns the keyword arguments that are the model's parameters
+        (of a term the constructor does not name, e.g. one a subclass added), for
+        :meth:`set` once the topology is in place."""
+        parameters = {k: kwargs.pop(k) for k in list(kwargs) if k in self.parameter_names}
         unknown = set(kwargs) - {"label", "atoms", "directory"}
         if unknown:
             raise TypeError(f"{type(self).__name__} got unknown arguments {sorted(unknown)}")
         # Before Calculator.__init__, which may call set().
-        self.verlet = VerletList(self._build_terms_checked, 0.3, limit=self.skin_limit)
+        self.verlet = VerletList(self._build_terms_checked, self.default_skin,
+                                 limit=self.skin_limit)
         self._s_ref = None
         self._s_unwrapped = None  # u of the module docstring: at the last build
         self._h_unwrapped = None  # the cell of u, in the reference's lattice basis
@@ -260,6 +274,7 @@ class StiffCalculator(Calculator):
         #: (N, dim) int64 image flags of the last build of the term lists (module docstring).
         self.image_flags = None
         Calculator.__init__(self, **kwargs)
+        return parameters
 
     def _topology_changed(self):
         """After a new topology: no results, no lists, no reference configuration."""
@@ -273,7 +288,7 @@ class StiffCalculator(Calculator):
 
     @property
     def implemented_properties(self):
-        return ["energy", "free_energy", "forces", "stress"] + [p for p in self.part_names if p]
+        return ["energy", "free_energy", "forces", "stress"] + list(self.part_names)
 
     # -- parameters ------------------------------------------------------------------
 
@@ -470,6 +485,38 @@ class StiffCalculator(Calculator):
         self.check_geometry(x_nc, cell, skin)
         return self.build_terms(x_nc, cell, dim, skin)
 
+    def build_terms(self, x_nc, cell, dim, skin):
+        """The lists of every term at ``x_nc`` (:class:`~asestiff.calculators.terms.TermLists`).
+
+        The image flags of ``x_nc`` are followed once per build (:attr:`image_flags`)
+        and shared with every term through a
+        :class:`~asestiff.calculators.terms.BuildContext`. ``x_nc``, ``cell`` and
+        ``skin`` are those checked by the Verlet list's build
+        (:meth:`check_geometry`), so the terms may call the unchecked kernels.
+        """
+        self.check_parameters()
+        geometry = self.geometry(cell, dim)
+        flags = self._image_flags(x_nc, geometry.inv, track=True)
+        self.image_flags = flags
+        ctx = BuildContext(x_nc, cell, dim, skin, geometry, flags,
+                           self.internal_cell(geometry.h))
+        return TermLists(self.terms, [term.build(self, ctx) for term in self.terms], dim)
+
+    def check_parameters(self):
+        """Model-wide checks of the parameters against the topology before a build
+        (``ValueError`` naming the argument); none by default."""
+
+    def term_list(self, name, x_nc=None, cell=None):
+        """The list of the term ``name`` (a tuple of its kind's arrays): of the last build,
+        or, given positions and cell, built or kept for them (:meth:`VerletList.ensure`)."""
+        lists = self.verlet.terms if x_nc is None else self.verlet.ensure(x_nc, cell)
+        if lists is None:
+            raise ValueError("no term lists yet: evaluate a configuration first")
+        if name not in lists.by_name:
+            raise ValueError(f"name: no term {name!r} in {type(self).__name__} "
+                             f"(terms: {list(self.part_names)})")
+        return lists.by_name[name]
+
     def geometry(self, cell, dim):
         """The :class:`CellGeometry` of ``cell`` (a (3, 3) array), kept while the cell stays."""
         geometry = self._geometry
@@ -602,25 +649,25 @@ class StiffCalculator(Calculator):
         Returns
         -------
         dict with ``energy``, the energy parts (:attr:`part_names`),
-        ``n_active`` (active terms per list), ``signature`` (changes with the
+        ``n_active`` ({part name: active terms}), ``signature`` (changes with the
         set of active terms) and, if requested, ``forces`` (N, dim) and
         ``virial`` (dim, dim) = V σ.
         """
         x_nc, cell = self._check_arrays(x_nc, cell)
         dim = x_nc.shape[1]
-        pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
+        lists = self.verlet.ensure(x_nc, cell)
         f_nc = np.zeros_like(x_nc)
         vir = np.zeros((dim, dim))
         want = bool(forces or stress)
-        e_pair, n_pair, sig_p = pair_terms(x_nc, *pairs[:5], pairs[5], want, f_nc, vir)
-        e_bond, n_bond, sig_b = pair_terms(x_nc, *bonds[:5], bonds[5], want, f_nc, vir)
-        e_bend = bend_terms(x_nc, *bends, want, f_nc, vir) if len(bends[0]) else 0.0
-        out = {"energy": e_pair + e_bond + e_bend,
-               "n_active": (n_pair, n_bond, len(bends[0])),
-               "signature": (int(sig_p), int(sig_b), n_pair, n_bond)}
-        for name, value in zip(self.part_names, (e_pair, e_bond, e_bend)):
-            if name:
-                out[name] = value
+        out = {"energy": 0.0, "n_active": {}}
+        signature = []
+        for term, lst in lists.items():
+            energy, n_active, sig = KINDS[term.kind].energy(x_nc, lst, want, f_nc, vir)
+            out["energy"] += energy
+            out[term.name] = energy
+            out["n_active"][term.name] = n_active
+            signature += [int(sig), int(n_active)]
+        out["signature"] = tuple(signature)
         if want:
             out["forces"] = f_nc
             out["virial"] = vir
@@ -636,10 +683,8 @@ class StiffCalculator(Calculator):
         """
         x_nc, cell = self._check_arrays(x_nc, cell)
         dim = x_nc.shape[1]
-        pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
-        parts = [pair_terms_hessian(x_nc, *lst[:5], lst[5], psd) for lst in (pairs, bonds)]
-        if len(bends[0]):
-            parts.append(bend_terms_hessian(x_nc, *bends, psd))
+        lists = self.verlet.ensure(x_nc, cell)
+        parts = [KINDS[term.kind].hessian(x_nc, lst, psd) for term, lst in lists.items()]
         ndof = dim * len(x_nc)
         return sp.coo_matrix(
             (np.concatenate([p[2] for p in parts]),
@@ -656,12 +701,10 @@ class StiffCalculator(Calculator):
         """
         x_nc, cell = self._check_arrays(x_nc, cell)
         n, dim = x_nc.shape
-        pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
+        lists = self.verlet.ensure(x_nc, cell)
         blocks = np.zeros((n, dim, dim))
-        for lst in (pairs, bonds):
-            pair_terms_hessian_blocks(x_nc, *lst[:5], lst[5], psd, blocks)
-        if len(bends[0]):
-            bend_terms_hessian_blocks(x_nc, *bends, psd, blocks)
+        for term, lst in lists.items():
+            KINDS[term.kind].blocks(x_nc, lst, psd, blocks)
         return blocks
 
     def affine_response(self, x_nc, cell):
@@ -674,12 +717,12 @@ class StiffCalculator(Calculator):
         """
         x_nc, cell = self._check_arrays(x_nc, cell)
         dim = x_nc.shape[1]
-        pairs, bonds, bends = self.verlet.ensure(x_nc, cell)
+        lists = self.verlet.ensure(x_nc, cell)
         xi = np.zeros_like(x_nc)
         axis = dim - 1
-        born = sum(pair_terms_affine(x_nc, *lst[:5], lst[5], axis, xi) for lst in (pairs, bonds))
-        if len(bends[0]):
-            born += bend_terms_affine(x_nc, *bends, axis, xi)
+        born = 0.0
+        for term, lst in lists.items():
+            born += KINDS[term.kind].affine(x_nc, lst, axis, xi)
         return xi, float(born)
 
     # -- ASE interface -------------------------------------------------------------
@@ -706,7 +749,7 @@ class StiffCalculator(Calculator):
     def ase_results(self, out, cell):
         """ASE ``results`` (energies, (N, 3) forces, Voigt stress) from :meth:`evaluate`'s dict."""
         res = {"energy": out["energy"], "free_energy": out["energy"]}
-        res.update({name: out[name] for name in self.part_names if name})
+        res.update({name: out[name] for name in self.part_names})
         if "forces" in out:
             f = out["forces"]
             n, dim = f.shape

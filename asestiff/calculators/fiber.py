@@ -18,12 +18,78 @@ import numpy as np
 
 from ..kernels.bend import bend_angles
 from ..kernels.central import REPULSIVE, SPRING
-from ..kernels.neighbors import (_centre_pairs, _image_offsets, _shift_offsets,
+from ..kernels.neighbors import (_centre_pairs, _shift_offsets,
                                  check_fractional_range)
 from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_array,
-                   empty_bends, empty_central, image_shifts)
+                   image_shifts)
+from .terms import Term, empty_list
 
-__all__ = ["FiberCalculator", "rest_geometry", "bend_triples"]
+__all__ = ["FiberCalculator", "rest_geometry", "bend_triples", "InclusionRepulsionTerm",
+           "StretchTerm", "BendTerm"]
+
+
+class InclusionRepulsionTerm(Term):
+    """H_R: inclusion centres against each other and against every other atom but their own
+    anchors (module docstring), the pairs within contact + skin of ``calc.inclusions``."""
+
+    name = "energy_repulsion"
+    kind = "central"
+    parameters = {"mu_R": 100.0}
+    zero_allowed = ("mu_R",)
+    searched = True
+
+    def build(self, calc, ctx):
+        inc = calc.inclusions
+        if inc is None or len(inc["centres"]) == 0:
+            return empty_list("central", ctx.dim)
+        reduced, _, _, reduced_inv, widths = ctx.geometry.reduced
+        reach = 2.0 * float(inc["radii"].max()) + ctx.skin
+        if reach >= widths.min():
+            raise ValueError(f"cell: its narrowest width {widths.min():.4g} is below the "
+                             f"inclusion contact range {reach:.4g} (2 r + skin): an inclusion "
+                             "would meet its own image")
+        check_fractional_range(ctx.x_nc, reduced_inv)
+        i_p, j_p, shift_red, thr_p = _centre_pairs(ctx.x_nc, inc["centres"], inc["radii"],
+                                                   inc["body"], reduced, ctx.skin,
+                                                   bool(reach > 0.5 * widths.min()))
+        off_pc = _shift_offsets(shift_red, reduced)
+        return i_p, j_p, off_pc, thr_p, calc.parameters["mu_R"] / thr_p**2, REPULSIVE
+
+
+class StretchTerm(Term):
+    """H_S = (μ/2) Σ_bonds (ℓ − ℓ_0)² / ℓ_0 over ``calc.bonds`` (all active)."""
+
+    name = "energy_stretch"
+    kind = "central"
+    parameters = {"mu": 1.0}
+    zero_allowed = ("mu",)
+
+    def build(self, calc, ctx):
+        i_m = np.ascontiguousarray(calc.bonds[:, 0])
+        j_m = np.ascontiguousarray(calc.bonds[:, 1])
+        return (i_m, j_m, ctx.offsets(calc.shifts, i_m, j_m), calc.rest_lengths,
+                calc.bond_stiffnesses(), SPRING)
+
+    def tensions(self, calc, length_m):
+        """Tension μ (ℓ − ℓ_0)/ℓ_0 of each bond at lengths ``length_m`` (M,) (> 0 stretched)."""
+        return calc.parameters["mu"] * (length_m - calc.rest_lengths) / calc.rest_lengths
+
+
+class BendTerm(Term):
+    """H_B = (κ/2) Σ_bends (θ − θ_0)² / ℓ_ijk,0 over ``calc.bend_pairs``."""
+
+    name = "energy_bend"
+    kind = "bend"
+    parameters = {"kappa": 1e-4}
+    zero_allowed = ("kappa",)
+
+    def build(self, calc, ctx):
+        if not len(calc.bend_pairs):
+            return empty_list("bend", ctx.dim)
+        c, a, b, sa, sb = calc.bend_segments()
+        # u = x_a − x_c + sa @ cell: a term from c to a, and likewise to b.
+        return (c, a, b, ctx.offsets(sa, c, a), ctx.offsets(sb, c, b), calc.rest_angles,
+                calc.bend_stiffnesses())
 
 
 def _bend_inputs(bonds, shifts, bend_pairs, n_max):
@@ -160,18 +226,18 @@ class FiberCalculator(StiffCalculator):
     (Ξ = ∂²H/∂x∂γ and ∂²H/∂γ²) serve the linear-response shear modulus.
     """
 
-    default_parameters = {"mu": 1.0, "kappa": 1e-4, "mu_R": 100.0, "skin": 0.3}
-    parameter_names = ("mu", "kappa", "mu_R", "skin")
-    zero_allowed = ("mu", "kappa", "mu_R", "skin")
-    part_names = ("energy_repulsion", "energy_stretch", "energy_bend")
+    terms = (InclusionRepulsionTerm(), StretchTerm(), BendTerm())
+    _defaults = {**StretchTerm.parameters, **BendTerm.parameters,
+                 **InclusionRepulsionTerm.parameters}
 
     def __init__(self, bonds, rest_lengths, shifts=None, bend_pairs=None, rest_angles=None,
-                 mu=1.0, kappa=1e-4, mu_R=100.0, inclusions=None, skin=0.3, *, n_atoms=None,
+                 mu=_defaults["mu"], kappa=_defaults["kappa"], mu_R=_defaults["mu_R"],
+                 inclusions=None, skin=StiffCalculator.default_skin, *, n_atoms=None,
                  **kwargs):
-        self._init_base(kwargs)
+        extra = self._init_base(kwargs)
         self.set_topology(bonds, rest_lengths, shifts, bend_pairs, rest_angles, inclusions,
                           n_atoms=n_atoms)
-        self.set(mu=mu, kappa=kappa, mu_R=mu_R, skin=skin)
+        self.set(mu=mu, kappa=kappa, mu_R=mu_R, skin=skin, **extra)
 
     # -- topology ----------------------------------------------------------------
 
@@ -263,9 +329,9 @@ class FiberCalculator(StiffCalculator):
     def copy(self):
         """A new calculator with the same topology, parameters and reference (no lists, no results)."""
         return self._copy_reference_to(
-            FiberCalculator(self.bonds, self.rest_lengths, self.shifts, self.bend_pairs,
-                            self.rest_angles, inclusions=self.inclusions, n_atoms=self.n_atoms,
-                            **self.scalar_parameters()))
+            type(self)(self.bonds, self.rest_lengths, self.shifts, self.bend_pairs,
+                       self.rest_angles, inclusions=self.inclusions, n_atoms=self.n_atoms,
+                       **self.scalar_parameters()))
 
     # -- term lists --------------------------------------------------------------
 
@@ -279,54 +345,27 @@ class FiberCalculator(StiffCalculator):
             limit = min(limit, width - 2.0 * float(inc["radii"].max()))
         return limit
 
-    def build_terms(self, x_nc, cell, dim, skin):
-        """Bonds and bends (all active) and the inclusion pairs within contact + skin.
+    def bond_stiffnesses(self):
+        """μ / ℓ_0 per bond (M,)."""
+        return self.parameters["mu"] / self.rest_lengths
 
-        Bond and bend-segment shifts are corrected by the image flags of
-        ``x_nc`` (:attr:`image_flags`). ``x_nc``, ``cell`` and ``skin`` are
-        those checked by the Verlet list's build, so the unchecked kernels run
-        on them; what depends only on the cell is kept in
-        :meth:`StiffCalculator.geometry`.
-        """
-        params = self.parameters
+    def bend_stiffnesses(self):
+        """κ / ℓ_ijk,0 per bend (K,), ℓ_ijk,0 the mean rest length of its two bonds."""
+        return self.parameters["kappa"] / self._ell_bend
+
+    def bend_segments(self):
+        """``(c, a, b, shift_a, shift_b)`` of the bends (:func:`bend_triples`)."""
+        return self._triples
+
+    def check_parameters(self):
+        """The bond and bend stiffnesses finite (a rest length too short for the moduli)."""
         with np.errstate(over="ignore", divide="ignore"):
-            k_b = params["mu"] / self.rest_lengths
-            kb_t = params["kappa"] / self._ell_bend
-        for name, values in (("rest_lengths: mu / rest_length", k_b),
-                             ("rest_lengths: kappa / (mean rest length at a bend)", kb_t)):
-            if not np.all(np.isfinite(values)):
+            values = (("rest_lengths: mu / rest_length", self.bond_stiffnesses()),
+                      ("rest_lengths: kappa / (mean rest length at a bend)",
+                       self.bend_stiffnesses()))
+        for name, value in values:
+            if not np.all(np.isfinite(value)):
                 raise ValueError(f"{name} overflows (a rest length too short for the moduli)")
-        geometry = self.geometry(cell, dim)
-        h = geometry.h
-        flags = self._image_flags(x_nc, geometry.inv, track=True)
-        self.image_flags = flags
-        h_topology = self.internal_cell(h)  # the rows the shifts count
-        i_m, j_m = np.ascontiguousarray(self.bonds[:, 0]), np.ascontiguousarray(self.bonds[:, 1])
-        bonds = (i_m, j_m, _image_offsets(self.shifts, i_m, j_m, flags, h_topology),
-                 self.rest_lengths, k_b, SPRING)
-        if len(self.bend_pairs):
-            c, a, b, sa, sb = self._triples
-            # u = x_a − x_c + sa @ cell: a term from c to a, and likewise to b.
-            bends = (c, a, b, _image_offsets(sa, c, a, flags, h_topology),
-                     _image_offsets(sb, c, b, flags, h_topology), self.rest_angles, kb_t)
-        else:
-            bends = empty_bends(dim)
-        inc = self.inclusions
-        if inc is None or len(inc["centres"]) == 0:
-            return empty_central(dim, REPULSIVE), bonds, bends
-        reduced, _, _, reduced_inv, widths = geometry.reduced
-        reach = 2.0 * float(inc["radii"].max()) + skin
-        if reach >= widths.min():
-            raise ValueError(f"cell: its narrowest width {widths.min():.4g} is below the "
-                             f"inclusion contact range {reach:.4g} (2 r + skin): an inclusion "
-                             "would meet its own image")
-        check_fractional_range(x_nc, reduced_inv)
-        i_p, j_p, shift_red, thr_p = _centre_pairs(x_nc, inc["centres"], inc["radii"],
-                                                   inc["body"], reduced, skin,
-                                                   bool(reach > 0.5 * widths.min()))
-        off_pc = _shift_offsets(shift_red, reduced)
-        pairs = (i_p, j_p, off_pc, thr_p, params["mu_R"] / thr_p**2, REPULSIVE)
-        return pairs, bonds, bends
 
     # -- derived quantities ------------------------------------------------------
 
@@ -343,4 +382,4 @@ class FiberCalculator(StiffCalculator):
         dim = x.shape[1]
         d = x[self.bonds[:, 1]] - x[self.bonds[:, 0]] + self.bond_shifts(atoms) @ cell[:dim, :dim]
         length = np.linalg.norm(d, axis=1)
-        return length, self.parameters["mu"] * (length - self.rest_lengths) / self.rest_lengths
+        return length, StretchTerm().tensions(self, length)

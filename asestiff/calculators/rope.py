@@ -16,10 +16,70 @@ from ..cell import system_dimension
 from ..kernels.central import REPULSIVE, ROPE, select_ropes
 from ..kernels.neighbors import (_basis_shift_offsets, _pair_search_table, _shift_offsets,
                                  check_fractional_range)
-from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_array,
-                   empty_bends, image_shifts)
+from .base import StiffCalculator, as_float_array, as_index_array, as_shift_array, image_shifts
+from .terms import Term
 
-__all__ = ["RopeCalculator", "rope_tensions"]
+__all__ = ["RopeCalculator", "rope_tensions", "RepulsionTerm", "RopeTerm"]
+
+
+class RepulsionTerm(Term):
+    """H_repulsion = (μ_p/2) Σ_pairs (1 − ℓ/σ)² Θ(1 − ℓ/σ), σ = r_m + r_n: the pairs within
+    σ + skin, found by the calculator's pair search over ``calc.radii``."""
+
+    name = "energy_repulsion"
+    kind = "central"
+    parameters = {"mu_p": 1.0}
+    zero_allowed = ("mu_p",)
+    searched = True
+
+    def build(self, calc, ctx):
+        reduced, transform, identity, reduced_inv, _ = ctx.geometry.reduced
+        check_fractional_range(ctx.x_nc, reduced_inv)
+        sigma_max = 2.0 * float(calc.radii.max())
+        nb, reach, table_bin, table_shift = ctx.geometry.layout(sigma_max + ctx.skin,
+                                                                len(ctx.x_nc))
+        i_p, j_p, shift_red = _pair_search_table(ctx.x_nc, reduced, calc.radii, ctx.skin, nb,
+                                                 reach, table_bin, table_shift)
+        if identity:
+            off_pc = _shift_offsets(shift_red, ctx.geometry.h)
+        else:
+            off_pc = _basis_shift_offsets(shift_red, transform, ctx.geometry.h)
+        sigma_p = calc.radii[i_p] + calc.radii[j_p]
+        return i_p, j_p, off_pc, sigma_p, calc.parameters["mu_p"] / sigma_p**2, REPULSIVE
+
+
+class RopeTerm(Term):
+    """H_rope = (μ/2) Σ_ropes (ℓ − λ_c ℓ_0)² / (λ_c ℓ_0) Θ(ℓ − λ_c ℓ_0): the ropes
+    ``calc.ropes`` that may turn taut before the next build.
+
+    The rope law (the kernels' ``ROPE`` mode), its taut test (ℓ > λ_c ℓ_0) and its
+    tension are this term's; :meth:`tensions` is the observable.
+    """
+
+    name = "energy_rope"
+    kind = "central"
+    parameters = {"mu": 1e-5, "lambda_c": 1.0}
+    zero_allowed = ("mu",)
+    searched = True
+
+    @staticmethod
+    def slack_lengths(calc):
+        """λ_c ℓ_0 per rope (M,): a rope is taut beyond it."""
+        return calc.parameters["lambda_c"] * calc.rest_lengths
+
+    def build(self, calc, ctx):
+        # Ropes shorter than λ_c ℓ_0 − skin stay slack until the next rebuild (no
+        # particle moves more than skin/2), so they are left out. The shifts count the
+        # rows of the reference's lattice basis.
+        rope_thr, rope_k, i_m, j_m = calc.rope_constants()
+        return select_ropes(ctx.x_nc, i_m, j_m, calc.shifts, ctx.flags, ctx.h_topology,
+                            rope_thr, rope_k, ctx.skin) + (ROPE,)
+
+    def tensions(self, calc, length_m):
+        """Tension μ (ℓ − L)/L of each rope at lengths ``length_m`` (M,), L = λ_c ℓ_0; 0 when
+        slack (the force a taut rope exerts on each end)."""
+        slack = self.slack_lengths(calc)
+        return calc.parameters["mu"] * np.maximum(length_m - slack, 0.0) / slack
 
 
 class RopeCalculator(StiffCalculator):
@@ -69,17 +129,16 @@ class RopeCalculator(StiffCalculator):
     works on ``(N, dim)`` position arrays without the ASE state machinery.
     """
 
-    default_parameters = {"mu": 1e-5, "mu_p": 1.0, "lambda_c": 1.0, "skin": 0.3}
-    parameter_names = ("mu", "mu_p", "lambda_c", "skin")
-    zero_allowed = ("mu", "mu_p", "skin")
-    part_names = ("energy_repulsion", "energy_rope", None)
+    terms = (RepulsionTerm(), RopeTerm())
     size_name = "radii"
+    _defaults = {**RopeTerm.parameters, **RepulsionTerm.parameters}
 
-    def __init__(self, radii, ropes, rest_lengths, shifts=None, mu=1e-5, mu_p=1.0,
-                 lambda_c=1.0, skin=0.3, **kwargs):
-        self._init_base(kwargs)
+    def __init__(self, radii, ropes, rest_lengths, shifts=None, mu=_defaults["mu"],
+                 mu_p=_defaults["mu_p"], lambda_c=_defaults["lambda_c"],
+                 skin=StiffCalculator.default_skin, **kwargs):
+        extra = self._init_base(kwargs)
         self.set_topology(radii, ropes, rest_lengths, shifts)
-        self.set(mu=mu, mu_p=mu_p, lambda_c=lambda_c, skin=skin)
+        self.set(mu=mu, mu_p=mu_p, lambda_c=lambda_c, skin=skin, **extra)
 
     # -- parameters and topology ---------------------------------------------
 
@@ -114,8 +173,8 @@ class RopeCalculator(StiffCalculator):
     def copy(self):
         """A new calculator with the same topology, parameters and reference (no lists, no results)."""
         return self._copy_reference_to(
-            RopeCalculator(self.radii, self.ropes, self.rest_lengths, self.shifts,
-                           **self.scalar_parameters()))
+            type(self)(self.radii, self.ropes, self.rest_lengths, self.shifts,
+                       **self.scalar_parameters()))
 
     def rope_shifts(self, atoms):
         """(M, dim) rope shifts for the images ``atoms.positions`` holds now.
@@ -145,18 +204,19 @@ class RopeCalculator(StiffCalculator):
         """Verlet rebuilds since the last parameter or topology change."""
         return self.verlet.n_builds
 
-    # -- term lists --------------------------------------------------------------
+    # -- term lists (built by the terms) --------------------------------------
 
-    def _rope_constants(self):
-        """Rope thresholds λ_c ℓ_0 and stiffnesses μ / (λ_c ℓ_0), checked; kept per parameters."""
+    def rope_constants(self):
+        """Rope thresholds λ_c ℓ_0 and stiffnesses μ / (λ_c ℓ_0), checked, and the rope ends
+        (contiguous); kept while the parameters and the topology stay."""
         params = self.parameters
         key = (params["lambda_c"], params["mu"], params["mu_p"])
-        cached = getattr(self, "_constants", None)
+        cached = getattr(self, "_rope_constants", None)
         if (cached is not None and cached[0] == key and cached[1] is self.rest_lengths
                 and cached[2] is self.radii):
             return cached[3]
         with np.errstate(over="ignore", divide="ignore", invalid="ignore", under="ignore"):
-            rope_thr = params["lambda_c"] * self.rest_lengths
+            rope_thr = RopeTerm.slack_lengths(self)
             rope_k = params["mu"] / rope_thr if len(rope_thr) else rope_thr
         bad = ~(np.isfinite(rope_k) & (rope_thr > 0))
         if np.any(bad):
@@ -172,47 +232,19 @@ class RopeCalculator(StiffCalculator):
                              f"{0.5 * sigma_min:.3g}")
         ropes = np.ascontiguousarray(self.ropes)
         values = (rope_thr, np.ascontiguousarray(rope_k), np.ascontiguousarray(ropes[:, 0]),
-                  np.ascontiguousarray(ropes[:, 1]), 2.0 * float(self.radii.max()))
-        self._constants = (key, self.rest_lengths, self.radii, values)
+                  np.ascontiguousarray(ropes[:, 1]))
+        self._rope_constants = (key, self.rest_lengths, self.radii, values)
         return values
 
-    def build_terms(self, x_nc, cell, dim, skin):
-        """Pairs within r_i + r_j + skin (repulsion) and the ropes that may turn taut.
-
-        Ropes shorter than λ_c ℓ_0 − skin stay slack until the next rebuild
-        (no particle moves more than skin/2), so they are left out. Rope
-        shifts are corrected by the image flags of ``x_nc``
-        (:attr:`image_flags`).
-
-        ``x_nc``, ``cell`` and ``skin`` are those checked by the Verlet list's
-        build (:meth:`StiffCalculator.check_geometry`), so the unchecked
-        kernels run on them; what depends only on the cell is kept in
-        :meth:`StiffCalculator.geometry`.
-        """
-        rope_thr, rope_k, i_m, j_m, sigma_max = self._rope_constants()
-        geometry = self.geometry(cell, dim)
-        flags = self._image_flags(x_nc, geometry.inv, track=True)
-        self.image_flags = flags
-        reduced, transform, identity, reduced_inv, _ = geometry.reduced
-        check_fractional_range(x_nc, reduced_inv)
-        nb, reach, table_bin, table_shift = geometry.layout(sigma_max + skin, len(x_nc))
-        i_p, j_p, shift_red = _pair_search_table(x_nc, reduced, self.radii, skin, nb, reach,
-                                                 table_bin, table_shift)
-        if identity:
-            off_pc = _shift_offsets(shift_red, geometry.h)
-        else:
-            off_pc = _basis_shift_offsets(shift_red, transform, geometry.h)
-        sigma_p = self.radii[i_p] + self.radii[j_p]
-        pairs = (i_p, j_p, off_pc, sigma_p, self.parameters["mu_p"] / sigma_p**2, REPULSIVE)
-        # The shifts count the rows of the reference's lattice basis.
-        ropes = select_ropes(x_nc, i_m, j_m, self.shifts, flags, self.internal_cell(geometry.h),
-                             rope_thr, rope_k, skin) + (ROPE,)
-        return pairs, ropes, empty_bends(dim)
+    def check_parameters(self):
+        """The rope stiffnesses and the repulsion finite (:meth:`rope_constants`)."""
+        self.rope_constants()
 
     def evaluate(self, x_nc, cell, forces=True, stress=False):
         """As :meth:`StiffCalculator.evaluate`, plus ``n_contacts`` and ``n_taut``."""
         out = StiffCalculator.evaluate(self, x_nc, cell, forces=forces, stress=stress)
-        out["n_contacts"], out["n_taut"] = out["n_active"][0], out["n_active"][1]
+        out["n_contacts"] = out["n_active"][RepulsionTerm.name]
+        out["n_taut"] = out["n_active"][RopeTerm.name]
         return out
 
 
@@ -238,8 +270,7 @@ def rope_tensions(atoms):
     # The shifts for the images the positions hold now (atoms may have been wrapped).
     d = x[j] - x[i] + calc.rope_shifts(atoms)[:, :dim] @ atoms.cell.array[:dim, :dim]
     length = np.linalg.norm(d, axis=1)
-    slack = calc.lambda_c * calc.rest_lengths
-    tension = calc.mu * np.maximum(length - slack, 0.0) / slack
+    tension = RopeTerm().tensions(calc, length)
     per_particle = (np.bincount(i, tension, minlength=len(atoms))
                     + np.bincount(j, tension, minlength=len(atoms)))
     return length / calc.rest_lengths, tension, per_particle

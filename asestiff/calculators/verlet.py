@@ -21,14 +21,15 @@ class VerletList:
     Parameters
     ----------
     build : callable
-        ``build(x_nc, cell, skin) -> (pairs, bonds, bends)``.
+        ``build(x_nc, cell, skin) -> lists`` (a model's
+        :class:`~asestiff.calculators.terms.TermLists`).
     skin : float
         Default skin (length).
 
     Attributes
     ----------
-    terms : tuple or None
-        ``(pairs, bonds, bends)`` of the last build.
+    terms : TermLists or None
+        The lists of the last build.
     x_ref : (N, dim) float
         Positions of the last build.
     skin : float
@@ -42,6 +43,16 @@ class VerletList:
         self.default_skin = float(skin)
         self._limit = limit
         self.invalidate()
+
+    def __setstate__(self, state):
+        # A path checkpointed by an older asestiff resumes here (its rows keep their task
+        # keys across versions of the same pin): attributes it did not have get their
+        # defaults, and lists from before terms (a (pairs, bonds, bends) tuple, not the
+        # compiled loop's (central, bends)) are forgotten; the next use rebuilds them.
+        self.__dict__.update(state)
+        self.__dict__.setdefault("_pinned", False)
+        if self.terms is not None and not hasattr(self.terms, "by_name"):
+            self.invalidate()
 
     def invalidate(self):
         """Forget the lists (after a topology or parameter change)."""

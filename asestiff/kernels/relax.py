@@ -2,8 +2,8 @@
 
 One call runs L-BFGS iterations (two-loop direction, strong-Wolfe line search
 with the round-off-safe acceptance of :class:`asestiff.LBFGS`) on flat
-positions ``x`` (N·dim,) against fixed term lists ``(pairs, bonds, bends)``
-(:mod:`asestiff.calculators.base`), and returns a
+positions ``x`` (N·dim,) against fixed term lists ``(central, bends)``, each a
+tuple of lists of that kind (:mod:`asestiff.calculators.terms`), and returns a
 status code when Python has to act:
 
     CONVERGED (max_n |F_n| ≤ fmax), TARGET (energy ≤ target), MAX_ITER,
@@ -54,10 +54,12 @@ def csr_apply(indptr, indices, data, v, out):
 
 
 @njit(cache=True)
-def energy_gradient_virial(x, dim, pairs, bonds, bends, g, virial, want_virial):
+def energy_gradient_virial(x, dim, central, bends, g, virial, want_virial):
     """Total energy at flat ``x``; the gradient (= −forces, flat) is written to ``g``.
 
-    With ``want_virial`` the virial V·σ (dim, dim) is *added* into ``virial``
+    ``central`` and ``bends`` are tuples of the model's term lists of each kind
+    (:class:`asestiff.calculators.terms.TermLists`), summed in that order. With
+    ``want_virial`` the virial V·σ (dim, dim) is *added* into ``virial``
     (:mod:`asestiff.kernels.central`); energy and gradient do not depend on it,
     to the bit.
     """
@@ -66,35 +68,36 @@ def energy_gradient_virial(x, dim, pairs, bonds, bends, g, virial, want_virial):
     # Forces accumulate in g itself (one pass to zero, one to negate; no temporary).
     f = g.reshape((n, dim))
     f[:] = 0.0
+    e = 0.0
     if dim == 2:
-        e = pair_terms_2d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
-                          f, virial, want_virial)[0]
-        e += pair_terms_2d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
-                           f, virial, want_virial)[0]
-        if bends[0].shape[0] > 0:
-            e += bend_terms_2d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
-                               bends[6], True, f, virial, want_virial)
+        for lst in central:
+            e += pair_terms_2d(xn, lst[0], lst[1], lst[2], lst[3], lst[4], lst[5], True,
+                               f, virial, want_virial)[0]
+        for lst in bends:
+            if lst[0].shape[0] > 0:
+                e += bend_terms_2d(xn, lst[0], lst[1], lst[2], lst[3], lst[4], lst[5], lst[6],
+                                   True, f, virial, want_virial)
     else:
-        e = pair_terms_3d(xn, pairs[0], pairs[1], pairs[2], pairs[3], pairs[4], pairs[5], True,
-                          f, virial, want_virial)[0]
-        e += pair_terms_3d(xn, bonds[0], bonds[1], bonds[2], bonds[3], bonds[4], bonds[5], True,
-                           f, virial, want_virial)[0]
-        if bends[0].shape[0] > 0:
-            e += bend_terms_3d(xn, bends[0], bends[1], bends[2], bends[3], bends[4], bends[5],
-                               bends[6], True, f, virial, want_virial)
+        for lst in central:
+            e += pair_terms_3d(xn, lst[0], lst[1], lst[2], lst[3], lst[4], lst[5], True,
+                               f, virial, want_virial)[0]
+        for lst in bends:
+            if lst[0].shape[0] > 0:
+                e += bend_terms_3d(xn, lst[0], lst[1], lst[2], lst[3], lst[4], lst[5], lst[6],
+                                   True, f, virial, want_virial)
     for a in range(n * dim):
         g[a] = -g[a]
     return e
 
 
 @njit(cache=True)
-def energy_gradient(x, dim, pairs, bonds, bends, g):
+def energy_gradient(x, dim, central, bends, g):
     """Total energy at flat ``x``; the gradient (= −forces, flat) is written to ``g``.
 
     The optimizer's evaluation: no virial (an optimizer needs none, and its
     accumulation was 5-20 % of an evaluation, ``benchmarks/evaluation.py``).
     """
-    return energy_gradient_virial(x, dim, pairs, bonds, bends, g, np.zeros((dim, dim)), False)
+    return energy_gradient_virial(x, dim, central, bends, g, np.zeros((dim, dim)), False)
 
 
 def identity_map(dim):
@@ -104,7 +107,7 @@ def identity_map(dim):
 
 
 @njit(cache=True)
-def objective(q, dim, rigid, pairs, bonds, bends, xa, g):
+def objective(q, dim, rigid, central, bends, xa, g):
     """Energy at the generalized coordinates ``q``; gradient into ``g``, atom positions into ``xa``.
 
     ``rigid = (free_n, centre_k, anchor_a, body_a, b_ac, orient_k)`` is the
@@ -115,10 +118,10 @@ def objective(q, dim, rigid, pairs, bonds, bends, xa, g):
     if free_n.shape[0] == 0 and centre_k.shape[0] == 0:
         for a in range(q.shape[0]):
             xa[a] = q[a]
-        return energy_gradient(q, dim, pairs, bonds, bends, g)
+        return energy_gradient(q, dim, central, bends, g)
     rigid_positions(q, dim, free_n, centre_k, anchor_a, body_a, b_ac, orient_k, xa)
     ga = np.empty(xa.shape[0])
-    e = energy_gradient(xa, dim, pairs, bonds, bends, ga)
+    e = energy_gradient(xa, dim, central, bends, ga)
     # Linear in its force argument: the atom gradient gives the generalized gradient.
     generalized_forces(q, xa, ga, dim, free_n, centre_k, anchor_a, body_a, g)
     return e
@@ -215,7 +218,7 @@ def _interpolate(a0, f0, d0, a1, f1, d1, use_energy):
 
 
 @njit(cache=True)
-def _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid, pairs, bonds, bends,
+def _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid, central, bends,
            identity):
     """Energy f, slope df at x + α p (into xt, gt; atoms into xat); round-off flag; descent test.
 
@@ -224,9 +227,9 @@ def _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid, pairs, bond
     for a in range(x.shape[0]):
         xt[a] = x[a] + alpha * p[a]
     if identity:  # the coordinates are the atom positions
-        f = energy_gradient(xt, dim, pairs, bonds, bends, gt)
+        f = energy_gradient(xt, dim, central, bends, gt)
     else:
-        f = objective(xt, dim, rigid, pairs, bonds, bends, xat, gt)
+        f = objective(xt, dim, rigid, central, bends, xat, gt)
     df = _dot(gt, p)
     rnd = abs(f - f0) <= tol_f
     desc = np.isfinite(f) and (f <= f0 + c1 * alpha * df0 or (rnd and df <= (2 * c1 - 1) * df0))
@@ -246,7 +249,7 @@ def _steepest(g, p, precon, h0_indptr, h0_indices, h0_data):
 
 
 @njit(cache=True)
-def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipschitz, s_kn, y_kn,
+def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, s_kn, y_kn,
                      rho_k, alpha_k, ring, x_ref, half_skin, fmax, target, maxstep, max_iter,
                      check_every, c1, c2, max_ls, out, counters, h0_indptr, h0_indices, h0_data,
                      refresh_every):
@@ -332,7 +335,7 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
         f_best = 0.0
         for it in range(max_ls):
             f, df, rnd, desc = _trial(xc, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid,
-                                      pairs, bonds, bends, identity)
+                                      central, bends, identity)
             counters[1] += 1
             if not desc or (it > 0 and f >= f_prev and not rnd):
                 a_lo, f_lo, df_lo = a_prev, f_prev, df_prev
@@ -368,7 +371,7 @@ def lbfgs_iterations(x, g, e0, dim, rigid, pairs, bonds, bends, xa, head, lipsch
                 if not (lo_b <= a <= hi_b):
                     a = 0.5 * (a_lo + a_hi)
                 f, df, rnd, desc = _trial(xc, p, a, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid,
-                                          pairs, bonds, bends, identity)
+                                          central, bends, identity)
                 counters[1] += 1
                 if not desc or (f >= f_lo and not rnd and a_lo != 0.0):
                     a_hi, f_hi, df_hi = a, f, df

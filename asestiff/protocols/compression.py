@@ -101,7 +101,7 @@ import numpy as np
 from ..cell import reference_cell_of
 from ..structures import rope_packing
 from ..calculators.base import finite_float, integer_at_least
-from ..calculators.rope import rope_tensions
+from ..calculators.rope import RopeTerm, rope_tensions
 from ..trajectory import TrajectoryWriter, trajectory_format
 from .quasistatic import QuasistaticPath
 from .tasks import TaskSpec, register
@@ -311,7 +311,8 @@ class UniaxialCompression:
         self.settle_iter = int(settle_iter)
         self.bracket = bool(bracket)
         calc = atoms.calc
-        longest = float(np.max(calc.lambda_c * calc.rest_lengths)) if len(calc.rest_lengths) else 1.0
+        slack = RopeTerm.slack_lengths(calc)
+        longest = float(np.max(slack)) if len(slack) else 1.0
         self._k_min = calc.mu / longest
         self.trajectory = _check_trajectory(trajectory)
         self.logfile = _check_logfile(logfile)

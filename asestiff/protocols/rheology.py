@@ -328,8 +328,8 @@ class Rheology:
             fibers = ~bridging_bonds(path.atoms)
             if fibers.any():
                 rec["max_stretch_fibers"] = float(np.max(stretch[fibers]))
-        # n_active counts (pairs, bonds, bends) with a nonzero term: the contacts first.
-        rec["n_contacts"] = int(out["n_active"][0]) if "n_active" in out else 0
+        # n_active counts each term's nonzero entries by name: the repulsion's are contacts.
+        rec["n_contacts"] = int(out.get("n_active", {}).get("energy_repulsion", 0))
         rec.update(converged=bool(res.converged), fmax=float(res.fmax), nit=int(res.nit),
                    nfev=int(res.nfev), seconds=float(res.seconds))
         g_ok = True

@@ -76,7 +76,7 @@ def grow_packing(atoms, radii, steps=20, fmax=1e-13, max_iter=100_000):
 
 def _max_overlap(atoms, radii, dim):
     x = np.ascontiguousarray(atoms.positions[:, :dim])
-    i, j, off, sigma = atoms.calc.verlet.ensure(x, atoms.cell.array)[0][:4]
+    i, j, off, sigma = atoms.calc.term_list("energy_repulsion", x, atoms.cell.array)[:4]
     if len(i) == 0:
         return 0.0
     d = x[j] - x[i] + off
