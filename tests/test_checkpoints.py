@@ -94,6 +94,7 @@ def test_the_checkpointed_path_relaxes_the_next_step_as_the_uninterrupted_run(sy
     with pytest.raises(Interrupt):
         Rheology(atoms, checkpoint=checkpoint, callback=interrupt_after(2), **PROTOCOL).run()
     with open(checkpoint, "rb") as f:
+        pickle.load(f)  # the header: identity and code
         state = pickle.load(f)
     path = state["branches"]["compression"]["path"]
     assert path.eps == pytest.approx(-0.1)
@@ -114,6 +115,33 @@ def test_a_checkpoint_of_another_run_is_refused(tmp_path):
         Rheology(other, checkpoint=checkpoint, **PROTOCOL).run()
     checkpoint.write_bytes(b"not a pickle")
     with pytest.raises(ValueError, match="checkpoint .* cannot be read.*delete it"):
+        Rheology(atoms, checkpoint=checkpoint, **PROTOCOL).run()
+
+
+def test_a_checkpoint_of_other_code_restarts_its_branch(system, tmp_path, monkeypatch):
+    """A checkpoint written by other code (another commit: its pickled paths are that code's
+    objects; the Fig. 4 run's 0.8 checkpoints failed on a 0.9 path's missing attributes)
+    is not resumed: the branch starts afresh, with a warning, and gives the records of an
+    uninterrupted run. A checkpoint from before the header is other code too."""
+    dim, atoms, full = system
+    checkpoint = tmp_path / "branch.pkl"
+    with pytest.raises(Interrupt):
+        Rheology(atoms, checkpoint=checkpoint, callback=interrupt_after(3), **PROTOCOL).run()
+    monkeypatch.setattr(rheology, "code_digest", lambda: "another-commit")
+    computed = []
+    with pytest.warns(RuntimeWarning, match="other asestiff code.*starts afresh"):
+        resumed = Rheology(atoms, checkpoint=checkpoint,
+                           callback=lambda b, rec, path: computed.append(rec["eps"]),
+                           **PROTOCOL).run()
+    assert len(computed) == len(full.steps)  # every step again: nothing resumed
+    assert_same_records(full.steps, resumed.steps)
+    monkeypatch.undo()
+    with open(checkpoint, "rb") as f:
+        head, state = pickle.load(f), pickle.load(f)
+    assert head["code"] == "another-commit"
+    with open(checkpoint, "wb") as f:  # the single pickle of asestiff < 0.9
+        pickle.dump(dict(state, identity=head["identity"]), f)
+    with pytest.warns(RuntimeWarning, match="code before 0.9"):
         Rheology(atoms, checkpoint=checkpoint, **PROTOCOL).run()
 
 
@@ -277,6 +305,7 @@ def test_sigterm_of_a_pool_sweep_keeps_the_branches_in_flight(tmp_path, capsys):
         for name in os.listdir(folder) if os.path.isdir(folder) else ():
             if name.endswith(".pkl"):
                 with open(os.path.join(folder, name), "rb") as f:
+                    pickle.load(f)  # the header
                     out.append(len(pickle.load(f)["branches"].get("compression",
                                                                  {}).get("records", ())))
         return out

@@ -40,6 +40,7 @@ import warnings
 
 import numpy as np
 
+from .._version import code_digest
 from ..structures import fiber_network
 from ..cell import deformation_gradient
 from ..calculators.base import finite_float, integer_at_least
@@ -374,19 +375,36 @@ class Rheology:
                 f"atoms={len(atoms)}:{digest.hexdigest()}")
 
     def _load_checkpoint(self):
-        """The checkpoint's contents, or None when there is none to resume."""
+        """The checkpoint's contents, or None when there is none to resume.
+
+        The file holds two pickles: a header (the run's identity and the
+        :func:`asestiff._version.code_digest` of the code that wrote it), then the state.
+        A checkpoint of other code (another commit, or one from before the header) is
+        not unpickled: its paths are that code's objects. The branch then starts afresh,
+        with a warning, and its first step overwrites the file.
+        """
         if self.checkpoint is None or not os.path.exists(self.checkpoint):
             return None
         try:
             with open(self.checkpoint, "rb") as f:
-                state = pickle.load(f)
-        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError) as exc:
+                head = pickle.load(f)
+                other_code = isinstance(head, dict) and head.get("code") != code_digest()
+                if isinstance(head, dict) and head.get("identity") == self._identity \
+                        and not other_code:
+                    return dict(pickle.load(f), identity=head["identity"])
+        except (AttributeError, ImportError, TypeError) as exc:
+            # A class or attribute the pickle names is not this code's: other code's file.
+            head = dict(identity=self._identity, code=f"unreadable here, {type(exc).__name__}")
+        except (OSError, pickle.UnpicklingError, EOFError, ValueError) as exc:
             raise ValueError(f"checkpoint {self.checkpoint} cannot be read ({type(exc).__name__}: "
                              f"{exc}); delete it to start the branch afresh") from None
-        if not isinstance(state, dict) or state.get("identity") != self._identity:
+        if not isinstance(head, dict) or head.get("identity") != self._identity:
             raise ValueError(f"checkpoint {self.checkpoint} belongs to another system or other "
                              "Rheology parameters; delete it or pass another checkpoint path")
-        return state
+        warnings.warn(f"checkpoint {self.checkpoint} was written by other asestiff code "
+                      f"(code {head.get('code', 'before 0.9')}, this is {code_digest()}); "
+                      "its branch starts afresh", RuntimeWarning, stacklevel=3)
+        return None
 
     def _save_checkpoint(self, state, start):
         if self.checkpoint is None:
@@ -394,6 +412,8 @@ class Rheology:
         state = dict(state, elapsed=state["elapsed"] + time.perf_counter() - start)
         tmp = f"{self.checkpoint}.{os.getpid()}.tmp"
         with open(tmp, "wb") as f:
+            pickle.dump(dict(identity=state["identity"], code=code_digest()), f,
+                        protocol=pickle.HIGHEST_PROTOCOL)
             pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, self.checkpoint)
 
