@@ -42,6 +42,8 @@ SETTINGS = {
                                warmup_fmax=3e-5),
     "0.9 block-Jacobi stage": dict(precon_order="metis", precon_dtype="float32",
                                    precon="block"),
+    "0.9 block, memory 40": dict(precon_order="metis", precon_dtype="float32",
+                                 precon="block", block_memory=40),
 }
 #: What a stored ``relax`` that does not name ``precon`` ran with: the rows committed
 #: before asestiff 0.9 made ``precon='block'`` the default (``data/basin/``) ran

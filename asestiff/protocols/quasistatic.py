@@ -84,7 +84,7 @@ class QuasistaticPath:
         while plain L-BFGS, ASE's LBFGS and SciPy's L-BFGS-B all reach the
         one that the warm-up to 1e-4 then gives, in half the time).
         With ``precon='block'`` a compiled stage comes between the two: L-BFGS
-        (memory 20) whose initial inverse Hessian is the inverse of the Hessian's
+        (memory ``block_memory``) whose initial inverse Hessian is the inverse of the Hessian's
         diagonal blocks (:class:`asestiff.LBFGS`, ``precon='block'``), run to
         fmax 1e-6, after which the exact Hessian is positive definite and its
         stage converges like Newton (3D L = 15, φ0 = 0.4, fmax 1e-6 → 1e-10: 31
@@ -116,7 +116,7 @@ class QuasistaticPath:
 
     def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
                  warmup_fmax=1e-4, precon_max_age=50, precon_dtype="float32",
-                 precon_order="auto", precon="block"):
+                 precon_order="auto", precon="block", block_memory=20):
         if getattr(atoms, "calc", None) is None:
             raise ValueError("atoms: no calculator attached")
         self.atoms = atoms
@@ -146,6 +146,9 @@ class QuasistaticPath:
         if precon not in ("exact", "block"):
             raise ValueError(f"precon must be 'exact' or 'block', got {precon!r}")
         self.precon = precon
+        self.block_memory = int(block_memory)
+        if self.block_memory < 1:
+            raise ValueError(f"block_memory must be >= 1, got {block_memory}")
         # The strain of the state as given (a sample strained before, e.g. by
         # RigidBodyFilter.apply_strain, which records its reference cell).
         self.eps, self.gamma = strain_of_cell(atoms.cell.array, self.reference_cell, self.dim)
@@ -212,7 +215,8 @@ class QuasistaticPath:
                 or steps <= res.nit:
             return res
         if self.precon == "block":
-            opt_b = self.optimizer(precon="block", memory=20, precon_max_age=self.precon_max_age)
+            opt_b = self.optimizer(precon="block", memory=self.block_memory,
+                                   precon_max_age=self.precon_max_age)
             opt_b.run(fmax=max(fmax, _BLOCK_FMAX), steps=min(steps - res.nit, _BLOCK_STEPS),
                       energy_target=energy_target, stop=stop, stop_every=stop_every)
             res = _joined(res, opt_b.result, "block")
@@ -267,7 +271,7 @@ class QuasistaticPath:
         return dict(memory=self.memory, strategy=self.strategy, warmup=self.warmup,
                     warmup_fmax=self.warmup_fmax, precon_max_age=self.precon_max_age,
                     precon_dtype=self.precon_dtype, precon_order=self.precon_order,
-                    precon=self.precon)
+                    precon=self.precon, block_memory=self.block_memory)
 
     def copy(self):
         """An independent path at the same state, with its own calculator (``calc.copy()``)."""
