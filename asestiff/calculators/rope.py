@@ -19,7 +19,27 @@ from ..kernels.neighbors import (_basis_shift_offsets, _pair_search_table, _shif
 from .base import StiffCalculator, as_float_array, as_index_array, as_shift_array, image_shifts
 from .terms import Term
 
-__all__ = ["RopeCalculator", "rope_tensions", "RepulsionTerm", "RopeTerm"]
+__all__ = ["RopeCalculator", "rope_tensions", "RepulsionTerm", "RopeTerm", "ENERGY_THRESHOLD",
+           "REPULSION_SHARE", "stressed", "jammed"]
+
+# -- the rope model's criteria (paper, "Rope model"; asestiff.cell) -----------------
+
+#: H/V above which a relaxed state is stressed: tension has propagated (ε_c).
+ENERGY_THRESHOLD = 1e-11
+#: H_rep/H above which a stressed state is jammed (ε_j).
+REPULSION_SHARE = 0.5
+
+
+def stressed(energy_density, threshold=ENERGY_THRESHOLD):
+    """True if a relaxed state of energy density H/V is stressed (above ``threshold``)."""
+    return energy_density > threshold
+
+
+def jammed(energy_density, repulsion_fraction, threshold=ENERGY_THRESHOLD,
+           share=REPULSION_SHARE):
+    """True if a relaxed state is stressed and its repulsion carries more than ``share`` of
+    the energy (H_rep/H = ``repulsion_fraction``)."""
+    return stressed(energy_density, threshold) and repulsion_fraction > share
 
 
 class RepulsionTerm(Term):

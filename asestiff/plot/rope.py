@@ -12,6 +12,7 @@ from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.colors import ListedColormap, Normalize
 from matplotlib.patches import Patch
 
+from ..calculators.rope import ENERGY_THRESHOLD
 from .common import (PHI_J, PHI_P, _EPS_LABEL, _as_array, _check_rows, _dim, _fmt, _get, _key,
                      _latex_number, _new_ax, _present, _select, _values, save_figure)
 
@@ -344,7 +345,7 @@ _QUANTITY_LABELS = {
 }
 
 
-def compression_curves(rows, ax=None, quantity="energy_density", *, threshold=1e-11,
+def compression_curves(rows, ax=None, quantity="energy_density", *, threshold=ENERGY_THRESHOLD,
                        cmap="viridis", legend=None):
     """A per-step quantity against ε for each row, with ε_c and ε_j marked.
 

@@ -101,7 +101,8 @@ import numpy as np
 from ..cell import reference_cell_of
 from ..structures import rope_packing
 from ..calculators.base import finite_float, integer_at_least
-from ..calculators.rope import RopeTerm, rope_tensions
+from ..calculators.rope import (ENERGY_THRESHOLD, REPULSION_SHARE, RopeTerm, jammed,
+                                rope_tensions, stressed)
 from ..trajectory import TrajectoryWriter, trajectory_format
 from .quasistatic import QuasistaticPath
 from .tasks import TaskSpec, register
@@ -249,8 +250,8 @@ class UniaxialCompression:
         Every relaxation met its stopping test.
     """
 
-    def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=1e-11,
-                 repulsion_share=0.5, fmax=1e-9, max_iter=200_000, refine=0,
+    def __init__(self, atoms, d_eps=-0.01, eps_max=-0.95, energy_threshold=ENERGY_THRESHOLD,
+                 repulsion_share=REPULSION_SHARE, fmax=1e-9, max_iter=200_000, refine=0,
                  steps_after_jamming=2, floppy_fraction=0.5, decide=True, decide_safety=1.0,
                  memory=5, coarsen=4, refine_search="bisect", certain=True,
                  settle_iter=5_000_000, bracket=True, trajectory=None, logfile=None):
@@ -446,10 +447,11 @@ class UniaxialCompression:
         return stop
 
     def _stressed(self, rec):
-        return rec["energy_density"] > self.energy_threshold
+        return stressed(rec["energy_density"], self.energy_threshold)
 
     def _jammed(self, rec):
-        return self._stressed(rec) and rec["repulsion_fraction"] > self.repulsion_share
+        return jammed(rec["energy_density"], rec["repulsion_fraction"], self.energy_threshold,
+                      self.repulsion_share)
 
     # -- refinement --------------------------------------------------------------------
 
