@@ -62,15 +62,15 @@ ROPE = "tests/test_rope_calculator.py"
 AUDIT = "tests/test_mutation_audit.py"
 
 MUTANTS = [
-    Mutant("eps_c_threshold_10x", "asestiff/protocols/compression.py",
-           'return rec["energy_density"] > self.energy_threshold',
-           'return rec["energy_density"] > 10 * self.energy_threshold',
+    Mutant("eps_c_threshold_10x", "asestiff/calculators/rope.py",
+           'return energy_density > threshold',
+           'return energy_density > 10 * threshold',
            (f"{PROTOCOL}::test_critical_strain_pins", f"{PROTOCOL}::test_energy_threshold_moves_eps_c",
             "tests/test_rope_model.py::test_larger_slack_delays_eps_c_but_not_eps_j"),
            "ε_c criterion at 10× the threshold"),
     Mutant("energy_threshold_ignored", "asestiff/protocols/compression.py",
-           'return rec["energy_density"] > self.energy_threshold',
-           'return rec["energy_density"] > 1e-11',
+           'return stressed(rec["energy_density"], self.energy_threshold)',
+           'return stressed(rec["energy_density"])',
            (f"{PROTOCOL}::test_critical_strain_pins", f"{PROTOCOL}::test_energy_threshold_moves_eps_c"),
            "the energy_threshold parameter has no effect on ε_c"),
     Mutant("floppy_fraction_ignored", "asestiff/protocols/compression.py",
@@ -80,7 +80,8 @@ MUTANTS = [
             "tests/test_rope_model.py::test_no_decided_stops_before_eps_c"),
            "floppy_fraction ignored (the default 0.5 always)"),
     Mutant("eps_j_without_share", "asestiff/protocols/compression.py",
-           'return self._stressed(rec) and rec["repulsion_fraction"] > self.repulsion_share',
+           'return jammed(rec["energy_density"], rec["repulsion_fraction"], self.energy_threshold,\n'
+           '                      self.repulsion_share)',
            "return self._stressed(rec)",
            (f"{PROTOCOL}::test_critical_strain_pins",
             "tests/test_rope_model.py::test_eps_j_follows_the_jamming_law_2d"),

@@ -109,3 +109,83 @@ def test_rheology_passes_relax_options_and_refuses_unknown_ones():
         Rheology(atoms, relax=dict(precon_shift=1.0))
     with pytest.raises(ValueError, match="relax"):
         Rheology(atoms, relax=["warmup_fmax"])
+
+
+# -- the factorised preconditioner on the compiled loop (one algorithm, issue 28 item 2) --
+
+@settings(max_examples=20, deadline=None)
+@given(n=st.integers(3, 60), seed=st.integers(0, 10**6),
+       dtype=st.sampled_from([np.float64, np.float32]), metis=st.booleans())
+def test_the_compiled_lu_solve_is_superlus(n, seed, dtype, metis):
+    """lu_solve with the arrays of lu_arrays gives SuperLU's solve (with the dof order
+    folded in), to the factor's precision."""
+    import scipy.sparse.linalg as spla
+
+    from asestiff.kernels.relax import apply_h0, lu_preconditioner
+    from asestiff.optimize.factor import lu_arrays
+
+    rng = np.random.default_rng(seed)
+    a = sp.random(n, n, density=min(1.0, 3.0 / n), random_state=rng.integers(2**31))
+    h = (a @ a.T + sp.identity(n)).tocsr()
+    order = rng.permutation(n) if metis else None
+    hp = h if order is None else h[order][:, order]
+    lu = spla.splu(hp.tocsc().astype(dtype), permc_spec="NATURAL" if metis else "MMD_AT_PLUS_A",
+                   diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    b = rng.standard_normal(n)
+    expected = _FactorSolve(lu, np.dtype(dtype), order).solve(b)
+    got = apply_h0(lu_preconditioner(lu_arrays(lu, order)), b, np.empty(n))
+    tol = 1e-12 if dtype == np.float64 else 1e-5
+    assert np.linalg.norm(got - expected) <= tol * np.linalg.norm(expected)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_exact_stage_runs_compiled_like_the_python_loop(dim):
+    """precon='exact' on a composite's rigid bodies: the compiled loop (the one L-BFGS) and
+    the Python loop reach one minimum with about the same iterations and the same
+    factorisation schedule (every precon_max_age iterations)."""
+    from asestiff import RigidBodyFilter
+
+    atoms, path = _strained(dim)
+    path.relax(1e-4, 20_000)  # the warm-up's state, as in QuasistaticPath
+    results = []
+    for python in (False, True):
+        a = atoms.copy()
+        a.calc = atoms.calc.copy()
+        opt = LBFGS(RigidBodyFilter(a), precon="exact", memory=10, precon_shift=1e-4,
+                    precon_max_age=20)
+        opt._python_loop = python
+        assert opt.run(fmax=1e-10, steps=20_000), opt.result.message
+        results.append(opt.result)
+    compiled, python = results
+    assert compiled.energy == pytest.approx(python.energy, rel=1e-10)
+    assert abs(compiled.nit - python.nit) <= max(5, 0.2 * python.nit)
+    for res in results:
+        assert res.n_factorizations >= -(-res.nit // 20)  # one at the start, one per 20
+
+
+def test_the_hessian_precon_with_changing_contacts_runs_compiled_like_the_python_loop():
+    """precon='hessian' on plain atoms (a rope sample): the factor is also renewed when the
+    set of contacts and taut ropes changes (looked at every precon_refresh iterations
+    on the compiled loop, every iteration on the Python loop): one minimum either way."""
+    from asestiff import RopeCalculator, apply_strain
+    from asestiff.structures import delaunay_ropes, random_packing
+
+    # Random centres (overlapping) stretched by 10 %: contacts open and ropes turn taut
+    # on the way, to one minimum (compressed, such starts reach several: 0.8, −0.3).
+    atoms = random_packing(2, 60, 0.6, 5)
+    ropes, shifts, rest = delaunay_ropes(atoms.positions, atoms.cell.array, 2)
+    atoms.calc = RopeCalculator(atoms.arrays["radii"], ropes, rest, shifts, mu=1e-2)
+    apply_strain(atoms, 0.1, 0.0)
+    results = []
+    for python in (False, True):
+        a = atoms.copy()
+        a.calc = atoms.calc.copy()
+        opt = LBFGS(a, precon="hessian", precon_refresh=5)
+        opt._python_loop = python
+        assert opt.run(fmax=1e-10, steps=20_000), opt.result.message
+        results.append(opt.result)
+    compiled, python = results
+    assert compiled.energy == pytest.approx(python.energy, rel=1e-12)
+    assert abs(compiled.nit - python.nit) <= max(5, 0.2 * python.nit)
+    # renewed as the active set changes, not only at the start
+    assert compiled.n_factorizations >= 5 and python.n_factorizations >= 5

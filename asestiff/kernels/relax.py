@@ -10,12 +10,16 @@ status code when Python has to act:
     REBUILD (the Verlet lists must be rebuilt before the next step),
     CHECK (every ``check_every`` iterations, for a protocol's stop test),
     LS_FAILED (three line searches in a row failed), NONFINITE,
-    REFRESH (every ``refresh_every`` iterations, for a new preconditioner).
+    REFRESH (at ``refresh_at`` iterations or after a failed line search, for a new
+    preconditioner).
 
-Preconditioner: the initial inverse Hessian H0 of the two-loop recursion is a
-sparse matrix in CSR form (``h0_indptr``, ``h0_indices``, ``h0_data``), e.g.
-the inverse of the Hessian's diagonal blocks; with an empty ``h0_indptr`` it
-is (s·y / y·y) I of the newest pair, as on the Python path without ``precon``.
+Preconditioner: the initial inverse Hessian H0 of the two-loop recursion, the
+tuple ``h0`` (:func:`no_preconditioner`, :func:`csr_preconditioner`,
+:func:`lu_preconditioner`): a sparse matrix applied in CSR form (the inverse of
+the Hessian's diagonal blocks), or the triangular solves of a sparse LU
+factorisation of the shifted Hessian ((H + sI)⁻¹, in the factor's precision);
+with neither it is (s·y / y·y) I of the newest pair, as on the Python path
+without ``precon``.
 
 Verlet safety: a trial point never moves any particle by more than
 ``half_skin`` from the positions ``x_ref`` the lists were built at (the step
@@ -37,7 +41,8 @@ from .bend import bend_terms_2d, bend_terms_3d
 from .central import pair_terms_2d, pair_terms_3d
 
 __all__ = ["lbfgs_iterations", "energy_gradient", "energy_gradient_virial", "objective", "identity_map", "row_norm_max", "CONVERGED", "TARGET", "MAX_ITER",
-           "REBUILD", "CHECK", "LS_FAILED", "NONFINITE", "REFRESH", "csr_apply"]
+           "REBUILD", "CHECK", "LS_FAILED", "NONFINITE", "REFRESH", "csr_apply", "lu_solve",
+           "apply_h0", "no_preconditioner", "csr_preconditioner", "lu_preconditioner"]
 
 CONVERGED, TARGET, MAX_ITER, REBUILD, CHECK, LS_FAILED, NONFINITE, REFRESH = range(8)
 
@@ -51,6 +56,75 @@ def csr_apply(indptr, indices, data, v, out):
             acc += data[k] * v[indices[k]]
         out[r] = acc
     return out
+
+
+@njit(cache=True)
+def lu_solve(l_indptr, l_indices, l_data, u_indptr, u_indices, u_data, src, out_from, work, q,
+             out):
+    """out = A⁻¹ q for a factorisation L U = P_r A' P_c of A' = A[order][:, order].
+
+    ``l_*``, ``u_*``: the triangles in CSC form with sorted rows, so that each column's
+    diagonal is its first entry in L and its last in U (SuperLU's layout, checked by
+    :func:`asestiff.optimize.factor.lu_arrays`); ``src`` and ``out_from`` fold the row
+    permutation, the column permutation and the dof order: the right-hand side is
+    c[k] = q[src[k]] and the result out[j] = z[out_from[j]]. ``work`` (n,) in the
+    factor's precision: the solves run in it, as SuperLU's own ``solve`` does.
+    """
+    n = work.shape[0]
+    for k in range(n):
+        work[k] = q[src[k]]
+    for j in range(n):  # L y = c, column by column
+        k0 = l_indptr[j]
+        yj = work[j] / l_data[k0]
+        work[j] = yj
+        for k in range(k0 + 1, l_indptr[j + 1]):
+            work[l_indices[k]] -= l_data[k] * yj
+    for j in range(n - 1, -1, -1):  # U z = y
+        k1 = u_indptr[j + 1] - 1
+        zj = work[j] / u_data[k1]
+        work[j] = zj
+        for k in range(u_indptr[j], k1):
+            work[u_indices[k]] -= u_data[k] * zj
+    for j in range(n):
+        out[j] = work[out_from[j]]
+    return out
+
+
+@njit(cache=True)
+def apply_h0(h0, q, out):
+    """out = H0 q for the preconditioner tuple ``h0`` (module docstring)."""
+    if h0[0].shape[0] > 0:
+        csr_apply(h0[0], h0[1], h0[2], q, out)
+    else:
+        lu_solve(h0[3], h0[4], h0[5], h0[6], h0[7], h0[8], h0[9], h0[10], h0[11], q, out)
+    return out
+
+
+def _preconditioner_tuple(csr=None, lu=None, dtype=np.float64):
+    i0, j0, f0 = np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, dtype)
+    csr = csr if csr is not None else (np.zeros(0, np.int64), i0, np.zeros(0))
+    lu = lu if lu is not None else (j0, j0, f0, j0, j0, f0, i0, i0, f0)
+    return tuple(csr) + tuple(lu)
+
+
+def no_preconditioner(dtype=np.float64):
+    """The ``h0`` tuple of no preconditioner (H0 = (s·y / y·y) I)."""
+    return _preconditioner_tuple(dtype=dtype)
+
+
+def csr_preconditioner(indptr, indices, data, dtype=np.float64):
+    """The ``h0`` tuple of H0 = the CSR matrix ``(indptr, indices, data)`` (float64)."""
+    return _preconditioner_tuple(csr=(np.ascontiguousarray(indptr, dtype=np.int64),
+                                      np.ascontiguousarray(indices, dtype=np.int64),
+                                      np.ascontiguousarray(data, dtype=np.float64)),
+                                 dtype=dtype)
+
+
+def lu_preconditioner(arrays):
+    """The ``h0`` tuple of H0 = A⁻¹ from the arrays of a factorisation (the nine of
+    :func:`lu_solve` from ``l_indptr`` to ``work``; :func:`asestiff.optimize.factor.lu_arrays`
+    makes them from SciPy's SuperLU)."""
+    return _preconditioner_tuple(lu=tuple(arrays), dtype=arrays[2].dtype)
 
 
 @njit(cache=True)
@@ -237,10 +311,10 @@ def _trial(x, p, alpha, xt, gt, xat, f0, df0, tol_f, c1, dim, rigid, central, be
 
 
 @njit(cache=True)
-def _steepest(g, p, precon, h0_indptr, h0_indices, h0_data):
+def _steepest(g, p, precon, h0):
     """p = −H0 g (−g without a preconditioner)."""
     if precon:
-        csr_apply(h0_indptr, h0_indices, h0_data, g, p)
+        apply_h0(h0, g, p)
         for a in range(g.shape[0]):
             p[a] = -p[a]
     else:
@@ -251,8 +325,8 @@ def _steepest(g, p, precon, h0_indptr, h0_indices, h0_data):
 @njit(cache=True)
 def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, s_kn, y_kn,
                      rho_k, alpha_k, ring, x_ref, half_skin, fmax, target, maxstep, max_iter,
-                     check_every, c1, c2, max_ls, out, counters, h0_indptr, h0_indices, h0_data,
-                     refresh_every):
+                     check_every, c1, c2, max_ls, out, counters, h0, refresh_at,
+                     refresh_on_failure):
     """Run L-BFGS iterations from (x, g, e0) in place until a status is reached.
 
     ``x`` are the generalized coordinates of ``rigid`` (:func:`objective`),
@@ -264,9 +338,10 @@ def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, 
     are kept within the Verlet skin. ``ring`` = [count, next] of the (s, y)
     ring buffer ``s_kn``, ``y_kn``, ``rho_k`` (kept across calls);
     ``counters`` = [nit, nfev, failures] (accumulated); ``out`` =
-    [energy, fmax] on return. ``h0_*``: the preconditioner (module docstring);
-    ``refresh_every`` > 0 returns REFRESH after every that many iterations
-    (counted by ``counters[0]``). Returns the status.
+    [energy, fmax] on return. ``h0``: the preconditioner (module docstring);
+    ``refresh_at`` > 0 returns REFRESH once ``counters[0]`` reaches it, and
+    ``refresh_on_failure`` after a failed line search short of the third (for a
+    new preconditioner at the current point). Returns the status.
 
     The current, trial and best points live in three sets of buffers whose
     roles are swapped, not copied, when a point is accepted or kept as the
@@ -277,7 +352,7 @@ def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, 
     ndof = x.shape[0]
     m = s_kn.shape[0]
     identity = rigid[0].shape[0] == 0 and rigid[1].shape[0] == 0
-    precon = h0_indptr.shape[0] > 0
+    precon = h0[0].shape[0] > 0 or h0[3].shape[0] > 0
     p = np.empty(ndof)
     xc, gc = x, g
     xt, gt = np.empty(ndof), np.empty(ndof)
@@ -295,12 +370,12 @@ def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, 
         # -- direction: two-loop recursion, H0 = the preconditioner or (s·y / y·y) I --
         count = ring[0]
         if count == 0:
-            _steepest(gc, p, precon, h0_indptr, h0_indices, h0_data)
+            _steepest(gc, p, precon, h0)
         elif precon:
             for k in range(count):
                 order[k] = (ring[1] - count + k) % m
             q = two_loop_first(gc, s_kn, y_kn, rho_k, order[:count], alpha_k)
-            csr_apply(h0_indptr, h0_indices, h0_data, q, p)
+            apply_h0(h0, q, p)
             two_loop_second(p, s_kn, y_kn, rho_k, order[:count], alpha_k)
         else:
             for k in range(count):
@@ -309,7 +384,7 @@ def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, 
         slope = _dot(gc, p)
         if not (slope < 0 and np.isfinite(slope)):
             ring[0] = 0
-            _steepest(gc, p, precon, h0_indptr, h0_indices, h0_data)
+            _steepest(gc, p, precon, h0)
             slope = _dot(gc, p)
         # -- step cap: maxstep and the Verlet skin ---------------------------------
         allowed = half_skin - _displacement_max(xac, x_ref, dim)
@@ -402,6 +477,8 @@ def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, 
                 status = LS_FAILED
             elif not np.isfinite(f_hi):
                 status = NONFINITE
+            elif refresh_on_failure:
+                status = REFRESH
             continue
         counters[2] = 0
         # -- memory update (curvature condition) ----------------------------------
@@ -428,7 +505,7 @@ def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, 
             status = MAX_ITER
         elif check_every > 0 and counters[0] % check_every == 0:
             status = CHECK
-        elif refresh_every > 0 and counters[0] % refresh_every == 0:
+        elif refresh_at > 0 and counters[0] >= refresh_at:
             status = REFRESH
     # Whichever buffers hold the current point now (a self-copy costs one pass per call).
     x[:] = xc

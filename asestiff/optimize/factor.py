@@ -3,7 +3,7 @@
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["PRECON_ORDERS"]
+__all__ = ["PRECON_ORDERS", "lu_arrays"]
 
 
 #: Fill-reducing orderings of the preconditioner (:class:`LBFGS` ``precon_order``).
@@ -63,3 +63,31 @@ class _FactorSolve:
         out = np.empty_like(x)
         out[self._order] = x
         return out
+
+
+def lu_arrays(lu, order=None):
+    """The arrays of :func:`asestiff.kernels.relax.lu_solve` for a SciPy ``SuperLU``
+    factorisation ``lu`` of A' = A[order][:, order] (``order`` None: A' = A): the triangles
+    L and U (CSC, int32 indices, the factor's precision), the folded permutations and a
+    work array. The compiled loop then applies A⁻¹ itself.
+
+    SciPy's convention: P_r A' P_c = L U, so A' x = b is L U z = P_r b, (P_r b)[perm_r] = b,
+    and x = z[perm_c].
+    """
+    n = lu.shape[0]
+    order = np.arange(n, dtype=np.int64) if order is None else np.asarray(order, np.int64)
+    arrays = []
+    for tri, first in ((lu.L, True), (lu.U, False)):
+        tri = sp.csc_matrix(tri)
+        tri.sort_indices()
+        ends = tri.indptr[:-1] if first else tri.indptr[1:] - 1
+        if np.any(np.diff(tri.indptr) < 1) or np.any(tri.indices[ends] != np.arange(n)):
+            raise ValueError("lu: a triangle without its diagonal where SuperLU keeps it")
+        arrays += [np.ascontiguousarray(tri.indptr, dtype=np.int32),
+                   np.ascontiguousarray(tri.indices, dtype=np.int32),
+                   np.ascontiguousarray(tri.data)]
+    src = np.empty(n, np.int64)
+    src[np.asarray(lu.perm_r, np.int64)] = order        # c[perm_r[i]] = q[order[i]]
+    out_from = np.empty(n, np.int64)
+    out_from[order] = np.asarray(lu.perm_c, np.int64)   # out[order[i]] = z[perm_c[i]]
+    return tuple(arrays) + (src, out_from, np.empty(n, lu.L.dtype))

@@ -42,10 +42,10 @@ class LBFGS:
     atoms : ase.Atoms or ASE filter
         With an asestiff calculator on plain ``Atoms``, or on the atoms of a
         :class:`asestiff.RigidBodyFilter`, the optimizer runs the compiled
-        loop on the calculator's term lists (plain ``Atoms`` may also use the
-        analytic Hessian as preconditioner); anything else goes through
-        ``get_positions`` / ``get_forces`` / ``get_potential_energy`` /
-        ``set_positions``.
+        loop on the calculator's term lists, with every preconditioner;
+        anything else goes through ``get_positions`` / ``get_forces`` /
+        ``get_potential_energy`` / ``set_positions`` on the Python loop
+        (:meth:`irun`, the same algorithm, without a preconditioner).
     logfile : str, file or None
         ``'-'`` for stdout. Default None (silent): protocols run thousands of
         relaxations.
@@ -285,20 +285,25 @@ class LBFGS:
         return converged
 
     def _compiled_path_ok(self):
-        """The compiled loop serves every run on an asestiff objective without a factorised
-        preconditioner; observers, log and trajectory are served at its status returns."""
+        """The compiled loop serves every run on an asestiff objective, with any
+        preconditioner (:class:`_PreconSchedule`); observers, log and trajectory are
+        served at its status returns."""
         obj = self._obj
         return (isinstance(obj, (_ArrayObjective, _RigidArrayObjective))
-                and not getattr(self, "_python_loop", False) and self.precon in (None, "block")
+                and not getattr(self, "_python_loop", False)
                 and obj.calc.verlet.default_skin > 0)
 
     def _run_compiled(self, fmax, steps, energy_target, stop, check_every=10):
         """:meth:`run` through :func:`asestiff.kernels.relax.lbfgs_iterations`.
 
         The same algorithm as :meth:`irun` (direction, line search, memory
-        update and stopping tests), compiled; Python only rebuilds the Verlet
-        lists when the kernel asks and calls ``stop`` every ``check_every``
-        iterations (:meth:`run`'s ``stop_every``).
+        update and stopping tests), compiled, with every preconditioner: the
+        block-Jacobi inverse applied as a CSR matrix, the factorised Hessian by
+        compiled triangular solves with SuperLU's factors
+        (:func:`asestiff.optimize.factor.lu_arrays`), made anew by the schedule
+        of :class:`_PreconSchedule`. Python only rebuilds the Verlet lists and
+        the preconditioner when the kernel asks and calls ``stop`` every
+        ``check_every`` iterations (:meth:`run`'s ``stop_every``).
         """
         target = _check_run_arguments(fmax, steps, energy_target)
         start = time.perf_counter()
@@ -319,12 +324,8 @@ class LBFGS:
         ring = np.zeros(2, np.int64)
         counters = np.zeros(3, np.int64)
         self._nfact = 0
-        h0 = _NO_PRECON
-        refresh = 0
-        if self.precon == "block":
-            h0 = self._block_inverse(x)
-            refresh = self._block_age
-        last_refresh = 0
+        schedule = _PreconSchedule(self, obj, xa_nc, cell)
+        h0 = schedule.start(x)
         out = np.array([e, _relax.row_norm_max(g, dim, head)])
         # Adaptive skin (_next_skin): every trial point stays within half a skin of
         # the list's reference, so steps are capped by it, and a rebuild costs
@@ -358,15 +359,15 @@ class LBFGS:
                 ring, verlet.x_ref.ravel(), 0.5 * verlet.skin,
                 float(fmax),
                 target, self.maxstep, int(steps), every,
-                self.c1, self.c2, self.max_linesearch, out, counters, *h0, refresh)
+                self.c1, self.c2, self.max_linesearch, out, counters, h0,
+                schedule.due, schedule.on_failure)
             e = float(out[0])
             if observing and counters[0] > seen and status != _relax.REBUILD:
                 seen = int(counters[0])
                 self._observe_compiled(x, xa, e, float(out[1]), seen, base)
-            if refresh and counters[0] - last_refresh >= refresh and status in (
-                    _relax.REFRESH, _relax.CHECK, _relax.REBUILD):
-                h0 = self._block_inverse(x)
-                last_refresh = counters[0]
+            if status in (_relax.REFRESH, _relax.CHECK, _relax.REBUILD):
+                failed = status == _relax.REFRESH and counters[2] > 0
+                h0 = schedule.update(x, int(counters[0]), h0, failed)
                 if status == _relax.REFRESH:
                     status = None
             if status == _relax.REBUILD:
@@ -509,39 +510,55 @@ class LBFGS:
         stale = (self._lu is None or self._lu_age >= self.precon_max_age
                  or (sig != self._lu_signature and self._lu_age >= self.precon_refresh))
         if stale:
-            exact = self.precon == "exact"
-            h = obj.hessian(x, psd=not exact)
-            # The trace of each particle's block is rotation invariant and at
-            # least the stiffness of its weakest active term: a safe scale.
-            trace = obj.block_traces(h.diagonal())
-            positive = trace[trace > 0]
-            if positive.size == 0:
+            factor = self._factorise(x)
+            if factor is None:
                 self._lu = None
                 return None  # nothing active: the energy is flat, plain L-BFGS
-            shift = self.precon_shift * positive.min()
-            eye = sp.identity(h.shape[0], format="csr")
-            order = None
-            if self.precon_order == "metis":
-                if self._dof_order is None or self._dof_order.size != h.shape[0]:
-                    self._dof_order = _nested_dissection(h, obj.dof_groups(h.shape[0]))
-                order = self._dof_order
-                h = h.tocsr()[order][:, order]
-            for _ in range(12):
-                lu = spla.splu((h + shift * eye).tocsc().astype(self.precon_dtype),
-                               permc_spec="MMD_AT_PLUS_A" if order is None else "NATURAL",
-                               diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-                self._nfact += 1
-                # Symmetric permutation, no pivoting: U's diagonal has the
-                # inertia of H̃ + sI (Sylvester). The exact Hessian of a
-                # compressed network is indefinite away from its minimum.
-                if not exact or np.all(lu.U.diagonal() > 0):
-                    break
-                shift *= 10.0
+            lu, order = factor
             self._lu = _FactorSolve(lu, self.precon_dtype, order)
-            self.precon_shift_used = shift
             self._lu_age = 0
             self._lu_signature = sig
         return self._lu.solve
+
+    def _factorise(self, x):
+        """``(lu, order)``: SciPy's LU of (H̃ + s I)[order][:, order] at x (``order`` None:
+        no dof order, SuperLU's own ordering), or None if nothing is active.
+
+        H̃ is the exact Hessian (``precon='exact'``, s the smallest shift in ×10 steps from
+        ``precon_shift`` × the smallest positive block trace that makes it positive
+        definite) or its positive semidefinite approximation (``'hessian'``). Both
+        loops' preconditioner (the compiled one solves with the factors itself).
+        """
+        obj = self._obj
+        exact = self.precon == "exact"
+        h = obj.hessian(x, psd=not exact)
+        # The trace of each particle's block is rotation invariant and at
+        # least the stiffness of its weakest active term: a safe scale.
+        trace = obj.block_traces(h.diagonal())
+        positive = trace[trace > 0]
+        if positive.size == 0:
+            return None
+        shift = self.precon_shift * positive.min()
+        eye = sp.identity(h.shape[0], format="csr")
+        order = None
+        if self.precon_order == "metis":
+            if self._dof_order is None or self._dof_order.size != h.shape[0]:
+                self._dof_order = _nested_dissection(h, obj.dof_groups(h.shape[0]))
+            order = self._dof_order
+            h = h.tocsr()[order][:, order]
+        for _ in range(12):
+            lu = spla.splu((h + shift * eye).tocsc().astype(self.precon_dtype),
+                           permc_spec="MMD_AT_PLUS_A" if order is None else "NATURAL",
+                           diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+            self._nfact += 1
+            # Symmetric permutation, no pivoting: U's diagonal has the
+            # inertia of H̃ + sI (Sylvester). The exact Hessian of a
+            # compressed network is indefinite away from its minimum.
+            if not exact or np.all(lu.U.diagonal() > 0):
+                break
+            shift *= 10.0
+        self.precon_shift_used = shift
+        return lu, order
 
     def _block_inverse(self, x):
         """CSR arrays ``(indptr, indices, data)`` of the block-Jacobi preconditioner at x.
@@ -646,8 +663,74 @@ class LBFGS:
         return False, None, np.nan if not np.isfinite(f_hi) else f_lo, None
 
 
-#: The compiled loop's "no preconditioner" (empty CSR arrays).
-_NO_PRECON = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+class _PreconSchedule:
+    """When the compiled loop's preconditioner is made anew, and the new one.
+
+    The rules of the Python loop (:meth:`LBFGS._preconditioner`): the block-Jacobi
+    inverse every ``precon_max_age`` iterations (default 50); the factorised Hessian
+    (``'exact'``, ``'hessian'``) every ``precon_max_age`` iterations, after a failed
+    line search (at the current point), and, for an objective whose set of active
+    terms can change (plain atoms: contacts, taut ropes), when it has changed and the
+    factor is at least ``precon_refresh`` iterations old, looked at every
+    ``precon_refresh`` iterations. :attr:`due` is the iteration count at which the
+    kernel returns REFRESH (0: never); :attr:`on_failure` whether it returns after a
+    failed line search.
+    """
+
+    def __init__(self, opt, obj, xa_nc, cell):
+        self.opt, self.obj, self.xa_nc, self.cell = opt, obj, xa_nc, cell
+        self.kind = {"block": "block", "exact": "factor", "hessian": "factor"}.get(opt.precon)
+        self.on_failure = self.kind == "factor"
+        self.watch = self.kind == "factor" and isinstance(obj, _ArrayObjective)
+        self.max_age = (opt._block_age if self.kind == "block"
+                        else 0 if not np.isfinite(opt.precon_max_age) else int(opt.precon_max_age))
+        self.made = self.looked = 0
+        self.signature = None
+        self.due = 0
+
+    def _signature(self):
+        with self.obj.calc.verlet.pinned():  # the loop's lists: no rebuild under it
+            return self.obj.calc.evaluate(self.xa_nc, self.cell, forces=False)["signature"]
+
+    def _make(self, x, now):
+        self.made = self.looked = now
+        if self.kind == "block":
+            return _relax.csr_preconditioner(*self.opt._block_inverse(x))
+        if self.watch:
+            self.signature = self._signature()
+        factor = self.opt._factorise(x)
+        if factor is None:  # nothing active: plain L-BFGS until something is
+            return _relax.no_preconditioner()
+        lu, order = factor
+        return _relax.lu_preconditioner(_factor.lu_arrays(lu, order))
+
+    def _next_due(self):
+        due = [self.made + self.max_age] if self.max_age else []
+        if self.watch:
+            due.append(self.looked + self.opt.precon_refresh)
+        self.due = min(due) if due else 0
+
+    def start(self, x):
+        """The preconditioner at the start point (``h0`` of the kernel)."""
+        if self.kind is None:
+            return _relax.no_preconditioner()
+        h0 = self._make(x, 0)
+        self._next_due()
+        return h0
+
+    def update(self, x, now, h0, failed):
+        """``h0`` at iteration ``now`` of the run (a status return): made anew if due."""
+        if self.kind is None or not (failed or (self.due and now >= self.due)):
+            return h0
+        age = now - self.made
+        stale = failed or (self.max_age and age >= self.max_age)
+        if not stale and self.watch:
+            self.looked = now
+            stale = self._signature() != self.signature and age >= self.opt.precon_refresh
+        if stale:
+            h0 = self._make(x, now)
+        self._next_due()
+        return h0
 
 
 #: Adaptive skin of the compiled loop (:func:`_next_skin`): lists that lasted fewer
