@@ -429,26 +429,33 @@ class Rheology:
             path = saved["path"]
             if saved["done"]:
                 return saved["eps_jam"], path
+        # A schedule (the strains left), a measurement (with the checkpoint and the
+        # callback after each step) and a criterion (jamming), on the one strain path.
         n = int(np.floor(abs(last) / self.d_eps + 1e-9))
-        for k in range(len(records) + 1, n + 1):
-            eps = sign * k * self.d_eps
-            path.strain(eps)
-            res = path.relax(self.fmax, self.max_steps)
+        schedule = [(sign * k * self.d_eps, 0.0) for k in range(len(records) + 1, n + 1)]
+
+        def jammed(rec):
+            return sign < 0 and rec["repulsion_fraction"] > self.jam_fraction
+
+        def measure(path, res):
+            eps = path.eps
             if not res.converged:
                 warnings.warn(f"Rheology: the relaxation at eps = {eps:.4g} did not converge "
                               f"(fmax {res.fmax:.3g} > {self.fmax:g} after {res.nit} "
-                              "iterations); its G is unreliable", RuntimeWarning, stacklevel=3)
+                              "iterations); its G is unreliable", RuntimeWarning, stacklevel=4)
             rec = self._measure(path, eps, res, centres, radius, x0)
             records.append(rec)
-            jammed = sign < 0 and rec["repulsion_fraction"] > self.jam_fraction
             state["branches"][name] = dict(records=list(records), path=path,
-                                           done=jammed or k == n,
-                                           eps_jam=eps if jammed else None)
+                                           done=jammed(rec) or len(records) == n,
+                                           eps_jam=eps if jammed(rec) else None)
             self._save_checkpoint(state, start)
             if self.callback is not None:
                 self.callback(name, rec, path)
-            if jammed:
-                return eps, path
+            return rec
+
+        done = path.sweep(schedule, measure, self.fmax, self.max_steps, stop=jammed)
+        if done and jammed(done[-1]):
+            return done[-1]["eps"], path
         return None, path
 
     def run(self):
