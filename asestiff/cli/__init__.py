@@ -23,6 +23,7 @@ import sqlite3
 import sys
 
 from .. import __version__
+from ..protocols.sweep import SweepTerminated, sigterm_as_interrupt
 from .common import (_INCLUSION_PHI_RANGE, _L_MIN, _N_MIN, _ROPE_PHI_MAX, _ROPE_PHI_RANGE,
                      _HelpFormatter, _UsageError, _compression, _connectivity, _float,
                      _fraction, _inclusion_fraction, _int_type, _magnitude, _packing_fraction,
@@ -248,7 +249,6 @@ def build_parser():
 
 
 def main(argv=None):
-    from ..protocols.sweep import SweepTerminated, sigterm_as_interrupt
 
     parser = build_parser()
     args = parser.parse_args(argv)

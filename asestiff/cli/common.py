@@ -8,6 +8,12 @@ import os
 import sys
 import time
 
+from .. import kernels
+from ..store import StoreError, check_store
+from ..structures.inclusions import PHI_MAX as INCLUSION_PHI_MAX
+from ..structures.network import Z0_TARGET
+from ..structures.rope_packing import PHI_MAX as ROPE_PHI_MAX
+
 #: Largest relaxation force tolerance the CLI accepts. A force f left on a taut
 #: rope leaves ~f²ℓ0/(2μ) of energy (μ = 1e-5): fmax = 1e-6 already leaves
 #: H/V ~ 1e-8, far above the 1e-11 threshold that defines ε_c, so larger values
@@ -59,12 +65,11 @@ _factor = _int_type(1, _FACTOR_LIMIT)
 _fraction = _float(lambda v: 0 < v < 1, "in (0, 1)")
 
 #: The largest phi0 of each dimension that radius growth reaches
-#: (:data:`asestiff.structures.rope_packing.PHI_MAX`; a test checks that they agree), and
-#: of the composite's inclusions (:data:`asestiff.structures.inclusions.PHI_MAX`; 2D: the
-#: CLI takes them below it). Written here so that the help and the messages quote them
-#: without importing the builders (and numba) to parse arguments.
-_ROPE_PHI_MAX = {3: 0.62, 2: 0.82}
-_INCLUSION_PHI_MAX = {3: 0.5, 2: 0.7}
+#: (:data:`asestiff.structures.rope_packing.PHI_MAX`), and of the composite's inclusions
+#: (:data:`asestiff.structures.inclusions.PHI_MAX`; 2D: the CLI takes them below it).
+#: The builders' own values (``import asestiff`` has loaded them before any CLI module).
+_ROPE_PHI_MAX = ROPE_PHI_MAX
+_INCLUSION_PHI_MAX = INCLUSION_PHI_MAX
 #: The ranges that --phi0 help texts and messages quote.
 _ROPE_PHI_RANGE = (f"in (0, {_ROPE_PHI_MAX[3]:g}] in 3D and (0, {_ROPE_PHI_MAX[2]:g}] in "
                    "2D (what radius growth reaches)")
@@ -111,10 +116,8 @@ class _UsageError(ValueError):
 
 def _check_phi0(args):
     """--phi0 within what radius growth reaches in this dimension (once, up front)."""
-    from ..structures.rope_packing import PHI_MAX
-
     values = args.phi0 if isinstance(args.phi0, list) else [args.phi0]
-    limit = PHI_MAX[args.dim]
+    limit = ROPE_PHI_MAX[args.dim]
     high = [v for v in values if v > limit]
     if high:
         raise _UsageError(f"argument --phi0: {', '.join(f'{v:g}' for v in high)} above "
@@ -148,8 +151,6 @@ def _check_outdir(path):
 
 
 def _check_db(path, write=True, flag="--db"):
-    from ..store import StoreError, check_store
-
     try:
         return check_store(path, write=write)
     except StoreError as exc:
@@ -158,13 +159,10 @@ def _check_db(path, write=True, flag="--db"):
 
 def _check_composite(args):
     """--phi0 and --z within what the composite builder makes in this dimension."""
-    from ..structures.inclusions import PHI_MAX
-    from ..structures.network import Z0_TARGET
-
-    high = [v for v in args.phi0 if v > PHI_MAX[args.dim]]
+    high = [v for v in args.phi0 if v > INCLUSION_PHI_MAX[args.dim]]
     if high:
         raise _UsageError(f"argument --phi0: {', '.join(f'{v:g}' for v in high)} above "
-                          f"{PHI_MAX[args.dim]:g}, the largest inclusion fraction of the "
+                          f"{INCLUSION_PHI_MAX[args.dim]:g}, the largest inclusion fraction of the "
                           f"{args.dim}D composite")
     z0 = Z0_TARGET[args.dim]
     high = [v for v in args.z if v >= z0]
@@ -184,8 +182,6 @@ def _kernels_cold():
     """
     import importlib
     import pkgutil
-
-    from .. import kernels
 
     present = total = 0
     try:

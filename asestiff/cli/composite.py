@@ -6,7 +6,10 @@ import math
 import os
 import sys
 
-from .. import __version__
+from .. import __version__, analysis
+from ..protocols import RheologySweep
+from ..protocols.stiffening import ShearStiffening
+from ..structures import fiber_network
 from .common import (_UsageError, _check_composite, _check_db, _check_outdir,
                      _check_output_file, _note_compiling, _report_counts, _report_unsaved,
                      _sweep_exit_code)
@@ -47,8 +50,6 @@ def _rheology_z(args):
 
 def _rheology_sweep(args):
     """The :class:`~asestiff.RheologySweep` of the ``rheology`` command's arguments."""
-    from ..protocols import RheologySweep
-
     _rheology_z(args)
     return RheologySweep(args.phi0, dim=args.dim, L=args.L, z=args.z, kappa=args.kappa,
                          attached=not args.detached, branches=args.branches,
@@ -89,8 +90,6 @@ def _other_g0(members, method):
 
 def _rheology_table(curves, method):
     """Per (z, kappa, phi0): samples, G0, the minimum of G under compression, eps_c,ext."""
-    from .. import analysis
-
     groups = {}
     for curve in curves:
         groups.setdefault((curve["z"], curve["kappa"], curve["phi0"]), []).append(curve)
@@ -142,8 +141,6 @@ def _rheology_table(curves, method):
 
 def _run_rheology(args, sweep):
     """Run a :class:`~asestiff.RheologySweep` with the CLI's reports; returns the sweep."""
-    from .. import analysis
-
     _check_db(sweep.db)
     print(f"asestiff {__version__}: {sweep!r}", flush=True)
     _note_compiling(args)
@@ -176,9 +173,6 @@ def _shear_stiffening(args):
     import json
 
     import numpy as np
-
-    from ..structures import fiber_network
-    from ..protocols.stiffening import ShearStiffening
 
     if args.z is None:
         args.z = RHEOLOGY_Z[args.dim]

@@ -2,6 +2,9 @@
 
 import os
 
+from ..protocols import RheologySweep
+from ..store import unique_rows
+
 from .common import _check_outdir, _check_phi0, _sweep_exit_code
 from .composite import _run_rheology
 from .report import _composite_figures, _figures, _rope_rows
@@ -16,8 +19,6 @@ DEMO_COMPOSITE = dict(phi0=[0.0, 0.4], dim=3, z=4.0, kappa=1e-4,
 def _demo(args):
     """A 2D rope-model phase diagram at reduced size, then a small 3D fiber composite's
     G(eps) with and without inclusions: database and figures (a few minutes)."""
-    from ..protocols import RheologySweep
-
     args.dim = 2
     args.seed0 = 0
     _check_phi0(args)
@@ -45,8 +46,7 @@ def _demo_one_phi0(args, sweep, paths):
     lambda_c sweep at one phi0 cannot replace Fig. 2b's figure of the same name); the
     demo asked for this one, so it is drawn here: one column of eps_c and eps_j.
     """
-    from .. import plot
-    from ..store import unique_rows
+    from .. import plot  # matplotlib: loaded when a figure is drawn
 
     name = (f"phase_diagram_2d_n{args.n}"
             + ("" if args.lambda_c == 1.0 else f"_lambda{args.lambda_c:g}") + ".png")

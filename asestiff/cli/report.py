@@ -4,7 +4,10 @@ filters and tables that the sweep commands print with."""
 import math
 import os
 
-from .. import store
+from .. import analysis, store
+from ..protocols.compression import ROPE_COMPRESSION
+from ..protocols.rheology import FIBER_RHEOLOGY
+from ..store import minor_version, read_rows, summary, unique_rows
 from .common import _UsageError, _check_db, _check_outdir
 
 
@@ -12,16 +15,12 @@ from .common import _UsageError, _check_db, _check_outdir
 
 def _minor(row):
     """(major, minor) of the version that wrote a row; (0, 0) for one asestiff did not write."""
-    from ..store import minor_version
-
     return minor_version(row.get("version", "0.0"))
 
 
 def _one_version(rows, what=""):
     """The rows of the newest minor version (older ones, other algorithms, left out, said);
     mixed protocols are named."""
-    from ..store import unique_rows
-
     rows, duplicates = unique_rows(rows)
     if duplicates:
         print(f"note: {duplicates} duplicate {what}rows (a sample stored twice) counted once")
@@ -44,16 +43,14 @@ def _rope_rows(rows):
     # Rope-model rows of the compression task (its spec's parameters, read from
     # run_sample): rows of another model, protocol or program fail the spec's match or
     # lack numeric parameters (rows of asestiff <= 0.3 have no 'model' key: rope rows).
-    from ..protocols.compression import ROPE_COMPRESSION as spec
-
+    spec = ROPE_COMPRESSION
     return [r for r in rows if spec.matches(r)
             and all(isinstance(r.get(k), (int, float)) for k in spec.names)]
 
 
 def _fiber_rows(rows):
     # The composite's rheology rows (not those of another fiber protocol).
-    from ..protocols.rheology import FIBER_RHEOLOGY as spec
-
+    spec = FIBER_RHEOLOGY
     return [r for r in rows if spec.matches(r) and "steps" in r.get("data", {})]
 
 
@@ -62,8 +59,6 @@ def _measured_eps_c_ext(curves):
     (:func:`asestiff.analysis.empty_network_extension`), as ``plot.rheology_figures``
     takes it (``used``: the inflection of log G, the paper's definition); None with a
     note if there is none or several networks."""
-    from .. import analysis
-
     found = analysis.empty_network_extension(curves)
     if found is None:
         return None
@@ -86,9 +81,6 @@ def _predicted_eps_c(curves, rope_db, eps_c_ext):
     """{phi0: {'mean', 'sd'}} of the rope model's eps_c(phi0, lambda_c = 1 + eps_c,ext)
     from ``rope_db`` (:func:`asestiff.analysis.predicted_critical_strains`; eps_c,ext as
     the inflection of log G), or None with a note."""
-    from .. import analysis
-    from ..store import read_rows
-
     if eps_c_ext is None:
         print("note: no eps_c,ext (no phi0 = 0 extension curve; pass --eps-c-ext): no "
               "predicted eps_c, no collapse figure")
@@ -123,7 +115,7 @@ def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=Non
     ``eps_c_ext``: a given eps_c,ext (float) instead of the one measured from the
     phi0 = 0 extension curves.
     """
-    from .. import analysis, plot
+    from .. import plot  # matplotlib: loaded when a figure is drawn
 
     rows = _one_version(rows, what="composite ")
     if not rows:
@@ -143,7 +135,7 @@ def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=Non
 
 
 def _rope_figures(rows, outdir, *, source=None, keep=None):
-    from .. import plot
+    from .. import plot  # matplotlib: loaded when a figure is drawn
 
     rows = _one_version(rows)
     if not rows:
@@ -164,8 +156,6 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
     (:func:`asestiff.plot.save_figure`). ``phi0`` (a list) keeps only the
     rope-model rows at those φ0 (a figure of some of a database's φ0, such as
     Fig. S3's two beside a sweep of others in the same file)."""
-    from ..store import read_rows
-
     rows = read_rows(db)
     ropes, fibers = _rope_rows(rows), _fiber_rows(rows)
     foreign = len(rows) - len(ropes) - len(fibers)
@@ -268,8 +258,6 @@ def _protocol_lines(protocols):
 def _summary_blocks(rows, by, quantities, title, what):
     """Per minor version, newest first: its header line, its :func:`asestiff.store.summary`
     groups (by ``by`` and the protocol letter ``_p``), its rows and its protocols."""
-    from ..store import summary
-
     for (major, minor), (block, protocols) in _version_blocks(rows).items():
         groups = summary(block, by=(*by, "_p"), quantities=quantities)
         seconds = sum(g["seconds"] for g in groups if not math.isnan(g["seconds"]))
@@ -347,8 +335,6 @@ def _summary(args):
     """What a results database holds, per asestiff minor version and parameter point:
     samples and seeds, eps_c and eps_j (mean, sd, how many certain) or the composite's
     G0, and the time per sample (what a resumed sweep has done so far)."""
-    from ..store import read_rows, unique_rows
-
     _check_db(args.db, write=False)
     rows = read_rows(args.db)
     ropes, fibers = _rope_rows(rows), _fiber_rows(rows)

@@ -3,6 +3,10 @@
 import sys
 
 from .. import __version__, store
+from ..protocols import PhaseDiagram
+from ..protocols import compression
+from ..protocols.compression import ROPE_COMPRESSION
+from ..store import unique_rows
 from .common import (FMAX_LIMIT, _FACTOR_LIMIT, _ROPE_PHI_MAX, _check_db, _check_output_file,
                      _check_phi0, _factor, _float, _fmax, _int_type, _note_compiling,
                      _report_counts, _report_unsaved, _step, _sweep_exit_code)
@@ -62,9 +66,6 @@ def _add_protocol_flags(parser, d_eps=-0.01, refine=0, coarsen=4):
 
 
 def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=None):
-    from ..protocols import PhaseDiagram
-    from ..store import unique_rows
-
     sweep = PhaseDiagram(args.dim, args.n, phi0, lambda_c=lambda_c, samples=samples,
                          seed0=args.seed0, db=db, protocol=protocol, workers=workers,
                          scheduler=scheduler, keep_atoms=not getattr(args, "no_atoms", False))
@@ -86,8 +87,6 @@ def _run_sweep(args, phi0, lambda_c, samples, db, protocol, workers, scheduler=N
 
 def _rope(args):
     """Compress one rope-model sample; print eps_c and eps_j, write a db row / trajectory."""
-    from ..protocols.compression import run_sample
-
     _check_phi0(args)
     if args.trajectory:
         _check_output_file("--trajectory", args.trajectory, (".traj", ".xyz", ".extxyz", ".gsd"))
@@ -97,8 +96,9 @@ def _rope(args):
           f"lambda_c={args.lambda_c} seed={args.seed} {protocol}", flush=True)
     _note_compiling(args)
     try:
-        result = run_sample(args.dim, args.n, args.phi0, args.lambda_c, args.seed,
-                            trajectory=args.trajectory, logfile=sys.stdout, **protocol)
+        result = compression.run_sample(args.dim, args.n, args.phi0, args.lambda_c,
+                                        args.seed, trajectory=args.trajectory,
+                                        logfile=sys.stdout, **protocol)
     except RuntimeError as exc:
         if not str(exc).startswith("radius growth"):
             raise
@@ -124,8 +124,7 @@ def _rope(args):
         print(f"trajectory: {args.trajectory} (view with: {viewer})")
     code = 0 if kvp["converged"] else 1
     if db is not None:
-        from ..protocols.compression import ROPE_COMPRESSION as spec
-
+        spec = ROPE_COMPRESSION
         params = spec.params(dim=args.dim, n=args.n, phi0=args.phi0, lambda_c=args.lambda_c,
                              seed=args.seed, protocol=protocol)
         try:

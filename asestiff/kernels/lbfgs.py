@@ -6,7 +6,6 @@ evaluation plus O(m n) arithmetic, without Python-level vector operations.
 their slots from oldest to newest.
 """
 
-import numpy as np
 from numba import njit
 
 #: Reductions may be reassociated so that numba vectorizes them (4-8 lanes): the

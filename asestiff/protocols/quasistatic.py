@@ -18,6 +18,7 @@ import numpy as np
 from ..cell import (apply_strain, cell_volume, reference_cell_of, strain_of_cell,  # noqa: F401
                     system_dimension)
 from ..optimize import LBFGS, OptimizeResult
+from ..rigid import RigidBodyFilter
 
 __all__ = ["QuasistaticPath", "has_rigid_bodies", "reference_cell_of"]
 
@@ -168,8 +169,6 @@ class QuasistaticPath:
     def _new_filter(self):
         if not has_rigid_bodies(self.atoms):
             return None
-        from ..rigid import RigidBodyFilter
-
         return RigidBodyFilter(self.atoms)
 
     @property

@@ -13,6 +13,7 @@ import numpy as np
 from ase import Atoms
 
 from .display import FIBER_POINT_SYMBOLS, fiber_symbols
+from .rope_packing import grow_packing
 from .network import _check_common, _streams, attach_fiber_calculator, network_arrays, prune
 
 __all__ = ["fiber_network", "place_inclusions", "hard_sphere_mc", "cut_network", "PHI_MAX", "PHI_RSA",
@@ -123,8 +124,6 @@ def place_inclusions(cell, dim, count, radius, rng, placement="auto", phi0=None,
             placed = np.vstack([placed, trial])
         centres[:, :dim] = placed
     else:
-        from .rope_packing import grow_packing
-
         atoms = Atoms(f"X{count}" if count > 1 else "X",
                       positions=np.pad(rng.uniform(0.0, 1.0, size=(count, dim)) @ h,
                                        ((0, 0), (0, 3 - dim))),

@@ -12,7 +12,11 @@ import warnings
 import numpy as np
 from ase import Atoms
 
+from ..calculators import RopeCalculator
+from ..calculators.base import integer_at_least
+from ..calculators.fiber import FiberCalculator, rest_geometry
 from ..kernels.neighbors import pair_search
+from ..optimize import LBFGS
 from .display import FIBER_POINT_SYMBOLS
 
 __all__ = ["packing_network", "network_arrays", "jammed_contacts", "dilute", "prune",
@@ -113,9 +117,6 @@ def jammed_contacts(dim, n, rng, z0_target, z0_tol=0.1, phi_start=None, fmax=1e-
         ``alive`` (n,) bool (non-rattlers), ``z0``, ``phi`` (final packing
         fraction), ``compressions`` (rescalings done).
     """
-    from ..calculators import RopeCalculator
-    from ..optimize import LBFGS
-
     phi = PHI_START[dim] if phi_start is None else float(phi_start)
     radii = np.full(n, 0.5)
     radii[n // 2:] = 0.7
@@ -356,8 +357,6 @@ def attach_fiber_calculator(atoms, bonds, shifts, free, mu, kappa, mu_R=100.0,
     and angles are those of the current geometry (zero energy as built).
     Returns the calculator.
     """
-    from ..calculators.fiber import FiberCalculator, rest_geometry
-
     pairs = bend_pairs(bonds, len(atoms), free)
     rest_lengths, rest_angles = rest_geometry(atoms.positions, atoms.cell.array, bonds,
                                               shifts, pairs)
@@ -388,8 +387,6 @@ def _streams(seed):
     independent of the network (the same seed at another z gives a nested
     dilution of the same packing).
     """
-    from ..calculators.base import integer_at_least
-
     seed = integer_at_least(seed, "seed", 0)  # not truncated: 1.5 is not a seed
     packing, dilution, inclusions = np.random.SeedSequence(seed).spawn(3)
     return (np.random.default_rng(packing), np.random.default_rng(dilution),

@@ -5,6 +5,7 @@ import numpy as np
 from ..calculators import RopeCalculator
 from ..calculators.base import as_float_array, integer_at_least
 from ..cell import cell_volume
+from ..optimize import LBFGS
 from .packing import default_radii, random_packing
 from .ropes import delaunay_ropes
 
@@ -50,8 +51,6 @@ def grow_packing(atoms, radii, steps=20, fmax=1e-13, max_iter=100_000):
     RuntimeError
         If the final relaxation does not reach an overlap-free state.
     """
-    from ..optimize import LBFGS
-
     radii = np.asarray(radii, dtype=float)
     n = len(atoms)
     dim = 3 if atoms.pbc[2] else 2

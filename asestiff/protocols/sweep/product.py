@@ -9,6 +9,8 @@ Part of :mod:`asestiff.protocols.sweep` (see its docstring): the tasks of a
 import itertools
 
 from ... import store
+from ...structures.rope_packing import PHI_MAX
+from ..compression import ROPE_COMPRESSION
 from .checks import _int, as_tuple, check_db, check_executor, check_protocol, check_task
 from .runner import SweepRunner, _SweepResults
 
@@ -168,14 +170,6 @@ def _parameter(name):
     return property(get, doc=f"The task parameter ``{name}`` (fixed value or swept values).")
 
 
-def _rope_compression():
-    # Imported here, not at module level: the compression module (and its compiled
-    # kernels) loads with the first rope sweep, not with every sweep of another task.
-    from ..compression import ROPE_COMPRESSION
-
-    return ROPE_COMPRESSION
-
-
 class PhaseDiagram(ProductSweep):
     """Critical strains over (φ0, λ_c) and seeds, stored in an ``ase.db`` database.
 
@@ -252,7 +246,7 @@ class PhaseDiagram(ProductSweep):
         fixed = dict(dim=int(dim), n=_int(n, "n", 1))
         axes = dict(phi0=as_tuple(phi0, "phi0", lambda v: 0.0 < v < 1.0),
                     lambda_c=as_tuple(lambda_c, "lambda_c", lambda v: v > 0.0))
-        super().__init__(_rope_compression(), fixed, axes, samples=samples, seed0=seed0,
+        super().__init__(ROPE_COMPRESSION, fixed, axes, samples=samples, seed0=seed0,
                          db=db, protocol=protocol, workers=workers, scheduler=scheduler,
                          task=task, progress=progress, keep_atoms=keep_atoms,
                          selection=("dim", "n"))
@@ -260,10 +254,6 @@ class PhaseDiagram(ProductSweep):
     def _check(self):
         """φ0 above what the default task's packings reach fails once, here, not per task."""
         if self.task is not None:
-            return
-        try:
-            from ...structures.rope_packing import PHI_MAX
-        except ImportError:  # the task reports it then
             return
         high = [v for v in self.phi0 if v > PHI_MAX[self.dim]]
         if high:
