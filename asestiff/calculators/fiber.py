@@ -25,7 +25,7 @@ from .base import (StiffCalculator, as_float_array, as_index_array, as_shift_arr
 from .terms import Term, empty_list
 
 __all__ = ["FiberCalculator", "rest_geometry", "bend_triples", "InclusionRepulsionTerm",
-           "StretchTerm", "BendTerm"]
+           "StretchTerm", "BendTerm", "FIBER_DEFAULTS"]
 
 
 class InclusionRepulsionTerm(Term):
@@ -383,3 +383,8 @@ class FiberCalculator(StiffCalculator):
         d = x[self.bonds[:, 1]] - x[self.bonds[:, 0]] + self.bond_shifts(atoms) @ cell[:dim, :dim]
         length = np.linalg.norm(d, axis=1)
         return length, StretchTerm().tensions(self, length)
+
+
+#: The fiber model's parameters and their defaults, from its terms (μ, κ, μ_R, skin):
+#: what the builders and the sweeps default to.
+FIBER_DEFAULTS = dict(FiberCalculator.default_parameters)

@@ -44,6 +44,7 @@ from .._version import code_digest
 from ..structures import fiber_network
 from ..cell import deformation_gradient
 from ..calculators.base import finite_float, integer_at_least
+from ..calculators.fiber import FIBER_DEFAULTS
 from ..defaults import RHEOLOGY_DGAMMA, RHEOLOGY_METHOD
 from .quasistatic import QuasistaticPath
 from .shear import METHODS, ShearModulus
@@ -528,7 +529,8 @@ def step_logger(label, file=None):
 
 
 def run_rheology(dim: int, L: int, z: float, phi0: float, kappa: float, attached: bool,
-                 seed: int, branch: str = "both", mu=1.0, mu_R=100.0, radius=2.0,
+                 seed: int, branch: str = "both", mu=FIBER_DEFAULTS["mu"],
+                 mu_R=FIBER_DEFAULTS["mu_R"], radius=2.0,
                  placement="auto", checkpoint=None, progress=False, **protocol):
     """Build one composite, run :class:`Rheology` on it, and return a record for
     :mod:`asestiff.store` (the task function of :class:`RheologySweep`).
@@ -651,7 +653,7 @@ class RheologySweep(ProductSweep):
                                         ("dim", "L", "attached", "phi0", "z", "kappa"))
     branches = _parameter("branch")
 
-    def __init__(self, phi0, *, dim=3, L=15, z=4.0, kappa=1e-4, attached=True,
+    def __init__(self, phi0, *, dim=3, L=15, z=4.0, kappa=FIBER_DEFAULTS["kappa"], attached=True,
                  branches=("compression", "extension"), samples=1, seed0=0, db="fiber.db",
                  protocol=None, workers=None, scheduler=None, task=None, progress=True,
                  keep_atoms=True):

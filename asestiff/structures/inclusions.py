@@ -12,6 +12,7 @@ import warnings
 import numpy as np
 from ase import Atoms
 
+from ..calculators.fiber import FIBER_DEFAULTS
 from .display import FIBER_POINT_SYMBOLS, fiber_symbols
 from .rope_packing import grow_packing
 from .network import _check_common, _streams, attach_fiber_calculator, network_arrays, prune
@@ -458,8 +459,9 @@ def _with_centres(pos, bonds, shifts, body, kind, centres, dim, stats):
                 centres=first + np.arange(count, dtype=np.int64), stats=stats)
 
 
-def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0, kappa=1e-4, mu=1.0,
-                  mu_R=100.0, attached=True, min_segment=None, placement="auto",
+def fiber_network(z=4.0, phi0=0.3, L=15, dim=3, seed=0, radius=2.0,
+                  kappa=FIBER_DEFAULTS["kappa"], mu=FIBER_DEFAULTS["mu"],
+                  mu_R=FIBER_DEFAULTS["mu_R"], attached=True, min_segment=None, placement="auto",
                   z0_target=None, **network_options):
     """A packing-derived fiber network with rigid inclusions (paper, Methods).
 

@@ -14,7 +14,7 @@ from ase import Atoms
 
 from ..calculators import RopeCalculator
 from ..calculators.base import integer_at_least
-from ..calculators.fiber import FiberCalculator, rest_geometry
+from ..calculators.fiber import FIBER_DEFAULTS, FiberCalculator, rest_geometry
 from ..kernels.neighbors import pair_search
 from ..optimize import LBFGS
 from .display import FIBER_POINT_SYMBOLS
@@ -349,7 +349,7 @@ def bond_vectors(positions, cell, bonds, shifts, dim):
     return x[bonds[:, 1]] - x[bonds[:, 0]] + shifts[:, :dim] @ h
 
 
-def attach_fiber_calculator(atoms, bonds, shifts, free, mu, kappa, mu_R=100.0,
+def attach_fiber_calculator(atoms, bonds, shifts, free, mu, kappa, mu_R=FIBER_DEFAULTS["mu_R"],
                             inclusions=None):
     """Attach a stress-free :class:`~asestiff.FiberCalculator` to ``atoms``.
 
@@ -440,7 +440,8 @@ def network_arrays(dim=3, L=15, z=4.0, seed=0, z0_target=None, z0_tol=0.1, z_tol
     return dict(positions=positions, cell=cell, bonds=bonds, shifts=shifts, info=info)
 
 
-def packing_network(dim=3, L=15, z=4.0, seed=0, mu=1.0, kappa=1e-4, z0_target=None,
+def packing_network(dim=3, L=15, z=4.0, seed=0, mu=FIBER_DEFAULTS["mu"],
+                    kappa=FIBER_DEFAULTS["kappa"], z0_target=None,
                     z0_tol=0.1, z_tol=0.05, packing_fmax=1e-10):
     """A packing-derived network of connectivity z (paper, Methods).
 
