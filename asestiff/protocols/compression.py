@@ -553,29 +553,36 @@ class UniaxialCompression:
             self._log_file = None
 
     def _run(self, start, writer):
+        # A schedule (steps of d_eps, `coarsen` of them at once between ε_c and ε_j), the
+        # relaxation with this protocol's stopping tests, a measurement that decides and
+        # refines the transitions, and a stop some steps after jamming, on the one path.
         records, self.refinements = [], []
         self._seeking_eps_c = True  # no decided-state stops until ε_c is known
-        prev_state = self.path.save()
-        prev_eps = 0.0
-        after_jam = None
-        k = 0  # strain in units of d_eps
-        k_max = int(np.floor(self.eps_max / self.d_eps + 1e-9))
-        while True:
-            stretching = self.eps_c_coarse is not None and self.eps_j_coarse is None
-            k_new = min(k + (self.coarsen if stretching else 1), k_max)
-            if k_new <= k:
-                break
-            factor, k = k_new - k, k_new
-            eps = k * self.d_eps
+        last = dict(state=self.path.save(), eps=0.0, after_jam=None, factor=1)
+
+        def schedule():
+            k = 0  # strain in units of d_eps
+            k_max = int(np.floor(self.eps_max / self.d_eps + 1e-9))
+            while True:
+                stretching = self.eps_c_coarse is not None and self.eps_j_coarse is None
+                k_new = min(k + (self.coarsen if stretching else 1), k_max)
+                if k_new <= k:
+                    return
+                last["factor"], k = k_new - k, k_new
+                yield k * self.d_eps, 0.0
+
+        def measure(path, res):
+            eps = path.eps
             # With certain=True a state that may be ε_c (every state until it is
             # found) is relaxed until its classification is certain.
-            rec = self._relax(eps, settle=self.certain and self._seeking_eps_c)
+            rec = self._measure(eps, res, settle=self.certain and self._seeking_eps_c)
             if self.eps_j_coarse is None and self._jammed(rec):
                 rec = self._settle(rec)  # the first jammed state decides ε_j
             records.append(rec)
             self._log(rec)
             if writer is not None:
                 writer(rec)
+            prev_state, prev_eps = last["state"], last["eps"]
             if self.eps_c_coarse is None and self._stressed(rec):
                 self.eps_c_coarse = eps
                 self.eps_c = eps
@@ -591,7 +598,7 @@ class UniaxialCompression:
                 self.eps_j = eps
                 self.atoms_eps_j = self.path.atoms.copy()
                 reason = self._reason(rec, "eps_j")
-                n_sub = max(self.refine, 1) * factor
+                n_sub = max(self.refine, 1) * last["factor"]
                 # The state before decides too: it was not jammed, but perhaps only by
                 # the decided-state estimate (records[-2] is its record).
                 lo_rec = records[-2] if len(records) > 1 else None
@@ -609,13 +616,18 @@ class UniaxialCompression:
                 reason = "; ".join(r for r in (reason, why) if r)
                 self.eps_j_certain, self.eps_j_reason = not reason, reason
                 self.eps_j_coarse = eps
-                after_jam = 0
-            elif after_jam is not None:
-                after_jam += 1
-            if after_jam is not None and after_jam >= self.steps_after_jamming:
-                break
-            prev_state = self.path.save()
-            prev_eps = eps
+                last["after_jam"] = 0
+            elif last["after_jam"] is not None:
+                last["after_jam"] += 1
+            if not done(rec):
+                last["state"], last["eps"] = self.path.save(), eps
+            return rec
+
+        def done(rec):
+            return last["after_jam"] is not None and last["after_jam"] >= self.steps_after_jamming
+
+        self.path.sweep(schedule(), measure, stop=done,
+                        relax=lambda path: self._relax_here(decide=True))
         # 'stop' (how each relaxation ended) stays in the log: string arrays do not store.
         keys = [key for key in records[0] if key != "stop"] if records else ()
         self.steps = {key: np.array([r[key] for r in records]) for key in keys}

@@ -280,17 +280,26 @@ class QuasistaticPath:
         new.eps, new.gamma = self.eps, self.gamma
         return new
 
-    def sweep(self, strains, measure, fmax, steps, stop=None):
-        """Step through ``strains``, a sequence of (ε, γ) from the reference cell: each is
-        applied (:meth:`strain`), relaxed (:meth:`relax` to ``fmax`` in at most ``steps``
-        iterations) and measured, ``record = measure(path, result)`` with ``result`` the
-        relaxation's :class:`asestiff.OptimizeResult` (an unconverged state is the
-        measurer's to flag). ``stop(record)`` true ends the sweep after that step.
-        Returns the list of records."""
+    def sweep(self, strains, measure, fmax=None, steps=None, stop=None, relax=None):
+        """Step through ``strains``, an iterable of (ε, γ) from the reference cell: each is
+        applied (:meth:`strain`), relaxed and measured, ``record = measure(path, result)``
+        with ``result`` the relaxation's :class:`asestiff.OptimizeResult` (an unconverged
+        state is the measurer's to flag). ``stop(record)`` true ends the sweep after that
+        step. Returns the list of records.
+
+        A protocol is a schedule, a measurement and criteria on this one loop. The
+        relaxation is :meth:`relax` to ``fmax`` in at most ``steps`` iterations, or
+        ``relax(path)`` (a protocol's own stopping tests). ``strains`` may be a generator
+        that reads what ``measure`` has found so far: it is advanced after each step's
+        measurement (an adaptive schedule, e.g. coarser steps between two transitions).
+        """
+        if relax is None and (fmax is None or steps is None):
+            raise ValueError("fmax and steps: give both, or a relax(path) function")
         records = []
         for eps, gamma in strains:
             self.strain(eps, gamma)
-            records.append(measure(self, self.relax(fmax, steps)))
+            res = relax(self) if relax is not None else self.relax(fmax, steps)
+            records.append(measure(self, res))
             if stop is not None and stop(records[-1]):
                 break
         return records
