@@ -487,19 +487,26 @@ class ShearModulus:
         details["predictor"] = u is not None
         sigma = {}
         for sign, name in ((1.0, "plus"), (-1.0, "minus")):
-            branch = base.copy()
-            branch.strain(self.eps, self.gamma + sign * self.dgamma)
-            if u is not None:
-                # Start from the linear response, −u dγ beyond the affine state: the
-                # relaxation then only removes the O(dγ²) rest (and the effect of
-                # contacts that open or close) instead of the whole nonaffine field.
-                _displace(branch, -sign * self.dgamma * u)
-            res = branch.relax(self.fmax, self.steps)
-            sigma[name] = shear_stress(branch.atoms, branch.rigid)
-            details.update({f"sigma_{name}": sigma[name], f"converged_{name}": bool(res.converged),
-                            f"nit_{name}": int(res.nit), f"fmax_{name}": float(res.fmax),
-                            f"seconds_{name}": float(res.seconds),
-                            f"message_{name}": str(res.message)})
+            # One step of the strain path: to γ ± dγ, relaxed from the linear response's
+            # prediction, the stress measured.
+            def relax(branch, sign=sign):
+                if u is not None:
+                    # Start from the linear response, −u dγ beyond the affine state: the
+                    # relaxation then only removes the O(dγ²) rest (and the effect of
+                    # contacts that open or close) instead of the whole nonaffine field.
+                    _displace(branch, -sign * self.dgamma * u)
+                return branch.relax(self.fmax, self.steps)
+
+            def measure(branch, res, name=name):
+                sigma[name] = shear_stress(branch.atoms, branch.rigid)
+                details.update({f"sigma_{name}": sigma[name],
+                                f"converged_{name}": bool(res.converged),
+                                f"nit_{name}": int(res.nit), f"fmax_{name}": float(res.fmax),
+                                f"seconds_{name}": float(res.seconds),
+                                f"message_{name}": str(res.message)})
+
+            base.copy().sweep([(self.eps, self.gamma + sign * self.dgamma)], measure,
+                              relax=relax)
         self._G = (sigma["plus"] - sigma["minus"]) / (2.0 * self.dgamma)
         self._converged = details["converged_plus"] and details["converged_minus"]
         self._details = details
