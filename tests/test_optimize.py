@@ -369,3 +369,77 @@ def test_lists_pickled_by_an_older_version_are_rebuilt_on_use():
     assert restored.verlet.terms is None and restored.verlet._pinned is False
     assert restored.evaluate(x, cell)["energy"] == energy
     assert hasattr(restored.verlet.terms, "by_name")
+
+
+def test_any_ase_optimizable_is_minimised():
+    """Objectives follow ASE's Optimizable interface: an Optimizable of one's own (an
+    anisotropic quadratic, minimum at c), and an object with only the older positions
+    interface, both reach the minimum on the generic path."""
+    from ase.optimize.optimize import Optimizable
+
+    c = np.array([1.0, -2.0, 0.5, 3.0, 0.0, -1.0])
+    k = np.array([1.0, 10.0, 100.0, 1.0, 5.0, 50.0])
+
+    class Quadratic(Optimizable):
+        def __init__(self):
+            self.x = np.zeros(6)
+
+        def ndofs(self):
+            return 6
+
+        def get_x(self):
+            return self.x.copy()
+
+        def set_x(self, x):
+            self.x = np.array(x, dtype=float)
+
+        def get_gradient(self):
+            return k * (self.x - c)
+
+        def get_value(self):
+            return float(0.5 * np.sum(k * (self.x - c) ** 2))
+
+        def iterimages(self):
+            yield self
+
+    quad = Quadratic()
+    opt = LBFGS(quad, maxstep=1.0)
+    assert opt.run(fmax=1e-10, steps=1000), opt.result.message
+    np.testing.assert_allclose(quad.x, c, atol=1e-10)
+
+    class Positions:  # no __ase_optimizable__
+        def __init__(self):
+            self.q = Quadratic()
+
+        def get_positions(self):
+            return self.q.get_x().reshape(2, 3)
+
+        def set_positions(self, p):
+            self.q.set_x(np.ravel(p))
+
+        def get_forces(self):
+            return -self.q.get_gradient().reshape(2, 3)
+
+        def get_potential_energy(self):
+            return self.q.get_value()
+
+    old = Positions()
+    opt = LBFGS(old, maxstep=1.0)
+    assert opt.run(fmax=1e-10, steps=1000), opt.result.message
+    np.testing.assert_allclose(old.q.x, c, atol=1e-10)
+
+
+def test_a_generic_ase_calculator_is_minimised_like_ases_own_lbfgs():
+    """Atoms with another calculator (EMT, a small Cu cluster) on the generic path: the
+    same minimum as ASE's LBFGS."""
+    from ase.calculators.emt import EMT
+    from ase.cluster import Icosahedron
+    from ase.optimize import LBFGS as ASELBFGS
+
+    atoms = Icosahedron("Cu", 2)
+    atoms.rattle(0.05, seed=1)
+    ours, theirs = atoms.copy(), atoms.copy()
+    ours.calc, theirs.calc = EMT(), EMT()
+    assert LBFGS(ours).run(fmax=1e-6, steps=2000)
+    assert ASELBFGS(theirs, logfile=None).run(fmax=1e-6, steps=2000)
+    assert ours.get_potential_energy() == pytest.approx(theirs.get_potential_energy(), abs=1e-8)

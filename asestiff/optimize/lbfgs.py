@@ -147,13 +147,7 @@ class LBFGS:
               and isinstance(getattr(atoms.atoms, "calc", None), StiffCalculator)):
             self._obj = _RigidArrayObjective(atoms)
         else:
-            needed = ("get_positions", "set_positions", "get_forces", "get_potential_energy")
-            missing = [name for name in needed if not callable(getattr(atoms, name, None))]
-            if missing:
-                raise TypeError(f"LBFGS needs ase.Atoms or an ASE filter (the Optimizable "
-                                f"interface: {', '.join(needed)}); {type(atoms).__name__} "
-                                f"lacks {', '.join(missing)}")
-            self._obj = _ASEObjective(atoms)
+            self._obj = _ASEObjective(atoms)  # ASE's Optimizable interface
         if maxstep is None:
             scale = self._obj.length_scale()
             maxstep = 0.1 * scale if scale else 0.2

@@ -7,6 +7,7 @@ interface (:class:`_ASEObjective`).
 """
 
 import numpy as np
+from ase.optimize.optimize import Optimizable
 
 from ..kernels import blocks as _blocks
 from ..kernels import relax as _relax
@@ -92,38 +93,87 @@ class _ArrayObjective:
         self.sync(q, out)
 
 
+class _PositionsOptimizable(Optimizable):
+    """ASE's :class:`~ase.optimize.optimize.Optimizable` over an object with only the older
+    interface (``get_positions``, ``set_positions``, ``get_forces``,
+    ``get_potential_energy``) and no ``__ase_optimizable__``."""
+
+    def __init__(self, target):
+        self.target = target
+        self.shape = np.asarray(target.get_positions()).shape
+
+    def ndofs(self):
+        return int(np.prod(self.shape))
+
+    def get_x(self):
+        return np.asarray(self.target.get_positions(), dtype=float).ravel()
+
+    def set_x(self, x):
+        self.target.set_positions(np.reshape(x, self.shape))
+
+    def get_gradient(self):
+        return -np.asarray(self.target.get_forces(), dtype=float).ravel()
+
+    def get_value(self):
+        return float(self.target.get_potential_energy())
+
+    def iterimages(self):
+        yield self.target
+
+    def gradient_norm(self, gradient):
+        rows = gradient.reshape(self.shape[0], -1) if len(self.shape) == 2 else gradient[:, None]
+        return float(np.sqrt(np.max(np.sum(rows**2, axis=1)))) if gradient.size else 0.0
+
+
+def as_optimizable(target):
+    """ASE's :class:`~ase.optimize.optimize.Optimizable` of ``target``: its own
+    ``__ase_optimizable__()`` (Atoms, filters, any Optimizable), else an adapter of the
+    older positions interface; ``TypeError`` naming what is missing otherwise."""
+    if callable(getattr(target, "__ase_optimizable__", None)):
+        return target.__ase_optimizable__()
+    needed = ("get_positions", "set_positions", "get_forces", "get_potential_energy")
+    missing = [name for name in needed if not callable(getattr(target, name, None))]
+    if missing:
+        raise TypeError(f"LBFGS needs ase.Atoms, an ASE filter or an ASE Optimizable "
+                        f"(__ase_optimizable__, or {', '.join(needed)}); "
+                        f"{type(target).__name__} lacks {', '.join(missing)}")
+    return _PositionsOptimizable(target)
+
+
 class _ASEObjective:
-    """Generic path: anything with ASE's optimizable interface (Atoms, filters)."""
+    """Generic path: anything with ASE's :class:`~ase.optimize.optimize.Optimizable`
+    interface (Atoms, filters, an Optimizable of one's own): its flat coordinates
+    (``get_x``/``set_x``), value (``get_value``: the force-consistent energy of atoms, as
+    ASE's optimizers minimise), gradient and ``gradient_norm`` (fmax)."""
 
     has_hessian = False
 
-    def __init__(self, optimizable):
-        self.obj = optimizable
-        self.shape = np.asarray(optimizable.get_positions()).shape
+    def __init__(self, target):
+        self.optimizable = as_optimizable(target)
+        self.width = 3 if self.optimizable.ndofs() % 3 == 0 else 1
 
     def x0(self):
-        return np.array(self.obj.get_positions(), dtype=float).ravel()
+        return np.array(self.optimizable.get_x(), dtype=float).ravel()
 
     def evaluate(self, x):
-        self.obj.set_positions(x.reshape(self.shape))
-        forces = np.asarray(self.obj.get_forces(), dtype=float)
-        energy = float(self.obj.get_potential_energy())
-        return energy, -forces.ravel()
+        self.optimizable.set_x(x)
+        gradient = np.array(self.optimizable.get_gradient(), dtype=float).ravel()
+        return float(self.optimizable.get_value()), gradient
 
     def signature(self):
         return None
 
     def fmax(self, g):
-        return float(np.sqrt(np.max(np.sum(g.reshape(self.shape) ** 2, axis=1)))) if g.size else 0.0
+        return float(self.optimizable.gradient_norm(g)) if g.size else 0.0
 
     def length_scale(self):
         return None
 
     def max_row_norm(self, p):
-        return float(np.sqrt(np.max(np.sum(p.reshape(self.shape) ** 2, axis=1))))
+        return float(np.sqrt(np.max(np.sum(p.reshape(-1, self.width) ** 2, axis=1))))
 
     def sync(self, x, out=None):
-        self.obj.set_positions(x.reshape(self.shape))
+        self.optimizable.set_x(x)
 
 
 class _RigidArrayObjective:
