@@ -41,7 +41,7 @@ SETTINGS = {
     "0.8 + warm-up 3e-5": dict(precon="exact", precon_order="metis", precon_dtype="float32",
                                warmup_fmax=3e-5),
     "0.9 block-Jacobi stage": dict(precon_order="metis", precon_dtype="float32",
-                                   precon="block"),
+                                   precon="block", block_memory=20),
     "0.9 block, memory 40": dict(precon_order="metis", precon_dtype="float32",
                                  precon="block", block_memory=40),
 }
@@ -49,6 +49,18 @@ SETTINGS = {
 #: before asestiff 0.9 made ``precon='block'`` the default (``data/basin/``) ran
 #: ``precon='exact'``, and SETTINGS now name it, so such rows are read as its settings.
 LEGACY_RELAX = dict(precon="exact")
+#: Likewise the block stage's memory of rows that do not name it (before
+#: ``block_memory`` was an option, it was 20).
+LEGACY_BLOCK_MEMORY = 20
+
+
+def normalized(relax):
+    """``relax`` with what its rows ran and it does not name (LEGACY_RELAX, and
+    LEGACY_BLOCK_MEMORY for the block stage)."""
+    relax = dict(LEGACY_RELAX, **relax)
+    if relax["precon"] == "block":
+        relax.setdefault("block_memory", LEGACY_BLOCK_MEMORY)
+    return relax
 BASE = dict(d_eps=0.025, eps_min=-0.35, eps_max=0.5, method=["hessian"])
 EQUILIBRATED = {0.4: dict(placement="equilibrated", jam_fraction=0.95),
                 0.5: dict(placement="equilibrated", jam_fraction=0.95, eps_min=-0.25)}
@@ -79,10 +91,9 @@ def tasks(args):
 def setting_of(row):
     import json
 
-    relax = json.loads(row["protocol"]).get("relax", {})
-    relax = dict(LEGACY_RELAX, **relax)
+    relax = normalized(json.loads(row["protocol"]).get("relax", {}))
     for name, value in SETTINGS.items():
-        if store.canonical_json(value) == store.canonical_json(relax):
+        if store.canonical_json(normalized(value)) == store.canonical_json(relax):
             return name
     return None
 
