@@ -21,7 +21,10 @@ import numpy as np
 
 SETTINGS = {"0.7": dict(precon="exact", precon_order="mmd", precon_dtype="float64"),
             "0.8": dict(precon="exact", precon_order="metis", precon_dtype="float32"),
-            "block": dict(precon_order="metis", precon_dtype="float32", precon="block")}
+            "block": dict(precon_order="metis", precon_dtype="float32", precon="block",
+                          block_memory=20),
+            "block40": dict(precon_order="metis", precon_dtype="float32", precon="block",
+                            block_memory=40)}
 
 
 def one(L, phi0, seed, settings=tuple(SETTINGS), prepare="0.8"):
@@ -86,8 +89,8 @@ def main(argv=None):
     p.add_argument("--L", type=int, nargs="+", default=[8, 10, 15, 20])
     p.add_argument("--phi0", type=float, default=0.4)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--settings", nargs="+", default=list(SETTINGS),
-                   help="of %(default)s (L = 25: 0.7 alone takes ~10 min a step here)")
+    p.add_argument("--settings", nargs="+", default=["0.7", "0.8", "block"],
+                   help=f"of {list(SETTINGS)} (L = 25: 0.7 alone takes ~10 min a step here)")
     p.add_argument("--prepare", default="0.8",
                    help="the setting that relaxes the start state (ε = −0.01); default 0.8, "
                         "as in the committed table")

@@ -85,7 +85,9 @@ class QuasistaticPath:
         while plain L-BFGS, ASE's LBFGS and SciPy's L-BFGS-B all reach the
         one that the warm-up to 1e-4 then gives, in half the time).
         With ``precon='block'`` a compiled stage comes between the two: L-BFGS
-        (memory ``block_memory``) whose initial inverse Hessian is the inverse of the Hessian's
+        (memory ``block_memory``, default 40: on issue 27's step 1.33 evaluations per
+        iteration and 32 % fewer evaluations than memory 20, the same minimum, and the
+        basin test passed at L = 10 and 15; 20 was 0.9's first default) whose initial inverse Hessian is the inverse of the Hessian's
         diagonal blocks (:class:`asestiff.LBFGS`, ``precon='block'``), run to
         fmax 1e-6, after which the exact Hessian is positive definite and its
         stage converges like Newton (3D L = 15, φ0 = 0.4, fmax 1e-6 → 1e-10: 31
@@ -117,7 +119,7 @@ class QuasistaticPath:
 
     def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
                  warmup_fmax=1e-4, precon_max_age=50, precon_dtype="float32",
-                 precon_order="auto", precon="block", block_memory=20):
+                 precon_order="auto", precon="block", block_memory=40):
         if getattr(atoms, "calc", None) is None:
             raise ValueError("atoms: no calculator attached")
         self.atoms = atoms
