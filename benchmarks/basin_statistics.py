@@ -44,6 +44,8 @@ SETTINGS = {
                                    precon="block", block_memory=20),
     "0.9 block, memory 40": dict(precon_order="metis", precon_dtype="float32",
                                  precon="block", block_memory=40),
+    "0.9 + warm-up 3e-4": dict(precon_order="metis", precon_dtype="float32",
+                               precon="block", block_memory=40, warmup_fmax=3e-4),
 }
 #: What a stored ``relax`` that does not name ``precon`` ran with: the rows committed
 #: before asestiff 0.9 made ``precon='block'`` the default (``data/basin/``) ran
