@@ -37,8 +37,8 @@ def tuned(atoms, state, memory=20, age=50, floor=0.1, warm=1e-4):
     nwarm = o.result.nit
     o = p.optimizer(precon="block", memory=memory, precon_max_age=age, precon_floor=floor)
     calls = []
-    build = o._block_inverse
-    o._block_inverse = lambda x: calls.append(1) or build(x)
+    build = o.block_inverse
+    o.block_inverse = lambda x: calls.append(1) or build(x)
     o.run(fmax=1e-10, steps=50000)
     r = o.result
     print(f"| {memory} | {age} | {floor:g} | {warm:g} | {nwarm} | {r.nit} | "

@@ -101,7 +101,7 @@ def test_block_inverse_is_the_floored_inverse(seed, floor):
 
     opt = LBFGS(_network(3), precon="block", precon_floor=floor)
     opt._obj = Objective()
-    indptr, indices, data = opt._block_inverse(np.zeros(k * w))
+    indptr, indices, data = opt.block_inverse(np.zeros(k * w))
     m = sp.csr_matrix((data, indices, indptr), shape=(k * w, k * w)).toarray()
     np.testing.assert_allclose(m, m.T, atol=1e-12 * np.abs(m).max())
     assert np.linalg.eigvalsh(m).min() > 0
@@ -206,8 +206,8 @@ def test_the_compiled_block_stage_refreshes_every_precon_max_age_iterations():
     opt = path.optimizer(precon="block", memory=20, precon_max_age=7)
     assert opt._compiled_path_ok()
     calls = []
-    build = opt._block_inverse
-    opt._block_inverse = lambda x: calls.append(x.copy()) or build(x)
+    build = opt.block_inverse
+    opt.block_inverse = lambda x: calls.append(x.copy()) or build(x)
     assert opt.run(fmax=1e-8, steps=10**5)
     nit = opt.result.nit
     assert nit > 30

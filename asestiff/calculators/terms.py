@@ -24,6 +24,8 @@ new kind of law is a kernel module and an entry in :data:`KINDS` and in
 :func:`asestiff.kernels.relax.energy_gradient_virial`.
 """
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 
 from ..kernels.bend import (bend_terms, bend_terms_affine, bend_terms_hessian,
@@ -182,7 +184,7 @@ class BuildContext:
                               self.h_topology)
 
 
-class Term:
+class Term(ABC):
     """One energy term of a model (module docstring). Subclasses set :attr:`name`,
     :attr:`kind`, :attr:`parameters` and :attr:`zero_allowed`, and define :meth:`build`.
 
@@ -203,9 +205,9 @@ class Term:
     #: rebuilt by the Verlet list.
     searched = False
 
+    @abstractmethod
     def build(self, calc, ctx):
         """The term's list (a tuple of its kind's arrays) at ``ctx`` (:class:`BuildContext`)."""
-        raise NotImplementedError
 
     def __repr__(self):
         return f"{type(self).__name__}()"

@@ -163,7 +163,7 @@ class LBFGS:
         self.precon_shift = float(precon_shift)
         self.precon_refresh = int(precon_refresh)
         self.precon_max_age = np.inf if precon_max_age is None else int(precon_max_age)
-        self._block_age = 50 if precon_max_age is None else integer_at_least(
+        self.block_age = 50 if precon_max_age is None else integer_at_least(
             precon_max_age, "precon_max_age", 1)
         if not (np.isfinite(precon_floor) and 0 < precon_floor <= 1):
             raise ValueError(f"precon_floor must be in (0, 1], got {precon_floor!r}")
@@ -494,8 +494,8 @@ class LBFGS:
         if not use:
             return None
         if self.precon == "block":
-            if self._lu is None or self._lu_age >= self._block_age:
-                indptr, indices, data = self._block_inverse(x)
+            if self._lu is None or self._lu_age >= self.block_age:
+                indptr, indices, data = self.block_inverse(x)
                 self._lu = sp.csr_matrix((data, indices, indptr), shape=(x.size, x.size))
                 self._lu_age = 0
             return self._lu.__matmul__
@@ -504,7 +504,7 @@ class LBFGS:
         stale = (self._lu is None or self._lu_age >= self.precon_max_age
                  or (sig != self._lu_signature and self._lu_age >= self.precon_refresh))
         if stale:
-            factor = self._factorise(x)
+            factor = self.factorise(x)
             if factor is None:
                 self._lu = None
                 return None  # nothing active: the energy is flat, plain L-BFGS
@@ -514,7 +514,7 @@ class LBFGS:
             self._lu_signature = sig
         return self._lu.solve
 
-    def _factorise(self, x):
+    def factorise(self, x):
         """``(lu, order)``: SciPy's LU of (H̃ + s I)[order][:, order] at x (``order`` None:
         no dof order, SuperLU's own ordering), or None if nothing is active.
 
@@ -554,7 +554,7 @@ class LBFGS:
         self.precon_shift_used = shift
         return lu, order
 
-    def _block_inverse(self, x):
+    def block_inverse(self, x):
         """CSR arrays ``(indptr, indices, data)`` of the block-Jacobi preconditioner at x.
 
         The inverse of each diagonal block of the positive semidefinite Hessian
@@ -676,7 +676,7 @@ class _PreconSchedule:
         self.kind = {"block": "block", "exact": "factor", "hessian": "factor"}.get(opt.precon)
         self.on_failure = self.kind == "factor"
         self.watch = self.kind == "factor" and isinstance(obj, _ArrayObjective)
-        self.max_age = (opt._block_age if self.kind == "block"
+        self.max_age = (opt.block_age if self.kind == "block"
                         else 0 if not np.isfinite(opt.precon_max_age) else int(opt.precon_max_age))
         self.made = self.looked = 0
         self.signature = None
@@ -689,10 +689,10 @@ class _PreconSchedule:
     def _make(self, x, now):
         self.made = self.looked = now
         if self.kind == "block":
-            return _relax.csr_preconditioner(*self.opt._block_inverse(x))
+            return _relax.csr_preconditioner(*self.opt.block_inverse(x))
         if self.watch:
             self.signature = self._signature()
-        factor = self.opt._factorise(x)
+        factor = self.opt.factorise(x)
         if factor is None:  # nothing active: plain L-BFGS until something is
             return _relax.no_preconditioner()
         lu, order = factor
