@@ -46,6 +46,8 @@ LAYERS = {
     "asestiff.defaults": 0,
     "asestiff.cell": 0,
     "asestiff.analysis": 0,          # pure functions on stored rows; imports nothing of ours
+    "asestiff.figures": 0,           # the figure plug-in registry: protocols name a figure,
+                                     # asestiff.plot registers it; imports nothing of ours
     "asestiff.kernels": 1,
     "asestiff.calculators": 2,
     "asestiff.rigid": 2,

@@ -63,22 +63,24 @@ def test_no_cycle_among_module_level_imports(graph):
 
 
 def test_no_protocol_imports_plot(edges):
-    """Protocols reach the figures only inside their ``plot()`` methods (STYLE.md 7), where
-    matplotlib, a heavy dependency the protocols do not need, is imported on use."""
+    """Not even inside a function: a protocol's ``plot()`` (STYLE.md 7) names its figure in
+    the plug-in registry :mod:`asestiff.figures`, which the figures fill."""
     bad = [(s, d, line, f) for s, d, line, f in edges if _is(s, "asestiff.protocols")
-           and (_is(d, "asestiff.plot") or d == "asestiff.plot_stiffening")
-           and f != "plot"]
+           and (_is(d, "asestiff.plot") or d == "asestiff.plot_stiffening")]
     assert bad == []
-    lazy = {s for s, d, _, f in edges if _is(s, "asestiff.protocols") and f == "plot"
-            and _is(d, "asestiff.plot")}
-    assert lazy == {"asestiff.protocols.compression", "asestiff.protocols.stiffening"}
+    registry = {s for s, d, _, _ in edges if d == "asestiff.figures"}
+    assert {"asestiff.protocols.compression", "asestiff.protocols.stiffening",
+            "asestiff.plot"} <= registry
 
 
 def test_plot_imports_no_protocol(edges):
+    """The figures read rows and results, not protocols; the protocols meet the figures in
+    the registry asestiff.figures, a leaf that imports nothing of asestiff."""
     bad = [(s, d, line) for s, d, line, _ in edges
            if (_is(s, "asestiff.plot") or s == "asestiff.plot_stiffening")
            and (_is(d, "asestiff.protocols") or d == "asestiff")]
     assert bad == []
+    assert not [d for s, d, _, _ in edges if s == "asestiff.figures"]
 
 
 def test_no_cycle_even_through_function_level_imports(graph, edges):
@@ -86,9 +88,7 @@ def test_no_cycle_even_through_function_level_imports(graph, edges):
     assert graph.cycles(graph.graph(edges, module_level_only=False)) == []
 
 
-def test_the_only_upward_arrows_are_the_protocols_plot_methods(graph, edges):
+def test_no_arrow_points_up(graph, edges):
     """Arrows point down the layers of STYLE.md principle 2 (benchmarks/import_graph.py's
-    LAYERS); the one exception is a protocol's plot() reaching the figures on use."""
-    up = graph.upward(edges)
-    assert up, "the compression and stiffening plot() methods are upward by design"
-    assert all(func == "plot" and _is(dst, "asestiff.plot") for _, dst, _, func in up)
+    LAYERS), function-level imports included."""
+    assert graph.upward(edges) == []

@@ -1,9 +1,14 @@
 """L-BFGS relaxation built for stiff/soft mixtures at tiny energies.
 
-Two layers, as in ASE: :class:`LBFGSMemory` is the pure algorithm state
-(two-loop recursion over the last m pairs s, y), :class:`LBFGS` is the
-ASE-compatible driver (``run``, ``irun``, ``attach``, logging, trajectory)
-with a line search and the bookkeeping of a result record.
+One algorithm, written once as a compiled state machine
+(:func:`asestiff.kernels.lbfgs.lbfgs_advance`: direction, preconditioner, line
+search, memory update, tests) with its memory (:class:`LBFGSMemory`), and two
+drivers that make its evaluations: :meth:`LBFGS.run` on an asestiff objective
+evaluates the term lists compiled and returns to Python only at status points
+(Verlet rebuild, stop test, preconditioner, observers); :meth:`LBFGS.irun` (and
+``run`` on anything else) evaluates any ASE Optimizable from Python. The
+driver :class:`LBFGS` is ASE-compatible (``run``, ``irun``, ``attach``,
+logging, trajectory, ``close``) and keeps the record of a run.
 
 Why not ASE's or SciPy's L-BFGS? Rope-model energies are ~1e-14 in total
 while contacts are 1e5 times stiffer than ropes; ASE's LBFGS assumes
@@ -23,10 +28,11 @@ from ase import Atoms
 
 from ..calculators.base import StiffCalculator, integer_at_least
 from ..kernels import blocks as _blocks
+from ..kernels import lbfgs as _kl
 from ..kernels import relax as _relax
 from ..rigid import RigidBodyFilter
 from . import factor as _factor
-from .factor import PRECON_ORDERS, _FactorSolve, _nested_dissection
+from .factor import PRECON_ORDERS, _nested_dissection
 from .memory import LBFGSMemory
 from .objectives import _ArrayObjective, _ASEObjective, _RigidArrayObjective
 from .result import OptimizeResult
@@ -43,9 +49,10 @@ class LBFGS:
         With an asestiff calculator on plain ``Atoms``, or on the atoms of a
         :class:`asestiff.RigidBodyFilter`, the optimizer runs the compiled
         loop on the calculator's term lists, with every preconditioner;
-        anything else goes through ``get_positions`` / ``get_forces`` /
-        ``get_potential_energy`` / ``set_positions`` on the Python loop
-        (:meth:`irun`, the same algorithm, without a preconditioner).
+        anything else (ASE's Optimizable interface, or ``get_positions`` /
+        ``get_forces`` / ``get_potential_energy`` / ``set_positions``) is
+        driven from Python (:meth:`irun`: the same compiled algorithm, every
+        evaluation made by the objective; no preconditioner without a Hessian).
     logfile : str, file or None
         ``'-'`` for stdout. Default None (silent): protocols run thousands of
         relaxations.
@@ -233,13 +240,15 @@ class LBFGS:
         """Call ``function(*args, **kwargs)`` every ``interval`` iterations."""
         self.observers.append((function, int(interval), args, kwargs))
 
-    def _call_observers(self, x):
+    def _call_observers(self, x, last):
+        """Call the due observers at x; returns where the objective was evaluated last."""
         due = [obs for obs in self.observers if self.nsteps % obs[1] == 0]
         if not due:
-            return
-        self._obj.sync(x)  # observers see the current atoms and results
+            return last
+        last = self._sync(x, last)  # observers see the current atoms and their results
         for function, _, args, kwargs in due:
             function(*args, **kwargs)
+        return last
 
     def _log(self, energy, fmax):
         if self._logfile is None:
@@ -268,8 +277,7 @@ class LBFGS:
         The record of the run is in :attr:`result` (an :class:`OptimizeResult`);
         a run that does not converge says why in ``result.message``.
         """
-        if stop is not None and not (isinstance(stop_every, numbers.Integral) and stop_every >= 1):
-            raise ValueError(f"stop_every must be a positive integer, got {stop_every!r}")
+        _check_stop_every(stop, stop_every)
         if self._compiled_path_ok():
             return self._run_compiled(fmax, steps, energy_target, stop, check_every=stop_every)
         converged = False
@@ -290,8 +298,8 @@ class LBFGS:
     def _run_compiled(self, fmax, steps, energy_target, stop, check_every=10):
         """:meth:`run` through :func:`asestiff.kernels.relax.lbfgs_iterations`.
 
-        The same algorithm as :meth:`irun` (direction, line search, memory
-        update and stopping tests), compiled, with every preconditioner: the
+        The algorithm of :meth:`irun` with its evaluations compiled too, with every
+        preconditioner: the
         block-Jacobi inverse applied as a CSR matrix, the factorised Hessian by
         compiled triangular solves with SuperLU's factors
         (:func:`asestiff.optimize.factor.lu_arrays`), made anew by the schedule
@@ -312,13 +320,14 @@ class LBFGS:
         g = np.empty_like(x)
         e = _relax.objective(x, dim, rigid, *terms, xa, g)
         nfev = 1
-        ndof, m = x.size, self.memory.memory
-        s_kn, y_kn = np.zeros((m, ndof)), np.zeros((m, ndof))
-        rho_k, alpha_k = np.zeros(m), np.zeros(m)
-        ring = np.zeros(2, np.int64)
+        s_kn, y_kn, rho_k, alpha_k, ring = self.memory.start(x.size)
         counters = np.zeros(3, np.int64)
         self._nfact = 0
-        schedule = _PreconSchedule(self, obj, xa_nc, cell)
+        def signature():  # of the loop's current point, on its lists (no rebuild under it)
+            with verlet.pinned():
+                return calc.evaluate(xa_nc, cell, forces=False)["signature"]
+
+        schedule = _PreconSchedule(self, obj, signature)
         h0 = schedule.start(x)
         out = np.array([e, _relax.row_norm_max(g, dim, head)])
         # Adaptive skin (_next_skin): every trial point stays within half a skin of
@@ -416,103 +425,94 @@ class LBFGS:
                         function(*args, **kwargs)
 
     def irun(self, fmax=0.05, steps=100_000, energy_target=None, stop=None, stop_every=10):
-        """Generator form of :meth:`run`; yields the convergence flag each iteration."""
+        """Generator form of :meth:`run`; yields the convergence flag each iteration.
+
+        The one algorithm (:func:`asestiff.kernels.lbfgs.lbfgs_advance`) driven from
+        Python: it returns for every evaluation, which is the objective's own (any ASE
+        Optimizable; an asestiff calculator keeps its own Verlet lists), and after every
+        iteration, for the tests, the log, the observers and the preconditioner's
+        schedule (:class:`_PreconSchedule`). :meth:`run` on an asestiff objective runs
+        the same iterations compiled.
+        """
         target = _check_run_arguments(fmax, steps, energy_target)
+        _check_stop_every(stop, stop_every)
         start = time.perf_counter()
         obj = self._obj
-        x = obj.x0()
+        x = np.ascontiguousarray(obj.x0(), dtype=float)
         if not np.all(np.isfinite(x)):
             raise ValueError("positions contain NaN or inf")
         e, g = obj.evaluate(x)
-        self._nfev = 1
+        dim, head = obj.rows()
+        wi, wr, xs, gs = _kl.new_workspace(x, np.ascontiguousarray(g, dtype=float), e)
+        p, order = np.empty(x.size), np.empty(self.memory.memory, np.int64)
+        ring = self.memory.start(x.size)
+        counters = np.zeros(3, np.int64)
+        out = np.array([e, 0.0])
         self._nfact = 0
-        self._lu = None
-        self._lu_age = 0
-        self._lu_signature = None
-        use_precon = self.precon is not None
+        schedule = _PreconSchedule(self, obj, obj.signature)
+        h0 = schedule.start(x)
+        last = x  # where the objective was evaluated last: its results are of that point
         fm = obj.fmax(g)
         converged = fm <= fmax or e <= target
         message = ""
         self._log(e, fm)
-        self._call_observers(x)
+        last = self._call_observers(x, last)
         yield converged
-        failures = 0
-        nit = 0
-        while not converged and nit < steps:
-            h0 = self._preconditioner(x, use_precon)
-            p = self.memory.direction(g, h0)
-            slope = float(g @ p)
-            if not (slope < 0 and np.isfinite(slope)):
-                self.memory.reset()
-                p = -(h0(g) if h0 is not None else g)
-                slope = float(g @ p)
-            amax = self.maxstep / max(obj.max_row_norm(p), 1e-300)
-            if len(self.memory) == 0 and h0 is None:
-                alpha0 = amax  # steepest descent has no natural scale: use maxstep
-            else:
-                alpha0 = min(1.0, amax)
-            ok, x_new, e_new, g_new = self._line_search(x, e, g, p, slope, alpha0, amax)
-            if not ok:
-                failures += 1
-                self.memory.reset()
-                self._lu = None  # refactorise at the current point
-                if failures >= 3 or not np.isfinite(e_new):
-                    message = "line search failed three times in a row" if failures >= 3 \
-                        else "energy became non-finite"
-                    break
+        while not converged and counters[0] < steps:
+            # fmax < 0, no target, no limit: the tests are the objective's own, here.
+            status = _kl.lbfgs_advance(
+                wi, wr, xs, gs, xs, p, order, *ring, dim, head, 1.0, x, np.inf, -1.0, -np.inf,
+                self.maxstep, np.iinfo(np.int64).max, 1, self.c1, self.c2, self.max_linesearch,
+                out, counters, h0, schedule.due, schedule.on_failure)
+            if status == _kl.EVALUATE:
+                last = xs[wi[_kl.TRIAL]].copy()
+                f, gt = obj.evaluate(last)
+                wr[_kl.F_TRIAL] = f
+                gs[wi[_kl.TRIAL]] = gt
                 continue
-            failures = 0
-            self.memory.update(x_new - x, g_new - g)
-            x, e, g = x_new, e_new, g_new
-            nit += 1
-            self.nsteps += 1
-            self._lu_age += 1
+            x, g, e = xs[wi[_kl.CUR]].copy(), gs[wi[_kl.CUR]].copy(), float(wr[_kl.E])
+            if status in (_kl.REFRESH, _kl.CHECK):
+                failed = status == _kl.REFRESH and counters[2] > 0
+                h0 = schedule.update(x, int(counters[0]), h0, failed)
+            if status == _kl.REFRESH:
+                continue
+            if status == _kl.LS_FAILED:
+                message = "line search failed three times in a row"
+                break
+            if status == _kl.NONFINITE:
+                message = "energy became non-finite"
+                break
+            self.nsteps += 1  # CHECK: one accepted step
             fm = obj.fmax(g)
             converged = fm <= fmax or e <= target
-            if not converged and stop is not None and nit % stop_every == 0:
+            if not converged and stop is not None and counters[0] % stop_every == 0:
                 message = stop(e, g, x) or ""
                 converged = bool(message)
             self._log(e, fm)
-            self._call_observers(x)
+            last = self._call_observers(x, last)
             yield converged
+        nit = int(counters[0])
         if converged and not message:
             message = "converged" if fm <= fmax else f"energy {e:.3e} <= target {target:.3e}"
         elif not message:
             message = f"not converged after {nit} iterations (fmax = {fm:.3e} > {fmax:.3e})"
-        obj.sync(x)
-        self.result = OptimizeResult(converged=bool(converged), nit=nit, nfev=self._nfev,
+        nfev = 1 + int(counters[1]) + (not np.array_equal(last, x))
+        self._sync(x, last)
+        self.result = OptimizeResult(converged=bool(converged), nit=nit, nfev=nfev,
                                      fmax=fm, energy=float(e), message=message,
                                      n_factorizations=self._nfact,
                                      seconds=time.perf_counter() - start)
         if not converged:
             yield False
 
-    # -- preconditioner ------------------------------------------------------------
+    def _sync(self, x, last):
+        """The atoms at x, with the results of x (evaluated anew unless ``last`` is x)."""
+        if not np.array_equal(last, x):
+            self._obj.evaluate(x)
+        self._obj.sync(x)
+        return x
 
-    def _preconditioner(self, x, use):
-        """Return ``q -> (H̃ + s I)⁻¹ q`` or None (see the class docstring, ``precon``)."""
-        if not use:
-            return None
-        if self.precon == "block":
-            if self._lu is None or self._lu_age >= self.block_age:
-                indptr, indices, data = self.block_inverse(x)
-                self._lu = sp.csr_matrix((data, indices, indptr), shape=(x.size, x.size))
-                self._lu_age = 0
-            return self._lu.__matmul__
-        obj = self._obj
-        sig = obj.signature()
-        stale = (self._lu is None or self._lu_age >= self.precon_max_age
-                 or (sig != self._lu_signature and self._lu_age >= self.precon_refresh))
-        if stale:
-            factor = self.factorise(x)
-            if factor is None:
-                self._lu = None
-                return None  # nothing active: the energy is flat, plain L-BFGS
-            lu, order = factor
-            self._lu = _FactorSolve(lu, self.precon_dtype, order)
-            self._lu_age = 0
-            self._lu_signature = sig
-        return self._lu.solve
+    # -- preconditioner ------------------------------------------------------------
 
     def factorise(self, x):
         """``(lu, order)``: SciPy's LU of (H̃ + s I)[order][:, order] at x (``order`` None:
@@ -584,83 +584,11 @@ class LBFGS:
         indptr[1:] = np.cumsum(np.bincount(rows, minlength=ndof))
         return indptr, indices, data
 
-    # -- line search ---------------------------------------------------------------
-
-    def _line_search(self, x, f0, g0, p, df0, alpha, amax):
-        """Strong-Wolfe search along p; returns (ok, x, f, g) of the accepted point."""
-        obj = self._obj
-        c1, c2 = self.c1, self.c2
-        tol_f = 1e-10 * abs(f0)
-
-        def phi(a):
-            xa = x + a * p
-            f, g = obj.evaluate(xa)
-            self._nfev += 1
-            return xa, f, g, float(g @ p)
-
-        def descent(a, f, df):
-            if not np.isfinite(f):
-                return False
-            if f <= f0 + c1 * a * df0:
-                return True
-            return abs(f - f0) <= tol_f and df <= (2 * c1 - 1) * df0
-
-        def roundoff(f):
-            return abs(f - f0) <= tol_f
-
-        a_prev, f_prev, df_prev = 0.0, f0, df0
-        best = None
-        for it in range(self.max_linesearch):
-            xa, f, g, df = phi(alpha)
-            if not descent(alpha, f, df) or (it > 0 and f >= f_prev and not roundoff(f)):
-                return self._zoom(phi, descent, roundoff, (a_prev, f_prev, df_prev, best),
-                                  (alpha, f, df), df0)
-            if abs(df) <= -c2 * df0:
-                return True, xa, f, g
-            if df >= 0:
-                return self._zoom(phi, descent, roundoff, (alpha, f, df, (xa, f, g)),
-                                  (a_prev, f_prev, df_prev), df0)
-            if alpha >= amax * (1 - 1e-12):
-                return True, xa, f, g  # capped by maxstep; sufficient decrease holds
-            a_prev, f_prev, df_prev, best = alpha, f, df, (xa, f, g)
-            alpha = min(4.0 * alpha, amax)
-        if best is not None:
-            return (True,) + best
-        return False, x, f0, g0
-
-    def _zoom(self, phi, descent, roundoff, lo, hi, df0):
-        a_lo, f_lo, df_lo, best = lo
-        a_hi, f_hi, df_hi = hi
-        c2 = self.c2
-        for _ in range(self.max_linesearch):
-            width = a_hi - a_lo
-            if abs(width) <= 1e-14 * max(abs(a_lo), abs(a_hi)):
-                break
-            use_energy = bool(np.isfinite(f_hi) and not (roundoff(f_lo) and roundoff(f_hi)))
-            a = _interpolate(float(a_lo), float(f_lo), float(df_lo), float(a_hi), float(f_hi),
-                             float(df_hi), use_energy)
-            lo_bound, hi_bound = sorted((a_lo + 0.1 * width, a_hi - 0.1 * width))
-            if not (lo_bound <= a <= hi_bound):
-                a = 0.5 * (a_lo + a_hi)
-            xa, f, g, df = phi(a)
-            if not descent(a, f, df) or (f >= f_lo and not roundoff(f) and a_lo != 0.0):
-                a_hi, f_hi, df_hi = a, f, df
-            else:
-                if abs(df) <= -c2 * df0:
-                    return True, xa, f, g
-                if df * (a_hi - a_lo) >= 0:
-                    a_hi, f_hi, df_hi = a_lo, f_lo, df_lo
-                a_lo, f_lo, df_lo, best = a, f, df, (xa, f, g)
-        if best is not None:
-            # No strong-Wolfe point was isolated, but this one decreases the energy.
-            return (True,) + best
-        return False, None, np.nan if not np.isfinite(f_hi) else f_lo, None
-
 
 class _PreconSchedule:
     """When the compiled loop's preconditioner is made anew, and the new one.
 
-    The rules of the Python loop (:meth:`LBFGS._preconditioner`): the block-Jacobi
+    Both drivers' rules (:meth:`LBFGS.run` compiled, :meth:`LBFGS.irun`): the block-Jacobi
     inverse every ``precon_max_age`` iterations (default 50); the factorised Hessian
     (``'exact'``, ``'hessian'``) every ``precon_max_age`` iterations, after a failed
     line search (at the current point), and, for an objective whose set of active
@@ -668,11 +596,11 @@ class _PreconSchedule:
     factor is at least ``precon_refresh`` iterations old, looked at every
     ``precon_refresh`` iterations. :attr:`due` is the iteration count at which the
     kernel returns REFRESH (0: never); :attr:`on_failure` whether it returns after a
-    failed line search.
+    failed line search. ``signature()``: the active set at the driver's current point.
     """
 
-    def __init__(self, opt, obj, xa_nc, cell):
-        self.opt, self.obj, self.xa_nc, self.cell = opt, obj, xa_nc, cell
+    def __init__(self, opt, obj, signature):
+        self.opt, self.obj, self._signature = opt, obj, signature
         self.kind = {"block": "block", "exact": "factor", "hessian": "factor"}.get(opt.precon)
         self.on_failure = self.kind == "factor"
         self.watch = self.kind == "factor" and isinstance(obj, _ArrayObjective)
@@ -681,10 +609,6 @@ class _PreconSchedule:
         self.made = self.looked = 0
         self.signature = None
         self.due = 0
-
-    def _signature(self):
-        with self.obj.calc.verlet.pinned():  # the loop's lists: no rebuild under it
-            return self.obj.calc.evaluate(self.xa_nc, self.cell, forces=False)["signature"]
 
     def _make(self, x, now):
         self.made = self.looked = now
@@ -755,6 +679,11 @@ def _next_skin(skin, lasted, skin0, wide, skin_max):
     return skin
 
 
+def _check_stop_every(stop, stop_every):
+    if stop is not None and not (isinstance(stop_every, numbers.Integral) and stop_every >= 1):
+        raise ValueError(f"stop_every must be a positive integer, got {stop_every!r}")
+
+
 def _check_run_arguments(fmax, steps, energy_target):
     """Validate :meth:`LBFGS.run` arguments; returns the energy target (−inf if None)."""
     if not fmax > 0 and fmax != 0:
@@ -764,8 +693,3 @@ def _check_run_arguments(fmax, steps, energy_target):
     if np.isnan(target):
         raise ValueError("energy_target must be a number or None")
     return target
-
-
-# Minimiser of the cubic (energies and slopes) or of the secant model (slopes
-# only): one implementation, compiled, for both loops.
-_interpolate = _relax._interpolate

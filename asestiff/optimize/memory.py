@@ -1,9 +1,9 @@
-"""The pure L-BFGS state: the last m pairs (s, y) and the two-loop recursion."""
+"""The L-BFGS memory: the last m pairs (s, y) in a ring buffer, and the two-loop direction."""
 
 import numpy as np
 
 from ..calculators.base import integer_at_least
-from ..kernels.lbfgs import two_loop_first, two_loop_second
+from ..kernels import lbfgs as _kl
 
 __all__ = ["LBFGSMemory"]
 
@@ -11,8 +11,11 @@ __all__ = ["LBFGSMemory"]
 class LBFGSMemory:
     """Limited-memory inverse-Hessian approximation (Nocedal & Wright, Alg. 7.4).
 
-    The last ``memory`` pairs live in a ring buffer; the two loops run in
-    numba (:mod:`asestiff.kernels.lbfgs`).
+    The state the algorithm (:func:`asestiff.kernels.lbfgs.lbfgs_advance`) keeps across
+    iterations: :attr:`arrays` = ``(s_kn, y_kn, rho_k, alpha_k, ring)`` with the last
+    ``memory`` pairs in ring order and ``ring`` = [count, next]. :meth:`update` and
+    :meth:`direction` are the algorithm's own kernels (its curvature rule and two-loop
+    recursion), for scripts and tests that drive the memory by hand.
 
     Parameters
     ----------
@@ -22,54 +25,42 @@ class LBFGSMemory:
 
     def __init__(self, memory=20):
         self.memory = integer_at_least(memory, "memory", 1)
-        self._s = self._y = None
-        self.reset()
+        self.arrays = None
+
+    def start(self, ndof):
+        """Empty ring buffers for vectors of ``ndof`` entries; returns :attr:`arrays`."""
+        m = self.memory
+        self.arrays = (np.zeros((m, ndof)), np.zeros((m, ndof)), np.zeros(m), np.zeros(m),
+                       np.zeros(2, np.int64))
+        return self.arrays
 
     def reset(self):
-        self._count = 0
-        self._next = 0
+        """Forget every pair."""
+        if self.arrays is not None:
+            self.arrays[4][:] = 0
 
     def __len__(self):
-        return self._count
-
-    def _order(self):
-        m = self.memory
-        return np.array([(self._next - self._count + k) % m for k in range(self._count)],
-                        dtype=np.int64)
+        return 0 if self.arrays is None else int(self.arrays[4][0])
 
     def update(self, s, y):
-        """Add a pair; skipped (returns False) unless the curvature s·y > 0."""
-        sy = float(s @ y)
-        if not (sy > 1e-300 and sy > 1e-14 * np.linalg.norm(s) * np.linalg.norm(y)):
-            return False
-        if self._s is None or self._s.shape[1] != s.size:
-            self._s = np.zeros((self.memory, s.size))
-            self._y = np.zeros((self.memory, s.size))
-            self._rho = np.zeros(self.memory)
-            self._alpha = np.zeros(self.memory)
-            self.reset()
-        k = self._next
-        self._s[k] = s
-        self._y[k] = y
-        self._rho[k] = 1.0 / sy
-        self._next = (k + 1) % self.memory
-        self._count = min(self._count + 1, self.memory)
-        self._newest = k
-        return True
+        """Add the pair (s, y); skipped (returns False) unless the curvature s·y > 0
+        (:func:`asestiff.kernels.lbfgs.push_pair`)."""
+        s = np.ascontiguousarray(s, dtype=float).ravel()
+        y = np.ascontiguousarray(y, dtype=float).ravel()
+        if self.arrays is None or self.arrays[0].shape[1] != s.size:
+            self.start(s.size)
+        zero = np.zeros_like(s)
+        s_kn, y_kn, rho_k, _, ring = self.arrays
+        return bool(_kl.push_pair(s, zero, y, zero, s_kn, y_kn, rho_k, ring))
 
-    def direction(self, g, apply_h0=None):
-        """Search direction −H g (two-loop recursion).
-
-        ``apply_h0(q)`` applies the initial inverse Hessian (a preconditioner);
-        without it H0 = γ I with γ = s·y / y·y of the newest pair.
-        """
-        if self._count == 0:
-            return -(apply_h0(g) if apply_h0 is not None else g)
-        order = self._order()
-        q = two_loop_first(g, self._s, self._y, self._rho, order, self._alpha)
-        if apply_h0 is not None:
-            r = np.ascontiguousarray(apply_h0(q), dtype=float)
-        else:
-            y = self._y[self._newest]
-            r = q * (1.0 / (self._rho[self._newest] * (y @ y)))
-        return two_loop_second(r, self._s, self._y, self._rho, order, self._alpha)
+    def direction(self, g, h0=None):
+        """Search direction −H g (two-loop recursion; H0 the preconditioner tuple ``h0``
+        of :mod:`asestiff.kernels.lbfgs`, default (s·y / y·y) I of the newest pair).
+        A direction that is not downhill empties the memory and is −H0 g."""
+        g = np.ascontiguousarray(g, dtype=float).ravel()
+        if self.arrays is None or self.arrays[0].shape[1] != g.size:
+            self.start(g.size)
+        h0 = _kl.no_preconditioner() if h0 is None else h0
+        p = np.empty_like(g)
+        _kl.lbfgs_direction(g, p, *self.arrays, np.empty(self.memory, np.int64), h0)
+        return p

@@ -70,8 +70,9 @@ class _ArrayObjective:
     def length_scale(self):
         return (abs(np.linalg.det(self.cell[: self.dim, : self.dim])) / self.n) ** (1.0 / self.dim)
 
-    def max_row_norm(self, p):
-        return float(np.sqrt(np.max(np.sum(p.reshape(self.n, self.dim) ** 2, axis=1))))
+    def rows(self):
+        """``(dim, head)`` of the row norms (:func:`asestiff.kernels.lbfgs.row_norm_max`)."""
+        return self.dim, self.n * self.dim
 
     def sync(self, x, out=None):
         """Write positions (and the results of the last evaluation) to atoms."""
@@ -169,8 +170,9 @@ class _ASEObjective:
     def length_scale(self):
         return None
 
-    def max_row_norm(self, p):
-        return float(np.sqrt(np.max(np.sum(p.reshape(-1, self.width) ** 2, axis=1))))
+    def rows(self):
+        """``(width, ndofs)``: rows of 3 (atoms, cell filters) or single entries."""
+        return self.width, self.optimizable.ndofs()
 
     def sync(self, x, out=None):
         self.optimizable.set_x(x)
@@ -264,8 +266,8 @@ class _RigidArrayObjective:
                 (nf * dim + np.arange(k * dim).reshape(k, dim), trans),
                 (head + np.arange(k * width).reshape(k, width), rot)]
 
-    def max_row_norm(self, p):
-        return float(_relax.row_norm_max(p, self.dim, self.head))
+    def rows(self):
+        return self.dim, self.head
 
     def dof_groups(self, ndof):
         """(ndof,) int: the node or body of each dof (free nodes and centres dim each,

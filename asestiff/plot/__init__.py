@@ -14,6 +14,8 @@ One module per figure family; every public name is importable from here
 
 No protocol imports this package: a protocol's result is data (e.g.
 :meth:`asestiff.UniaxialCompression.row`), drawn here (:func:`compression_plot`).
+A protocol's ``plot()`` reaches its figure through the plug-in registry
+:mod:`asestiff.figures`, which this package fills on import.
 
 Every plotting function takes ``ax=None`` (a new figure is made when it is
 None) and returns the :class:`matplotlib.axes.Axes` it drew on; nothing here
@@ -46,6 +48,7 @@ that did not is reported by :func:`group_stats` (a mean over the samples that
 got there is biased towards small |ε| when some did not).
 """
 
+from ..figures import register as _register_figure
 from .common import PHI_J, PHI_P, figure_source, save_figure
 from .fig4 import rheology_figures
 # The bond colours of Fig. 3, read by tests (asestiff.plot was one module up to 0.9.0.dev0).
@@ -82,3 +85,7 @@ __all__ = [
     "stiffening_figure",
     "save_stiffening_figure",
 ]
+
+# The figures of the protocols' plot() methods (asestiff.figures).
+_register_figure("compression", compression_plot)
+_register_figure("stiffening", stiffening_figure)

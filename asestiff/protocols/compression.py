@@ -104,6 +104,7 @@ from ..calculators.base import finite_float, integer_at_least
 from ..calculators.rope import (ENERGY_THRESHOLD, REPULSION_SHARE, RopeTerm, jammed,
                                 rope_tensions, stressed)
 from ..trajectory import TrajectoryWriter, trajectory_format
+from .. import figures
 from .quasistatic import QuasistaticPath
 from .tasks import TaskSpec, register
 
@@ -662,11 +663,10 @@ class UniaxialCompression:
 
     def plot(self, ax=None, quantity="energy_density"):
         """Per-step ``quantity`` against ε with ε_c and ε_j marked; returns the Axes
-        (:func:`asestiff.plot.compression_plot`). matplotlib is imported here, on use:
-        a protocol does not depend on the figures."""
-        from ..plot.rope import compression_plot
-
-        return compression_plot(self, ax=ax, quantity=quantity)
+        (:func:`asestiff.plot.compression_plot`, drawn through the figure plug-in
+        :mod:`asestiff.figures`: a protocol imports no figure code, and
+        matplotlib is loaded on first use)."""
+        return figures.draw("compression", self, ax=ax, quantity=quantity)
 
     # -- output ----------------------------------------------------------------------------
 

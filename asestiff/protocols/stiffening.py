@@ -38,6 +38,7 @@ import warnings
 import numpy as np
 
 from ..calculators.base import finite_float, integer_at_least
+from .. import figures
 from .quasistatic import QuasistaticPath
 from .shear import ShearModulus, shear_stress
 
@@ -212,10 +213,9 @@ class ShearStiffening:
 
     def plot(self, axes=None, title=None):
         """Both panels (K/G0 against σ/G0, K against γ with γ_c); returns the two Axes
-        (:func:`asestiff.plot.stiffening_figure`, matplotlib imported here, on use)."""
-        from ..plot.stiffening import stiffening_figure
-
-        return stiffening_figure(self, axes=axes, title=title)
+        (:func:`asestiff.plot.stiffening_figure`, through the figure plug-in
+        :mod:`asestiff.figures`; matplotlib is loaded on first use)."""
+        return figures.draw("stiffening", self, axes=axes, title=title)
 
     def onset_strain(self, factor=2.0):
         """The first γ where K exceeds ``factor`` · G0 (log-interpolated between steps);
