@@ -26,13 +26,6 @@ def _rope_sample(dim=2, n=60, seed=5):
     return atoms
 
 
-def _machine_args(x, dim, m=8, half_skin=np.inf, x_ref=None):
-    s_kn, y_kn, rho_k, alpha_k, ring = LBFGSMemory(m).start(x.size)
-    return dict(p=np.empty(x.size), order=np.empty(m, np.int64), ring=(s_kn, y_kn, rho_k,
-                alpha_k, ring), x_ref=x.copy() if x_ref is None else x_ref,
-                half_skin=half_skin)
-
-
 @pytest.mark.parametrize("dim", [2, 3])
 def test_the_machine_driven_from_python_is_the_compiled_loop_bit_for_bit(dim):
     """Reverse communication loses nothing: the same iterates, energies, counts."""
@@ -43,28 +36,25 @@ def test_the_machine_driven_from_python_is_the_compiled_loop_bit_for_bit(dim):
     g0 = np.empty_like(x0)
     e0 = energy_gradient(x0, dim, *terms, g0)
     half_skin = 0.5 * calc.verlet.skin
-    x_ref = calc.verlet.x_ref.ravel().copy()
-    common = (dim, x0.size, 1.0)
-    tests = dict(fmax=1e-10, target=-np.inf, maxstep=0.002, max_iter=400, check_every=0,
-                 c1=1e-4, c2=0.9, max_ls=40)
-    h0 = kl.no_preconditioner()
+    geometry = kl.geometry(dim, x0.size, 1.0, calc.verlet.x_ref, half_skin)
+    limits = kl.settings(1e-10, maxstep=0.002, max_iter=400)
+    h0, refresh = kl.no_preconditioner(), kl.refresh()
 
     # the compiled loop, one call (it stops at REBUILD, MAX_ITER or CONVERGED)
     x, g = x0.copy(), g0.copy()
-    a = _machine_args(x0, dim, half_skin=half_skin, x_ref=x_ref)
+    memory_c = LBFGSMemory(8).start(x0.size)
     out_c, counters_c = np.zeros(2), np.zeros(3, np.int64)
-    status_c = lbfgs_iterations(x, g, e0, dim, identity_map(dim), *terms, x.copy(), *common[1:],
-                                *a["ring"], x_ref, half_skin, *tests.values(), out_c,
-                                counters_c, h0, 0, False)
+    status_c = lbfgs_iterations(x, g, e0, x.copy(), (identity_map(dim), *terms), memory_c,
+                                geometry, limits, h0, refresh, out_c, counters_c)
 
     # the machine, driven by hand with the same compiled evaluation
     wi, wr, xs, gs = kl.new_workspace(x0, g0, e0)
-    b = _machine_args(x0, dim, half_skin=half_skin, x_ref=x_ref)
+    state = (wi, wr, xs, gs, xs, np.empty(x0.size), np.empty(8, np.int64))
+    memory_p = LBFGSMemory(8).start(x0.size)
     out_p, counters_p = np.zeros(2), np.zeros(3, np.int64)
     while True:
-        status = kl.lbfgs_advance(wi, wr, xs, gs, xs, b["p"], b["order"], *b["ring"], *common,
-                                  x_ref, half_skin, *tests.values(), out_p, counters_p, h0, 0,
-                                  False)
+        status = kl.lbfgs_advance(state, memory_p, geometry, limits, h0, refresh, out_p,
+                                  counters_p)
         if status != kl.EVALUATE:
             break
         t = wi[kl.TRIAL]
@@ -74,7 +64,7 @@ def test_the_machine_driven_from_python_is_the_compiled_loop_bit_for_bit(dim):
     np.testing.assert_array_equal(xs[wi[kl.CUR]], x)
     np.testing.assert_array_equal(gs[wi[kl.CUR]], g)
     np.testing.assert_array_equal(out_p, out_c)
-    for mine, theirs in zip(b["ring"], a["ring"]):
+    for mine, theirs in zip(memory_p, memory_c):
         np.testing.assert_array_equal(mine, theirs)
 
 
@@ -82,13 +72,15 @@ def _drive(fun, x0, m=8, maxstep=10.0, fmax=1e-10, max_iter=10_000, h0=None):
     """Minimise fun(x) -> (f, g) with the machine; returns (status, x, counters)."""
     f0, g0 = fun(x0)
     wi, wr, xs, gs = kl.new_workspace(x0, g0, f0)
-    a = _machine_args(x0, 1, m=m)
+    state = (wi, wr, xs, gs, xs, np.empty(x0.size), np.empty(m, np.int64))
+    memory = LBFGSMemory(m).start(x0.size)
     out, counters = np.zeros(2), np.zeros(3, np.int64)
     h0 = kl.no_preconditioner() if h0 is None else h0
+    geometry = kl.geometry(1, x0.size)
+    limits = kl.settings(fmax, maxstep=maxstep, max_iter=max_iter)
     while True:
-        status = kl.lbfgs_advance(wi, wr, xs, gs, xs, a["p"], a["order"], *a["ring"], 1, x0.size,
-                                  1.0, x0, np.inf, fmax, -np.inf, maxstep, max_iter, 0, 1e-4,
-                                  0.9, 40, out, counters, h0, 0, False)
+        status = kl.lbfgs_advance(state, memory, geometry, limits, h0, kl.refresh(), out,
+                                  counters)
         if status != kl.EVALUATE:
             return status, xs[wi[kl.CUR]].copy(), counters
         t = wi[kl.TRIAL]

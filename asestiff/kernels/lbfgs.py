@@ -34,7 +34,7 @@ from numba import njit
 REDUCE = {"reassoc", "contract"}
 
 __all__ = ["two_loop_first", "two_loop_second", "two_loop_direction", "lbfgs_advance",
-           "lbfgs_direction", "push_pair", "new_workspace", "csr_apply", "lu_solve",
+           "lbfgs_direction", "push_pair", "new_workspace", "geometry", "settings", "refresh", "csr_apply", "lu_solve",
            "apply_h0", "no_preconditioner", "csr_preconditioner", "lu_preconditioner",
            "row_norm_max", "CONVERGED", "TARGET", "MAX_ITER", "REBUILD", "CHECK", "LS_FAILED",
            "NONFINITE", "REFRESH", "EVALUATE"]
@@ -375,6 +375,25 @@ _DIRECTION, _BRACKET, _ZOOM = 0, 1, 2
 _NEXT, _ACCEPT, _FINISH, _ZOOM_NEXT = 0, 1, 2, 3
 
 
+def geometry(dim, head, lipschitz=1.0, x_ref=None, half_skin=np.inf):
+    """The ``geometry`` tuple of :func:`lbfgs_advance`, typed as the kernels take it (no
+    Verlet cap by default: ``x_ref`` is then a placeholder)."""
+    x_ref = np.zeros(0) if x_ref is None else np.ascontiguousarray(x_ref, dtype=float).ravel()
+    return int(dim), int(head), float(lipschitz), x_ref, float(half_skin)
+
+
+def settings(fmax, target=-np.inf, maxstep=0.2, max_iter=np.iinfo(np.int64).max, check_every=0,
+             c1=1e-4, c2=0.9, max_ls=40):
+    """The ``settings`` tuple of :func:`lbfgs_advance`, typed as the kernels take it."""
+    return (float(fmax), float(target), float(maxstep), int(max_iter), int(check_every),
+            float(c1), float(c2), int(max_ls))
+
+
+def refresh(at=0, on_failure=False):
+    """The ``refresh`` tuple of :func:`lbfgs_advance`."""
+    return int(at), bool(on_failure)
+
+
 @njit(cache=True)
 def new_workspace(x, g, e):
     """``(wi, wr, xs, gs)`` of a machine at the point (x, g) with energy e (flat arrays)."""
@@ -407,28 +426,30 @@ def _swap(wi, i, j):
 
 
 @njit(cache=True)
-def lbfgs_advance(wi, wr, xs, gs, xas, p, order, s_kn, y_kn, rho_k, alpha_k, ring, dim, head,
-                  lipschitz, x_ref, half_skin, fmax, target, maxstep, max_iter, check_every, c1,
-                  c2, max_ls, out, counters, h0, refresh_at, refresh_on_failure):
+def lbfgs_advance(state, memory, geometry, settings, h0, refresh, out, counters):
     """Advance L-BFGS until it needs an evaluation (EVALUATE) or returns a status.
 
-    State: ``wi``, ``wr``, ``xs``, ``gs`` of :func:`new_workspace` (the current point is
-    row ``wi[CUR]``); ``xas`` the atom positions of the three points (the objective's
-    business: the Verlet distance is measured on them; pass ``xs`` when they are the
-    coordinates). On EVALUATE the caller writes the energy at ``xs[wi[TRIAL]]`` to
-    ``wr[F_TRIAL]``, its gradient to ``gs[wi[TRIAL]]`` (and the atom positions to
-    ``xas[wi[TRIAL]]``) and calls again. ``p``, ``order``: scratch (ndof,), (m,).
+    ``state`` = ``(wi, wr, xs, gs, xas, p, order)``: :func:`new_workspace`'s arrays (the
+    current point is row ``wi[CUR]``), the atom positions ``xas`` of the three points (the
+    objective's business: the Verlet distance is measured on them; ``xs`` itself when
+    they are the coordinates) and scratch ``p`` (ndof,), ``order`` (m,) int. On EVALUATE
+    the caller writes the energy at ``xs[wi[TRIAL]]`` to ``wr[F_TRIAL]``, its gradient to
+    ``gs[wi[TRIAL]]`` (and the atom positions to ``xas[wi[TRIAL]]``) and calls again.
+    ``memory`` = ``(s_kn, y_kn, rho_k, alpha_k, ring)`` (:class:`asestiff.optimize.LBFGSMemory`).
 
-    Row norms (fmax, step caps) follow :func:`row_norm_max` with ``dim``, ``head``; an
-    atom moves by at most ``lipschitz`` × the largest row of a step, so no trial point
-    moves an atom more than ``half_skin`` from ``x_ref`` (pass ``np.inf`` when the
-    objective keeps its own lists): REBUILD is returned once less than a quarter of it
-    is left. ``counters`` = [nit, nfev, failures] (accumulated); ``out`` = [energy,
-    fmax] of the current point after an iteration. ``refresh_at`` > 0 returns REFRESH
-    once ``counters[0]`` reaches it, and ``refresh_on_failure`` after a failed line
-    search short of the third. The tests after an accepted step run in the order
-    CONVERGED, TARGET, MAX_ITER, CHECK, REFRESH (fmax < 0 never converges: a caller
-    with a norm of its own tests it at CHECK).
+    ``geometry`` = ``(dim, head, lipschitz, x_ref, half_skin)`` (:func:`geometry`): row
+    norms (fmax, step caps) follow :func:`row_norm_max` with ``dim``, ``head``; an atom
+    moves by at most ``lipschitz`` × the largest row of a step, so no trial point moves
+    an atom more than ``half_skin`` from ``x_ref`` (``np.inf`` when the objective keeps
+    its own lists): REBUILD is returned once less than a quarter of it is left.
+    ``settings`` = ``(fmax, target, maxstep, max_iter, check_every, c1, c2, max_ls)``
+    (:func:`settings`). ``refresh`` = ``(refresh_at, refresh_on_failure)``: REFRESH once
+    ``counters[0]`` reaches ``refresh_at`` > 0, and after a failed line search short of
+    the third if ``refresh_on_failure``. ``counters`` = [nit, nfev, failures]
+    (accumulated); ``out`` = [energy, fmax] of the current point after an iteration.
+    The tests after an accepted step run in the order CONVERGED, TARGET, MAX_ITER,
+    CHECK, REFRESH (fmax < 0 never converges: a caller with a norm of its own tests it
+    at CHECK).
 
     Line search: Nocedal & Wright Alg. 3.5/3.6 with trial α = 1 (steepest descent
     without H0: the step of ``maxstep``), capped; the descent test is Armijo, or, with
@@ -436,6 +457,11 @@ def lbfgs_advance(wi, wr, xs, gs, xas, p, order, s_kn, y_kn, rho_k, alpha_k, rin
     slopes of Hager & Zhang, and the bracket is then refined by secants on slopes
     (:class:`asestiff.LBFGS`).
     """
+    wi, wr, xs, gs, xas, p, order = state
+    s_kn, y_kn, rho_k, alpha_k, ring = memory
+    dim, head, lipschitz, x_ref, half_skin = geometry
+    fmax, target, maxstep, max_iter, check_every, c1, c2, max_ls = settings
+    refresh_at, refresh_on_failure = refresh
     precon = h0[0].shape[0] > 0 or h0[3].shape[0] > 0
     while True:
         phase = wi[PHASE]

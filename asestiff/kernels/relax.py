@@ -126,31 +126,30 @@ def _driver_state(x, g, e0, xa, identity, m):
 
 
 @njit(cache=True)
-def lbfgs_iterations(x, g, e0, dim, rigid, central, bends, xa, head, lipschitz, s_kn, y_kn,
-                     rho_k, alpha_k, ring, x_ref, half_skin, fmax, target, maxstep, max_iter,
-                     check_every, c1, c2, max_ls, out, counters, h0, refresh_at,
-                     refresh_on_failure):
+def lbfgs_iterations(x, g, e0, xa, model, memory, geometry, settings, h0, refresh, out,
+                     counters):
     """Run L-BFGS iterations from (x, g, e0) in place until a status is reached.
 
-    ``x`` are the generalized coordinates of ``rigid`` (:func:`objective`),
-    ``xa`` the atom positions of the current point (updated in place),
-    ``x_ref`` the atom positions the term lists were built at. The arguments
-    from ``head`` on are :func:`asestiff.kernels.lbfgs.lbfgs_advance`'s: the
-    ring buffer (``s_kn``, ``y_kn``, ``rho_k``, ``ring``; kept across calls),
-    ``counters`` = [nit, nfev, failures] (accumulated), ``out`` = [energy,
-    fmax] on return, the preconditioner ``h0``. Every evaluation the
-    algorithm asks for is made here, compiled; ``x``, ``g``, ``xa`` receive
-    the current point on return. Returns the status.
+    ``x`` are the generalized coordinates of the rigid map (:func:`objective`), ``xa``
+    the atom positions of the current point (updated in place), ``model`` =
+    ``(rigid, central, bends)`` the rigid map and the term lists. The other arguments
+    are :func:`asestiff.kernels.lbfgs.lbfgs_advance`'s: ``memory`` the ring buffer (kept
+    across calls), ``geometry`` = (dim, head, lipschitz, x_ref, half_skin) with ``x_ref``
+    the atom positions the lists were built at, ``settings``, the preconditioner ``h0``,
+    ``refresh``, ``out`` = [energy, fmax] on return and ``counters`` = [nit, nfev,
+    failures] (accumulated). Every evaluation the algorithm asks for is made here,
+    compiled; ``x``, ``g``, ``xa`` receive the current point on return. Returns the
+    status.
     """
+    rigid, central, bends = model
+    dim, head = geometry[0], geometry[1]
     identity = rigid[0].shape[0] == 0 and rigid[1].shape[0] == 0
-    wi, wr, xs, gs, xas, p, order = _driver_state(x, g, e0, xa, identity, s_kn.shape[0])
+    state = _driver_state(x, g, e0, xa, identity, memory[0].shape[0])
+    wi, wr, xs, gs, xas = state[0], state[1], state[2], state[3], state[4]
     out[0] = e0
     out[1] = row_norm_max(g, dim, head)
     while True:
-        status = lbfgs_advance(wi, wr, xs, gs, xas, p, order, s_kn, y_kn, rho_k, alpha_k, ring,
-                               dim, head, lipschitz, x_ref, half_skin, fmax, target, maxstep,
-                               max_iter, check_every, c1, c2, max_ls, out, counters, h0,
-                               refresh_at, refresh_on_failure)
+        status = lbfgs_advance(state, memory, geometry, settings, h0, refresh, out, counters)
         if status != EVALUATE:
             break
         t = wi[TRIAL]

@@ -320,7 +320,7 @@ class LBFGS:
         g = np.empty_like(x)
         e = _relax.objective(x, dim, rigid, *terms, xa, g)
         nfev = 1
-        s_kn, y_kn, rho_k, alpha_k, ring = self.memory.start(x.size)
+        memory = self.memory.start(x.size)
         counters = np.zeros(3, np.int64)
         self._nfact = 0
         def signature():  # of the loop's current point, on its lists (no rebuild under it)
@@ -346,6 +346,8 @@ class LBFGS:
         # one (CHECK), and stop() keeps its own stride.
         observing = bool(self.observers) or self._logfile is not None
         every = 1 if observing else (check_every if stop is not None else 0)
+        settings = _kl.settings(fmax, target, self.maxstep, int(steps), every, self.c1, self.c2,
+                                self.max_linesearch)
         base = self.nsteps
         seen = -1
         if observing:
@@ -358,12 +360,9 @@ class LBFGS:
                 status = _relax.MAX_ITER
                 break
             status = _relax.lbfgs_iterations(
-                x, g, e, dim, rigid, *terms, xa, head, lipschitz, s_kn, y_kn, rho_k, alpha_k,
-                ring, verlet.x_ref.ravel(), 0.5 * verlet.skin,
-                float(fmax),
-                target, self.maxstep, int(steps), every,
-                self.c1, self.c2, self.max_linesearch, out, counters, h0,
-                schedule.due, schedule.on_failure)
+                x, g, e, xa, (rigid, *terms), memory,
+                _kl.geometry(dim, head, lipschitz, verlet.x_ref, 0.5 * verlet.skin),
+                settings, h0, _kl.refresh(schedule.due, schedule.on_failure), out, counters)
             e = float(out[0])
             if observing and counters[0] > seen and status != _relax.REBUILD:
                 seen = int(counters[0])
@@ -444,8 +443,13 @@ class LBFGS:
         e, g = obj.evaluate(x)
         dim, head = obj.rows()
         wi, wr, xs, gs = _kl.new_workspace(x, np.ascontiguousarray(g, dtype=float), e)
-        p, order = np.empty(x.size), np.empty(self.memory.memory, np.int64)
-        ring = self.memory.start(x.size)
+        state = (wi, wr, xs, gs, xs, np.empty(x.size), np.empty(self.memory.memory, np.int64))
+        memory = self.memory.start(x.size)
+        geometry = _kl.geometry(dim, head)  # the objective keeps its own lists: no cap
+        # fmax < 0, no target, no limit, CHECK every step: the tests are made here, with
+        # the objective's own norm.
+        settings = _kl.settings(-1.0, -np.inf, self.maxstep, check_every=1, c1=self.c1,
+                                c2=self.c2, max_ls=self.max_linesearch)
         counters = np.zeros(3, np.int64)
         out = np.array([e, 0.0])
         self._nfact = 0
@@ -459,11 +463,9 @@ class LBFGS:
         last = self._call_observers(x, last)
         yield converged
         while not converged and counters[0] < steps:
-            # fmax < 0, no target, no limit: the tests are the objective's own, here.
-            status = _kl.lbfgs_advance(
-                wi, wr, xs, gs, xs, p, order, *ring, dim, head, 1.0, x, np.inf, -1.0, -np.inf,
-                self.maxstep, np.iinfo(np.int64).max, 1, self.c1, self.c2, self.max_linesearch,
-                out, counters, h0, schedule.due, schedule.on_failure)
+            status = _kl.lbfgs_advance(state, memory, geometry, settings, h0,
+                                       _kl.refresh(schedule.due, schedule.on_failure), out,
+                                       counters)
             if status == _kl.EVALUATE:
                 last = xs[wi[_kl.TRIAL]].copy()
                 f, gt = obj.evaluate(last)
