@@ -36,14 +36,16 @@ from asestiff.protocols.sweep import SweepRunner
 
 #: Relaxation settings compared (Rheology's ``relax``); the first is the reference.
 SETTINGS = {
-    "0.7 (mmd, float64)": dict(precon="exact", precon_order="mmd", precon_dtype="float64"),
-    "0.8 (metis, float32)": dict(precon="exact", precon_order="metis", precon_dtype="float32"),
+    "0.7 (mmd, float64)": dict(precon="exact", precon_order="mmd", precon_dtype="float64",
+                               warmup_fmax=1e-4),
+    "0.8 (metis, float32)": dict(precon="exact", precon_order="metis", precon_dtype="float32",
+                                 warmup_fmax=1e-4),
     "0.8 + warm-up 3e-5": dict(precon="exact", precon_order="metis", precon_dtype="float32",
                                warmup_fmax=3e-5),
     "0.9 block-Jacobi stage": dict(precon_order="metis", precon_dtype="float32",
-                                   precon="block", block_memory=20),
+                                   precon="block", block_memory=20, warmup_fmax=1e-4),
     "0.9 block, memory 40": dict(precon_order="metis", precon_dtype="float32",
-                                 precon="block", block_memory=40),
+                                 precon="block", block_memory=40, warmup_fmax=1e-4),
     "0.9 + warm-up 3e-4": dict(precon_order="metis", precon_dtype="float32",
                                precon="block", block_memory=40, warmup_fmax=3e-4),
 }
@@ -54,12 +56,17 @@ LEGACY_RELAX = dict(precon="exact")
 #: Likewise the block stage's memory of rows that do not name it (before
 #: ``block_memory`` was an option, it was 20).
 LEGACY_BLOCK_MEMORY = 20
+#: And the warm-up's end of rows that do not name it: 1e-4 until asestiff 0.9 made 3e-4
+#: the default (every such row in ``data/basin/`` was written before; SETTINGS name it
+#: now, so that a setting means the same relaxation whatever the default).
+LEGACY_WARMUP_FMAX = 1e-4
 
 
 def normalized(relax):
-    """``relax`` with what its rows ran and it does not name (LEGACY_RELAX, and
-    LEGACY_BLOCK_MEMORY for the block stage)."""
+    """``relax`` with what its rows ran and it does not name (LEGACY_RELAX,
+    LEGACY_WARMUP_FMAX, and LEGACY_BLOCK_MEMORY for the block stage)."""
     relax = dict(LEGACY_RELAX, **relax)
+    relax.setdefault("warmup_fmax", LEGACY_WARMUP_FMAX)
     if relax["precon"] == "block":
         relax.setdefault("block_memory", LEGACY_BLOCK_MEMORY)
     return relax

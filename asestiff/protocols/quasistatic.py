@@ -84,6 +84,11 @@ class QuasistaticPath:
         ε −0.01 → −0.02: 0.6 % lower in energy with 500 warm-up iterations,
         while plain L-BFGS, ASE's LBFGS and SciPy's L-BFGS-B all reach the
         one that the warm-up to 1e-4 then gives, in half the time).
+        ``warmup_fmax`` is 3e-4 from asestiff 0.9 (1e-4 before): with the block
+        stage after it, handing over earlier saves 1.2–1.35× on issue 27's
+        step, at the same minimum there, and it passed the paired basin test
+        against 1e-4 at L = 10 (6 of 6 groups, max |Δmean|/sd 0.22) and
+        L = 15 (6 of 6, 0.72; ``data/basin/``, README "Basin policy").
         With ``precon='block'`` a compiled stage comes between the two: L-BFGS
         (memory ``block_memory``, default 40: on issue 27's step 1.33 evaluations per
         iteration and 32 % fewer evaluations than memory 20, the same minimum, and the
@@ -118,7 +123,7 @@ class QuasistaticPath:
     """
 
     def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
-                 warmup_fmax=1e-4, precon_max_age=50, precon_dtype="float32",
+                 warmup_fmax=3e-4, precon_max_age=50, precon_dtype="float32",
                  precon_order="auto", precon="block", block_memory=40):
         if getattr(atoms, "calc", None) is None:
             raise ValueError("atoms: no calculator attached")
