@@ -24,8 +24,8 @@ from asestiff.protocols.sweep import ProductSweep, SweepRunner
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 
-#: Committed composite stores. Not data/basin/basin_L15.db: a sweep may be writing it.
-COMMITTED = sorted({*glob.glob(str(DATA / "basin" / "basin_L10.db")),
+#: Committed composite stores (read from a copy, so one that a sweep is writing is fine).
+COMMITTED = sorted({*glob.glob(str(DATA / "basin" / "*.db")),
                     *glob.glob(str(DATA / "collapse" / "*.db")),
                     *glob.glob(str(DATA / "eps_c_ext" / "*.db")),
                     *glob.glob(str(DATA / "fig4" / "*.db"))})
@@ -45,7 +45,8 @@ def _stored_rows(path, tmp_path):
 @pytest.mark.parametrize("path", COMMITTED, ids=lambda p: Path(p).name)
 def test_committed_composite_rows_keep_their_task_keys(path, tmp_path):
     rows = [r for r in _stored_rows(path, tmp_path) if "task" in r]
-    assert rows
+    if not rows:  # a store a sweep has only just created: nothing to check yet
+        pytest.skip(f"{Path(path).name} has no rows yet")
     for row in rows:
         assert FIBER_RHEOLOGY.matches(row)
         params = FIBER_RHEOLOGY.row_params(row)
