@@ -1030,3 +1030,20 @@ def test_plot_only_some_phi0(tmp_path, capsys, fake_sample):
     assert "lambda_diagram_2d_n30_phi0.8.png" not in names
     assert main(["plot", "--db", db, "--outdir", str(tmp_path / "none"), "--phi0", "0.5"]) == 2
     assert "argument --phi0:" in capsys.readouterr().err
+
+
+def test_plot_draws_the_rows_of_several_databases_together(tmp_path, capsys, fake_rheo,
+                                                           fake_figures):
+    """--db A B: the SI series beside Fig. 4's reference curves (one call, both stores'
+    rows; the PNGs name both as their source)."""
+    first, second = str(tmp_path / "fig4.db"), str(tmp_path / "si.db")
+    assert main(RH + ["--db", first, "--phi0", "0.3"]) == 0
+    assert main(RH + ["--db", second, "--phi0", "0.3", "--kappa", "1e-3"]) == 0
+    capsys.readouterr()
+    assert main(["plot", "--db", first, second, "--outdir", str(tmp_path / "f")]) == 0
+    (call,) = fake_figures
+    assert sorted(r["kappa"] for r in call["rows"]) == [1e-4, 1e-4, 1e-3, 1e-3]
+    assert main(["plot", "--db", first, str(tmp_path / "none.db"),
+                 "--outdir", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert "argument --db" in err and "none.db" in err and "Traceback" not in err

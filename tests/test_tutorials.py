@@ -111,3 +111,26 @@ def test_rheology_tutorial_samples(tmp_path, capsys):
     assert [r["jam_fraction"] for r in eq if r["branch"] == "compression"] == [0.95]
     tutorial.main(argv)
     assert "linear G): 0 computed, 6 resumed" in capsys.readouterr().out
+
+
+def test_si_statistics_tasks_and_a_quick_run(tmp_path, capsys):
+    """Tutorial 5: the SI series as issue 26 lists them, seed-major, in Fig. 4's protocol;
+    a quick 2D run writes its rows and a rerun resumes them all."""
+    tutorial = _load("05_si_statistics")
+    todo = tutorial.tasks(["S6", "S7", "S12", "S10"], range(2))
+    assert len(todo) == 2 * (4 + 4 + 4 + 6)
+    assert [t["seed"] for t in todo] == [0] * 18 + [1] * 18  # every series of a seed first
+    s6 = [t for t in todo if t["kappa"] != 1e-4]
+    assert sorted({t["kappa"] for t in s6}) == [1e-5, 1e-3] and {t["phi0"] for t in s6} == {0.4}
+    assert {t["z"] for t in todo if t["dim"] == 3 and t["kappa"] == 1e-4
+            and t["attached"]} == {3.5, 4.5}
+    assert {t["phi0"] for t in todo if not t["attached"]} == {0.2, 0.4}
+    assert {(t["L"], t["z"]) for t in todo if t["dim"] == 2} == {(40, 3.0)}
+    for t in todo:
+        assert t["protocol"]["d_eps"] == 0.025 and t["protocol"]["method"] == ["hessian"]
+    db = str(tmp_path / "si.db")
+    args = ["--quick", "--series", "S10", "--seeds", "0", "1", "--workers", "1", "--db", db]
+    assert tutorial.main(args) == 0
+    assert "6 computed, 0 resumed, 0 failed" in capsys.readouterr().out
+    assert tutorial.main(args) == 0
+    assert "0 computed, 6 resumed, 0 failed" in capsys.readouterr().out

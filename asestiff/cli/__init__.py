@@ -225,7 +225,9 @@ def build_parser():
     ss.set_defaults(func=_shear_stiffening)
 
     pl = command("plot", _plot, "figures from a results database")
-    pl.add_argument("--db", required=True, metavar="FILE", help="results database to read")
+    pl.add_argument("--db", required=True, metavar="FILE", nargs="+",
+                    help="results database(s) to read; the rows of several are drawn "
+                         "together (e.g. the SI series with Fig. 4's reference curves)")
     pl.add_argument("--outdir", default="figures", metavar="DIR",
                     help="folder for the PNGs (created)")
     pl.add_argument("--rope-db", default=None, metavar="FILE",

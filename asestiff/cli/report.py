@@ -151,12 +151,14 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
     """The figures of a results database: rope-model and composite rows, each by its own
     functions. Returns ``(paths, composite rows found)``.
 
-    Each PNG records the database's file name as its source; with ``keep`` (a
-    list) a figure drawn from another database is kept, not replaced
+    ``db``: one database or a list of them (their rows drawn together). Each PNG
+    records the databases' file names as its source; with ``keep`` (a list) a
+    figure drawn from other databases is kept, not replaced
     (:func:`asestiff.plot.save_figure`). ``phi0`` (a list) keeps only the
     rope-model rows at those φ0 (a figure of some of a database's φ0, such as
     Fig. S3's two beside a sweep of others in the same file)."""
-    rows = read_rows(db)
+    dbs = [db] if isinstance(db, (str, os.PathLike)) else list(db)
+    rows = [row for one in dbs for row in read_rows(one)]
     ropes, fibers = _rope_rows(rows), _fiber_rows(rows)
     foreign = len(rows) - len(ropes) - len(fibers)
     if foreign:
@@ -166,7 +168,7 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
         print(f"note: --phi0: {len(kept)} of {len(ropes)} rope-model rows are at "
               f"phi0 = {' '.join(f'{p:g}' for p in phi0)}")
         ropes = kept
-    source = os.path.basename(os.fspath(db))
+    source = " + ".join(os.path.basename(os.fspath(one)) for one in dbs)
     paths = _rope_figures(ropes, outdir, source=source, keep=keep) if rope else []
     if composite:
         paths += _composite_figures(fibers, outdir, rope_db=rope_db, eps_c_ext=eps_c_ext,
@@ -177,23 +179,26 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
 def _plot(args):
     """Figures from a results database: rope-model phase diagrams, lambda_c diagrams and
     eps_c families; the composite's G(eps) figures."""
-    _check_db(args.db, write=False)
+    dbs = [args.db] if isinstance(args.db, (str, os.PathLike)) else list(args.db)
+    for db in dbs:
+        _check_db(db, write=False)
     if args.rope_db is not None:
         _check_db(args.rope_db, write=False, flag="--rope-db")
     _check_outdir(args.outdir)
     keep = None if args.overwrite else []
-    paths, composite = _figures(args.db, args.outdir, rope_db=args.rope_db,
+    paths, composite = _figures(dbs, args.outdir, rope_db=args.rope_db,
                                 eps_c_ext=args.eps_c_ext, keep=keep, phi0=args.phi0)
+    names = " + ".join(os.path.basename(os.fspath(db)) for db in dbs)
     for path, source in keep or ():
-        print(f"kept {path}: drawn from {source}, not {os.path.basename(args.db)} "
+        print(f"kept {path}: drawn from {source}, not {names} "
               "(--overwrite replaces it)")
     if not paths and not composite and not keep:
         if args.phi0 is not None:
-            raise _UsageError(f"argument --phi0: {store.display_url(args.db)!r} holds no rope-model rows at "
+            raise _UsageError(f"argument --phi0: {' + '.join(store.display_url(db) for db in dbs)!r} holds no rope-model rows at "
                               f"phi0 = {' '.join(f'{p:g}' for p in args.phi0)} that make "
                               "a figure")
-        raise _UsageError(f"argument --db: {store.display_url(args.db)!r} holds no asestiff rope-model or "
-                          "composite rows that make a figure")
+        raise _UsageError(f"argument --db: {' + '.join(store.display_url(db) for db in dbs)!r} holds no "
+                          "asestiff rope-model or composite rows that make a figure")
     return 0 if paths and not keep else 1
 
 

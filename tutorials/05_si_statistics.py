@@ -1,0 +1,116 @@
+"""Tutorial 5: Figs. S6, S7, S10 and S12 with the paper's construction, ≥ 5 samples each.
+
+Issue 26 asks for the SI series at L = 15 with at least five samples, built as Fig. 4's
+(tutorial 4: random sequential addition up to φ0 = 0.3, growth then hard-sphere Monte
+Carlo at 0.4, jamming at H_R/H > 0.95 there; both branches; dε = 0.025; the linear G):
+
+* **S6** κ = 1e-5 and 1e-3 at φ0 = 0.4 (κ = 1e-4 is Fig. 4's φ0 = 0.4, in its store);
+* **S7** z = 3.5 and 4.5 at φ0 = 0.4, κ = 1e-4 (z = 4: Fig. 4's);
+* **S12** detached inclusions at φ0 = 0.2 and 0.4 (φ0 = 0, no inclusion, is Fig. 4's);
+* **S10** 2D, z = 3, L = 40 (the largest 2D size of 0.7's figures), φ0 = 0, 0.2, 0.4, with Γ.
+
+S11 (max ℓ/ℓ0 of fibres and of all bonds) needs no run: Fig. 4's rows carry both per step.
+The tasks go seed-major (every series of a seed before the next seed), so that a run
+stopped at any moment leaves every series with about as many samples, into the compact
+store ``data/si/fiber_si.db``, committed chunk by chunk (``data/commit_store.sh``); a
+rerun resumes from the committed rows.
+
+    python tutorials/05_si_statistics.py --workers 2                  # seeds 0-4
+    python tutorials/05_si_statistics.py --series S6 S7 --seeds 0 5
+    python tutorials/05_si_statistics.py --quick                      # seconds (tests)
+    asestiff plot --db data/si/fiber_si.db --outdir docs/figures/si
+
+Cost at dε = 0.025, on the 2-vCPU EPYC of ``README.md``: a 3D L = 15 curve takes about
+7 min on one core (Fig. 4's), and the 3D series have 12 curves a seed (S6, S7, S12: four
+each), so five seeds are ~7 CPU-hours; S10 adds 6 curves a seed of 2D L = 40.
+"""
+
+import argparse
+import importlib.util
+import os
+from pathlib import Path
+
+import asestiff
+from asestiff import RheologySweep
+from asestiff.protocols.sweep import SweepRunner
+
+
+def _tutorial4():
+    path = Path(__file__).resolve().parent / "04_fig4_statistics.py"
+    spec = importlib.util.spec_from_file_location("fig4_statistics", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+FIG4 = _tutorial4()
+
+#: The series: RheologySweep's parameters beyond φ0's protocol (Fig. 4's, tutorial 4).
+SERIES = {
+    "S6": dict(dim=3, L=15, phi0=(0.4,), z=(4.0,), kappa=(1e-5, 1e-3), attached=True),
+    "S7": dict(dim=3, L=15, phi0=(0.4,), z=(3.5, 4.5), kappa=(1e-4,), attached=True),
+    "S12": dict(dim=3, L=15, phi0=(0.2, 0.4), z=(4.0,), kappa=(1e-4,), attached=False),
+    "S10": dict(dim=2, L=40, phi0=(0.0, 0.2, 0.4), z=(3.0,), kappa=(1e-4,), attached=True),
+}
+DB = os.path.join("data", "si", "fiber_si.db")
+
+
+def protocol(series, phi0, branch, base=FIG4.PROTOCOL):
+    """The protocol of one curve: Fig. 4's (tutorial 4's ``protocol``, the linear G); in 2D
+    without the 3D placement above the RSA limit (2D RSA reaches φ0 ≈ 0.55)."""
+    if SERIES[series]["dim"] == 2:
+        return dict(base)
+    return FIG4.protocol(phi0, branch, seed=0, fd_seeds=0, base=base)
+
+
+def tasks(names, seeds, base=FIG4.PROTOCOL, sizes=None):
+    """Seed-major task list of the series ``names``; ``sizes`` overrides L by series."""
+    out = []
+    for seed in seeds:
+        for name in names:
+            spec = dict(SERIES[name])
+            if sizes:
+                spec["L"] = sizes[name]
+            for phi0 in spec.pop("phi0"):
+                for branch in ("compression", "extension"):
+                    sweep = RheologySweep([phi0], branches=(branch,), seed0=seed, db=":memory:",
+                                          protocol=protocol(name, phi0, branch, base), **spec)
+                    out.extend(params for _, params in sweep.tasks())
+    return out
+
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--series", nargs="+", default=list(SERIES), choices=list(SERIES))
+    p.add_argument("--seeds", type=int, nargs=2, default=[0, 5], metavar=("FIRST", "STOP"),
+                   help="seeds FIRST .. STOP-1")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    p.add_argument("--db", default=DB, help="results store")
+    p.add_argument("--quick", action="store_true",
+                   help="L = 6 (2D: 10), coarse strains, into results/quick_si.db")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse(argv)
+    base, sizes = FIG4.PROTOCOL, None
+    if args.quick:
+        base = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.2, method=["hessian"])
+        sizes = {name: 10 if spec["dim"] == 2 else 6 for name, spec in SERIES.items()}
+        if args.db == DB:
+            args.db = os.path.join("results", "quick_si.db")
+    os.makedirs(os.path.dirname(os.path.abspath(args.db)), exist_ok=True)
+    todo = tasks(args.series, range(*args.seeds), base, sizes)
+    print(f"asestiff {asestiff.__version__}: {len(todo)} curves into {args.db}", flush=True)
+    runner = SweepRunner(asestiff.protocols.rheology.run_rheology, todo, args.db,
+                         asestiff.store.FIBER_SCHEMA, workers=args.workers, progress=True,
+                         name="SI statistics", keep_atoms=False)
+    runner.run()
+    print(f"{runner.n_done} computed, {runner.n_skipped} resumed, {runner.n_failed} failed, "
+          f"{runner.seconds:.0f} s", flush=True)
+    return 1 if runner.n_failed or runner.n_unsaved else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
