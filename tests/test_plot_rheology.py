@@ -91,7 +91,8 @@ def test_figures_written(rows, curves, tmp_path):
     paths = plot.rheology_figures(rows, tmp_path, eps_c=EPS_C, eps_c_ext=_ext(curves), dpi=50,
                                   prefix="t_")
     assert [p.name for p in paths] == ["t_fig4a_G.png", "t_fig4b_HS.png", "t_fig4c_collapse.png",
-                                       "t_fig4d_map.png", "t_G_methods.png", "t_extension_G.png"]
+                                       "t_fig4d_map.png", "t_G_methods.png", "t_extension_G.png",
+                                       "t_s11_stretch.png"]
     for path in paths:
         assert path.parent == tmp_path
         data = path.read_bytes()
@@ -101,7 +102,14 @@ def test_figures_written(rows, curves, tmp_path):
 
 def test_optional_figures_need_their_inputs(rows, captured, tmp_path):
     names = [p.name for p in plot.rheology_figures(rows, tmp_path, dpi=50)]
-    assert names == ["fig4a_G.png", "fig4b_HS.png", "fig4d_map.png", "G_methods.png"]
+    assert names == ["fig4a_G.png", "fig4b_HS.png", "fig4d_map.png", "G_methods.png",
+                     "s11_stretch.png"]
+    # S11 needs the fibres' own max stretch (rows of asestiff < 0.5 lack it)
+    older = _variant(rows)
+    for row in older:
+        del row["data"]["steps"]["max_stretch_fibers"]
+    assert "s11_stretch.png" not in [p.name for p in plot.rheology_figures(older, tmp_path,
+                                                                           dpi=50)]
 
 
 def test_one_method_has_no_methods_figure(rows, captured, tmp_path):
@@ -367,3 +375,17 @@ def test_detached_series_figure(rows, captured, tmp_path):
     assert "series_attached.png" in names
     fig = captured["series_attached.png"]
     assert "attached or detached" in fig._suptitle.get_text()
+
+
+def test_s11_draws_all_bonds_and_fibres_apart(rows, curves, captured):
+    """Fig. S11: max ℓ/ℓ0 of all bonds and of the fibres alone, a line per φ0 from the
+    curves' own arrays, and the paper's bound of 1.5 in both panels."""
+    plot.rheology_figures(rows, "unused", dpi=50)
+    fig = captured["s11_stretch.png"]
+    left, right = fig.axes[:2]
+    for ax, quantity in ((left, "max_stretch"), (right, "max_stretch_fibers")):
+        drawn = [ln for ln in ax.lines if ln.get_gid() == "curve"]
+        assert len(drawn) == len({c["phi0"] for c in curves if quantity in c})
+        bound = [ln for ln in ax.lines if ln.get_gid() == "paper_bound"]
+        assert len(bound) == 1 and np.allclose(bound[0].get_ydata(), 1.5)
+    assert "bridging segments left out" in right.get_title()

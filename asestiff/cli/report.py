@@ -18,20 +18,35 @@ def _minor(row):
     return minor_version(row.get("version", "0.0"))
 
 
-def _one_version(rows, what=""):
-    """The rows of the newest minor version (older ones, other algorithms, left out, said);
-    mixed protocols are named."""
+def _one_version(rows, what="", schema=None):
+    """The rows of the model's current code (older ones, other algorithms, left out, said);
+    mixed protocols are named.
+
+    With ``schema`` (the task's :class:`asestiff.store.TaskSchema`) the current code is its
+    pinned version: every row at or after the pin is a sample of the same ensemble (the
+    task keys say so: a sweep skips them), whichever later minor version wrote it, and a
+    sample written by several counts once, its newest
+    (:func:`asestiff.analysis.rheology_curves`). Without one, the newest minor version in
+    the rows."""
     rows, duplicates = unique_rows(rows)
     if duplicates:
         print(f"note: {duplicates} duplicate {what}rows (a sample stored twice) counted once")
     if not rows:
         return rows
-    newest = max(_minor(r) for r in rows)
-    old = [r for r in rows if _minor(r) != newest]
+    if schema is not None:
+        pin = minor_version(schema.code_version())
+        old = [r for r in rows if not schema.current(r)]
+    else:
+        pin = max(_minor(r) for r in rows)
+        old = [r for r in rows if _minor(r) != pin]
     if old:
-        print(f"note: {len(old)} {what}rows of asestiff < {newest[0]}.{newest[1]} left out "
-              f"(plotting the {len(rows) - len(old)} rows of {newest[0]}.{newest[1]})")
-        rows = [r for r in rows if _minor(r) == newest]
+        kept = len(rows) - len(old)
+        since = f"{pin[0]}.{pin[1]}" + (" (the task's pinned version) or later"
+                                          if schema is not None else "")
+        print(f"note: {len(old)} {what}rows of asestiff < {pin[0]}.{pin[1]} left out "
+              f"(plotting the {kept} rows of {since})")
+        left_out = {id(r) for r in old}
+        rows = [r for r in rows if id(r) not in left_out]
     protocols = sorted({r.get("protocol", "{}") for r in rows})
     if len(protocols) > 1:
         print(f"note: the {what}rows come from {len(protocols)} protocols, plotted "
@@ -117,7 +132,7 @@ def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=Non
     """
     from .. import plot  # matplotlib: loaded when a figure is drawn
 
-    rows = _one_version(rows, what="composite ")
+    rows = _one_version(rows, what="composite ", schema=FIBER_RHEOLOGY.schema)
     if not rows:
         return []
     figures = plot.rheology_figures

@@ -1,4 +1,4 @@
-"""The composite's figure files (Fig. 4; Figs. S6-S8, S12): :func:`rheology_figures`
+"""The composite's figure files (Fig. 4; Figs. S6-S8, S11, S12): :func:`rheology_figures`
 draws them from result rows with the curves of :mod:`asestiff.plot.rheology`; titles,
 legends, insets, the (φ0, ε) map of G."""
 
@@ -329,6 +329,10 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
     - ``{prefix}extension_G.png`` (with ``eps_c_ext``): G (log) of the φ0 = 0
       curves against ε ≥ 0 with both ε_c,ext definitions as vertical lines,
       and H_S/H on a twin axis.
+    - ``{prefix}s11_stretch.png`` (when the curves carry ``max_stretch_fibers``):
+      max ℓ/ℓ0 against ε, of all bonds and of the fibres alone (the bridging segments
+      between inclusions left out), mean ± 1 sd per φ0, with the paper's bound 1.5
+      (Fig. S11).
     - ``{prefix}series_{name}.png`` for each name of z, kappa, attached that takes
       several values among curves otherwise equal (Figs. S6, S7, S12): G
       against ε coloured by it, one panel per set of fixed parameters.
@@ -548,6 +552,27 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
             ax.set_title(_rheology_title(empty).replace("per $\\phi_0$", "at $\\phi_0 = 0$"),
                          fontsize="medium")
             write(fig, "extension_G.png")
+
+        # Fig. S11: the largest stretch, all bonds and fibres apart
+        stretched = [c for c in main if "max_stretch" in c and "max_stretch_fibers" in c
+                     and np.isfinite(np.asarray(c["max_stretch_fibers"], float)).any()]
+        if stretched:
+            fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.4), sharey=True)
+            figs.append(fig)
+            for ax, quantity, what in (
+                    (axes[0], "max_stretch", "all bonds (bridging segments included)"),
+                    (axes[1], "max_stretch_fibers", "fibres (bridging segments left out)")):
+                _curve_plot(stretched, ax, quantity, log=True, colors=colors,
+                            legend=ax is axes[1])
+                ax.axhline(1.5, color="0.3", ls=":", lw=1.0, gid="paper_bound",
+                           label=r"paper: $\max\,\ell/\ell_0 < 1.5$ near jamming")
+                ax.set_title(what, fontsize="medium")
+                ax.set_ylabel(r"$\max\,\ell/\ell_0$")
+            _legend_outside(axes[1])
+            fig.suptitle(title.split("\n")[0] + r"; bands: $\pm 1$ sd over samples",
+                         fontsize="medium")
+            fig.tight_layout()
+            write(fig, "s11_stretch.png")
 
         # κ, z and attached series (Figs. S6, S7, S12)
         for name in ("z", "kappa", "attached"):
