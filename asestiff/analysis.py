@@ -91,8 +91,10 @@ def rheology_curves(rows, merge=BRANCH_KEYS, versions="latest", unconverged="mas
     versions : {'latest', 'all'}
         A sample (equal parameters, seed, protocol and construction: ``n_atoms``,
         ``n_inclusions``, ``z0``, ``phi0_actual`` of its rows) recomputed by a later
-        minor version is one sample: ``'latest'`` keeps only its curve of the newest
-        version (so means over seeds do not count it twice); ``'all'`` keeps one
+        minor version is one sample: ``'latest'`` takes each of its branches (ε < 0,
+        ε > 0) from the newest version that has it (so means over seeds do not count
+        it twice, and a branch that only an older version computed is kept; the
+        curve's ``versions`` lists those used, newest first); ``'all'`` keeps one
         curve per version. A seed whose network a later version builds differently
         (another construction) is another sample and is kept in both.
     unconverged : {'mask', 'keep'}
@@ -177,12 +179,56 @@ def rheology_curves(rows, merge=BRANCH_KEYS, versions="latest", unconverged="mas
         def sample(c):
             return tuple(str(c[k]) if k == "protocol" else c[k] for k in identity)
 
-        newest = {}
+        by_sample = defaultdict(list)
         for c in curves:
-            newest[sample(c)] = max(newest.get(sample(c), ()), _version_tuple(c["version"]))
-        curves = [c for c in curves if _version_tuple(c["version"]) == newest[sample(c)]]
+            by_sample[sample(c)].append(c)
+        curves = [_newest_branches(group) for group in by_sample.values()]
     curves.sort(key=lambda c: (c["z"], c["kappa"], c["phi0"], c["seed"]))
     return curves
+
+
+def _newest_branches(group):
+    """One curve of a sample from its curves of several minor versions: each branch
+    (ε < 0, ε > 0) from the newest version that has it, ε = 0 from the newest.
+
+    A branch is a task of its own, so a sample's compression can be written by one
+    version and its extension by an older one (both at or after the task's pinned
+    version: the same ensemble); a branch is never mixed within itself.
+    """
+    group = sorted(group, key=lambda c: _version_tuple(c["version"]), reverse=True)
+    base = dict(group[0])
+    eps = np.asarray(base["eps"], dtype=float)
+    arrays = [k for k, v in base.items() if isinstance(v, np.ndarray) and v.shape == eps.shape]
+    used = [base["version"]]
+    for side in (np.less, np.greater):
+        if side(eps, 0.0).any():
+            continue
+        donor = next((c for c in group[1:] if side(np.asarray(c["eps"], float), 0.0).any()),
+                     None)
+        if donor is None:
+            continue
+        take = side(np.asarray(donor["eps"], float), 0.0)
+        for k in set(arrays) | {k for k, v in donor.items() if isinstance(v, np.ndarray)
+                                and v.shape == take.shape}:
+            mine = np.asarray(base.get(k, np.full(len(eps), np.nan)), dtype=float)
+            theirs = np.asarray(donor.get(k, np.full(len(take), np.nan)), dtype=float)[take]
+            base[k] = np.concatenate([mine, theirs])
+        eps = np.asarray(base["eps"], dtype=float)
+        arrays = [k for k, v in base.items() if isinstance(v, np.ndarray)
+                  and v.shape == eps.shape]
+        base["branches"] = ",".join(dict.fromkeys(base["branches"].split(",")
+                                                  + donor["branches"].split(",")))
+        base["n_rows"] += donor["n_rows"]
+        if "G_converged" in donor:  # the donor's masked G on the branch it gives
+            flags = np.asarray(donor["G_converged"], dtype=float)
+            base["n_masked"] += int(np.count_nonzero(take & (flags == 0.0)))
+        used.append(donor["version"])
+    if len(used) > 1:
+        order = np.argsort(eps, kind="stable")
+        for k in arrays:
+            base[k] = base[k][order]
+    base["versions"] = tuple(dict.fromkeys(used))
+    return base
 
 
 def _finite_positive(eps, values):

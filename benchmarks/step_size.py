@@ -29,7 +29,6 @@ that fewer than three samples show is not tested.
 
 import argparse
 import importlib.util
-import json
 import math
 import os
 from pathlib import Path
@@ -63,23 +62,25 @@ def tasks(phi0s, seeds, L=15):
 
 
 def curves(db, d_eps):
-    """{(phi0, branch, seed): (eps, log10 G/G0, H_S/H)} of the rows of step ``d_eps``."""
+    """{(phi0, branch, seed): (eps, log10 G/G0, H_S/H)} of the L = 15 curves of step
+    ``d_eps`` (:func:`asestiff.analysis.rheology_curves`: unconverged G masked, a sample
+    counted once), split at ε = 0 into its branches."""
     out = {}
     if not os.path.exists(db):
         return out
-    for row in store.read_rows(db, model="fiber"):
-        protocol = json.loads(row["protocol"])
-        if not math.isclose(protocol.get("d_eps", 0.0), d_eps) or row["L"] != 15:
+    for c in analysis.rheology_curves(store.read_rows(db, model="fiber")):
+        protocol = analysis.protocol_of(c)
+        if not math.isclose(protocol.get("d_eps", 0.0), d_eps) or c["L"] != 15 \
+                or "G_hessian" not in c:
             continue
-        steps = row["data"]["steps"] if "steps" in row["data"] else row["data"]
-        eps = np.asarray(steps["eps"], float)
-        G = np.asarray(steps["G_hessian"], float)
-        ok = np.asarray(steps.get("G_hessian_converged", np.ones_like(G, bool)), bool)
+        eps, G = np.asarray(c["eps"], float), np.asarray(c["G_hessian"], float)
         i0 = int(np.argmin(np.abs(eps)))
         with np.errstate(divide="ignore", invalid="ignore"):
-            log_g = np.where(ok & (G > 0), np.log10(G / G[i0]), np.nan)
-        out[(row["phi0"], row["branch"], row["seed"])] = (
-            eps, log_g, np.asarray(steps["stretch_fraction"], float))
+            log_g = np.where(G > 0, np.log10(G / G[i0]), np.nan)
+        hs = np.asarray(c["stretch_fraction"], float)
+        for branch, keep in (("compression", eps <= 0), ("extension", eps >= 0)):
+            if np.count_nonzero(keep) > 1:
+                out[(c["phi0"], branch, c["seed"])] = (eps[keep], log_g[keep], hs[keep])
     return out
 
 

@@ -710,8 +710,8 @@ def fake_figures(monkeypatch):
     calls = []
 
     def figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix="", source=None,
-                keep=None):
-        calls.append(dict(rows=list(rows), eps_c=eps_c, eps_c_ext=eps_c_ext))
+                keep=None, modulus="G"):
+        calls.append(dict(rows=list(rows), eps_c=eps_c, eps_c_ext=eps_c_ext, modulus=modulus))
         path = os.path.join(outdir, f"{prefix}fig4a_G.png")
         open(path, "wb").close()
         return [path]
@@ -1043,6 +1043,10 @@ def test_plot_draws_the_rows_of_several_databases_together(tmp_path, capsys, fak
     assert main(["plot", "--db", first, second, "--outdir", str(tmp_path / "f")]) == 0
     (call,) = fake_figures
     assert sorted(r["kappa"] for r in call["rows"]) == [1e-4, 1e-4, 1e-3, 1e-3]
+    assert call["modulus"] == "G"
+    assert main(["plot", "--db", first, "--outdir", str(tmp_path / "f"), "--overwrite",
+                 "--modulus", "G_hessian"]) == 0
+    assert fake_figures[-1]["modulus"] == "G_hessian"
     assert main(["plot", "--db", first, str(tmp_path / "none.db"),
                  "--outdir", str(tmp_path / "f")]) == 2
     err = capsys.readouterr().err

@@ -297,15 +297,28 @@ def test_curve_plot_normalize_gives_one_at_zero(curves, quantity):
 
 
 def test_curve_plot_mean_and_band_over_seeds(rows):
-    """Three seeds of each sample (G × 1, 1.1, 1.2): one line at the mean, a band."""
+    """Three seeds of each sample (G × 1, 1.1, 1.2): on the log axis one line at the mean
+    of log G (the geometric mean), a band of ± 1 standard error of it, and a legend entry
+    that says what the band is; on a linear axis the mean ± its standard error."""
     three = list(rows) + _variant(rows, seed=1, G_scale=1.1) + _variant(rows, seed=2,
                                                                        G_scale=1.2)
     curves = [c for c in rheology_curves(three) if c["phi0"] == 0.0]
     ax = plot.rheology_curve_plot(curves, label="phi0")
     (line,) = _lines(ax)
-    np.testing.assert_allclose(line.get_ydata(), 1.1 * curves[0]["G"], rtol=PLOT_RTOL)
+    scales = np.array([1.0, 1.1, 1.2])
+    geometric = np.exp(np.log(scales).mean())
+    np.testing.assert_allclose(line.get_ydata(), geometric * curves[0]["G"], rtol=PLOT_RTOL)
     assert "(3 samples)" in line.get_label()
-    assert len([c for c in ax.collections if c.get_gid() == "band"]) == 1
+    (band,) = [c for c in ax.collections if c.get_gid() == "band"]
+    sem = np.log10(scales).std(ddof=1) / np.sqrt(3)  # decades, the same at every strain
+    top = band.get_paths()[0].vertices[:, 1].max()
+    assert top == pytest.approx(geometric * np.nanmax(curves[0]["G"]) * 10**sem, rel=1e-6)
+    (note,) = [ln for ln in ax.lines if ln.get_gid() == "band_note"]
+    assert note.get_label() == "line: mean of log over samples; band: ± 1 standard error"
+    plt.close(ax.figure)
+    ax = plot.rheology_curve_plot(curves, quantity="G", log=False)
+    (line,) = _lines(ax)
+    np.testing.assert_allclose(line.get_ydata(), 1.1 * curves[0]["G"], rtol=PLOT_RTOL)
     plt.close(ax.figure)
     # one line per seed, no band, when the seed labels the lines
     ax = plot.rheology_curve_plot(curves, label="seed")

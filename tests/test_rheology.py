@@ -457,6 +457,30 @@ def test_curves_keep_the_newest_version_of_a_sample():
         analysis.rheology_curves(rows, versions="newest")
 
 
+def test_a_sample_takes_each_branch_from_the_newest_version_that_has_it():
+    """The Fig. 4 store's case: a seed's compression recomputed by 0.9, its extension
+    only by 0.7 (both at or after the pin): one curve with both branches, each from one
+    version (never mixed within a branch), ε = 0 from the newest."""
+    def row(version, branch, eps, g, converged=None):
+        steps = dict(eps=np.array(eps), G=np.array(g))
+        if converged is not None:
+            steps["G_converged"] = np.array(converged)
+        return dict(model="fiber", dim=3, L=15, z=4.0, phi0=0.2, kappa=1e-4, attached=True,
+                    seed=0, version=version, branch=branch, protocol='{"d_eps":0.025}',
+                    data=dict(steps=steps))
+    rows = [row("0.9.0", "compression", [0.0, -0.025, -0.05], [1.0, 0.8, 0.7]),
+            row("0.7.0", "compression", [0.0, -0.025, -0.05, -0.075], [1.1, 0.9, 0.6, 0.5]),
+            row("0.7.0", "extension", [0.0, 0.025, 0.05], [1.1, 2.0, 4.0],
+                converged=[True, True, False])]
+    (curve,) = analysis.rheology_curves(rows)
+    np.testing.assert_array_equal(curve["eps"], [-0.05, -0.025, 0.0, 0.025, 0.05])
+    # compression from 0.9 alone (0.7's deeper -0.075 is not mixed in), extension from 0.7
+    np.testing.assert_array_equal(curve["G"], [0.7, 0.8, 1.0, 2.0, np.nan])
+    assert curve["G0"] == 1.0 and curve["versions"] == ("0.9", "0.7")
+    assert curve["n_masked"] == 1 and curve["branches"] == "compression,extension"
+    assert len(analysis.rheology_curves(rows, versions="all")) == 2
+
+
 def test_empty_network_extension_and_predicted_strains_from_rows():
     """The Python API of what `asestiff plot` and tutorial 3 print: ε_c,ext of the φ0 = 0
     extension curves (each reading, mean ± sd over samples, the networks they come from)

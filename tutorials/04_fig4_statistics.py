@@ -19,7 +19,7 @@ for 0.4 and 0.5, compression stopped at H_R/H > 0.95 there.
     python tutorials/04_fig4_statistics.py --workers 2            # all 15 seeds (CPU-days)
     python tutorials/04_fig4_statistics.py --seeds 0 3 --workers 2  # seeds 0, 1, 2
     python tutorials/04_fig4_statistics.py --quick                # seconds (tests)
-    asestiff plot --db data/fig4/fiber3d_L15_fig4.db --outdir docs/figures/fig4_stats
+    asestiff plot --db data/fig4/fiber3d_L15_fig4.db --modulus G_hessian --outdir docs/figures/fig4_stats
 
 Each task's key holds its whole protocol, so the ``asestiff rheology`` command
 with the same flags resumes the same rows (``--eps-max 0.5 --d-eps 0.025
@@ -92,12 +92,18 @@ def main(argv=None):
         base = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.2, method=["hessian"])
         if args.db == DB:
             args.db = os.path.join("results", "quick_fig4.db")
-    os.makedirs(os.path.dirname(os.path.abspath(args.db)), exist_ok=True)
-    todo = tasks(phi0s, range(*args.seeds), args.fd_seeds, L, base)
-    print(f"asestiff {asestiff.__version__}: {len(todo)} curves into {args.db}", flush=True)
-    runner = SweepRunner(asestiff.protocols.rheology.run_rheology, todo, args.db,
-                         asestiff.store.FIBER_SCHEMA, workers=args.workers, progress=True,
-                         name="Fig. 4 statistics", keep_atoms=False)
+    return run(tasks(phi0s, range(*args.seeds), args.fd_seeds, L, base), args.db,
+               args.workers, "Fig. 4 statistics")
+
+
+def run(todo, db, workers, name):
+    """Run the rheology tasks ``todo`` into the compact store ``db`` (resuming it); 0 when
+    every task is stored, 1 otherwise."""
+    os.makedirs(os.path.dirname(os.path.abspath(db)), exist_ok=True)
+    print(f"asestiff {asestiff.__version__}: {len(todo)} curves into {db}", flush=True)
+    runner = SweepRunner(asestiff.protocols.rheology.run_rheology, todo, db,
+                         asestiff.store.FIBER_SCHEMA, workers=workers, progress=True,
+                         name=name, keep_atoms=False)
     runner.run()
     print(f"{runner.n_done} computed, {runner.n_skipped} resumed, {runner.n_failed} failed, "
           f"{runner.seconds:.0f} s", flush=True)

@@ -30,9 +30,7 @@ import importlib.util
 import os
 from pathlib import Path
 
-import asestiff
 from asestiff import RheologySweep
-from asestiff.protocols.sweep import SweepRunner
 
 
 def _tutorial4():
@@ -100,17 +98,8 @@ def main(argv=None):
         sizes = {name: 10 if spec["dim"] == 2 else 6 for name, spec in SERIES.items()}
         if args.db == DB:
             args.db = os.path.join("results", "quick_si.db")
-    os.makedirs(os.path.dirname(os.path.abspath(args.db)), exist_ok=True)
-    todo = tasks(args.series, range(*args.seeds), base, sizes)
-    print(f"asestiff {asestiff.__version__}: {len(todo)} curves into {args.db}", flush=True)
-    runner = SweepRunner(asestiff.protocols.rheology.run_rheology, todo, args.db,
-                         asestiff.store.FIBER_SCHEMA, workers=args.workers, progress=True,
-                         name="SI statistics", keep_atoms=False)
-    runner.run()
-    print(f"{runner.n_done} computed, {runner.n_skipped} resumed, {runner.n_failed} failed, "
-          f"{runner.seconds:.0f} s", flush=True)
-    return 1 if runner.n_failed or runner.n_unsaved else 0
-
+    return FIG4.run(tasks(args.series, range(*args.seeds), base, sizes), args.db, args.workers,
+                    "SI statistics")
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -230,6 +230,10 @@ def build_parser():
                          "together (e.g. the SI series with Fig. 4's reference curves)")
     pl.add_argument("--outdir", default="figures", metavar="DIR",
                     help="folder for the PNGs (created)")
+    pl.add_argument("--modulus", default="G", choices=("G", "G_fd", "G_hessian"),
+                    help="the composite's modulus drawn as G: each protocol's first method, "
+                         "or one column for every curve that has it (G_hessian: the linear "
+                         "G of every sample when some also ran the finite differences)")
     pl.add_argument("--rope-db", default=None, metavar="FILE",
                     help="a rope-model database: the composite's predicted eps_c(phi0, "
                          "lambda_c = 1 + eps_c,ext) for the collapse figure (default: none)")

@@ -124,7 +124,8 @@ def _predicted_eps_c(curves, rope_db, eps_c_ext):
     return eps_c
 
 
-def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=None, keep=None):
+def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=None, keep=None,
+                       modulus="G"):
     """The composite's figures (``plot.rheology_figures``) of fiber rows; list of paths.
 
     ``eps_c_ext``: a given eps_c,ext (float) instead of the one measured from the
@@ -143,7 +144,8 @@ def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=Non
         print(f"eps_c,ext = {eps_c_ext:g} (given)")
         eps_c_ext = dict(inflection=eps_c_ext, half_stretch=float("nan"), used="inflection")
     eps_c = None if rope_db is None else _predicted_eps_c(curves, rope_db, eps_c_ext)
-    paths = figures(rows, outdir, eps_c=eps_c, eps_c_ext=eps_c_ext, source=source, keep=keep)
+    paths = figures(rows, outdir, eps_c=eps_c, eps_c_ext=eps_c_ext, source=source, keep=keep,
+                    modulus=modulus)
     for path in paths:
         print(f"wrote {path}")
     return paths
@@ -162,7 +164,7 @@ def _rope_figures(rows, outdir, *, source=None, keep=None):
 
 
 def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=None,
-             keep=None, phi0=None):
+             keep=None, phi0=None, modulus="G"):
     """The figures of a results database: rope-model and composite rows, each by its own
     functions. Returns ``(paths, composite rows found)``.
 
@@ -187,7 +189,7 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
     paths = _rope_figures(ropes, outdir, source=source, keep=keep) if rope else []
     if composite:
         paths += _composite_figures(fibers, outdir, rope_db=rope_db, eps_c_ext=eps_c_ext,
-                                    source=source, keep=keep)
+                                    source=source, keep=keep, modulus=modulus)
     return paths, bool(fibers)
 
 
@@ -202,7 +204,8 @@ def _plot(args):
     _check_outdir(args.outdir)
     keep = None if args.overwrite else []
     paths, composite = _figures(dbs, args.outdir, rope_db=args.rope_db,
-                                eps_c_ext=args.eps_c_ext, keep=keep, phi0=args.phi0)
+                                eps_c_ext=args.eps_c_ext, keep=keep, phi0=args.phi0,
+                                modulus=getattr(args, "modulus", "G"))
     names = " + ".join(os.path.basename(os.fspath(db)) for db in dbs)
     for path, source in keep or ():
         print(f"kept {path}: drawn from {source}, not {names} "

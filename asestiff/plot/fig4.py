@@ -226,7 +226,7 @@ def _modulus_map(ax, curves, table, phi_j, cmap):
     for phi, members in sorted(by_phi.items()):
         members = _one_curve_per_seed(members)
         eps, mean, _, _ = _seed_mean([(np.asarray(c["eps"], float), np.asarray(c["G"], float))
-                                      for c in members])
+                                      for c in members], log=True)  # the mean of log10 G
         finite = np.isfinite(mean)
         eps, mean = eps[finite], mean[finite]
         if not len(eps):
@@ -310,7 +310,8 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
     κ, attached); the standard figures show the group with the most curves:
 
     - ``{prefix}fig4a_G.png``: G against ε (log), compression and extension,
-      one line per φ0 (mean ± 1 sd over samples), with a tick on the ε axis at
+      one line per φ0 (the mean of log G ± its standard error over samples, and
+      below it the number of samples at each strain), with a tick on the ε axis at
       the jamming strain ε_j = φ0/φ_j − 1 (φ_j = :data:`PHI_J`) where it lies
       within the data; the title gives the parameters, samples per φ0 and how
       G was measured (the protocol's first method).
@@ -331,7 +332,7 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
       and H_S/H on a twin axis.
     - ``{prefix}s11_stretch.png`` (when the curves carry ``max_stretch_fibers``):
       max ℓ/ℓ0 against ε, of all bonds and of the fibres alone (the bridging segments
-      between inclusions left out), mean ± 1 sd per φ0, with the paper's bound 1.5
+      between inclusions left out), per φ0 (mean of log ± standard error), with the paper's bound 1.5
       (Fig. S11).
     - ``{prefix}series_{name}.png`` for each name of z, kappa, attached that takes
       several values among curves otherwise equal (Figs. S6, S7, S12): G
@@ -412,10 +413,15 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
                          "(eps > 0) to mark it on")
     figs = []
     try:
-        # Fig. 4a
-        fig, ax = figure()
+        # Fig. 4a, with the number of samples at each strain below it
+        fig, (ax, counts) = plt.subplots(2, 1, figsize=(8.2, 5.6), sharex=True,
+                                         gridspec_kw=dict(height_ratios=(4.2, 1.0),
+                                                          hspace=0.08))
         figs.append(fig)
-        _curve_plot(main, ax, "G", colors=colors)
+        _curve_plot(main, ax, "G", colors=colors, counts=counts)
+        ax.set_xlabel("")
+        counts.set_xlabel(_EPS_LABEL)
+        counts.axvline(0.0, color="0.75", linewidth=0.8, zorder=0)
         _legend_outside(ax, _jamming_ticks(ax, main, colors, phi_j))
         ax.set_title(title, fontsize="medium")
         write(fig, "fig4a_G.png")
@@ -569,8 +575,7 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
                 ax.set_title(what, fontsize="medium")
                 ax.set_ylabel(r"$\max\,\ell/\ell_0$")
             _legend_outside(axes[1])
-            fig.suptitle(title.split("\n")[0] + r"; bands: $\pm 1$ sd over samples",
-                         fontsize="medium")
+            fig.suptitle(title.split("\n")[0], fontsize="medium")
             fig.tight_layout()
             write(fig, "s11_stretch.png")
 

@@ -1,5 +1,5 @@
 """The composite's rheology curves: a per-step quantity (G, H_S/H, Γ, ...) against ε
-or ε/ε_c, mean ± 1 sd over seeds (:func:`rheology_curve_plot`, the panels of Fig. 4 and
+or ε/ε_c, the mean over seeds ± its standard error (:func:`rheology_curve_plot`, the panels of Fig. 4 and
 Figs. S6, S7, S12), and the helpers the figure files of :mod:`asestiff.plot.fig4` share
 with it. Curves: :func:`asestiff.analysis.rheology_curves`."""
 
@@ -52,8 +52,6 @@ _SYMBOLS = {"dim": "d", "L": "L", "z": "z", "phi0": r"\phi_0", "kappa": r"\kappa
 _X_MODES = ("eps", "eps/eps_c")
 #: More distinct values than this get a colour bar instead of a legend.
 _MAX_LEGEND_ENTRIES = 10
-#: On a log axis the lower edge of a ±1 sd band is clipped at mean / this.
-_BAND_CLIP = 100.0
 #: Strain grids are matched at this many decimals (ε from i·dε in floats).
 _EPS_DECIMALS = 10
 
@@ -159,12 +157,15 @@ def _one_curve_per_seed(members):
     return kept
 
 
-def _seed_mean(pieces):
+def _seed_mean(pieces, log=False):
     """Mean, sample sd and count over curves on a shared strain grid.
 
     ``pieces`` is a list of (eps, y) pairs; each ε is matched at
     :data:`_EPS_DECIMALS` decimals, NaN values count as missing. Returns
     ``(eps, mean, sd, n)`` on the union of the grids; sd is NaN where n < 2.
+    With ``log`` the statistics are those of log10 y (values ≤ 0 count as
+    missing): ``mean`` is 10 to the mean of log10 y (the geometric mean) and
+    ``sd`` the sample sd of log10 y, in decades.
     """
     grid = sorted({round(float(e), _EPS_DECIMALS) for eps, _ in pieces for e in eps})
     where = {e: k for k, e in enumerate(grid)}
@@ -172,6 +173,9 @@ def _seed_mean(pieces):
     for i, (eps, y) in enumerate(pieces):
         for e, v in zip(eps, y):
             table[i, where[round(float(e), _EPS_DECIMALS)]] = v
+    if log:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            table = np.where(table > 0, np.log10(table), np.nan)
     n = np.isfinite(table).sum(axis=0)
     mean = np.full(len(grid), np.nan)
     sd = np.full(len(grid), np.nan)
@@ -179,6 +183,8 @@ def _seed_mean(pieces):
     mean[some] = np.nanmean(table[:, some], axis=0)
     two = n > 1
     sd[two] = np.nanstd(table[:, two], axis=0, ddof=1)
+    if log:
+        mean = 10.0 ** mean
     return np.array(grid, dtype=float), mean, sd, n
 
 
@@ -207,13 +213,14 @@ def _curve_values(curve, quantity, normalize, log):
 
 def _curve_plot(curves, ax=None, quantity="G", *, x="eps", eps_c=None, normalize=None,
                 log=None, cmap="viridis", label="phi0", colors=None, side=None, style=None,
-                legend=True, band=True):
+                legend=True, band=True, counts=None):
     """:func:`rheology_curve_plot` with the figure-building options.
 
     ``colors`` maps label tokens to colours (so that an inset or a second panel
     matches the first), ``side`` keeps ``'compression'`` (ε ≤ 0) or
     ``'extension'`` (ε ≥ 0) only, ``style`` overrides the line style,
-    ``legend=False`` draws none and ``band=False`` no ±1 sd bands.
+    ``legend=False`` draws none and ``band=False`` no standard-error bands;
+    ``counts``, an Axes, receives the number of samples at each strain of each line.
     """
     curves = list(curves)
     if not curves:
@@ -265,7 +272,7 @@ def _curve_plot(curves, ax=None, quantity="G", *, x="eps", eps_c=None, normalize
         colors, norm = _label_colors(label_values, cmap)
     line = dict(linestyle="-", marker="o", markersize=3.5, linewidth=1.3)
     line.update(style or {})
-    hidden, drawn = 0, 0
+    hidden, drawn, banded = 0, 0, False
     for i, g in enumerate(order):
         members = _one_curve_per_seed(groups[g])
         pieces = []
@@ -278,8 +285,11 @@ def _curve_plot(curves, ax=None, quantity="G", *, x="eps", eps_c=None, normalize
                 keep &= eps >= 0
             hidden += int((h & keep).sum())
             pieces.append((eps[keep], y[keep]))
-        eps, mean, sd, n = _seed_mean(pieces)
+        eps, mean, sd, n = _seed_mean(pieces, log=log)
         ok = np.isfinite(mean)
+        if counts is not None:
+            counts.step(eps[n > 0], n[n > 0], where="mid", color=colors[label_values[i]]
+                        if label is not None else None, linewidth=1.2, gid="count")
         if not ok.any():
             continue
         if table is not None:
@@ -298,15 +308,26 @@ def _curve_plot(curves, ax=None, quantity="G", *, x="eps", eps_c=None, normalize
         ax.plot(xv[ok], mean[ok], color=color, label=text, gid="curve", **line)
         shade = ok & (n >= 2) & np.isfinite(sd)
         if band and shade.sum() >= 2:
-            lo, hi = mean - sd, mean + sd
-            if log:
-                lo = np.maximum(lo, mean / _BAND_CLIP)
+            sem = sd / np.sqrt(np.maximum(n, 1))
+            if log:  # the standard error of the mean of log10 y, in decades
+                lo, hi = mean * 10.0 ** -sem, mean * 10.0 ** sem
+            else:
+                lo, hi = mean - sem, mean + sem
             ax.fill_between(xv, lo, hi, where=shade, color=color, alpha=0.2, linewidth=0,
                             gid="band")
+            banded = True
         drawn += 1
     if not drawn:
         raise ValueError(f"quantity={quantity!r}: no finite value to plot in these curves"
                          + (" (log axis: none > 0)" if log else ""))
+    if banded:  # what the bands are, in the legend
+        what = "mean of log over samples" if log else "mean over samples"
+        ax.plot([], [], color="0.6", linewidth=6, alpha=0.35, gid="band_note",
+                label=f"line: {what}; band: ± 1 standard error")
+    if counts is not None:
+        counts.set_ylabel("samples", fontsize="small")
+        counts.set_ylim(bottom=0)
+        counts.yaxis.get_major_locator().set_params(integer=True)
     if log:
         ax.set_yscale("log")
         _narrow_log_ticks(ax)
@@ -359,8 +380,10 @@ def rheology_curve_plot(curves, ax=None, quantity="G", *, x="eps", eps_c=None, n
     r"""A per-step quantity of the composite's rheology against ε, one line per sample.
 
     Curves of one sample at several seeds (equal dim, L, z, φ0, κ and
-    ``attached``) are drawn as their mean at each strain, with a shaded ±1
-    sample sd band where at least two seeds were measured at that strain; a
+    ``attached``) are drawn as their mean at each strain (on a log axis the
+    geometric mean, the mean of log10 y), with a shaded band of ± 1 standard
+    error of that mean (sd/√n, of log10 y on a log axis) where at least two
+    seeds were measured at that strain, and a legend entry that says so; a
     seed that stopped early (jammed) leaves the mean over the others. Curves
     that differ only in protocol or code version are averaged too: select
     the curves of one protocol first.
