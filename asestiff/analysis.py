@@ -26,7 +26,8 @@ from collections import defaultdict
 import numpy as np
 
 __all__ = ["rheology_curves", "critical_extension_strain", "softening_minimum",
-           "rope_critical_strain", "collapse_spread", "protocol_of", "CURVE_KEYS"]
+           "rope_critical_strain", "collapse_spread", "protocol_of", "CURVE_KEYS",
+           "CONSTRUCTION_KEYS"]
 
 #: The parameters that identify one composite sample (its curve joins the rows of
 #: its branches): the rheology task's parameters (``FIBER_RHEOLOGY.names``) without
@@ -50,8 +51,8 @@ def _protocol_key(text, merge):
 
 
 #: Row keys that tell two constructions of one seed apart (a later version may build
-#: another network from it).
-_CONSTRUCTION_KEYS = ("n_atoms", "n_inclusions", "z0", "phi0_actual")
+#: another network from it); a curve's ``construction`` holds their values in this order.
+CONSTRUCTION_KEYS = ("n_atoms", "n_inclusions", "z0", "phi0_actual")
 
 
 def _version_tuple(version):
@@ -155,7 +156,7 @@ def rheology_curves(rows, merge=BRANCH_KEYS, versions="latest", unconverged="mas
         order = np.argsort(steps["eps"])
         curve = dict(zip(CURVE_KEYS, key))
         curve["protocol"] = members[0].get("protocol")
-        curve["construction"] = tuple(members[0].get(k) for k in _CONSTRUCTION_KEYS)
+        curve["construction"] = tuple(members[0].get(k) for k in CONSTRUCTION_KEYS)
         curve.update(branches=",".join(dict.fromkeys(branches)), eps_jam=eps_jam,
                      n_rows=len(members))
         for name, values in steps.items():
