@@ -11,7 +11,9 @@ of ``data/fig4/fiber3d_L15_fig4.db``:
   the paired difference Δ = log10(G/G0) at 0.01 − at 0.025; the table gives the
   largest |mean Δ| and the largest |Δ| of one seed, each over the sample standard
   deviation of log10(G/G0) at that strain (over the seeds of the Fig. 4 store: the
-  spread the figure's bands show), and the fraction of strains with |mean Δ| < sd.
+  spread the figure's bands show), the fraction of strains with |mean Δ| < sd, and the
+  largest paired t = mean Δ / (sd of Δ / √pairs) (a shift beyond the pairs' own noise:
+  with 3 pairs |t| > 4.3 is 5 % significant).
 * **transition strains**: under compression the minimum of G (``softening_minimum``)
   and H_S/H = ½; under extension ε_c,ext (the inflection of log G) and H_S/H = ½
   (``critical_extension_strain``): per seed, the two grids' values, their difference,
@@ -101,8 +103,8 @@ def report(fine_db, coarse_db):
     groups = sorted({(p, b) for (p, b, _) in fine})
     print(f"\n{fine_db}: {len(fine)} curves at dε = 0.01; {coarse_db}: {len(coarse)} at 0.025")
     print("\n| φ0 | branch | pairs | strains | \\|mean Δ\\| < sd | max \\|mean Δ\\|/sd | "
-          "max \\|Δ\\|/sd (one seed) | seeds in sd |")
-    print("|---|---|---|---|---|---|---|---|")
+          "max \\|Δ\\|/sd (one seed) | max paired \\|t\\| | seeds in sd |")
+    print("|---|---|---|---|---|---|---|---|---|")
     verdicts, rows_t = [], []
     for phi0, branch in groups:
         seeds = sorted(s for (p, b, s) in fine if (p, b) == (phi0, branch)
@@ -118,7 +120,7 @@ def report(fine_db, coarse_db):
 
         grid = [round(0.05 * k, 4) * (1 if branch == "extension" else -1) for k in range(1, 11)]
         counted = passed = 0
-        worst_mean = worst_one = 0.0
+        worst_mean = worst_one = worst_t = 0.0
         for e in grid:
             d = np.array([at(fine[(phi0, branch, s)], e) - at(coarse[(phi0, branch, s)], e)
                           for s in seeds])
@@ -131,9 +133,11 @@ def report(fine_db, coarse_db):
             passed += abs(d.mean()) < sd
             worst_mean = max(worst_mean, abs(d.mean()) / sd)
             worst_one = max(worst_one, np.abs(d).max() / sd)
+            if len(d) > 1 and d.std(ddof=1) > 0:  # paired t: is the shift beyond its noise?
+                worst_t = max(worst_t, abs(d.mean()) / (d.std(ddof=1) / math.sqrt(len(d))))
         ok = counted > 0 and passed >= 0.95 * counted
         print(f"| {phi0:g} | {branch} | {len(seeds)} | {counted} | {passed}/{counted} | "
-              f"{worst_mean:.2f} | {worst_one:.2f} | {len(spread_seeds)} |")
+              f"{worst_mean:.2f} | {worst_one:.2f} | {worst_t:.2f} | {len(spread_seeds)} |")
         # transition strains
         tf = [transitions(branch, *fine[(phi0, branch, s)]) for s in seeds]
         tc = [transitions(branch, *coarse[(phi0, branch, s)]) for s in seeds]
