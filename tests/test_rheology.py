@@ -508,3 +508,41 @@ def test_empty_network_extension_and_predicted_strains_from_rows():
     assert set(found) == {0.3} and found[0.3]["mean"] == pytest.approx(-0.44)
     assert len(notes) == 1 and "0.4" in notes[0]
     assert analysis.predicted_critical_strains(rope, [0.3], float("nan")) == ({}, ["no eps_c,ext"])
+
+
+def test_a_finer_first_segment_of_strain():
+    """fine_d_eps / fine_until: steps of 0.0025 below |ε| = 0.025, then the coarse grid,
+    all of whose strains are kept; without them the grid is k·d_eps bit for bit; a run
+    measures every strain of the schedule in each branch."""
+    from asestiff import Rheology, fiber_network
+
+    atoms = fiber_network(z=4.0, phi0=0.0, L=6, seed=0)
+    plain = Rheology(atoms, d_eps=0.025, eps_min=-0.05, eps_max=0.05, method="hessian")
+    assert plain.strains(-0.1).tolist() == [k * 0.025 for k in range(1, 5)]
+    fine = Rheology(atoms, d_eps=0.025, eps_min=-0.05, eps_max=0.05, method="hessian",
+                    fine_d_eps=0.0025, fine_until=0.01)
+    np.testing.assert_allclose(fine.strains(0.05), [0.0025, 0.005, 0.0075, 0.025, 0.05],
+                               rtol=1e-12)
+    assert "fine_d_eps=0.0025, fine_until=0.01" in repr(fine)
+    assert "fine" not in repr(plain)
+    fine.run()
+    eps = fine.arrays()["eps"]
+    np.testing.assert_allclose(eps, [-0.05, -0.025, -0.0075, -0.005, -0.0025, 0.0, 0.0025,
+                                     0.005, 0.0075, 0.025, 0.05], atol=1e-12)
+    assert fine.to_dict()["fine_d_eps"] == 0.0025 and fine.to_dict()["fine_until"] == 0.01
+    assert "fine_d_eps" not in plain.run().to_dict()  # rows without it are as before
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(fine_d_eps=0.0025), "fine_d_eps and fine_until"),
+    (dict(fine_until=0.01), "fine_d_eps and fine_until"),
+    (dict(fine_d_eps=0.05, fine_until=0.1), "fine_d_eps must be in"),
+    (dict(fine_d_eps=0.005, fine_until=0.005), "fine_until must be larger"),
+    (dict(fine_d_eps=float("nan"), fine_until=0.01), "fine_d_eps"),
+])
+def test_a_finer_first_segment_is_checked(kwargs, name):
+    from asestiff import Rheology, fiber_network
+
+    atoms = fiber_network(z=4.0, phi0=0.0, L=6, seed=0)
+    with pytest.raises(ValueError, match=name):
+        Rheology(atoms, d_eps=0.025, eps_min=-0.05, eps_max=0.05, **kwargs)

@@ -149,6 +149,14 @@ class Rheology:
     branch : {'both', 'compression', 'extension'}
     d_eps : float
         Strain step magnitude (> 0; the paper's 0.01), used in both directions.
+    fine_d_eps, fine_until : float, optional
+        A finer first segment: steps of ``fine_d_eps`` (< ``d_eps``) for |ε| below
+        ``fine_until``, then the grid of ``d_eps`` from its first multiple at or above
+        ``fine_until`` (so the coarse grid's strains are all measured). At φ0 ≥ 0.4 the
+        minimum of G and, under extension, ε_c,ext and H_S/H = ½ lie within the first
+        step of 0.025 and even of the paper's 0.01 (``benchmarks/step_size.py``);
+        e.g. ``fine_d_eps=0.0025, fine_until=0.025`` resolves them for nine more steps a
+        branch. Default None: no finer segment.
     eps_min : float
         Last compression strain, in (−1, 0).
     eps_max : float
@@ -209,7 +217,8 @@ class Rheology:
 
     def __init__(self, atoms, branch="both", d_eps=0.01, eps_min=-0.4, eps_max=0.5,
                  jam_fraction=0.5, method=RHEOLOGY_METHOD, dgamma=RHEOLOGY_DGAMMA, fmax=1e-10,
-                 steps=100_000, strategy="auto", relax=None, callback=None, checkpoint=None):
+                 steps=100_000, strategy="auto", relax=None, callback=None, checkpoint=None,
+                 fine_d_eps=None, fine_until=None):
         if atoms.calc is None:
             raise ValueError("atoms: no calculator attached")
         if branch not in BRANCHES:
@@ -228,6 +237,19 @@ class Rheology:
             if used and self.d_eps > limit * (1 + 1e-9):
                 raise ValueError(f"d_eps = {d_eps} is larger than |{name}| = {limit}: the "
                                  f"branch would have no strain step")
+        if (fine_d_eps is None) != (fine_until is None):
+            raise ValueError("fine_d_eps and fine_until go together (a finer first segment), "
+                             f"got fine_d_eps={fine_d_eps!r}, fine_until={fine_until!r}")
+        self.fine_d_eps = self.fine_until = None
+        if fine_d_eps is not None:
+            self.fine_d_eps = finite_float(fine_d_eps, "fine_d_eps")
+            if not 0 < self.fine_d_eps < self.d_eps:
+                raise ValueError(f"fine_d_eps must be in (0, d_eps = {self.d_eps:g}), "
+                                 f"got {fine_d_eps}")
+            self.fine_until = finite_float(fine_until, "fine_until")
+            if not self.fine_d_eps < self.fine_until:
+                raise ValueError(f"fine_until must be larger than fine_d_eps = "
+                                 f"{self.fine_d_eps:g}, got {fine_until}")
         self.jam_fraction = finite_float(jam_fraction, "jam_fraction")
         if not 0 < self.jam_fraction <= 1:
             raise ValueError(f"jam_fraction must be in (0, 1], got {jam_fraction}")
@@ -262,9 +284,24 @@ class Rheology:
         self._results = None
 
     def __repr__(self):
+        fine = ("" if self.fine_d_eps is None else
+                f", fine_d_eps={self.fine_d_eps:g}, fine_until={self.fine_until:g}")
         return (f"Rheology({self.path.atoms.get_chemical_formula()!r}, branch={self.branch!r}, "
-                f"d_eps={self.d_eps:g}, eps_min={self.eps_min:g}, eps_max={self.eps_max:g}, "
-                f"method={self.methods!r}, dgamma={self.dgamma:g}, fmax={self.fmax:g})")
+                f"d_eps={self.d_eps:g}{fine}, eps_min={self.eps_min:g}, "
+                f"eps_max={self.eps_max:g}, method={self.methods!r}, dgamma={self.dgamma:g}, "
+                f"fmax={self.fmax:g})")
+
+    def strains(self, last):
+        """The |ε| of a branch's steps up to |``last``|: the finer first segment, if any,
+        then the multiples of ``d_eps`` (1D array, increasing)."""
+        n = int(np.floor(abs(last) / self.d_eps + 1e-9))
+        coarse = self.d_eps * np.arange(1, n + 1)
+        if self.fine_d_eps is None:
+            return coarse
+        m = int(np.ceil(self.fine_until / self.fine_d_eps - 1e-9))
+        fine = self.fine_d_eps * np.arange(1, m)
+        fine = fine[fine < min(self.fine_until, abs(last)) * (1 - 1e-9)]
+        return np.concatenate([fine, coarse[coarse >= self.fine_until * (1 - 1e-9)]])
 
     # -- results --------------------------------------------------------------------------
 
@@ -286,7 +323,9 @@ class Rheology:
 
     def to_dict(self):
         """Parameters and results as plain values (``steps`` as a dict of arrays)."""
-        return dict(branch=self.branch, d_eps=self.d_eps, eps_min=self.eps_min,
+        fine = ({} if self.fine_d_eps is None
+                else dict(fine_d_eps=self.fine_d_eps, fine_until=self.fine_until))
+        return dict(branch=self.branch, d_eps=self.d_eps, **fine, eps_min=self.eps_min,
                     eps_max=self.eps_max, jam_fraction=self.jam_fraction,
                     method=",".join(self.methods), dgamma=self.dgamma, force_tol=self.fmax,
                     max_steps=self.max_steps, G0=self.G0, eps_jam=self.eps_jam,
@@ -432,8 +471,9 @@ class Rheology:
                 return saved["eps_jam"], path
         # A schedule (the strains left), a measurement (with the checkpoint and the
         # callback after each step) and a criterion (jamming), on the one strain path.
-        n = int(np.floor(abs(last) / self.d_eps + 1e-9))
-        schedule = [(sign * k * self.d_eps, 0.0) for k in range(len(records) + 1, n + 1)]
+        grid = self.strains(last)
+        n = len(grid)
+        schedule = [(sign * float(e), 0.0) for e in grid[len(records):]]
 
         def jammed(rec):
             return sign < 0 and rec["repulsion_fraction"] > self.jam_fraction
