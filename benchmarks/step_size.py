@@ -59,21 +59,48 @@ DB = os.path.join("data", "fig4", "fiber3d_L15_deps001.db")
 COARSE = FIG4.PROTOCOL["d_eps"]
 
 
-def tasks(phi0s, seeds, L=15):
-    return FIG4.tasks(phi0s, seeds, 0, L, base=FINE)
+#: The first ±0.05 of strain with a finer first segment (Rheology's fine_d_eps/fine_until):
+#: steps of 0.0025 to |ε| = 0.025, then 0.025 and 0.05; where φ0 ≥ 0.4 puts its transitions.
+FIRST = dict(FIG4.PROTOCOL, eps_min=-0.05, eps_max=0.05, fine_d_eps=0.0025, fine_until=0.025)
+FIRST_DB = os.path.join("data", "fig4", "fiber3d_L15_first_step.db")
 
 
-def curves(db, d_eps):
+def tasks(phi0s, seeds, L=15, base=FINE):
+    return FIG4.tasks(phi0s, seeds, 0, L, base=base)
+
+
+def first_step_report(first_db, fine_db, coarse_db):
+    """The transition strains of the fine first segment beside those of dε = 0.01 and
+    0.025, seed by seed."""
+    first = {k: v for k, v in curves(first_db, 0.025, fine_start=True).items()}
+    fine, coarse = curves(fine_db, 0.01), curves(coarse_db, 0.025)
+    print(f"\n{first_db}: {len(first)} branches with steps of 0.0025 to |ε| = 0.025\n")
+    print("| φ0 | branch | transition | steps of 0.0025 (seeds) | dε = 0.01 | dε = 0.025 |")
+    print("|---|---|---|---|---|---|")
+    for phi0, branch in sorted({(p, b) for (p, b, _) in first}):
+        seeds = sorted(s for (p, b, s) in first if (p, b) == (phi0, branch))
+        rows = {}
+        for label, store_ in (("first", first), ("fine", fine), ("coarse", coarse)):
+            rows[label] = [transitions(branch, *store_[(phi0, branch, s)])
+                           if (phi0, branch, s) in store_ else None for s in seeds]
+        for name in rows["first"][0]:
+            cells = [", ".join("—" if t is None else f"{t[name]:+.4f}" for t in rows[label])
+                     for label in ("first", "fine", "coarse")]
+            print(f"| {phi0:g} | {branch} | {name} | " + " | ".join(cells) + " |")
+
+
+def curves(db, d_eps, fine_start=False):
     """{(phi0, branch, seed): (eps, log10 G/G0, H_S/H)} of the L = 15 curves of step
     ``d_eps`` (:func:`asestiff.analysis.rheology_curves`: unconverged G masked, a sample
-    counted once), split at ε = 0 into its branches."""
+    counted once), split at ε = 0 into its branches; with ``fine_start`` those with a
+    finer first segment, else those without."""
     out = {}
     if not os.path.exists(db):
         return out
     for c in analysis.rheology_curves(store.read_rows(db, model="fiber")):
         protocol = analysis.protocol_of(c)
         if not math.isclose(protocol.get("d_eps", 0.0), d_eps) or c["L"] != 15 \
-                or "G_hessian" not in c:
+                or "G_hessian" not in c or ("fine_d_eps" in protocol) != fine_start:
             continue
         eps, G = np.asarray(c["eps"], float), np.asarray(c["G_hessian"], float)
         i0 = int(np.argmin(np.abs(eps)))
@@ -184,7 +211,18 @@ def main(argv=None):
     p.add_argument("--db", default=DB, help="the dε = 0.01 store")
     p.add_argument("--reference", default=FIG4.DB, help="the dε = 0.025 store (Fig. 4's)")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--first-step", action="store_true",
+                   help=f"run the first ±0.05 with steps of 0.0025 to |eps| = 0.025 into "
+                        f"{FIRST_DB} and compare its transitions with both grids'")
     args = p.parse_args(argv)
+    if args.first_step:
+        if not args.report_only:
+            os.makedirs(os.path.dirname(os.path.abspath(FIRST_DB)), exist_ok=True)
+            SweepRunner(run_rheology, tasks(args.phi0, range(*args.seeds), base=FIRST),
+                        FIRST_DB, store.FIBER_SCHEMA, workers=args.workers, progress=True,
+                        name="first step", keep_atoms=False).run()
+        first_step_report(FIRST_DB, args.db, args.reference)
+        return
     if not args.report_only:
         os.makedirs(os.path.dirname(os.path.abspath(args.db)), exist_ok=True)
         runner = SweepRunner(run_rheology, tasks(args.phi0, range(*args.seeds)), args.db,
