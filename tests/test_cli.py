@@ -1051,3 +1051,31 @@ def test_plot_draws_the_rows_of_several_databases_together(tmp_path, capsys, fak
                  "--outdir", str(tmp_path / "f")]) == 2
     err = capsys.readouterr().err
     assert "argument --db" in err and "none.db" in err and "Traceback" not in err
+
+
+def test_rheology_flags_resume_the_fig4_tasks():
+    """--placement and --jam-fraction: the command's task keys are those of tutorial 4's
+    Fig. 4 run at phi0 = 0.4 (equilibrated placement, jamming stop under compression), so
+    the command resumes and extends it (e.g. more seeds, or other sizes on a cluster)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tutorials" / "04_fig4_statistics.py"
+    spec = importlib.util.spec_from_file_location("fig4", path)
+    fig4 = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fig4)
+    common = ["rheology", "--phi0", "0.4", "--L", "15", "--samples", "1", "--d-eps", "0.025",
+              "--eps-min", "-0.35", "--eps-max", "0.5", "--method", "hessian",
+              "--placement", "equilibrated", "--db", "unused.db"]
+    keys = {}
+    for branch, extra in (("compression", ["--jam-fraction", "0.95"]), ("extension", [])):
+        args = cli.build_parser().parse_args(common + ["--branches", branch] + extra)
+        keys[branch] = _keys(cli._rheology_sweep(args))
+    wanted = fig4.tasks([0.4], range(1), 0, 15)
+    from asestiff.protocols.rheology import FIBER_RHEOLOGY
+
+    assert keys["compression"] + keys["extension"] == [FIBER_RHEOLOGY.key(t) for t in wanted]
+    args = cli.build_parser().parse_args(common[:-4] + ["--db", "unused.db"])
+    assert "placement" not in cli._rheology_protocol(args)  # 'auto' is not named
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(common[:-3] + ["nowhere", "--db", "x.db"])

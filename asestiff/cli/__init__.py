@@ -24,6 +24,7 @@ import sys
 
 from .. import __version__
 from ..protocols.sweep import SweepTerminated, sigterm_as_interrupt
+from ..structures.inclusions import PLACEMENTS
 from .common import (_INCLUSION_PHI_RANGE, _L_MIN, _N_MIN, _ROPE_PHI_MAX, _ROPE_PHI_RANGE,
                      _HelpFormatter, _UsageError, _compression, _connectivity, _float,
                      _fraction, _inclusion_fraction, _int_type, _magnitude, _packing_fraction,
@@ -188,6 +189,10 @@ def build_parser():
     rh.add_argument("--jam-fraction", type=_unit_fraction,
                     default=RHEOLOGY_DEFAULTS["jam_fraction"], metavar="F",
                     help="compression stops after the first step with H_R/H > F, in (0, 1]")
+    rh.add_argument("--placement", choices=PLACEMENTS, default="auto",
+                    help="how the inclusions are placed (asestiff.fiber_network): Fig. 4 "
+                         "uses 'equilibrated' at phi0 >= 0.4 in 3D, above random sequential "
+                         "addition's limit, where 'auto' grows them into near contact")
     rh.set_defaults(func=_rheology)
 
     ss = command("shear-stiffening", _shear_stiffening,
