@@ -85,6 +85,9 @@ def parse(argv=None):
                    help="seeds FIRST .. STOP-1")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     p.add_argument("--db", default=DB, help="results store")
+    p.add_argument("--L", type=int, default=None,
+                   help="box side of every selected series (default: each series' own; "
+                        "e.g. --series S10 --L 80 for a larger 2D size)")
     p.add_argument("--quick", action="store_true",
                    help="L = 6 (2D: 10), coarse strains, into results/quick_si.db")
     return p.parse_args(argv)
@@ -98,6 +101,8 @@ def main(argv=None):
         sizes = {name: 10 if spec["dim"] == 2 else 6 for name, spec in SERIES.items()}
         if args.db == DB:
             args.db = os.path.join("results", "quick_si.db")
+    if args.L is not None:
+        sizes = {name: args.L for name in SERIES}
     return FIG4.run(tasks(args.series, range(*args.seeds), base, sizes), args.db, args.workers,
                     "SI statistics")
 
