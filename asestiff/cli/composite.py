@@ -38,7 +38,7 @@ def _rheology_protocol(args):
         value = getattr(args, name)
         if value != default:
             protocol[name] = value
-    if getattr(args, "placement", "auto") != "auto":  # as the Python sweeps name it
+    if args.placement != "auto":  # as the Python sweeps name it
         protocol["placement"] = args.placement
     return protocol
 

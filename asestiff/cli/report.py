@@ -205,7 +205,7 @@ def _plot(args):
     keep = None if args.overwrite else []
     paths, composite = _figures(dbs, args.outdir, rope_db=args.rope_db,
                                 eps_c_ext=args.eps_c_ext, keep=keep, phi0=args.phi0,
-                                modulus=getattr(args, "modulus", "G"))
+                                modulus=args.modulus)
     names = " + ".join(os.path.basename(os.fspath(db)) for db in dbs)
     for path, source in keep or ():
         print(f"kept {path}: drawn from {source}, not {names} "
