@@ -1,0 +1,145 @@
+"""Issue 26 4(c): the rope model with a slack set by the gap between the particles.
+
+The paper maps a composite onto the rope model with one slack for every rope,
+λ_c = 1 + ε_c,ext: a rope between two particles at centre distance ℓ0 turns taut at
+ℓ > (1 + ε_c,ext) ℓ0. But a rope stands for the *network between the two surfaces*, of
+length g0 = ℓ0 − r_i − r_j, and that network turns stretching-dominated when *it* is
+extended by ε_c,ext: at ℓ − ℓ0 = ε_c,ext g0. The slack of each rope is then
+
+    λ_ij = 1 + ε_c,ext (ℓ0 − r_i − r_j) / ℓ0,
+
+below 1 + ε_c,ext, and the most for the closest pairs, which rearrangement stretches first.
+This script measures ε_c (the paper's: the first strain with H/V > 1e-11) of the 3D rope
+model (N = 1000, the paper's samples, ``rope_packing``) with these per-rope slacks (given
+to :class:`asestiff.RopeCalculator` as rest lengths λ_ij ℓ0 at λ_c = 1; the energy is then
+the paper's with λ_c → λ_ij), compression at dε = −0.01 to ``--eps-max`` (default ε_j =
+φ0/0.64 − 1, at most −0.9), ε_c not refined. It prints, per φ0, ⟨g0/ℓ0⟩, ⟨λ_ij⟩, ε_c (mean ±
+sd) beside the uniform-slack ε_c(λ_c = 1.19) of asestiff 0.6 (15 seeds); with
+``--composites`` also the composites' transitions under compression (the interior minimum
+of G and the first H_S/H ≥ ½, means over the curves of those stores) over each prediction.
+
+    python benchmarks/rope_gap_slack.py --seeds 0 5 \
+        --composites data/fig4/fiber3d_L15_fig4.db data/fig4/fiber3d_L15_first_step.db
+"""
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from asestiff import analysis, rope_packing, store
+from asestiff.protocols.compression import UniaxialCompression
+
+#: ε_c(φ0) of the 3D rope model (N = 1000, 15 seeds, asestiff 0.6, uniform slack) at
+#: λ_c = 1.19, interpolated between 1.15 and 1.2 (benchmarks/collapse_z.py's EPS_C).
+UNIFORM_119 = dict(zip((0.1, 0.2, 0.3, 0.4, 0.5), (-0.791, -0.587, -0.404, -0.261, -0.138)))
+
+
+def gap_slack_sample(phi0, seed, eps_c_ext, n=1000):
+    """A 3D rope sample whose rope i–j turns taut at ℓ0 + ε_c,ext (ℓ0 − r_i − r_j);
+    returns (atoms, g0/ℓ0 per rope, λ_ij per rope)."""
+    atoms = rope_packing(3, n, phi0, seed, lambda_c=1.0)
+    calc = atoms.calc
+    l0 = np.asarray(calc.rest_lengths, float)
+    i, j = calc.ropes[:, 0], calc.ropes[:, 1]
+    gap = np.clip((l0 - calc.radii[i] - calc.radii[j]) / l0, 0.0, None)
+    lam = 1.0 + eps_c_ext * gap
+    calc.set_topology(calc.radii, calc.ropes, lam * l0, calc.shifts)
+    return atoms, gap, lam
+
+
+def composite_transitions(dbs):
+    """{φ0: (ε of G's interior minimum per seed, first ε with H_S/H ≥ ½ per seed)} of the
+    compression curves in ``dbs`` (3D, z = 4, κ = 1e-4, attached). For a seed in several
+    stores each value comes from the last store that resolves it (pass a finer-step store
+    after a coarse one: ``fiber3d_L15_first_step.db`` after Fig. 4's)."""
+    per_seed = {}
+    for db in dbs:
+        rows = store.read_rows(db, model="fiber", dim=3, z=4.0, kappa=1e-4, attached=True)
+        for c in analysis.rheology_curves(rows):
+            eps, G, hs = (np.asarray(c[k], float) for k in ("eps", "G", "stretch_fraction"))
+            keep = eps <= 0
+            if keep.sum() < 3:
+                continue
+            eps, G, hs = eps[keep], G[keep], hs[keep]
+            e_min, _, interior = analysis.softening_minimum(eps, G)
+            order = np.argsort(-eps)
+            k = np.flatnonzero((eps[order] < 0) & (hs[order] >= 0.5))
+            new = (e_min if interior else math.nan,
+                   float(eps[order][k[0]]) if len(k) else math.nan)
+            old = per_seed.get((c["phi0"], c["seed"]), (math.nan, math.nan))
+            per_seed[(c["phi0"], c["seed"])] = tuple(n if math.isfinite(n) else o
+                                                     for n, o in zip(new, old))
+    out = {}
+    for (phi0, _), values in sorted(per_seed.items()):
+        for column, value in zip(out.setdefault(phi0, ([], [])), values):
+            column.append(value)
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--phi0", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5])
+    p.add_argument("--seeds", type=int, nargs=2, default=[0, 3], metavar=("FIRST", "STOP"))
+    p.add_argument("--eps-c-ext", type=float, default=0.189,
+                   help="the empty network's eps_c,ext (default 0.189, ours at L = 15)")
+    p.add_argument("--eps-max", type=float, default=None,
+                   help="most compressed strain (default eps_j = phi0/0.64 - 1, >= -0.9)")
+    p.add_argument("--n", type=int, default=1000)
+    p.add_argument("--composites", nargs="*", default=[], metavar="DB",
+                   help="composite stores whose transitions are compared to the predictions")
+    args = p.parse_args(argv)
+    print(f"3D rope model, N = {args.n}, slack 1 + {args.eps_c_ext:g} g0/l0 per rope; "
+          f"compression d_eps = -0.01 to {args.eps_max or 'eps_j'}")
+    predicted = {}
+    print("| φ0 | seeds | ⟨g0/ℓ0⟩ | ⟨λ_ij⟩ | ε_c, gap slack (mean ± sd) | per seed | "
+          "ε_c, uniform λ_c = 1.19 | s a sample |")
+    print("|---|---|---|---|---|---|---|---|")
+    for phi0 in args.phi0:
+        found, gaps, lams, t0 = [], [], [], time.perf_counter()
+        eps_max = args.eps_max or max(-0.9, phi0 / 0.64 - 1.0)
+        for seed in range(*args.seeds):
+            atoms, gap, lam = gap_slack_sample(phi0, seed, args.eps_c_ext, args.n)
+            gaps.append(gap.mean())
+            lams.append(lam.mean())
+            comp = UniaxialCompression(atoms, d_eps=-0.01, eps_max=eps_max,
+                                       steps_after_jamming=0, certain=False).run()
+            found.append(math.nan if comp.eps_c is None else comp.eps_c)
+        v = np.asarray(found)
+        ok = v[np.isfinite(v)]
+        each = ", ".join("—" if not math.isfinite(x) else f"{x:+.2f}" for x in v)
+        mean = f"{ok.mean():+.3f} ± {ok.std(ddof=1) if len(ok) > 1 else math.nan:.3f}" \
+            if len(ok) else f"< {eps_max:g}"
+        seconds = (time.perf_counter() - t0) / len(v)
+        print(f"| {phi0:g} | {len(v)} | {np.mean(gaps):.3f} | {np.mean(lams):.4f} | {mean} "
+              f"({len(ok)} reached) | {each} | {UNIFORM_119.get(phi0, math.nan):+.3f} | "
+              f"{seconds:.0f} |", flush=True)
+        if len(ok):
+            predicted[phi0] = ok.mean()
+    if not args.composites:
+        return
+    found = composite_transitions(args.composites)
+    print(f"\ncomposites ({', '.join(args.composites)}), compression: transition strains over "
+          "the predicted eps_c (gap slack; uniform lambda_c = 1.19)")
+    print("| φ0 | min G: ε (curves) | /ε_c gap | /ε_c uniform | H_S/H = ½: ε (curves) | "
+          "/ε_c gap | /ε_c uniform |")
+    print("|---|---|---|---|---|---|---|")
+    for phi0 in args.phi0:
+        if phi0 not in found:
+            continue
+        cells = []
+        for values in found[phi0]:
+            v = np.asarray([x for x in values if math.isfinite(x)])
+            if not len(v):
+                cells += ["— (0)", "—", "—"]
+                continue
+            m = v.mean()
+            cells += [f"{m:+.3f} ± {v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else math.nan:.3f}"
+                      f" ({len(v)})", f"{m / predicted.get(phi0, math.nan):.2f}",
+                      f"{m / UNIFORM_119.get(phi0, math.nan):.2f}"]
+        print(f"| {phi0:g} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
