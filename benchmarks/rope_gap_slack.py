@@ -14,7 +14,7 @@ model (N = 1000, the paper's samples, ``rope_packing``) with these per-rope slac
 to :class:`asestiff.RopeCalculator` as rest lengths λ_ij ℓ0 at λ_c = 1; the energy is then
 the paper's with λ_c → λ_ij), compression at dε = −0.01 to ``--eps-max`` (default ε_j =
 φ0/0.64 − 1, at most −0.9), ε_c not refined. It prints, per φ0, ⟨g0/ℓ0⟩, ⟨λ_ij⟩, ε_c (mean ±
-sd) beside the uniform-slack ε_c(λ_c = 1.19) of asestiff 0.6 (15 seeds); with
+sd) beside the uniform-slack ε_c(λ_c = 1.19 or 1.3) of asestiff 0.6 (15 seeds); with
 ``--composites`` also the composites' transitions under compression (the interior minimum
 of G and the first H_S/H ≥ ½, means over the curves of those stores) over each prediction.
 
@@ -32,8 +32,9 @@ from asestiff import analysis, rope_packing, store
 from asestiff.protocols.compression import UniaxialCompression
 
 #: ε_c(φ0) of the 3D rope model (N = 1000, 15 seeds, asestiff 0.6, uniform slack) at
-#: λ_c = 1.19, interpolated between 1.15 and 1.2 (benchmarks/collapse_z.py's EPS_C).
-UNIFORM_119 = dict(zip((0.1, 0.2, 0.3, 0.4, 0.5), (-0.791, -0.587, -0.404, -0.261, -0.138)))
+#: λ_c = 1.19 (interpolated between 1.15 and 1.2) and 1.3 (benchmarks/collapse_z.py's EPS_C).
+UNIFORM = {1.19: dict(zip((0.1, 0.2, 0.3, 0.4, 0.5), (-0.791, -0.587, -0.404, -0.261, -0.138))),
+           1.3: dict(zip((0.1, 0.2, 0.3, 0.4, 0.5), (-0.818, -0.645, -0.477, -0.319, -0.174)))}
 
 
 def gap_slack_sample(phi0, seed, eps_c_ext, n=1000):
@@ -49,14 +50,14 @@ def gap_slack_sample(phi0, seed, eps_c_ext, n=1000):
     return atoms, gap, lam
 
 
-def composite_transitions(dbs):
+def composite_transitions(dbs, z=4.0):
     """{φ0: (ε of G's interior minimum per seed, first ε with H_S/H ≥ ½ per seed)} of the
-    compression curves in ``dbs`` (3D, z = 4, κ = 1e-4, attached). For a seed in several
+    compression curves in ``dbs`` (3D, ``z``, κ = 1e-4, attached). For a seed in several
     stores each value comes from the last store that resolves it (pass a finer-step store
     after a coarse one: ``fiber3d_L15_first_step.db`` after Fig. 4's)."""
     per_seed = {}
     for db in dbs:
-        rows = store.read_rows(db, model="fiber", dim=3, z=4.0, kappa=1e-4, attached=True)
+        rows = store.read_rows(db, model="fiber", dim=3, z=z, kappa=1e-4, attached=True)
         for c in analysis.rheology_curves(rows):
             eps, G, hs = (np.asarray(c[k], float) for k in ("eps", "G", "stretch_fraction"))
             keep = eps <= 0
@@ -89,12 +90,16 @@ def main(argv=None):
     p.add_argument("--n", type=int, default=1000)
     p.add_argument("--composites", nargs="*", default=[], metavar="DB",
                    help="composite stores whose transitions are compared to the predictions")
+    p.add_argument("--z", type=float, default=4.0,
+                   help="the composites' z (default 4; 3.5 with --eps-c-ext 0.309)")
     args = p.parse_args(argv)
+    lam_u = min(UNIFORM, key=lambda lam: abs(lam - 1.0 - args.eps_c_ext))
+    uniform = UNIFORM[lam_u]
     print(f"3D rope model, N = {args.n}, slack 1 + {args.eps_c_ext:g} g0/l0 per rope; "
           f"compression d_eps = -0.01 to {args.eps_max or 'eps_j'}")
     predicted = {}
     print("| φ0 | seeds | ⟨g0/ℓ0⟩ | ⟨λ_ij⟩ | ε_c, gap slack (mean ± sd) | per seed | "
-          "ε_c, uniform λ_c = 1.19 | s a sample |")
+          f"ε_c, uniform λ_c = {lam_u:g} | s a sample |")
     print("|---|---|---|---|---|---|---|---|")
     for phi0 in args.phi0:
         found, gaps, lams, t0 = [], [], [], time.perf_counter()
@@ -113,15 +118,15 @@ def main(argv=None):
             if len(ok) else f"< {eps_max:g}"
         seconds = (time.perf_counter() - t0) / len(v)
         print(f"| {phi0:g} | {len(v)} | {np.mean(gaps):.3f} | {np.mean(lams):.4f} | {mean} "
-              f"({len(ok)} reached) | {each} | {UNIFORM_119.get(phi0, math.nan):+.3f} | "
+              f"({len(ok)} reached) | {each} | {uniform.get(phi0, math.nan):+.3f} | "
               f"{seconds:.0f} |", flush=True)
         if len(ok):
             predicted[phi0] = ok.mean()
     if not args.composites:
         return
-    found = composite_transitions(args.composites)
-    print(f"\ncomposites ({', '.join(args.composites)}), compression: transition strains over "
-          "the predicted eps_c (gap slack; uniform lambda_c = 1.19)")
+    found = composite_transitions(args.composites, args.z)
+    print(f"\ncomposites (z = {args.z:g}; {', '.join(args.composites)}), compression: transition strains over "
+          f"the predicted eps_c (gap slack; uniform lambda_c = {lam_u:g})")
     print("| φ0 | min G: ε (curves) | /ε_c gap | /ε_c uniform | H_S/H = ½: ε (curves) | "
           "/ε_c gap | /ε_c uniform |")
     print("|---|---|---|---|---|---|---|")
@@ -137,7 +142,7 @@ def main(argv=None):
             m = v.mean()
             cells += [f"{m:+.3f} ± {v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else math.nan:.3f}"
                       f" ({len(v)})", f"{m / predicted.get(phi0, math.nan):.2f}",
-                      f"{m / UNIFORM_119.get(phi0, math.nan):.2f}"]
+                      f"{m / uniform.get(phi0, math.nan):.2f}"]
         print(f"| {phi0:g} | " + " | ".join(cells) + " |")
 
 
