@@ -8,7 +8,7 @@ extended by ε_c,ext: at ℓ − ℓ0 = ε_c,ext g0. The slack of each rope is t
 
     λ_ij = 1 + ε_c,ext (ℓ0 − r_i − r_j) / ℓ0,
 
-below 1 + ε_c,ext, and the most for the closest pairs, which rearrangement stretches first.
+below 1 + ε_c,ext, and the lowest for the closest pairs, which rearrangement stretches first.
 This script measures ε_c (the paper's: the first strain with H/V > 1e-11) of the 3D rope
 model (N = 1000, the paper's samples, ``rope_packing``) with these per-rope slacks (given
 to :class:`asestiff.RopeCalculator` as rest lengths λ_ij ℓ0 at λ_c = 1; the energy is then
@@ -19,16 +19,27 @@ sd) beside the uniform-slack ε_c(λ_c = 1.19 or 1.3) of asestiff 0.6 (15 seeds)
 of G and the first H_S/H ≥ ½, means over the curves of those stores) over each prediction.
 
     python benchmarks/rope_gap_slack.py --seeds 0 5 \
-        --composites data/fig4/fiber3d_L15_fig4.db data/fig4/fiber3d_L15_first_step.db
+        --composites data/fig4/fiber3d_L15_fig4.db data/fig4/fiber3d_L15_first_step.db \
+        --write data/collapse/rope_gap_eps_c.json
+    asestiff plot --db data/fig4/fiber3d_L15_fig4.db --modulus G_hessian \
+        --eps-c data/collapse/rope_gap_eps_c.json --outdir docs/figures/fig4_stats
+    python benchmarks/rope_gap_slack.py --seeds 0 5 --eps-c-ext 0.309 --z 3.5 \
+        --composites data/collapse/collapse_z_L10.db          # z = 3.5 at L = 10
+
+The second line draws Fig. 4c normalised by these ε_c; ``--from FILE --composites ...``
+compares other composite stores with a written prediction without running the rope again. The uniform-slack column is that of
+the λ_c in ``UNIFORM`` nearest 1 + ``--eps-c-ext``.
 """
 
 import argparse
+import json
 import math
+import sys
 import time
 
 import numpy as np
 
-from asestiff import analysis, rope_packing, store
+from asestiff import __version__, analysis, rope_packing, store
 from asestiff.protocols.compression import UniaxialCompression
 
 #: ε_c(φ0) of the 3D rope model (N = 1000, 15 seeds, asestiff 0.6, uniform slack) at
@@ -90,14 +101,35 @@ def main(argv=None):
     p.add_argument("--n", type=int, default=1000)
     p.add_argument("--composites", nargs="*", default=[], metavar="DB",
                    help="composite stores whose transitions are compared to the predictions")
+    p.add_argument("--write", default=None, metavar="FILE",
+                   help="write the gap-slack eps_c per phi0 as JSON, for "
+                        "'asestiff plot --eps-c FILE' (the collapse figure)")
+    p.add_argument("--from", dest="source", default=None, metavar="FILE",
+                   help="read the gap-slack eps_c from a --write file instead of running "
+                        "the rope samples (with --composites)")
     p.add_argument("--z", type=float, default=4.0,
                    help="the composites' z (default 4; 3.5 with --eps-c-ext 0.309)")
     args = p.parse_args(argv)
     lam_u = min(UNIFORM, key=lambda lam: abs(lam - 1.0 - args.eps_c_ext))
     uniform = UNIFORM[lam_u]
+    if args.source:
+        with open(args.source, encoding="utf-8") as f:
+            doc = json.load(f)
+        predicted = {float(k): v["mean"] for k, v in doc["eps_c"].items()}
+        print(f"predicted eps_c from {args.source} ({doc['what']}; {doc['command']}): "
+              + ", ".join(f"{p:g}: {m:+.3f}" for p, m in sorted(predicted.items())))
+    else:
+        predicted = measure(args, lam_u, uniform)
+    if not args.composites:
+        return
+    compare(args, predicted, lam_u, uniform)
+
+
+def measure(args, lam_u, uniform):
+    """Run the gap-slack rope samples; print their table; {φ0: mean ε_c}."""
     print(f"3D rope model, N = {args.n}, slack 1 + {args.eps_c_ext:g} g0/l0 per rope; "
           f"compression d_eps = -0.01 to {args.eps_max or 'eps_j'}")
-    predicted = {}
+    predicted, spreads = {}, {}
     print("| φ0 | seeds | ⟨g0/ℓ0⟩ | ⟨λ_ij⟩ | ε_c, gap slack (mean ± sd) | per seed | "
           f"ε_c, uniform λ_c = {lam_u:g} | s a sample |")
     print("|---|---|---|---|---|---|---|---|")
@@ -122,8 +154,24 @@ def main(argv=None):
               f"{seconds:.0f} |", flush=True)
         if len(ok):
             predicted[phi0] = ok.mean()
-    if not args.composites:
-        return
+            spreads[phi0] = (float(ok.std(ddof=1)) if len(ok) > 1 else math.nan, len(ok))
+    if args.write:
+        doc = dict(what=f"3D rope model, slack 1 + {args.eps_c_ext:g} g0/l0 per rope, "
+                        f"N = {args.n}, {len(range(*args.seeds))} seeds",
+                   eps_c_ext=args.eps_c_ext, version=__version__,
+                   command=" ".join(["python", "benchmarks/rope_gap_slack.py"] + sys.argv[1:]),
+                   eps_c={f"{phi0:g}": dict(mean=float(m), sd=spreads[phi0][0],
+                                            samples=spreads[phi0][1])
+                          for phi0, m in predicted.items()})
+        with open(args.write, "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=1, allow_nan=True)
+            f.write("\n")
+        print(f"wrote {args.write}")
+    return predicted
+
+
+def compare(args, predicted, lam_u, uniform):
+    """Print the composites' transitions over both predictions."""
     found = composite_transitions(args.composites, args.z)
     print(f"\ncomposites (z = {args.z:g}; {', '.join(args.composites)}), compression: transition strains over "
           f"the predicted eps_c (gap slack; uniform lambda_c = {lam_u:g})")

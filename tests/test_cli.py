@@ -710,8 +710,9 @@ def fake_figures(monkeypatch):
     calls = []
 
     def figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix="", source=None,
-                keep=None, modulus="G"):
-        calls.append(dict(rows=list(rows), eps_c=eps_c, eps_c_ext=eps_c_ext, modulus=modulus))
+                keep=None, modulus="G", eps_c_note=None):
+        calls.append(dict(rows=list(rows), eps_c=eps_c, eps_c_ext=eps_c_ext, modulus=modulus,
+                          eps_c_note=eps_c_note))
         path = os.path.join(outdir, f"{prefix}fig4a_G.png")
         open(path, "wb").close()
         return [path]
@@ -768,6 +769,56 @@ def test_plot_without_a_rope_prediction_says_why(tmp_path, capsys, fake_rheo, fa
                  "--rope-db", str(tmp_path / "none.db")]) == 2
     err = capsys.readouterr().err
     assert "argument --rope-db" in err and "Traceback" not in err
+
+
+def test_plot_takes_a_prediction_file_instead_of_a_rope_database(tmp_path, capsys, fake_rheo,
+                                                                  fake_figures):
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db]) == 0
+    pred = tmp_path / "eps_c.json"
+    pred.write_text(json.dumps(dict(what="gap-slack rope model", eps_c={
+        "0.3": dict(mean=-0.22, sd=0.007), "0.5": dict(mean=-0.04)})))
+    capsys.readouterr()
+    assert main(["plot", "--db", db, "--outdir", str(tmp_path / "f"), "--eps-c", str(pred)]) == 0
+    call = fake_figures[-1]
+    assert call["eps_c"] == {0.3: dict(mean=-0.22, sd=0.007),
+                             0.5: dict(mean=-0.04, sd=pytest.approx(float("nan"), nan_ok=True))}
+    assert call["eps_c_note"] == "gap-slack rope model"
+    assert "predicted eps_c (gap-slack rope model): 0.3: -0.2200, 0.5: -0.0400" in (
+        capsys.readouterr().out)
+    # the rope database's prediction names no source: the paper's reading
+    fake_figures.clear()
+    assert main(["plot", "--db", db, "--outdir", str(tmp_path / "f")]) == 0
+    assert fake_figures[-1]["eps_c_note"] is None
+
+
+@pytest.mark.parametrize("content, why", [
+    ("{", "not JSON"),
+    (json.dumps(dict(eps_c={"0.3": -0.2})), '"what"'),
+    (json.dumps(dict(what="x", eps_c={})), '"eps_c"'),
+    (json.dumps(dict(what="x", eps_c={"0.3": dict(mean=0.2)})), "eps_c < 0"),
+    (json.dumps(dict(what="x", eps_c={"a": dict(mean=-0.2)})), "entry 'a'"),
+    (json.dumps(dict(what="x", eps_c={"0.3": dict(sd=0.1)})), "entry '0.3'"),
+])
+def test_plot_rejects_a_bad_prediction_file_naming_the_flag(tmp_path, capsys, content, why):
+    pred = tmp_path / "eps_c.json"
+    pred.write_text(content)
+    db = tmp_path / "x.db"
+    store.write_result(str(db), sweep_tasks.rope_result(3, 20, 0.3, 1.0, 0),
+                       dict(dim=3, n=20, phi0=0.3, lambda_c=1.0, seed=0))
+    assert main(["plot", "--db", str(db), "--outdir", str(tmp_path / "f"),
+                 "--eps-c", str(pred)]) == 2
+    err = capsys.readouterr().err
+    assert "argument --eps-c" in err and why in err and "Traceback" not in err
+
+
+def test_plot_refuses_two_predictions(tmp_path, capsys):
+    rope = _rope_db(tmp_path / "rope.db")
+    pred = tmp_path / "eps_c.json"
+    pred.write_text(json.dumps(dict(what="x", eps_c={"0.3": -0.2})))
+    assert main(["plot", "--db", rope, "--outdir", str(tmp_path / "f"), "--rope-db", rope,
+                 "--eps-c", str(pred)]) == 2
+    assert "not allowed with --rope-db" in capsys.readouterr().err
 
 
 def test_plot_a_mixed_database_draws_both_models(tmp_path, capsys, fake_rheo, fake_figures):

@@ -3,6 +3,7 @@ the per-step nonaffinity (benchmarks/gamma_increment.py), and the pairing of com
 transitions across stores."""
 
 import importlib.util
+import json
 import math
 from pathlib import Path
 
@@ -99,3 +100,15 @@ def test_composite_transitions_take_each_value_from_the_last_store_that_resolves
     assert halves[0] == -0.075
     (mins, _), = gap.composite_transitions(["fine", "coarse"]).values()
     assert -0.05 < mins[0] < -0.01 and not math.isnan(mins[0])
+
+
+def test_gap_slack_prediction_file_round_trip(gap, tmp_path, capsys):
+    out = tmp_path / "eps_c.json"
+    gap.main(["--phi0", "0.45", "--seeds", "0", "1", "--n", "64", "--write", str(out)])
+    doc = json.loads(out.read_text())
+    assert doc["eps_c_ext"] == 0.189 and "slack 1 + 0.189 g0/l0" in doc["what"]
+    (entry,) = doc["eps_c"].values()
+    assert list(doc["eps_c"]) == ["0.45"] and entry["samples"] == 1 and entry["mean"] < 0
+    capsys.readouterr()
+    gap.main(["--from", str(out)])
+    assert f"0.45: {entry['mean']:+.3f}" in capsys.readouterr().out

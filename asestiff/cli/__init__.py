@@ -242,6 +242,10 @@ def build_parser():
     pl.add_argument("--rope-db", default=None, metavar="FILE",
                     help="a rope-model database: the composite's predicted eps_c(phi0, "
                          "lambda_c = 1 + eps_c,ext) for the collapse figure (default: none)")
+    pl.add_argument("--eps-c", default=None, metavar="FILE",
+                    help="a JSON file of predicted eps_c per phi0 for the collapse figure, "
+                         "instead of --rope-db (e.g. benchmarks/rope_gap_slack.py --write: "
+                         "{\"what\": ..., \"eps_c\": {\"0.4\": {\"mean\": ..., \"sd\": ...}}})")
     pl.add_argument("--eps-c-ext", type=_positive, default=None, metavar="X",
                     help="critical extensional strain of the empty network, > 0 (default: "
                          "measured from the phi0 = 0 extension curves; the paper's is 0.3)")

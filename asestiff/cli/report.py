@@ -1,6 +1,7 @@
 """Reading a results database: the ``plot`` and ``summary`` subcommands, and the row
 filters and tables that the sweep commands print with."""
 
+import json
 import math
 import os
 
@@ -124,12 +125,48 @@ def _predicted_eps_c(curves, rope_db, eps_c_ext):
     return eps_c
 
 
+def _load_eps_c(path):
+    """``({phi0: {'mean', 'sd'}}, what)`` from a JSON file of predicted eps_c
+    (``{"what": str, "eps_c": {"0.4": {"mean": -0.09, "sd": 0.004}, ...}}``; ``sd``
+    optional); a clear ``--eps-c`` error otherwise."""
+    def bad(why):
+        return _UsageError(f"argument --eps-c: {path!r}: {why}")
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except OSError as exc:
+        raise bad(f"cannot be read ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise bad(f"not JSON ({exc})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("eps_c"), dict) or not doc["eps_c"]:
+        raise bad('needs an object with a non-empty "eps_c" mapping of phi0 to '
+                  '{"mean": eps_c < 0, "sd": ...}')
+    what = doc.get("what")
+    if not isinstance(what, str) or not what.strip():
+        raise bad('needs "what": a line saying where the predictions come from')
+    eps_c = {}
+    for key, value in doc["eps_c"].items():
+        try:
+            phi0 = float(key)
+            entry = value if isinstance(value, dict) else {"mean": value}
+            mean = float(entry["mean"])
+            sd = float(entry.get("sd", float("nan")))
+        except (TypeError, ValueError, KeyError):
+            raise bad(f'entry {key!r}: {value!r} is not phi0 -> {{"mean": float, "sd": float}}') \
+                from None
+        if not 0 < phi0 < 1 or not (math.isfinite(mean) and mean < 0):
+            raise bad(f"entry {key!r}: needs 0 < phi0 < 1 and a finite eps_c < 0, got {mean!r}")
+        eps_c[phi0] = dict(mean=mean, sd=sd)
+    return eps_c, what.strip()
+
+
 def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=None, keep=None,
-                       modulus="G"):
+                       modulus="G", eps_c=None):
     """The composite's figures (``plot.rheology_figures``) of fiber rows; list of paths.
 
     ``eps_c_ext``: a given eps_c,ext (float) instead of the one measured from the
-    phi0 = 0 extension curves.
+    phi0 = 0 extension curves. ``eps_c``: ``(prediction, what)`` of
+    :func:`_load_eps_c`, instead of the rope model's from ``rope_db``.
     """
     from .. import plot  # matplotlib: loaded when a figure is drawn
 
@@ -143,9 +180,15 @@ def _composite_figures(rows, outdir, *, rope_db=None, eps_c_ext=None, source=Non
     else:
         print(f"eps_c,ext = {eps_c_ext:g} (given)")
         eps_c_ext = dict(inflection=eps_c_ext, half_stretch=float("nan"), used="inflection")
-    eps_c = None if rope_db is None else _predicted_eps_c(curves, rope_db, eps_c_ext)
+    note = None
+    if eps_c is not None:
+        eps_c, note = eps_c
+        print(f"predicted eps_c ({note}): "
+              + ", ".join(f"{p:g}: {e['mean']:.4f}" for p, e in sorted(eps_c.items())))
+    elif rope_db is not None:
+        eps_c = _predicted_eps_c(curves, rope_db, eps_c_ext)
     paths = figures(rows, outdir, eps_c=eps_c, eps_c_ext=eps_c_ext, source=source, keep=keep,
-                    modulus=modulus)
+                    modulus=modulus, eps_c_note=note)
     for path in paths:
         print(f"wrote {path}")
     return paths
@@ -164,7 +207,7 @@ def _rope_figures(rows, outdir, *, source=None, keep=None):
 
 
 def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=None,
-             keep=None, phi0=None, modulus="G"):
+             keep=None, phi0=None, modulus="G", eps_c=None):
     """The figures of a results database: rope-model and composite rows, each by its own
     functions. Returns ``(paths, composite rows found)``.
 
@@ -189,7 +232,7 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
     paths = _rope_figures(ropes, outdir, source=source, keep=keep) if rope else []
     if composite:
         paths += _composite_figures(fibers, outdir, rope_db=rope_db, eps_c_ext=eps_c_ext,
-                                    source=source, keep=keep, modulus=modulus)
+                                    source=source, keep=keep, modulus=modulus, eps_c=eps_c)
     return paths, bool(fibers)
 
 
@@ -201,11 +244,17 @@ def _plot(args):
         _check_db(db, write=False)
     if args.rope_db is not None:
         _check_db(args.rope_db, write=False, flag="--rope-db")
+    eps_c = None
+    if args.eps_c is not None:
+        if args.rope_db is not None:
+            raise _UsageError("argument --eps-c: not allowed with --rope-db (two predictions "
+                              "of eps_c; give one)")
+        eps_c = _load_eps_c(args.eps_c)
     _check_outdir(args.outdir)
     keep = None if args.overwrite else []
     paths, composite = _figures(dbs, args.outdir, rope_db=args.rope_db,
                                 eps_c_ext=args.eps_c_ext, keep=keep, phi0=args.phi0,
-                                modulus=args.modulus)
+                                modulus=args.modulus, eps_c=eps_c)
     names = " + ".join(os.path.basename(os.fspath(db)) for db in dbs)
     for path, source in keep or ():
         print(f"kept {path}: drawn from {source}, not {names} "

@@ -302,7 +302,7 @@ def _with_modulus(curve, modulus):
 
 
 def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefix="",
-                     modulus="G", merge=None, source=None, keep=None):
+                     modulus="G", merge=None, source=None, keep=None, eps_c_note=None):
     r"""Write the composite's rheology figures (Fig. 4; Figs. S6-S8, S12) as PNG files.
 
     The rows are joined into curves by :func:`asestiff.analysis.rheology_curves`
@@ -352,6 +352,9 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
         ``{'inflection': float, 'half_stretch': float}`` (NaN allowed), ε_c,ext of
         the φ0 = 0 curves (:func:`asestiff.analysis.critical_extension_strain`);
         an optional ``'used'`` names the definition behind ``eps_c``.
+    eps_c_note : str, optional
+        Where ``eps_c`` comes from, said in the collapse figure's title (default: the
+        paper's reading, the rope model at λ_c = 1 + ε_c,ext).
     dpi : int
         Resolution of the PNG files.
     prefix : str
@@ -480,8 +483,9 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
             used = [(p, m) for p, (m, _) in sorted(table.items())
                     if any(_key(c["phi0"]) == p for c in main)]
             listed = ", ".join(f"{p:g}: {m:.3g}" for p, m in used)
+            source_text = "" if eps_c_note is None else f" ({eps_c_note})"
             ax.set_title(_rheology_title(main, _eps_c_ext_text(eps_c_ext)
-                                         + rf"; $\varepsilon_c(\phi_0)$ = {listed}"),
+                                         + rf"; $\varepsilon_c(\phi_0)${source_text} = {listed}"),
                          fontsize="medium")
             write(fig, "fig4c_collapse.png")
 
