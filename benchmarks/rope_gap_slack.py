@@ -13,7 +13,7 @@ This script measures ε_c (the paper's: the first strain with H/V > 1e-11) of th
 model (N = 1000, the paper's samples, ``rope_packing``) with these per-rope slacks (given
 to :class:`asestiff.RopeCalculator` as rest lengths λ_ij ℓ0 at λ_c = 1; the energy is then
 the paper's with λ_c → λ_ij), compression at dε = −0.01 to ``--eps-max`` (default ε_j =
-φ0/0.64 − 1, at most −0.9), ε_c not refined. It prints, per φ0, ⟨g0/ℓ0⟩, ⟨λ_ij⟩, ε_c (mean ±
+φ0/0.64 − 1, at most −0.9), ε_c refined to 0.002 (``--refine``). It prints, per φ0, ⟨g0/ℓ0⟩, ⟨λ_ij⟩, ε_c (mean ±
 sd) beside the uniform-slack ε_c(λ_c = 1.19 or 1.3) of asestiff 0.6 (15 seeds); with
 ``--composites`` also the composites' transitions under compression (the interior minimum
 of G and the first H_S/H ≥ ½, means over the curves of those stores) over each prediction.
@@ -99,6 +99,8 @@ def main(argv=None):
     p.add_argument("--eps-max", type=float, default=None,
                    help="most compressed strain (default eps_j = phi0/0.64 - 1, >= -0.9)")
     p.add_argument("--n", type=int, default=1000)
+    p.add_argument("--refine", type=int, default=5,
+                   help="sub-steps of the refinement of eps_c (default 5: to 0.002; 0: off)")
     p.add_argument("--composites", nargs="*", default=[], metavar="DB",
                    help="composite stores whose transitions are compared to the predictions")
     p.add_argument("--write", default=None, metavar="FILE",
@@ -128,7 +130,8 @@ def main(argv=None):
 def measure(args, lam_u, uniform):
     """Run the gap-slack rope samples; print their table; {φ0: mean ε_c}."""
     print(f"3D rope model, N = {args.n}, slack 1 + {args.eps_c_ext:g} g0/l0 per rope; "
-          f"compression d_eps = -0.01 to {args.eps_max or 'eps_j'}")
+          f"compression d_eps = -0.01 to {args.eps_max or 'eps_j'}, eps_c refined "
+          f"{args.refine}x")
     predicted, spreads = {}, {}
     print("| φ0 | seeds | ⟨g0/ℓ0⟩ | ⟨λ_ij⟩ | ε_c, gap slack (mean ± sd) | per seed | "
           f"ε_c, uniform λ_c = {lam_u:g} | s a sample |")
@@ -140,12 +143,12 @@ def measure(args, lam_u, uniform):
             atoms, gap, lam = gap_slack_sample(phi0, seed, args.eps_c_ext, args.n)
             gaps.append(gap.mean())
             lams.append(lam.mean())
-            comp = UniaxialCompression(atoms, d_eps=-0.01, eps_max=eps_max,
+            comp = UniaxialCompression(atoms, d_eps=-0.01, eps_max=eps_max, refine=args.refine,
                                        steps_after_jamming=0, certain=False).run()
             found.append(math.nan if comp.eps_c is None else comp.eps_c)
         v = np.asarray(found)
         ok = v[np.isfinite(v)]
-        each = ", ".join("—" if not math.isfinite(x) else f"{x:+.2f}" for x in v)
+        each = ", ".join("—" if not math.isfinite(x) else f"{x:+.3f}" for x in v)
         mean = f"{ok.mean():+.3f} ± {ok.std(ddof=1) if len(ok) > 1 else math.nan:.3f}" \
             if len(ok) else f"< {eps_max:g}"
         seconds = (time.perf_counter() - t0) / len(v)
@@ -158,6 +161,7 @@ def measure(args, lam_u, uniform):
     if args.write:
         doc = dict(what=f"3D rope model, slack 1 + {args.eps_c_ext:g} g0/l0 per rope, "
                         f"N = {args.n}, {len(range(*args.seeds))} seeds",
+                   d_eps=-0.01, refine=args.refine,
                    eps_c_ext=args.eps_c_ext, version=__version__,
                    command=" ".join(["python", "benchmarks/rope_gap_slack.py"] + sys.argv[1:]),
                    eps_c={f"{phi0:g}": dict(mean=float(m), sd=spreads[phi0][0],
