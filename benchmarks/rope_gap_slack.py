@@ -112,11 +112,14 @@ def main(argv=None):
     p.add_argument("--z", type=float, default=4.0,
                    help="the composites' z (default 4; 3.5 with --eps-c-ext 0.309)")
     args = p.parse_args(argv)
-    lam_u = min(UNIFORM, key=lambda lam: abs(lam - 1.0 - args.eps_c_ext))
-    uniform = UNIFORM[lam_u]
+    doc = None
     if args.source:
         with open(args.source, encoding="utf-8") as f:
             doc = json.load(f)
+        args.eps_c_ext = float(doc["eps_c_ext"])      # the file's, for the uniform column
+    lam_u = min(UNIFORM, key=lambda lam: abs(lam - 1.0 - args.eps_c_ext))
+    uniform = UNIFORM[lam_u]
+    if doc is not None:
         predicted = {float(k): v["mean"] for k, v in doc["eps_c"].items()}
         print(f"predicted eps_c from {args.source} ({doc['what']}; {doc['command']}): "
               + ", ".join(f"{p:g}: {m:+.3f}" for p, m in sorted(predicted.items())))
