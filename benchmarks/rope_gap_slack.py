@@ -61,6 +61,17 @@ def gap_slack_sample(phi0, seed, eps_c_ext, n=1000):
     return atoms, gap, lam
 
 
+def _transitions():
+    """collapse_min_segment.transitions: (ε of G's interior minimum, first ε with H_S/H ≥ ½)."""
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "collapse_min_segment", Path(__file__).with_name("collapse_min_segment.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.transitions
+
+
 def composite_transitions(dbs, z=4.0):
     """{φ0: (ε of G's interior minimum per seed, first ε with H_S/H ≥ ½ per seed)} of the
     compression curves in ``dbs`` (3D, ``z``, κ = 1e-4, attached). For a seed in several
@@ -74,12 +85,7 @@ def composite_transitions(dbs, z=4.0):
             keep = eps <= 0
             if keep.sum() < 3:
                 continue
-            eps, G, hs = eps[keep], G[keep], hs[keep]
-            e_min, _, interior = analysis.softening_minimum(eps, G)
-            order = np.argsort(-eps)
-            k = np.flatnonzero((eps[order] < 0) & (hs[order] >= 0.5))
-            new = (e_min if interior else math.nan,
-                   float(eps[order][k[0]]) if len(k) else math.nan)
+            new = _transitions()(eps[keep], G[keep], hs[keep])
             old = per_seed.get((c["phi0"], c["seed"]), (math.nan, math.nan))
             per_seed[(c["phi0"], c["seed"])] = tuple(n if math.isfinite(n) else o
                                                      for n, o in zip(new, old))
