@@ -1128,5 +1128,13 @@ def test_rheology_flags_resume_the_fig4_tasks():
     assert keys["compression"] + keys["extension"] == [FIBER_RHEOLOGY.key(t) for t in wanted]
     args = cli.build_parser().parse_args(common[:-4] + ["--db", "unused.db"])
     assert "placement" not in cli._rheology_protocol(args)  # 'auto' is not named
+    # The finite-size study's commands (docs/figures/README.md, "(5)") at L = 20 are the
+    # tutorial's --L 20 tasks, φ0 = 0 and 0.3 (default placement) and 0.4, seed-major.
+    args = cli.build_parser().parse_args(common[:2] + ["0", "0.3"] + common[3:4] + ["20"]
+                                         + common[5:-4] + ["--seed0", "2", "--db", "u.db"])
+    small = _keys(cli._rheology_sweep(args))
+    wanted = fig4.tasks([0.0, 0.3], range(2, 3), 0, 20)
+    assert sorted(small) == sorted(FIBER_RHEOLOGY.key(t) for t in wanted)
+    assert all(t["L"] == 20 and t["seed"] == 2 for t in wanted)
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(common[:-3] + ["nowhere", "--db", "x.db"])

@@ -134,3 +134,21 @@ def test_si_statistics_tasks_and_a_quick_run(tmp_path, capsys):
     assert "6 computed, 0 resumed, 0 failed" in capsys.readouterr().out
     assert tutorial.main(args) == 0
     assert "0 computed, 6 resumed, 0 failed" in capsys.readouterr().out
+
+
+def test_fig4_statistics_other_sizes_and_phi0(tmp_path, capsys):
+    """Tutorial 4's --L and --phi0 (the finite-size study, issue 26 item 5): Fig. 4's
+    tasks at another size, seed-major; an unknown φ0 or a size other than 15 written into
+    Fig. 4's own store is refused, naming the argument."""
+    tutorial = _load("04_fig4_statistics")
+    todo = tutorial.tasks((0.0, 0.3, 0.4), range(2), 0, 20)
+    assert len(todo) == 2 * 3 * 2 and {t["L"] for t in todo} == {20}
+    assert [t["seed"] for t in todo] == [0] * 6 + [1] * 6
+    eq = [t for t in todo if t["phi0"] == 0.4]
+    assert {t["protocol"]["placement"] for t in eq} == {"equilibrated"}
+    assert all("placement" not in t["protocol"] for t in todo if t["phi0"] != 0.4)
+    with pytest.raises(SystemExit, match="--phi0"):
+        tutorial.main(["--phi0", "0.35", "--quick", "--db", str(tmp_path / "x.db")])
+    with pytest.raises(SystemExit, match="--db"):
+        tutorial.main(["--L", "20"])
+    assert not (tmp_path / "x.db").exists()

@@ -19,6 +19,9 @@ for 0.4 and 0.5, compression stopped at H_R/H > 0.95 there.
     python tutorials/04_fig4_statistics.py --workers 2            # all 15 seeds (CPU-days)
     python tutorials/04_fig4_statistics.py --seeds 0 3 --workers 2  # seeds 0, 1, 2
     python tutorials/04_fig4_statistics.py --quick                # seconds (tests)
+    # the finite-size study (issue 26, item 5): Fig. 4's samples at another size
+    python tutorials/04_fig4_statistics.py --L 20 --phi0 0 0.3 0.4 --seeds 0 5 \
+        --fd-seeds 0 --db data/finite_size/fiber3d_L20.db --workers 2
     asestiff plot --db data/fig4/fiber3d_L15_fig4.db --modulus G_hessian --outdir docs/figures/fig4_stats
 
 Each task's key holds its whole protocol, so the ``asestiff rheology`` command
@@ -79,6 +82,12 @@ def parse(argv=None):
                    help="seeds 0 .. K-1 get the +-dgamma G as well as the linear G")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     p.add_argument("--db", default=DB, help="results store")
+    p.add_argument("--L", type=int, default=15,
+                   help="box side (Fig. 4: 15; other sizes for the finite-size study, with "
+                        "their own --db)")
+    p.add_argument("--phi0", type=float, nargs="+", default=list(PHI0), metavar="X",
+                   help="inclusion volume fractions, each one of Fig. 4's "
+                        f"{sorted(PHI0)} (their placement and stop rules are Fig. 4's)")
     p.add_argument("--quick", action="store_true",
                    help="L = 6, two phi0, coarse strains, into results/quick_fig4.db")
     return p.parse_args(argv)
@@ -86,7 +95,13 @@ def parse(argv=None):
 
 def main(argv=None):
     args = parse(argv)
-    L, phi0s, base = 15, PHI0, PROTOCOL
+    bad = [x for x in args.phi0 if x not in PHI0]
+    if bad:
+        raise SystemExit(f"--phi0: {bad} not among Fig. 4's {sorted(PHI0)}")
+    if args.L != 15 and args.db == DB:
+        raise SystemExit(f"--db: give a store of its own for --L {args.L} (the default is "
+                         f"Fig. 4's L = 15 store)")
+    L, phi0s, base = args.L, tuple(args.phi0), PROTOCOL
     if args.quick:
         L, phi0s = 6, (0.0, 0.3)
         base = dict(d_eps=0.1, eps_min=-0.2, eps_max=0.2, method=["hessian"])
