@@ -112,3 +112,19 @@ def test_gap_slack_prediction_file_round_trip(gap, tmp_path, capsys):
     capsys.readouterr()
     gap.main(["--from", str(out)])
     assert f"0.45: {entry['mean']:+.3f}" in capsys.readouterr().out
+
+
+def test_energy_fractions_in_compression_order_and_network_fraction():
+    """benchmarks/energy_fractions.py: the fractions come in the order the sample was
+    compressed (ε = −dε first, ε ≥ 0 left out), and H_S/(H_S + H_B) is the network's own
+    stretching fraction, 1 when bending is gone whatever the repulsion's share."""
+    module = _script("energy_fractions")
+    curve = {"eps": np.array([-0.2, -0.1, 0.0, 0.1]),
+             "stretch_fraction": np.array([0.5, 0.8, np.nan, 0.3]),
+             "bend_fraction": np.array([0.0, 0.1, np.nan, 0.7]),
+             "repulsion_fraction": np.array([0.5, 0.1, np.nan, 0.0])}
+    eps, s, b, r, network = module.fractions(curve)
+    assert eps.tolist() == [-0.1, -0.2]
+    assert s.tolist() == [0.8, 0.5] and r.tolist() == [0.1, 0.5]
+    assert network == pytest.approx([0.8 / 0.9, 1.0])
+    np.testing.assert_allclose(s + b + r, 1.0)
