@@ -15,13 +15,45 @@ and how max ℓ/ℓ0 over anchored bonds splits by ℓ0 (shorter than a quarter 
 bond or not): short rest lengths turn a small absolute stretch into a large ratio.
 
     python benchmarks/s11_stretch.py --L 10 --phi0 0.4 --eps -0.25
+
+With ``--store DB`` it runs nothing and prints Fig. S11's numbers from a committed store
+instead (default strains: those of ``docs/figures/README.md``): per (φ0, ε) max ℓ/ℓ0 over
+all bonds and over the fibres alone (bridging segments left out), mean and range over
+the samples that reached ε.
+
+    python benchmarks/s11_stretch.py --store data/fig4/fiber3d_L15_fig4.db
 """
 
 import argparse
 
 import numpy as np
 
-from asestiff import QuasistaticPath, fiber_network
+from asestiff import QuasistaticPath, analysis, fiber_network, store
+
+#: (φ0, ε) of the S11 table in docs/figures/README.md.
+STORE_POINTS = ((0.3, -0.35), (0.4, -0.25), (0.4, -0.35), (0.5, -0.2), (0.5, -0.25),
+                (0.0, 0.5), (0.4, 0.5))
+
+
+def store_table(db, points=STORE_POINTS):
+    """Print max ℓ/ℓ0 (all bonds; fibres only) per (φ0, ε) from the curves of ``db``."""
+    curves = {}
+    for c in analysis.rheology_curves(store.read_rows(db, model="fiber")):
+        curves.setdefault(c["phi0"], {}).setdefault(c["seed"], c)
+    print("| φ0 | ε | samples | all bonds: mean (range) | fibres only: mean (range) |")
+    print("|---|---|---|---|---|")
+    for phi0, e in points:
+        cells, n = [], 0
+        for name in ("max_stretch", "max_stretch_fibers"):
+            vals = []
+            for c in curves.get(phi0, {}).values():
+                k = np.flatnonzero(np.abs(np.asarray(c["eps"], float) - e) < 1e-6)
+                if len(k) and np.isfinite(c[name][k[0]]):
+                    vals.append(float(c[name][k[0]]))
+            n = max(n, len(vals))
+            cells.append(f"{np.mean(vals):.2f} ({min(vals):.2f}–{max(vals):.2f})"
+                         if vals else "—")
+        print(f"| {phi0:g} | {e:+g} | {n} | {cells[0]} | {cells[1]} |")
 
 
 def classes(atoms):
@@ -66,7 +98,11 @@ def main(argv=None):
                    default=[None, 0.3],
                    help="constructions: None = the builder's default (0.1 × mean bond)")
     p.add_argument("--placement", default="equilibrated")
+    p.add_argument("--store", default=None,
+                   help="print the S11 table from this store instead of running")
     args = p.parse_args(argv)
+    if args.store:
+        return store_table(args.store)
     for min_segment in args.min_segment:
         extra = {} if min_segment is None else dict(min_segment=min_segment)
         atoms = fiber_network(z=4.0, phi0=args.phi0, L=args.L, dim=3, seed=args.seed,
