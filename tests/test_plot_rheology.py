@@ -146,10 +146,16 @@ def test_series_figure(rows, captured, tmp_path):
     assert names[-1] == "series_kappa.png"
     assert not any(n.startswith("series_z") or n.startswith("series_attached") for n in names)
     panels = [ax for ax in captured["series_kappa.png"].axes if ax.get_visible()]
-    assert len(panels) == 2
+    assert len(panels) == 4                     # per φ0: G, and H_S/H below it
     for ax in panels:
         labels = [line.get_label() for line in _lines(ax)]
         assert len(labels) == 2 and any("10^{-3}" in t for t in labels)
+    g_panels, hs_panels = panels[:2], panels[2:]
+    assert all(ax.get_yscale() == "log" for ax in g_panels)
+    for ax in hs_panels:                        # the curves' own stretch fractions
+        assert ax.get_yscale() == "linear" and ax.get_ylim()[1] <= 1.05
+        ys = np.concatenate([np.asarray(line.get_ydata(), float) for line in _lines(ax)])
+        assert np.nanmax(ys) <= 1.0 and np.nanmin(ys) >= 0.0
     # Fig. 4a: the κ = 1e-4 group, two samples per φ0
     ax = captured["fig4a_G.png"].axes[0]
     assert "2 samples per" in ax.get_title()

@@ -336,7 +336,8 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
       (Fig. S11).
     - ``{prefix}series_{name}.png`` for each name of z, kappa, attached that takes
       several values among curves otherwise equal (Figs. S6, S7, S12): G
-      against ε coloured by it, one panel per set of fixed parameters.
+      against ε coloured by it, with H_S/H below it, one column per set of fixed
+      parameters.
 
     Parameters
     ----------
@@ -591,18 +592,29 @@ def rheology_figures(rows, outdir, *, eps_c=None, eps_c_ext=None, dpi=200, prefi
             n = len(sets)
             ncols = min(n, 3)
             nrows = -(-n // ncols)
-            fig, axes = plt.subplots(nrows, ncols, figsize=(5.6 * ncols, 4.4 * nrows),
-                                     squeeze=False)
+            # each set is a column pair of rows: G above, H_S/H below it (the paper's
+            # S6 and S7 show both: the crossover is read from H_S/H)
+            fig, axes = plt.subplots(2 * nrows, ncols, figsize=(5.6 * ncols, 7.6 * nrows),
+                                     squeeze=False, sharex="col")
             figs.append(fig)
-            for ax, (fixed, members) in zip(axes.flat, sets.items()):
-                _curve_plot(members, ax, "G", label=name)
-                ax.set_title(", ".join(_param_text(k, v) for k, v in fixed), fontsize="medium")
-            for ax in list(axes.flat)[n:]:
-                ax.set_visible(False)
+            for i, (fixed, members) in enumerate(sets.items()):
+                top = axes[2 * (i // ncols), i % ncols]
+                bottom = axes[2 * (i // ncols) + 1, i % ncols]
+                _curve_plot(members, top, "G", label=name)
+                top.set_title(", ".join(_param_text(k, v) for k, v in fixed),
+                              fontsize="medium")
+                top.set_xlabel("")
+                _curve_plot(members, bottom, "stretch_fraction", log=False, label=name,
+                            legend=False)
+                bottom.set_ylim(-0.03, 1.03)
+            for i in range(n, nrows * ncols):
+                for row in (0, 1):
+                    axes[2 * (i // ncols) + row, i % ncols].set_visible(False)
             symbol = ("attached or detached inclusions" if name == "attached"
                       else f"${_SYMBOLS[name]}$")
             first = next(iter(sets.values()))
-            fig.suptitle(f"$G(\\varepsilon)$ against {symbol}; {_method_text(first)}")
+            fig.suptitle(f"$G(\\varepsilon)$ and $\\mathcal{{H}}_S/\\mathcal{{H}}$ against "
+                         f"{symbol}; {_method_text(first)}")
             fig.tight_layout()
             write(fig, f"series_{name}.png")
     finally:
