@@ -80,7 +80,7 @@ def main(argv=None):
         falls = sum(f[1][-1] < f[1][i] - 0.05 for f, i in zip(cs, peak))
         rises = sum(f[4][-1] >= f[4][i] - 0.01 for f, i in zip(cs, peak))
         print(f"peak of H_S/H: {_mean_se(at_peak[1])} at ε = {_mean_se(at_peak[0])}; "
-              f"there H_R/H = {_mean_se(at_peak[3])}, H_S/(H_S+H_B) = {_mean_se(at_peak[4])}")
+              f"there H_B/H = {_mean_se(at_peak[2])}, H_R/H = {_mean_se(at_peak[3])}, H_S/(H_S+H_B) = {_mean_se(at_peak[4])}")
         print(f"last strain ε = {_mean_se(last[0])}: H_S/H = {_mean_se(last[1])}, "
               f"H_R/H = {_mean_se(last[3])}, H_S/(H_S+H_B) = {_mean_se(last[4])}")
         print(f"H_S/H falls by > 0.05 after its peak in {falls} of {len(cs)} samples; "
