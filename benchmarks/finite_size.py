@@ -11,7 +11,7 @@ relaxation setting, ``--setting``, default the 0.9 default's).
 
     python benchmarks/finite_size.py
     python benchmarks/finite_size.py --db data/basin/basin_L10.db data/basin/basin_L15.db \\
-        data/finite_size/L20.db --setting any
+        data/finite_size/fiber3d_L20.db --setting any
 
 ``--setting any`` takes every curve (one per seed: the first setting in sorted order where
 a seed has several). An L = 20 store made by ``asestiff rheology ... --L 20`` (see
