@@ -1138,3 +1138,29 @@ def test_rheology_flags_resume_the_fig4_tasks():
     assert all(t["L"] == 20 and t["seed"] == 2 for t in wanted)
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(common[:-3] + ["nowhere", "--db", "x.db"])
+
+
+def test_plot_where_draws_one_part_of_a_store(tmp_path, capsys, fake_rheo, fake_figures):
+    """--where KEY=VALUE: only the rows that hold every pair are drawn (one size of a store
+    that holds several); numbers compare as numbers, booleans as true/false; a key no row
+    has, a selection that leaves nothing, or a malformed pair is an error naming --where."""
+    db = str(tmp_path / "x.db")
+    assert main(RH + ["--db", db]) == 0                        # L = 6: 2 phi0 x 2 branches
+    assert main(RH[:1] + ["--L", "7"] + RH[3:] + ["--db", db, "--detached"]) == 0
+    figs = str(tmp_path / "f")
+    assert main(["plot", "--db", db, "--outdir", figs]) == 0
+    assert len(fake_figures[-1]["rows"]) == 8
+    assert main(["plot", "--db", db, "--outdir", figs, "--overwrite", "--where", "L=7"]) == 0
+    rows = fake_figures[-1]["rows"]
+    assert len(rows) == 4 and {r["L"] for r in rows} == {7}
+    assert not any(r["attached"] for r in rows)
+    assert main(["plot", "--db", db, "--outdir", figs, "--overwrite",
+                 "--where", "attached=true", "phi0=0.30"]) == 0
+    rows = fake_figures[-1]["rows"]
+    assert len(rows) == 2 and {(r["L"], r["phi0"]) for r in rows} == {(6, 0.3)}
+    capsys.readouterr()
+    for where, why in ((["L=8"], "no row has L = 8"), (["colour=red"], "no row has the key"),
+                       (["L"], "is not KEY=VALUE"), (["attached=maybe"], "no row has")):
+        assert main(["plot", "--db", db, "--outdir", figs, "--where"] + where) == 2
+        err = capsys.readouterr().err
+        assert "argument --where" in err and why in err and "Traceback" not in err

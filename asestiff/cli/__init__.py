@@ -251,6 +251,10 @@ def build_parser():
                          "measured from the phi0 = 0 extension curves; the paper's is 0.3)")
     pl.add_argument("--phi0", type=_fraction, nargs="+", default=None, metavar="X",
                     help="draw only the rope-model rows at these phi0 (default: all)")
+    pl.add_argument("--where", nargs="+", default=None, metavar="KEY=VALUE",
+                    help="draw only the rows whose every KEY has VALUE (row keys: dim, L, "
+                         "z, kappa, attached, phi0, seed, ...; e.g. --where dim=3 L=10 to "
+                         "draw one size of a store that holds several)")
     pl.add_argument("--overwrite", action="store_true",
                     help="replace PNGs that another database drew (by default they are kept "
                          "and listed: each PNG records the file name of its database)")

@@ -5,6 +5,8 @@ import json
 import math
 import os
 
+import numpy as np
+
 from .. import analysis, store
 from ..protocols.compression import ROPE_COMPRESSION
 from ..protocols.rheology import FIBER_RHEOLOGY
@@ -206,8 +208,52 @@ def _rope_figures(rows, outdir, *, source=None, keep=None):
     return paths
 
 
+def _parse_where(items):
+    """``KEY=VALUE`` strings → [(key, value text)]; a malformed one is a usage error."""
+    out = []
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise _UsageError(f"argument --where: {item!r} is not KEY=VALUE (e.g. L=15, "
+                              "attached=false)")
+        out.append((key.strip(), value.strip()))
+    return out
+
+
+def _matches(value, text):
+    """Whether a row's ``value`` equals the --where ``text``: booleans as true/false (or 1/0),
+    numbers to 1e-9 relative, anything else as its string."""
+    if isinstance(value, (bool, np.bool_)):
+        lowered = text.lower()
+        if lowered not in ("true", "false", "1", "0"):
+            return False
+        return bool(value) == (lowered in ("true", "1"))
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        try:
+            wanted = float(text)
+        except ValueError:
+            return False
+        return math.isclose(float(value), wanted, rel_tol=1e-9, abs_tol=1e-12)
+    return str(value) == text
+
+
+def _where_rows(rows, where):
+    """The rows whose every --where key holds its value; a key that no row has, or a
+    selection that leaves nothing, is a usage error naming the argument."""
+    for key, text in where:
+        if not any(key in row for row in rows):
+            known = sorted({k for row in rows for k in row if not k.startswith("_")})
+            raise _UsageError(f"argument --where: no row has the key {key!r} (keys: "
+                              f"{', '.join(known[:30])})")
+        rows = [row for row in rows if key in row and _matches(row[key], text)]
+    if where and not rows:
+        raise _UsageError("argument --where: no row has " +
+                          " and ".join(f"{k} = {v}" for k, v in where))
+    return rows
+
+
 def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=None,
-             keep=None, phi0=None, modulus="G", eps_c=None):
+             keep=None, phi0=None, modulus="G", eps_c=None, where=()):
     """The figures of a results database: rope-model and composite rows, each by its own
     functions. Returns ``(paths, composite rows found)``.
 
@@ -216,9 +262,11 @@ def _figures(db, outdir, *, rope=True, composite=True, rope_db=None, eps_c_ext=N
     figure drawn from other databases is kept, not replaced
     (:func:`asestiff.plot.save_figure`). ``phi0`` (a list) keeps only the
     rope-model rows at those φ0 (a figure of some of a database's φ0, such as
-    Fig. S3's two beside a sweep of others in the same file)."""
+    Fig. S3's two beside a sweep of others in the same file). ``where`` (``(key, value
+    text)`` pairs, :func:`_parse_where`) keeps only the rows that hold every one (e.g. one
+    size of a store that holds several)."""
     dbs = [db] if isinstance(db, (str, os.PathLike)) else list(db)
-    rows = [row for one in dbs for row in read_rows(one)]
+    rows = _where_rows([row for one in dbs for row in read_rows(one)], where)
     ropes, fibers = _rope_rows(rows), _fiber_rows(rows)
     foreign = len(rows) - len(ropes) - len(fibers)
     if foreign:
@@ -252,9 +300,10 @@ def _plot(args):
         eps_c = _load_eps_c(args.eps_c)
     _check_outdir(args.outdir)
     keep = None if args.overwrite else []
+    where = _parse_where(getattr(args, "where", None))
     paths, composite = _figures(dbs, args.outdir, rope_db=args.rope_db,
                                 eps_c_ext=args.eps_c_ext, keep=keep, phi0=args.phi0,
-                                modulus=args.modulus, eps_c=eps_c)
+                                modulus=args.modulus, eps_c=eps_c, where=where)
     names = " + ".join(os.path.basename(os.fspath(db)) for db in dbs)
     for path, source in keep or ():
         print(f"kept {path}: drawn from {source}, not {names} "
