@@ -10,6 +10,7 @@ there and at the curve's last strain.
 
     python benchmarks/energy_fractions.py
     python benchmarks/energy_fractions.py --phi0 0.3 0.4 0.5 --db data/fig4/fiber3d_L15_fig4.db
+    python benchmarks/energy_fractions.py --db data/si/fiber_si.db --L 10 --detached --phi0 0.2 0.4
 """
 
 import argparse
@@ -56,11 +57,18 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--db", default=str(DB))
     p.add_argument("--phi0", type=float, nargs="+", default=[0.3, 0.4, 0.5])
+    p.add_argument("--L", type=int, default=15)
+    p.add_argument("--detached", action="store_true",
+                   help="the detached inclusions of Fig. S12 (e.g. in data/si/fiber_si.db)")
+    p.add_argument("--z", type=float, default=4.0)
+    p.add_argument("--kappa", type=float, default=1e-4)
     args = p.parse_args(argv)
     rows = store.read_rows(args.db, model="fiber")
     groups = {}
     for c in analysis.rheology_curves(rows):  # both branches joined; ε < 0 kept below
-        if c["phi0"] in args.phi0 and c["dim"] == 3:
+        if (c["phi0"] in args.phi0 and c["dim"] == 3 and c["L"] == args.L
+                and c["attached"] != args.detached and c["z"] == args.z
+                and c["kappa"] == args.kappa):
             groups.setdefault(c["phi0"], {}).setdefault(c["seed"], c)
     names = ("H_S/H", "H_B/H", "H_R/H", "H_S/(H_S+H_B)")
     for phi0, by_seed in sorted(groups.items()):
