@@ -62,7 +62,13 @@ def curves(dbs, setting, by=("L", "phi0"), every_series=False):
     for db in dbs:
         for row in store.read_rows(db, model="fiber"):
             protocol = json.loads(row["protocol"])
-            relax = store.canonical_json(basin.normalized(protocol.get("relax", {})))
+            # A row that names no relaxation ran its version's default (Fig. 4's and the
+            # L = 20 store's: one setting per store, the basin policy's): taken with any
+            # setting. The basin stores name theirs.
+            if "relax" not in protocol:
+                rows.append(row)
+                continue
+            relax = store.canonical_json(basin.normalized(protocol["relax"]))
             if want is None or relax == want:
                 rows.append(row)
     out = defaultdict(dict)
