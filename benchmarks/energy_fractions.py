@@ -14,7 +14,7 @@ there and at the curve's last strain.
 """
 
 import argparse
-import math
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -38,19 +38,24 @@ def fractions(curve):
     return eps[keep], s[keep], b[keep], r[keep], network[keep]
 
 
+def _finite_size():
+    spec = importlib.util.spec_from_file_location("finite_size", ROOT / "benchmarks" / "finite_size.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+#: finite_size.py's statistics: mean ± standard error of the finite values (a count in
+#: brackets where some are not), and the value at one strain.
+_FS = _finite_size()
+
+
 def _mean_se(values):
-    v = np.asarray([x for x in values if np.isfinite(x)], float)
-    if not len(v):
-        return "—"
-    if len(v) == 1:
-        return f"{v[0]:.2f} (1)"
-    return f"{v.mean():.2f} ± {v.std(ddof=1) / math.sqrt(len(v)):.2f}" + \
-        ("" if len(v) == len(values) else f" ({len(v)})")
+    return _FS._stat(values, "{:.2f}")
 
 
 def _at(eps, values, e):
-    k = np.flatnonzero(np.abs(eps - e) < 1e-6)
-    return float(values[k[0]]) if len(k) else np.nan
+    return _FS._at({"eps": eps, "v": values}, "v", e)
 
 
 def main(argv=None):
