@@ -17,6 +17,8 @@ samples of log10(G/G0), H_S/H and Γ:
 
     python benchmarks/basin_statistics.py --L 10 --seeds 0 6 --phi0 0 0.3 0.4 --workers 1
     python benchmarks/basin_statistics.py --report-only --db results/basin_L10.db
+    python benchmarks/basin_statistics.py --L 10 --seeds 0 5 --phi0 0.2 0.4 --detached \
+        --settings "0.9 + warm-up 3e-4" "0.9 + contact reach 3e-4"      # Fig. S12's relaxation
 
 The run-time ratio of the settings (per-curve seconds, summed over the same samples) is
 printed too, over the seeds whose two curves ran side by side (their run times overlap
@@ -48,6 +50,9 @@ SETTINGS = {
                                  precon="block", block_memory=40, warmup_fmax=1e-4),
     "0.9 + warm-up 3e-4": dict(precon_order="metis", precon_dtype="float32",
                                precon="block", block_memory=40, warmup_fmax=3e-4),
+    "0.9 + contact reach 3e-4": dict(precon_order="metis", precon_dtype="float32",
+                                     precon="block", block_memory=40, warmup_fmax=3e-4,
+                                     contact_reach=3e-4),
 }
 #: What a stored ``relax`` that does not name ``precon`` ran with: the rows committed
 #: before asestiff 0.9 made ``precon='block'`` the default (``data/basin/``) ran
@@ -91,7 +96,7 @@ def tasks(args):
             for branch in ("compression", "extension"):
                 for name in args.settings:
                     sweep = RheologySweep([phi0], L=args.L, branches=(branch,), seed0=seed,
-                                          db=":memory:",
+                                          db=":memory:", attached=not args.detached,
                                           protocol=protocol(phi0, branch, SETTINGS[name]))
                     out.extend(params for _, params in sweep.tasks())
     return out
@@ -220,8 +225,11 @@ def main(argv=None):
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--db", default=None)
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--detached", action="store_true",
+                   help="detached inclusions (Fig. S12's composites) instead of attached")
     args = p.parse_args(argv)
-    db = args.db or os.path.join("results", f"basin_L{args.L}.db")
+    db = args.db or os.path.join(
+        "results", f"basin_L{args.L}{'_detached' if args.detached else ''}.db")
     os.makedirs(os.path.dirname(os.path.abspath(db)), exist_ok=True)
     if not args.report_only:
         runner = SweepRunner(run_rheology, tasks(args), db, store.FIBER_SCHEMA,

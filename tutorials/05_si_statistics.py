@@ -17,6 +17,7 @@ rerun resumes from the committed rows.
 
     python tutorials/05_si_statistics.py --workers 2                  # seeds 0-4
     python tutorials/05_si_statistics.py --series S6 S7 --seeds 0 5
+    python tutorials/05_si_statistics.py --series S12 --L 10 --contact-reach 0  # the L = 10 rows
     python tutorials/05_si_statistics.py --quick                      # seconds (tests)
     asestiff plot --db data/si/fiber_si.db --outdir docs/figures/si
 
@@ -51,18 +52,29 @@ SERIES = {
     "S10": dict(dim=2, L=40, phi0=(0.0, 0.2, 0.4), z=(3.0,), kappa=(1e-4,), attached=True),
 }
 DB = os.path.join("data", "si", "fiber_si.db")
+#: ``QuasistaticPath(contact_reach=...)`` by series: detached inclusions are held by stiff
+#: contacts only, and at L = 15 their relaxations exceed 10⁵ iterations a step without
+#: anticipated contacts (``benchmarks/detached_relax.py``). 0 (the others): the keys of
+#: the rows written before the option existed.
+CONTACT_REACH = {"S6": 0.0, "S7": 0.0, "S12": 3e-4, "S10": 0.0}
 
 
-def protocol(series, phi0, branch, base=FIG4.PROTOCOL):
+def protocol(series, phi0, branch, base=FIG4.PROTOCOL, reach=None):
     """The protocol of one curve: Fig. 4's (tutorial 4's ``protocol``, the linear G); in 2D
-    without the 3D placement above the RSA limit (2D RSA reaches φ0 ≈ 0.55)."""
-    if SERIES[series]["dim"] == 2:
-        return dict(base)
-    return FIG4.protocol(phi0, branch, seed=0, fd_seeds=0, base=base)
+    without the 3D placement above the RSA limit (2D RSA reaches φ0 ≈ 0.55); with
+    ``relax=dict(contact_reach=reach)`` if ``reach`` (default the series'
+    :data:`CONTACT_REACH`) is not 0."""
+    out = (dict(base) if SERIES[series]["dim"] == 2
+           else FIG4.protocol(phi0, branch, seed=0, fd_seeds=0, base=base))
+    reach = CONTACT_REACH[series] if reach is None else reach
+    if reach:
+        out["relax"] = dict(contact_reach=float(reach))
+    return out
 
 
-def tasks(names, seeds, base=FIG4.PROTOCOL, sizes=None):
-    """Seed-major task list of the series ``names``; ``sizes`` overrides L by series."""
+def tasks(names, seeds, base=FIG4.PROTOCOL, sizes=None, reach=None):
+    """Seed-major task list of the series ``names``; ``sizes`` overrides L by series,
+    ``reach`` the contact reach of every series."""
     out = []
     for seed in seeds:
         for name in names:
@@ -72,7 +84,8 @@ def tasks(names, seeds, base=FIG4.PROTOCOL, sizes=None):
             for phi0 in spec.pop("phi0"):
                 for branch in ("compression", "extension"):
                     sweep = RheologySweep([phi0], branches=(branch,), seed0=seed, db=":memory:",
-                                          protocol=protocol(name, phi0, branch, base), **spec)
+                                          protocol=protocol(name, phi0, branch, base, reach),
+                                          **spec)
                     out.extend(params for _, params in sweep.tasks())
     return out
 
@@ -88,6 +101,10 @@ def parse(argv=None):
     p.add_argument("--L", type=int, default=None,
                    help="box side of every selected series (default: each series' own; "
                         "e.g. --series S10 --L 80 for a larger 2D size)")
+    p.add_argument("--contact-reach", type=float, default=None, metavar="R",
+                   help="QuasistaticPath contact_reach of every curve (default: 3e-4 for "
+                        "S12's detached inclusions, 0 for the others; 0 gives the keys of "
+                        "the rows written before the option)")
     p.add_argument("--quick", action="store_true",
                    help="L = 6 (2D: 10), coarse strains, into results/quick_si.db")
     return p.parse_args(argv)
@@ -103,8 +120,10 @@ def main(argv=None):
             args.db = os.path.join("results", "quick_si.db")
     if args.L is not None:
         sizes = {name: args.L for name in SERIES}
-    return FIG4.run(tasks(args.series, range(*args.seeds), base, sizes), args.db, args.workers,
-                    "SI statistics")
+    if args.contact_reach is not None and not args.contact_reach >= 0:
+        raise SystemExit(f"--contact-reach must be >= 0, got {args.contact_reach}")
+    return FIG4.run(tasks(args.series, range(*args.seeds), base, sizes, args.contact_reach),
+                    args.db, args.workers, "SI statistics")
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -220,6 +220,23 @@ class CellGeometry:
         return out
 
 
+def _anticipated_contacts(contacts, dim):
+    """COO ``(rows, cols, vals)`` of k n nᵀ on (i,i), (j,j) and −k n nᵀ on (i,j), (j,i) for
+    the contacts (:meth:`StiffCalculator.contacts`) with a gap ≥ 0: those not touching,
+    whose Hessian is zero."""
+    out = {key: val[contacts["gap"] >= 0] for key, val in contacts.items()}
+    i, j, k, d = out["i"], out["j"], out["k"], out["d"]
+    n = d / np.linalg.norm(d, axis=1)[:, None]
+    blk = k[:, None, None] * n[:, :, None] * n[:, None, :]          # (P, dim, dim)
+    c = np.arange(dim)
+    rows, cols, vals = [], [], []
+    for a, b, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
+        rows.append(np.broadcast_to((dim * a)[:, None, None] + c[None, :, None], blk.shape).ravel())
+        cols.append(np.broadcast_to((dim * b)[:, None, None] + c[None, None, :], blk.shape).ravel())
+        vals.append((sign * blk).ravel())
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+
+
 class StiffCalculator(Calculator):
     """Base of the asestiff calculators (see the module docstring).
 
@@ -673,18 +690,57 @@ class StiffCalculator(Calculator):
             out["virial"] = vir
         return out
 
-    def hessian(self, x_nc, cell, psd=False):
+    def contacts(self, x_nc, cell, reach=0.0):
+        """The one-sided repulsive terms in contact or within ``reach`` of it at ``x_nc``.
+
+        A term of a repulsive list (``energy_repulsion``: φ = k (ℓ − σ)²/2 for ℓ < σ) is
+        counted if its relative gap ℓ/σ − 1 is below ``reach`` (≥ 0, dimensionless; 0:
+        the overlapping pairs only). Returns a dict of (P,) arrays ``i``, ``j`` (particle
+        indices), ``gap`` (negative: overlap), ``k`` (the contact stiffness k = μ_p/σ²,
+        energy/length²) and ``d`` (P, dim) = x_j − x_i (minimum image, length), every
+        repulsive list's contacts in list order.
+        """
+        reach = finite_float(reach, "reach")
+        if reach < 0:
+            raise ValueError(f"reach must be >= 0, got {reach}")
+        x_nc, cell = self._check_arrays(x_nc, cell)
+        dim = x_nc.shape[1]
+        lists = self.verlet.ensure(x_nc, cell)
+        found = {"i": [], "j": [], "gap": [], "k": [], "d": []}
+        for term, lst in lists.items():
+            near = KINDS[term.kind].near
+            if near is None:
+                continue
+            a, gap, d = near(x_nc, lst, reach)
+            found["i"].append(lst[0][a])
+            found["j"].append(lst[1][a])
+            found["gap"].append(gap)
+            found["k"].append(lst[4][a])
+            found["d"].append(d)
+        if not found["i"]:
+            return {"i": np.zeros(0, np.int64), "j": np.zeros(0, np.int64), "gap": np.zeros(0),
+                    "k": np.zeros(0), "d": np.zeros((0, dim))}
+        return {key: np.concatenate(val) for key, val in found.items()}
+
+    def hessian(self, x_nc, cell, psd=False, reach=0.0):
         """Exact sparse Hessian (CSR, ``(dim N, dim N)``) at ``x_nc``.
 
         Degree of freedom ``dim * n + c``. Inactive one-sided terms contribute
         exactly zero. ``psd=True`` drops the negative geometric terms of
         compressed central terms (a preconditioner for the optimizer; it
-        leaves bends exact).
+        leaves bends exact). ``reach`` > 0 (a preconditioner's anticipation, no
+        longer the Hessian of the energy): the repulsive terms that are not in
+        contact but within ``reach`` of it (:meth:`contacts`) are counted with
+        their stiffness at contact, k n nᵀ (n = d/ℓ), as if touching: a step that
+        closes them then meets their stiffness in the model instead of in the line
+        search.
         """
         x_nc, cell = self._check_arrays(x_nc, cell)
         dim = x_nc.shape[1]
         lists = self.verlet.ensure(x_nc, cell)
         parts = [KINDS[term.kind].hessian(x_nc, lst, psd) for term, lst in lists.items()]
+        if reach:
+            parts.append(_anticipated_contacts(self.contacts(x_nc, cell, reach), dim))
         ndof = dim * len(x_nc)
         return sp.coo_matrix(
             (np.concatenate([p[2] for p in parts]),

@@ -31,7 +31,7 @@ import numpy as np
 from ..kernels.bend import (bend_terms, bend_terms_affine, bend_terms_hessian,
                             bend_terms_hessian_blocks)
 from ..kernels.central import (pair_terms, pair_terms_affine, pair_terms_hessian,
-                               pair_terms_hessian_blocks)
+                               pair_terms_hessian_blocks, pair_terms_near_contact)
 from ..kernels.neighbors import _image_offsets
 
 __all__ = ["Term", "BuildContext", "TermLists", "KINDS", "Kind", "empty_list",
@@ -44,7 +44,7 @@ class Kind:
     Each function takes the positions ``x_nc`` (N, dim) and one list of the kind.
     """
 
-    def __init__(self, name, energy, hessian, blocks, affine, empty, size):
+    def __init__(self, name, energy, hessian, blocks, affine, empty, size, near=None):
         self.name = name
         #: ``energy(x, lst, want_forces, f_nc, virial) -> (energy, n_active, signature)``
         self.energy = energy
@@ -58,6 +58,10 @@ class Kind:
         self.empty = empty
         #: ``size(lst)``: the number of terms in the list
         self.size = size
+        #: ``near(x, lst, reach) -> (a, gap, d)``: the contacts of a one-sided repulsive
+        #: list within ``reach`` (:func:`asestiff.kernels.central.pair_terms_near_contact`);
+        #: None: a kind without contacts
+        self.near = near
 
 
 def _central_energy(x, lst, want, f, vir):
@@ -102,7 +106,9 @@ KINDS = {
                     lambda x, lst, psd, blocks: pair_terms_hessian_blocks(x, *lst[:5], lst[5],
                                                                           psd, blocks),
                     lambda x, lst, axis, xi: pair_terms_affine(x, *lst[:5], lst[5], axis, xi),
-                    _empty_central, lambda lst: len(lst[0])),
+                    _empty_central, lambda lst: len(lst[0]),
+                    near=lambda x, lst, reach: pair_terms_near_contact(x, *lst[:4], lst[5],
+                                                                       reach)),
     "bend": Kind("bend", _bend_energy, _bend_hessian, _bend_blocks, _bend_affine, _empty_bends,
                  lambda lst: len(lst[0])),
 }

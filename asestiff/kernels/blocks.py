@@ -13,7 +13,8 @@ Array names: ``_kww`` a stack of k blocks of width w, ``_a`` per anchor.
 import numpy as np
 from numba import njit
 
-__all__ = ["block_eigh", "floored_inverse_blocks", "rotation_blocks"]
+__all__ = ["block_eigh", "floored_inverse_blocks", "floored_blocks", "rotation_blocks",
+           "contact_clusters"]
 
 
 @njit(cache=True)
@@ -106,6 +107,54 @@ def floored_inverse_blocks(w_kw, v_kww, floor, typical, out_kww):
                     acc += v_kww[b, i, m] * inv[m] * v_kww[b, j, m]
                 out_kww[b, i, j] = acc
     return out_kww
+
+
+@njit(cache=True)
+def floored_blocks(w_kw, v_kww, floor, typical, out_kww):
+    """V diag(max(|λ|, lower)) Vᵀ per block: the matrices whose inverses
+    :func:`floored_inverse_blocks` gives (same ``lower``), for a factorisation."""
+    k, n = w_kw.shape[0], w_kw.shape[1]
+    lam = np.empty(n)
+    for b in range(k):
+        top = 0.0
+        for i in range(n):
+            top = max(top, abs(w_kw[b, i]))
+        lower = floor * (top if top > 0.0 else typical)
+        for i in range(n):
+            lam[i] = max(abs(w_kw[b, i]), lower)
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for m in range(n):
+                    acc += v_kww[b, i, m] * lam[m] * v_kww[b, j, m]
+                out_kww[b, i, j] = acc
+    return out_kww
+
+
+@njit(cache=True)
+def _root(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(cache=True)
+def contact_clusters(n, a_p, b_p):
+    """(n,) int64: the cluster of each of ``n`` items joined by the pairs (a_p, b_p), each
+    cluster labelled by its smallest item (union–find; independent of the pairs' order)."""
+    parent = np.arange(n)
+    for p in range(a_p.shape[0]):
+        ra = _root(parent, a_p[p])
+        rb = _root(parent, b_p[p])
+        if ra < rb:
+            parent[rb] = ra
+        elif rb < ra:
+            parent[ra] = rb
+    label = np.empty(n, np.int64)
+    for i in range(n):
+        label[i] = _root(parent, i)
+    return label
 
 
 @njit(cache=True)

@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["pair_terms", "pair_terms_2d", "pair_terms_3d", "pair_terms_hessian", "pair_terms_hessian_blocks", "pair_terms_affine",
-           "filter_ropes", "select_ropes", "SPRING", "REPULSIVE", "ROPE"]
+           "pair_terms_near_contact", "filter_ropes", "select_ropes", "SPRING", "REPULSIVE", "ROPE"]
 
 #: List modes: which branch of φ is active.
 SPRING, REPULSIVE, ROPE = 0, 1, 2
@@ -294,6 +294,35 @@ def pair_terms_hessian_blocks(x_nc, i_p, j_p, off_pc, thr_p, k_p, mode, psd, blo
             for e in range(dim):
                 blocks_ndd[i, c, e] += blk[c, e]
                 blocks_ndd[j, c, e] += blk[c, e]
+
+
+@njit(cache=True)
+def pair_terms_near_contact(x_nc, i_p, j_p, off_pc, thr_p, mode, reach):
+    """The terms of a :data:`REPULSIVE` list in contact or within ``reach`` of it.
+
+    A term is returned if 0 < ℓ < thr (1 + ``reach``), i.e. its relative gap
+    ℓ/thr − 1 (negative: overlapping) is below ``reach``; lists of another mode
+    return nothing (their one-sided branch is not a contact). Returns ``a`` (P,)
+    the term indices, in list order, ``gap`` (P,) and ``d`` (P, dim) = x_j − x_i + off.
+    """
+    dim = x_nc.shape[1]
+    n = i_p.shape[0] if mode == REPULSIVE else 0
+    a_p = np.empty(n, np.int64)
+    gap_p = np.empty(n)
+    d_pc = np.empty((n, dim))
+    m = 0
+    for a in range(n):
+        r2 = 0.0
+        for c in range(dim):
+            dc = x_nc[j_p[a], c] - x_nc[i_p[a], c] + off_pc[a, c]
+            d_pc[m, c] = dc
+            r2 += dc * dc
+        lim = thr_p[a] * (1.0 + reach)
+        if r2 > 0.0 and r2 < lim * lim:
+            a_p[m] = a
+            gap_p[m] = np.sqrt(r2) / thr_p[a] - 1.0
+            m += 1
+    return a_p[:m].copy(), gap_p[:m].copy(), d_pc[:m].copy()
 
 
 @njit(cache=True)

@@ -120,6 +120,24 @@ class LBFGS:
         largest, in (0, 1] (default 0.1: a node held by one bond has a rank-one
         block). Measured on the step of ``benchmarks/composite_step.py``:
         0.03, 0.1 and 0.3 take 2509, 2675 and 4148 iterations to fmax 1e-10.
+    precon_reach : float
+        Contacts the preconditioner anticipates (default 0: none, asestiff ≤ 0.9).
+        With ``reach`` > 0 the repulsive pairs (node–inclusion, inclusion–inclusion,
+        particle–particle) whose relative gap ℓ/σ − 1 is below ``reach`` count as
+        touching in every preconditioner (their stiffness at contact, k n nᵀ;
+        :meth:`asestiff.calculators.base.StiffCalculator.hessian`), and
+        ``precon='block'`` takes one block per cluster of particles (and bodies)
+        joined by such contacts instead of one per particle: the principal
+        submatrix of the positive semidefinite Hessian on the cluster, shifted
+        by ``precon_floor`` × the median block's largest eigenvalue, factorised
+        (SuperLU, ``precon_dtype``) with the single blocks. This is what a
+        detached inclusion needs: it is held only by stiff contacts (μ_R/r² = 25)
+        with nodes that the soft network holds, so a block of its own makes it
+        move at the contacts' stiffness, and every step that closes a contact is
+        cut short by the line search. Measured (``benchmarks/detached_relax.py``,
+        3D L = 10, φ0 = 0.4, four steps to ε = −0.1): reach 3e-4 takes 2.4× fewer
+        iterations and 6× fewer evaluations to the same minima; at L = 15 the step
+        to −0.075 converges in ~1.4·10⁴ iterations where reach 0 exceeds 10⁵.
     c1, c2 : float
         Wolfe constants (sufficient decrease, strong curvature).
 
@@ -140,8 +158,8 @@ class LBFGS:
 
     def __init__(self, atoms, logfile=None, trajectory=None, memory=20, maxstep=None,
                  precon=None, precon_shift=1e-3, precon_refresh=10, precon_max_age=None,
-                 precon_dtype="float32", precon_order="auto", precon_floor=0.1, c1=1e-4, c2=0.9,
-                 max_linesearch=40):
+                 precon_dtype="float32", precon_order="auto", precon_floor=0.1, precon_reach=0.0,
+                 c1=1e-4, c2=0.9, max_linesearch=40):
         if precon not in ("hessian", "exact", "block", None):
             raise ValueError(f"precon must be 'hessian', 'exact', 'block' or None, got {precon!r}")
         if not 0 < c1 < 0.5 or not c1 < c2 < 1:
@@ -175,6 +193,11 @@ class LBFGS:
         if not (np.isfinite(precon_floor) and 0 < precon_floor <= 1):
             raise ValueError(f"precon_floor must be in (0, 1], got {precon_floor!r}")
         self.precon_floor = float(precon_floor)
+        if isinstance(precon_reach, bool) or not (
+                isinstance(precon_reach, numbers.Real) and np.isfinite(precon_reach)
+                and precon_reach >= 0):
+            raise ValueError(f"precon_reach must be a finite number >= 0, got {precon_reach!r}")
+        self.precon_reach = float(precon_reach)
         if precon_dtype not in ("float64", "float32"):
             raise ValueError(f"precon_dtype must be 'float64' or 'float32', got {precon_dtype!r}")
         self.precon_dtype = np.dtype(precon_dtype)
@@ -527,7 +550,7 @@ class LBFGS:
         """
         obj = self._obj
         exact = self.precon == "exact"
-        h = obj.hessian(x, psd=not exact)
+        h = obj.hessian(x, psd=not exact, reach=self.precon_reach)
         # The trace of each particle's block is rotation invariant and at
         # least the stiffness of its weakest active term: a safe scale.
         trace = obj.block_traces(h.diagonal())
@@ -565,10 +588,7 @@ class LBFGS:
         without stiffness, × the median of those): a node held by one bond has a
         rank-one block, whose soft directions the floor keeps finite.
         """
-        parts = [(dofs, b) for dofs, b in self._obj.diagonal_blocks(x, psd=True) if len(dofs)]
-        evals = [_blocks.block_eigh(np.ascontiguousarray(b)) for _, b in parts]
-        tops = np.concatenate([np.abs(w).max(axis=1) for w, _ in evals])
-        typical = float(np.median(tops[tops > 0])) if np.any(tops > 0) else 1.0
+        parts, evals, typical = self._diagonal_parts(x)
         ndof = x.size
         indptr = np.zeros(ndof + 1, np.int64)
         rows, cols, vals = [], [], []
@@ -585,6 +605,74 @@ class LBFGS:
         data = np.ascontiguousarray(vals[order])
         indptr[1:] = np.cumsum(np.bincount(rows, minlength=ndof))
         return indptr, indices, data
+
+
+    def _diagonal_parts(self, x):
+        """The objective's diagonal blocks ``[(dofs, blocks)]``, their eigen-decompositions
+        and the median of the blocks' largest eigenvalues (1 if none is positive)."""
+        parts = [(dofs, b) for dofs, b in self._obj.diagonal_blocks(x, psd=True) if len(dofs)]
+        evals = [_blocks.block_eigh(np.ascontiguousarray(b)) for _, b in parts]
+        tops = np.concatenate([np.abs(w).max(axis=1) for w, _ in evals])
+        typical = float(np.median(tops[tops > 0])) if np.any(tops > 0) else 1.0
+        return parts, evals, typical
+
+    def clustered_blocks(self, x):
+        """SciPy's LU of the block preconditioner's matrix with contact clusters at x, or
+        None if no cluster has two members (the plain :meth:`block_inverse` then).
+
+        The dof groups (particles, body translations and rotations; ``dof_groups``)
+        joined by a contact within ``precon_reach`` form clusters. A cluster's block is
+        the principal submatrix of the positive semidefinite Hessian with the
+        anticipated contacts (``hessian(psd=True, reach=precon_reach)``) plus s I, s =
+        ``precon_floor`` × the median block's largest eigenvalue (raised ×10 until
+        the factorisation has positive pivots); the other groups keep their floored
+        diagonal blocks (:meth:`block_inverse`'s).
+        """
+        obj = self._obj
+        ndof = x.size
+        group = obj.dof_groups(ndof)
+        a, b, _ = obj.contact_rows(x, self.precon_reach)
+        if not len(a):
+            return None
+        n_groups = int(group.max()) + 1
+        label = _blocks.contact_clusters(n_groups, a.astype(np.int64), b.astype(np.int64))
+        members = np.bincount(label, minlength=n_groups)
+        cluster = np.where(members[label] > 1, label, -1)[group]  # per dof, −1: single
+        if np.all(cluster < 0):
+            return None
+        parts, evals, typical = self._diagonal_parts(x)
+        rows, cols, vals = [], [], []
+        for (dofs, blk), (w, v) in zip(parts, evals):
+            single = cluster[dofs[:, 0]] < 0
+            if not np.any(single):
+                continue
+            dofs = dofs[single]
+            fl = _blocks.floored_blocks(np.ascontiguousarray(w[single]),
+                                        np.ascontiguousarray(v[single]), self.precon_floor,
+                                        typical, np.empty_like(blk[single]))
+            width = dofs.shape[1]
+            rows.append(np.repeat(dofs, width, axis=1).ravel())
+            cols.append(np.tile(dofs, (1, width)).ravel())
+            vals.append(fl.ravel())
+        h = obj.hessian(x, psd=True, reach=self.precon_reach).tocoo()
+        inside = (cluster[h.row] >= 0) & (cluster[h.row] == cluster[h.col])
+        rows.append(h.row[inside])
+        cols.append(h.col[inside])
+        vals.append(h.data[inside])
+        base = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(ndof, ndof)).tocsc()
+        in_cluster = (cluster >= 0).astype(float)
+        shift = self.precon_floor * typical
+        for _ in range(12):
+            lu = spla.splu((base + sp.diags(shift * in_cluster)).tocsc().astype(self.precon_dtype),
+                           permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options=dict(SymmetricMode=True))
+            self._nfact += 1
+            if np.all(lu.U.diagonal() > 0):
+                return lu
+            shift *= 10.0
+        raise RuntimeError("precon_reach: the clustered block preconditioner has no positive "
+                           "definite shift below 1e12 × its floor")
 
 
 class _PreconSchedule:
@@ -615,6 +703,9 @@ class _PreconSchedule:
     def _make(self, x, now):
         self.made = self.looked = now
         if self.kind == "block":
+            lu = self.opt.clustered_blocks(x) if self.opt.precon_reach > 0 else None
+            if lu is not None:
+                return _relax.lu_preconditioner(_factor.lu_arrays(lu))
             return _relax.csr_preconditioner(*self.opt.block_inverse(x))
         if self.watch:
             self.signature = self._signature()

@@ -49,8 +49,14 @@ class _ArrayObjective:
     def signature(self):
         return self.last["signature"]
 
-    def hessian(self, x, psd=True):
-        return self.calc.hessian(x.reshape(self.n, self.dim), self.cell, psd=psd)
+    def hessian(self, x, psd=True, reach=0.0):
+        return self.calc.hessian(x.reshape(self.n, self.dim), self.cell, psd=psd, reach=reach)
+
+    def contact_rows(self, x, reach):
+        """``(a, b, gap)``: the dof groups (:meth:`dof_groups`) of the two sides of every
+        contact within ``reach`` (:meth:`asestiff.calculators.base.StiffCalculator.contacts`)."""
+        c = self.calc.contacts(x.reshape(self.n, self.dim), self.cell, reach)
+        return c["i"], c["j"], c["gap"]
 
     def fmax(self, g):
         return float(np.sqrt(np.max(np.sum(g.reshape(self.n, self.dim) ** 2, axis=1)))) if self.n else 0.0
@@ -236,9 +242,9 @@ class _RigidArrayObjective:
     def signature(self):
         return None  # refactorised by age only: the active set of a network barely changes
 
-    def hessian(self, q, psd=True):
+    def hessian(self, q, psd=True, reach=0.0):
         xa_nc = self._atoms_at(q).copy()
-        h = self.calc.hessian(xa_nc, self.cell, psd=psd)
+        h = self.calc.hessian(xa_nc, self.cell, psd=psd, reach=reach)
         free, centres, anchors, body, _, _ = self.rigid
         lever = xa_nc[anchors] - xa_nc[centres[body]]
         jac = rigid_jacobian(self.dim, self.n, free, centres, anchors, body, lever)
@@ -246,6 +252,20 @@ class _RigidArrayObjective:
 
     def fmax(self, g):
         return float(_relax.row_norm_max(g, self.dim, self.head))
+
+    def contact_rows(self, q, reach):
+        """``(a, b, gap)``: the dof groups (:meth:`dof_groups`) of the two sides of every
+        contact within ``reach``: a free node's own, or its body's translation for a
+        centre or an anchor. Contacts inside one body are left out."""
+        c = self.calc.contacts(self._atoms_at(q).copy(), self.cell, reach)
+        free, centres, anchors, body, _, _ = self.rigid
+        row = np.empty(self.n, np.int64)
+        row[free] = np.arange(len(free))
+        row[centres] = len(free) + np.arange(len(centres))
+        row[anchors] = len(free) + body
+        a, b = row[c["i"]], row[c["j"]]
+        keep = a != b
+        return a[keep], b[keep], c["gap"][keep]
 
     def diagonal_blocks(self, q, psd=True):
         """``[(dofs (k, w) int, blocks (k, w, w))]``: the diagonal blocks of Jᵀ H J per free

@@ -108,6 +108,16 @@ class QuasistaticPath:
         networks: κ/μ = 1e-4 makes them stiff ODEs that plain L-BFGS needs
         >2·10⁵ iterations for at L = 15, against ~500 preconditioned; see
         ``benchmarks/fiber.py``), plain L-BFGS otherwise (the rope model).
+    contact_reach : float
+        The preconditioned stages' anticipation of contacts (:class:`asestiff.LBFGS`
+        ``precon_reach``): repulsive pairs within this relative gap count as touching,
+        and the block stage takes one block per cluster of particles and bodies
+        joined by contacts. Default 0 (asestiff ≤ 0.9's relaxations). 3e-4 is what
+        detached inclusions (Fig. S12) need: held only by stiff contacts with nodes of
+        a soft network, they relax 2.4× fewer iterations with it, and at L = 15 they
+        converge where 0 exceeds 10⁵ iterations a step (``benchmarks/detached_relax.py``).
+        Not the default: attached composites have not been through the basin test
+        with it.
 
     Attributes
     ----------
@@ -124,7 +134,7 @@ class QuasistaticPath:
 
     def __init__(self, atoms, reference_cell=None, memory=5, strategy="auto", warmup=20_000,
                  warmup_fmax=3e-4, precon_max_age=50, precon_dtype="float32",
-                 precon_order="auto", precon="block", block_memory=40):
+                 precon_order="auto", precon="block", block_memory=40, contact_reach=0.0):
         if getattr(atoms, "calc", None) is None:
             raise ValueError("atoms: no calculator attached")
         self.atoms = atoms
@@ -157,6 +167,11 @@ class QuasistaticPath:
         self.block_memory = int(block_memory)
         if self.block_memory < 1:
             raise ValueError(f"block_memory must be >= 1, got {block_memory}")
+        if isinstance(contact_reach, bool) or not (
+                isinstance(contact_reach, (int, float, np.floating, np.integer))
+                and np.isfinite(contact_reach) and contact_reach >= 0):
+            raise ValueError(f"contact_reach must be a finite number >= 0, got {contact_reach!r}")
+        self.contact_reach = float(contact_reach)
         # The strain of the state as given (a sample strained before, e.g. by
         # RigidBodyFilter.apply_strain, which records its reference cell).
         self.eps, self.gamma = strain_of_cell(atoms.cell.array, self.reference_cell, self.dim)
@@ -222,7 +237,9 @@ class QuasistaticPath:
             return res
         if self.precon == "block":
             opt_b = self.optimizer(precon="block", memory=self.block_memory,
-                                   precon_max_age=self.precon_max_age)
+                                   precon_max_age=self.precon_max_age,
+                                   precon_dtype=self.precon_dtype,
+                                   precon_reach=self.contact_reach)
             opt_b.run(fmax=max(fmax, _BLOCK_FMAX), steps=min(steps - res.nit, _BLOCK_STEPS),
                       energy_target=energy_target, stop=stop, stop_every=stop_every)
             res = _joined(res, opt_b.result, "block")
@@ -234,7 +251,8 @@ class QuasistaticPath:
         opt2 = self.optimizer(precon="exact", memory=10, precon_shift=1e-4,
                               precon_max_age=self.precon_max_age,
                               precon_dtype=self.precon_dtype,
-                              precon_order=self.precon_order)
+                              precon_order=self.precon_order,
+                              precon_reach=self.contact_reach)
         opt2.run(fmax=fmax, steps=steps - res.nit, energy_target=energy_target, stop=stop,
                  stop_every=stop_every)
         return _joined(res, opt2.result, "precon")
@@ -277,7 +295,8 @@ class QuasistaticPath:
         return dict(memory=self.memory, strategy=self.strategy, warmup=self.warmup,
                     warmup_fmax=self.warmup_fmax, precon_max_age=self.precon_max_age,
                     precon_dtype=self.precon_dtype, precon_order=self.precon_order,
-                    precon=self.precon, block_memory=self.block_memory)
+                    precon=self.precon, block_memory=self.block_memory,
+                    contact_reach=self.contact_reach)
 
     def copy(self):
         """An independent path at the same state, with its own calculator (``calc.copy()``)."""

@@ -58,7 +58,7 @@ BRANCHES = ("compression", "extension", "both")
 
 #: The :class:`~asestiff.QuasistaticPath` options that ``Rheology(relax=...)`` passes on.
 _RELAX_OPTIONS = ("warmup_fmax", "precon_max_age", "precon_dtype", "precon_order", "precon", "warmup",
-                  "memory", "block_memory")
+                  "memory", "block_memory", "contact_reach")
 
 #: H/V at or below which a state's energy is round-off (a stress-free network is
 #: built at H/V ~ 1e-33; the first strain step of 0.01 gives > 1e-10): its energy
