@@ -1164,3 +1164,38 @@ def test_plot_where_draws_one_part_of_a_store(tmp_path, capsys, fake_rheo, fake_
         assert main(["plot", "--db", db, "--outdir", figs, "--where"] + where) == 2
         err = capsys.readouterr().err
         assert "argument --where" in err and why in err and "Traceback" not in err
+
+
+def test_detached_rheology_anticipates_contacts_and_resumes_tutorial_5(capsys):
+    """--detached relaxes with contact_reach 3e-4 (DETACHED_CONTACT_REACH) unless
+    --contact-reach says otherwise: its task keys are tutorial 5's S12 tasks (3e-4) or, with
+    --contact-reach 0, those written before the option (no relax key). A negative reach is
+    refused, naming the flag."""
+    import importlib.util
+    from pathlib import Path
+
+    from asestiff.defaults import DETACHED_CONTACT_REACH
+    from asestiff.protocols.rheology import FIBER_RHEOLOGY
+
+    path = Path(__file__).resolve().parents[1] / "tutorials" / "05_si_statistics.py"
+    spec = importlib.util.spec_from_file_location("si", path)
+    si = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(si)
+    common = ["rheology", "--phi0", "0.2", "--L", "15", "--samples", "1", "--d-eps", "0.025",
+              "--eps-min", "-0.35", "--eps-max", "0.5", "--method", "hessian", "--detached",
+              "--db", "unused.db"]
+    for reach, extra in ((DETACHED_CONTACT_REACH, []), (0.0, ["--contact-reach", "0"])):
+        args = cli.build_parser().parse_args(common + extra)
+        protocol = cli._rheology_protocol(args)
+        assert protocol.get("relax") == (dict(contact_reach=reach) if reach else None)
+        wanted = [t for t in si.tasks(["S12"], range(1), sizes={"S12": 15}, reach=reach)
+                  if t["phi0"] == 0.2]
+        assert _keys(cli._rheology_sweep(args)) == [FIBER_RHEOLOGY.key(t) for t in wanted]
+    attached = [a for a in common if a != "--detached"]
+    assert "relax" not in cli._rheology_protocol(cli.build_parser().parse_args(attached))
+    args = cli.build_parser().parse_args(attached + ["--contact-reach", "1e-3"])
+    assert cli._rheology_protocol(args)["relax"] == dict(contact_reach=1e-3)
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(common + ["--contact-reach", "-1"])
+    assert "--contact-reach" in capsys.readouterr().err

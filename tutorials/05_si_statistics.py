@@ -32,6 +32,7 @@ import os
 from pathlib import Path
 
 from asestiff import RheologySweep
+from asestiff.defaults import DETACHED_CONTACT_REACH
 
 
 def _tutorial4():
@@ -56,7 +57,7 @@ DB = os.path.join("data", "si", "fiber_si.db")
 #: contacts only, and at L = 15 their relaxations exceed 10⁵ iterations a step without
 #: anticipated contacts (``benchmarks/detached_relax.py``). 0 (the others): the keys of
 #: the rows written before the option existed.
-CONTACT_REACH = {"S6": 0.0, "S7": 0.0, "S12": 3e-4, "S10": 0.0}
+CONTACT_REACH = {"S6": 0.0, "S7": 0.0, "S12": DETACHED_CONTACT_REACH, "S10": 0.0}
 
 
 def protocol(series, phi0, branch, base=FIG4.PROTOCOL, reach=None):

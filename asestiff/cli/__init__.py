@@ -23,11 +23,13 @@ import sqlite3
 import sys
 
 from .. import __version__
+from ..defaults import DETACHED_CONTACT_REACH
 from ..protocols.sweep import SweepTerminated, sigterm_as_interrupt
 from ..structures.inclusions import PLACEMENTS
 from .common import (_INCLUSION_PHI_RANGE, _L_MIN, _N_MIN, _ROPE_PHI_MAX, _ROPE_PHI_RANGE,
                      _HelpFormatter, _UsageError, _compression, _connectivity, _float,
-                     _fraction, _inclusion_fraction, _int_type, _magnitude, _packing_fraction,
+                     _fraction, _inclusion_fraction, _int_type, _magnitude, _nonnegative,
+                     _packing_fraction,
                      _packing_fraction_2d, _particles, _positive, _positive_int, _seed,
                      _unit_fraction)
 from .composite import RHEOLOGY_DEFAULTS, RHEOLOGY_Z, _rheology, _shear_stiffening
@@ -193,6 +195,11 @@ def build_parser():
                     help="how the inclusions are placed (asestiff.fiber_network): Fig. 4 "
                          "uses 'equilibrated' at phi0 >= 0.4 in 3D, above random sequential "
                          "addition's limit, where 'auto' grows them into near contact")
+    rh.add_argument("--contact-reach", type=_nonnegative, default=None, metavar="R",
+                    help="contacts the relaxations' preconditioners anticipate: pairs closer "
+                         "than this relative gap count as touching (QuasistaticPath "
+                         f"contact_reach; default {DETACHED_CONTACT_REACH:g} with --detached, "
+                         "whose spheres are held by contacts only, else 0)")
     rh.set_defaults(func=_rheology)
 
     ss = command("shear-stiffening", _shear_stiffening,

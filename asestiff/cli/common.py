@@ -88,6 +88,7 @@ _magnitude = _float(lambda v: 0 < v < 1, "in (0, 1) (a magnitude)")
 _compression = _float(lambda v: -1 < v < 0, "in (-1, 0)")
 _unit_fraction = _float(lambda v: 0 < v <= 1, "in (0, 1]")
 _connectivity = _float(lambda v: v > 2, "> 2")
+_nonnegative = _float(lambda v: v >= 0, ">= 0")
 
 #: Smallest composite box side: an inclusion of radius 2 must not meet its own image.
 _L_MIN = 5

@@ -7,6 +7,7 @@ import os
 import sys
 
 from .. import __version__, analysis
+from ..defaults import DETACHED_CONTACT_REACH
 from ..protocols import RheologySweep
 from ..protocols.stiffening import ShearStiffening
 from ..structures import fiber_network
@@ -40,6 +41,11 @@ def _rheology_protocol(args):
             protocol[name] = value
     if args.placement != "auto":  # as the Python sweeps name it
         protocol["placement"] = args.placement
+    reach = getattr(args, "contact_reach", None)
+    if reach is None:
+        reach = DETACHED_CONTACT_REACH if args.detached else 0.0
+    if reach:  # 0: no relax key, the keys of the rows written before the option
+        protocol["relax"] = dict(contact_reach=float(reach))
     return protocol
 
 
