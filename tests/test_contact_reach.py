@@ -125,34 +125,44 @@ def _strained_detached(seed=1, eps=-0.05):
     return path
 
 
-def test_clustered_block_matrix_couples_only_within_a_cluster():
-    """The block stage's matrix at a detached composite with contacts: its LU solves
-    (M) x = b where M is the Hessian with anticipated contacts on each cluster (+ s I) and
-    the floored single blocks elsewhere; nothing couples two clusters."""
+def test_clustered_block_matrix_is_its_definition():
+    """The block stage's matrix at a detached composite with contacts, recovered from its
+    LU: the floored diagonal blocks of the single groups; on each cluster its groups'
+    diagonal blocks, every contact's k n nᵀ (on both groups if not yet touching, −k n nᵀ
+    between them) and one shift s I; nothing else (no coupling of two clusters)."""
     path = _strained_detached()
     opt = path.optimizer(precon="block", precon_reach=3e-4, precon_dtype="float64")
     obj = opt._obj
     q = obj.x0()
     lu = opt.clustered_blocks(q)
     assert lu is not None
+    m = np.linalg.inv(lu.solve(np.eye(q.size)))
     group = obj.dof_groups(q.size)
-    a, b, _ = obj.contact_rows(q, 3e-4)
-    label = contact_clusters(int(group.max()) + 1, a, b)
+    c = obj.contact_rows(q, 3e-4)
+    label = contact_clusters(int(group.max()) + 1, c["a"], c["b"])
     size = np.bincount(label)
     cluster = np.where(size[label] > 1, label, -1)[group]
     assert (cluster >= 0).sum() > 0 and (cluster < 0).sum() > 0
-    # Recover M column by column from the factorisation and compare with its definition.
-    m = np.linalg.inv(lu.solve(np.eye(q.size)))
-    h = obj.hessian(q, psd=True, reach=3e-4).toarray()
-    for c in np.unique(cluster[cluster >= 0]):
-        inside = np.flatnonzero(cluster == c)
-        outside = np.flatnonzero(cluster != c)
-        assert np.abs(m[np.ix_(inside, outside)]).max() < 1e-8 * np.abs(m).max()
-        sub = m[np.ix_(inside, inside)] - h[np.ix_(inside, inside)]
-        shift = sub[0, 0]
-        assert shift > 0
-        np.testing.assert_allclose(sub, shift * np.eye(len(inside)),
-                                   atol=1e-8 * np.abs(h[np.ix_(inside, inside)]).max())
+    want = np.zeros_like(m)
+    parts, evals, typical = opt._diagonal_parts(q)
+    for (dofs, blk), (w, v) in zip(parts, evals):
+        floored = floored_blocks(w, v, opt.precon_floor, typical, np.empty_like(blk))
+        for idx, raw, fl in zip(dofs, blk, floored):
+            want[np.ix_(idx, idx)] += raw if cluster[idx[0]] >= 0 else fl
+    dim = 3
+    for a, b, gap, k, d in zip(c["a"], c["b"], c["gap"], c["k"], c["d"]):
+        n = d / np.linalg.norm(d)
+        knn = k * np.outer(n, n)
+        ia, ib = np.flatnonzero(group == a)[:dim], np.flatnonzero(group == b)[:dim]
+        if gap >= 0:
+            want[np.ix_(ia, ia)] += knn
+            want[np.ix_(ib, ib)] += knn
+        want[np.ix_(ia, ib)] -= knn
+        want[np.ix_(ib, ia)] -= knn
+    shift = (m - want)[cluster >= 0, cluster >= 0]
+    assert shift.min() > 0 and np.ptp(shift) < 1e-9 * shift.max()
+    want[cluster >= 0, cluster >= 0] += shift[0]
+    np.testing.assert_allclose(m, want, atol=1e-9 * np.abs(want).max())
     assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0
 
 

@@ -128,16 +128,16 @@ class LBFGS:
         :meth:`asestiff.calculators.base.StiffCalculator.hessian`), and
         ``precon='block'`` takes one block per cluster of particles (and bodies)
         joined by such contacts instead of one per particle: the principal
-        submatrix of the positive semidefinite Hessian on the cluster, shifted
-        by ``precon_floor`` × the median block's largest eigenvalue, factorised
-        (SuperLU, ``precon_dtype``) with the single blocks. This is what a
+        diagonal blocks and contact couplings on the cluster, shifted by
+        ``precon_floor`` × the median block's largest eigenvalue, factorised
+        (SuperLU, ``precon_dtype``) with the single blocks (:meth:`clustered_blocks`). This is what a
         detached inclusion needs: it is held only by stiff contacts (μ_R/r² = 25)
         with nodes that the soft network holds, so a block of its own makes it
         move at the contacts' stiffness, and every step that closes a contact is
         cut short by the line search. Measured (``benchmarks/detached_relax.py``,
-        3D L = 10, φ0 = 0.4, four steps to ε = −0.1): reach 3e-4 takes 2.4× fewer
-        iterations and 6× fewer evaluations to the same minima; at L = 15 the step
-        to −0.075 converges in ~1.4·10⁴ iterations where reach 0 exceeds 10⁵.
+        3D L = 10, φ0 = 0.4, four steps to ε = −0.1): reach 3e-4 takes 3.1× fewer
+        iterations, 7.4× fewer evaluations and 2.5× less time; at L = 15 the step
+        to −0.075 converges in < 10⁴ iterations where reach 0 exceeds 10⁵.
     c1, c2 : float
         Wolfe constants (sufficient decrease, strong curvature).
 
@@ -622,43 +622,63 @@ class LBFGS:
 
         The dof groups (particles, body translations and rotations; ``dof_groups``)
         joined by a contact within ``precon_reach`` form clusters. A cluster's block is
-        the principal submatrix of the positive semidefinite Hessian with the
-        anticipated contacts (``hessian(psd=True, reach=precon_reach)``) plus s I, s =
-        ``precon_floor`` × the median block's largest eigenvalue (raised ×10 until
-        the factorisation has positive pivots); the other groups keep their floored
-        diagonal blocks (:meth:`block_inverse`'s).
+        its groups' diagonal blocks of the positive semidefinite Hessian, the contacts'
+        stiffness k n nᵀ (also of those not yet touching) on their two groups and −k n nᵀ
+        between them, plus s I, s = ``precon_floor`` × the median block's largest
+        eigenvalue (raised ×10 until the factorisation has positive pivots); other terms
+        that couple two groups of a cluster (bonds, bends between its nodes) are left
+        out, as block-Jacobi leaves them out everywhere. The other groups keep their
+        floored diagonal blocks (:meth:`block_inverse`'s). Every part is positive
+        semidefinite, so the matrix is positive definite; it costs the diagonal blocks,
+        the contact list and one sparse factorisation, no Hessian.
         """
         obj = self._obj
         ndof = x.size
         group = obj.dof_groups(ndof)
-        a, b, _ = obj.contact_rows(x, self.precon_reach)
+        c = obj.contact_rows(x, self.precon_reach)
+        a, b = c["a"].astype(np.int64), c["b"].astype(np.int64)
         if not len(a):
             return None
         n_groups = int(group.max()) + 1
-        label = _blocks.contact_clusters(n_groups, a.astype(np.int64), b.astype(np.int64))
+        label = _blocks.contact_clusters(n_groups, a, b)
         members = np.bincount(label, minlength=n_groups)
-        cluster = np.where(members[label] > 1, label, -1)[group]  # per dof, −1: single
+        clustered = members[label] > 1                         # per group
+        cluster = np.where(clustered, label, -1)[group]        # per dof, −1: single
         if np.all(cluster < 0):
             return None
         parts, evals, typical = self._diagonal_parts(x)
         rows, cols, vals = [], [], []
+
+        def add(blocks, dofs_a, dofs_b):
+            width = dofs_a.shape[1]
+            rows.append(np.repeat(dofs_a, width, axis=1).ravel())
+            cols.append(np.tile(dofs_b, (1, width)).ravel())
+            vals.append(blocks.ravel())
+
         for (dofs, blk), (w, v) in zip(parts, evals):
             single = cluster[dofs[:, 0]] < 0
-            if not np.any(single):
-                continue
-            dofs = dofs[single]
-            fl = _blocks.floored_blocks(np.ascontiguousarray(w[single]),
-                                        np.ascontiguousarray(v[single]), self.precon_floor,
-                                        typical, np.empty_like(blk[single]))
-            width = dofs.shape[1]
-            rows.append(np.repeat(dofs, width, axis=1).ravel())
-            cols.append(np.tile(dofs, (1, width)).ravel())
-            vals.append(fl.ravel())
-        h = obj.hessian(x, psd=True, reach=self.precon_reach).tocoo()
-        inside = (cluster[h.row] >= 0) & (cluster[h.row] == cluster[h.col])
-        rows.append(h.row[inside])
-        cols.append(h.col[inside])
-        vals.append(h.data[inside])
+            if np.any(single):
+                add(_blocks.floored_blocks(np.ascontiguousarray(w[single]),
+                                           np.ascontiguousarray(v[single]), self.precon_floor,
+                                           typical, np.empty_like(blk[single])),
+                    dofs[single], dofs[single])
+            if not np.all(single):
+                add(blk[~single], dofs[~single], dofs[~single])
+        # Each contact's k n nᵀ: its diagonal part where the Hessian has none yet (no
+        # touch), and its coupling of the two groups in every case. A contact's dofs
+        # are its groups' first dim dofs (a node's, a body's translation).
+        dim = c["d"].shape[1]
+        n = c["d"] / np.linalg.norm(c["d"], axis=1)[:, None]
+        knn = c["k"][:, None, None] * n[:, :, None] * n[:, None, :]
+        first = np.array([np.flatnonzero(group == g)[0] for g in range(n_groups)]) \
+            if n_groups != ndof // dim else np.arange(n_groups) * dim
+        dofs_a = first[a][:, None] + np.arange(dim)
+        dofs_b = first[b][:, None] + np.arange(dim)
+        near = c["gap"] >= 0
+        add(knn[near], dofs_a[near], dofs_a[near])
+        add(knn[near], dofs_b[near], dofs_b[near])
+        add(-knn, dofs_a, dofs_b)
+        add(-knn, dofs_b, dofs_a)
         base = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                              shape=(ndof, ndof)).tocsc()
         in_cluster = (cluster >= 0).astype(float)

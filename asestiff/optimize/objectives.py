@@ -53,10 +53,11 @@ class _ArrayObjective:
         return self.calc.hessian(x.reshape(self.n, self.dim), self.cell, psd=psd, reach=reach)
 
     def contact_rows(self, x, reach):
-        """``(a, b, gap)``: the dof groups (:meth:`dof_groups`) of the two sides of every
-        contact within ``reach`` (:meth:`asestiff.calculators.base.StiffCalculator.contacts`)."""
+        """The contacts within ``reach``
+        (:meth:`asestiff.calculators.base.StiffCalculator.contacts`: ``gap``, ``k``, ``d``)
+        with ``a``, ``b`` the dof groups (:meth:`dof_groups`) of their two sides."""
         c = self.calc.contacts(x.reshape(self.n, self.dim), self.cell, reach)
-        return c["i"], c["j"], c["gap"]
+        return dict(a=c["i"], b=c["j"], gap=c["gap"], k=c["k"], d=c["d"])
 
     def fmax(self, g):
         return float(np.sqrt(np.max(np.sum(g.reshape(self.n, self.dim) ** 2, axis=1)))) if self.n else 0.0
@@ -254,9 +255,11 @@ class _RigidArrayObjective:
         return float(_relax.row_norm_max(g, self.dim, self.head))
 
     def contact_rows(self, q, reach):
-        """``(a, b, gap)``: the dof groups (:meth:`dof_groups`) of the two sides of every
-        contact within ``reach``: a free node's own, or its body's translation for a
-        centre or an anchor. Contacts inside one body are left out."""
+        """The contacts within ``reach`` (``gap``, ``k``, ``d`` as in
+        :meth:`asestiff.calculators.base.StiffCalculator.contacts`) with ``a``, ``b`` the
+        dof groups (:meth:`dof_groups`) of their two sides: a free node's own, or its
+        body's translation for a centre or an anchor. Contacts inside one body are left
+        out."""
         c = self.calc.contacts(self._atoms_at(q).copy(), self.cell, reach)
         free, centres, anchors, body, _, _ = self.rigid
         row = np.empty(self.n, np.int64)
@@ -265,7 +268,7 @@ class _RigidArrayObjective:
         row[anchors] = len(free) + body
         a, b = row[c["i"]], row[c["j"]]
         keep = a != b
-        return a[keep], b[keep], c["gap"][keep]
+        return dict(a=a[keep], b=b[keep], gap=c["gap"][keep], k=c["k"][keep], d=c["d"][keep])
 
     def diagonal_blocks(self, q, psd=True):
         """``[(dofs (k, w) int, blocks (k, w, w))]``: the diagonal blocks of Jᵀ H J per free

@@ -114,7 +114,7 @@ class QuasistaticPath:
         and the block stage takes one block per cluster of particles and bodies
         joined by contacts. Default 0 (asestiff ≤ 0.9's relaxations). 3e-4 is what
         detached inclusions (Fig. S12) need: held only by stiff contacts with nodes of
-        a soft network, they relax 2.4× fewer iterations with it, and at L = 15 they
+        a soft network, they relax in 3.1× fewer iterations with it, and at L = 15 they
         converge where 0 exceeds 10⁵ iterations a step (``benchmarks/detached_relax.py``).
         Not the default: attached composites have not been through the basin test
         with it.
