@@ -84,35 +84,8 @@ def block_eigh(blocks_kww):
 
 
 @njit(cache=True)
-def floored_inverse_blocks(w_kw, v_kww, floor, typical, out_kww):
-    """V diag(1 / max(|λ|, lower)) Vᵀ per block, lower = ``floor`` × the block's largest |λ|.
-
-    From :func:`block_eigh`'s ``w_kw``, ``v_kww``. A block with no stiffness at all
-    (largest |λ| = 0) is floored at ``floor`` × ``typical`` instead. The result is
-    symmetric positive definite.
-    """
-    k, n = w_kw.shape[0], w_kw.shape[1]
-    inv = np.empty(n)
-    for b in range(k):
-        top = 0.0
-        for i in range(n):
-            top = max(top, abs(w_kw[b, i]))
-        lower = floor * (top if top > 0.0 else typical)
-        for i in range(n):
-            inv[i] = 1.0 / max(abs(w_kw[b, i]), lower)
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for m in range(n):
-                    acc += v_kww[b, i, m] * inv[m] * v_kww[b, j, m]
-                out_kww[b, i, j] = acc
-    return out_kww
-
-
-@njit(cache=True)
-def floored_blocks(w_kw, v_kww, floor, typical, out_kww):
-    """V diag(max(|λ|, lower)) Vᵀ per block: the matrices whose inverses
-    :func:`floored_inverse_blocks` gives (same ``lower``), for a factorisation."""
+def _floored(w_kw, v_kww, floor, typical, inverse, out_kww):
+    """V diag(f(max(|λ|, lower))) Vᵀ per block, f(λ) = 1/λ if ``inverse`` else λ."""
     k, n = w_kw.shape[0], w_kw.shape[1]
     lam = np.empty(n)
     for b in range(k):
@@ -122,6 +95,8 @@ def floored_blocks(w_kw, v_kww, floor, typical, out_kww):
         lower = floor * (top if top > 0.0 else typical)
         for i in range(n):
             lam[i] = max(abs(w_kw[b, i]), lower)
+            if inverse:
+                lam[i] = 1.0 / lam[i]
         for i in range(n):
             for j in range(n):
                 acc = 0.0
@@ -129,6 +104,24 @@ def floored_blocks(w_kw, v_kww, floor, typical, out_kww):
                     acc += v_kww[b, i, m] * lam[m] * v_kww[b, j, m]
                 out_kww[b, i, j] = acc
     return out_kww
+
+
+@njit(cache=True)
+def floored_inverse_blocks(w_kw, v_kww, floor, typical, out_kww):
+    """V diag(1 / max(|λ|, lower)) Vᵀ per block, lower = ``floor`` × the block's largest |λ|.
+
+    From :func:`block_eigh`'s ``w_kw``, ``v_kww``. A block with no stiffness at all
+    (largest |λ| = 0) is floored at ``floor`` × ``typical`` instead. The result is
+    symmetric positive definite.
+    """
+    return _floored(w_kw, v_kww, floor, typical, True, out_kww)
+
+
+@njit(cache=True)
+def floored_blocks(w_kw, v_kww, floor, typical, out_kww):
+    """V diag(max(|λ|, lower)) Vᵀ per block: the matrices whose inverses
+    :func:`floored_inverse_blocks` gives (same ``lower``), for a factorisation."""
+    return _floored(w_kw, v_kww, floor, typical, False, out_kww)
 
 
 @njit(cache=True)
