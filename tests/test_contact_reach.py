@@ -118,19 +118,22 @@ def test_floored_blocks_are_the_inverses_of_the_floored_inverse(seed, floor, wid
     np.testing.assert_allclose(fl[1], 2.0 * floor * np.eye(width), rtol=1e-12)
 
 
-def _strained_detached(seed=1, eps=-0.05):
-    path = QuasistaticPath(_detached(seed))
+def _strained_detached(seed=1, eps=-0.05, dim=3):
+    atoms = (_detached(seed) if dim == 3 else
+             fiber_network(z=3.2, phi0=0.4, L=12, dim=2, seed=seed, attached=False))
+    path = QuasistaticPath(atoms)
     path.strain(eps)
     path.relax(1e-6, 10**5)
     return path
 
 
-def test_clustered_block_matrix_is_its_definition():
+@pytest.mark.parametrize("dim", [2, 3])
+def test_clustered_block_matrix_is_its_definition(dim):
     """The block stage's matrix at a detached composite with contacts, recovered from its
     LU: the floored diagonal blocks of the single groups; on each cluster its groups'
     diagonal blocks, every contact's k n nᵀ (on both groups if not yet touching, −k n nᵀ
     between them) and one shift s I; nothing else (no coupling of two clusters)."""
-    path = _strained_detached()
+    path = _strained_detached(dim=dim, eps=-0.05 if dim == 3 else -0.1)
     opt = path.optimizer(precon="block", precon_reach=3e-4, precon_dtype="float64")
     obj = opt._obj
     q = obj.x0()
@@ -149,7 +152,6 @@ def test_clustered_block_matrix_is_its_definition():
         floored = floored_blocks(w, v, opt.precon_floor, typical, np.empty_like(blk))
         for idx, raw, fl in zip(dofs, blk, floored):
             want[np.ix_(idx, idx)] += raw if cluster[idx[0]] >= 0 else fl
-    dim = 3
     for a, b, gap, k, d in zip(c["a"], c["b"], c["gap"], c["k"], c["d"]):
         n = d / np.linalg.norm(d)
         knn = k * np.outer(n, n)

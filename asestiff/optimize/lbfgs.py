@@ -670,8 +670,7 @@ class LBFGS:
         dim = c["d"].shape[1]
         n = c["d"] / np.linalg.norm(c["d"], axis=1)[:, None]
         knn = c["k"][:, None, None] * n[:, :, None] * n[:, None, :]
-        first = np.array([np.flatnonzero(group == g)[0] for g in range(n_groups)]) \
-            if n_groups != ndof // dim else np.arange(n_groups) * dim
+        _, first = np.unique(group, return_index=True)  # first dof of each group
         dofs_a = first[a][:, None] + np.arange(dim)
         dofs_b = first[b][:, None] + np.arange(dim)
         near = c["gap"] >= 0
