@@ -22,8 +22,9 @@ rerun resumes from the committed rows.
     asestiff plot --db data/si/fiber_si.db --outdir docs/figures/si
 
 Cost at dε = 0.025, on the 2-vCPU EPYC of ``README.md``: a 3D L = 15 curve takes about
-7 min on one core (Fig. 4's), and the 3D series have 12 curves a seed (S6, S7, S12: four
-each), so five seeds are ~7 CPU-hours; S10 adds 6 curves a seed of 2D L = 40.
+7 min on one core (Fig. 4's; S12's detached curves 2–5 min with ``contact_reach``), and
+the 3D series have 12 curves a seed (S6, S7, S12: four each), so five seeds are ~6
+CPU-hours; S10 adds 6 curves a seed of 2D L = 40.
 """
 
 import argparse
