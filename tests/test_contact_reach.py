@@ -243,3 +243,13 @@ def test_contact_reach_is_a_path_option_and_a_rheology_relax_option():
     rh = Rheology(_detached(), branch="compression", d_eps=0.02, eps_min=-0.02,
                   relax=dict(contact_reach=3e-4))
     assert rh.path.contact_reach == 3e-4
+
+
+def test_reach_without_a_preconditioner_is_refused():
+    """A reach that nothing would use is an error, not a silent no-op."""
+    with pytest.raises(ValueError, match="precon_reach"):
+        LBFGS(_detached(), precon_reach=3e-4)
+    atoms, _, _ = _compressed_packing(0)  # the rope model: plain L-BFGS
+    with pytest.raises(ValueError, match="contact_reach"):
+        QuasistaticPath(atoms, contact_reach=3e-4)
+    assert QuasistaticPath(atoms, strategy="preconditioned", contact_reach=3e-4).contact_reach

@@ -198,6 +198,9 @@ class LBFGS:
                 and precon_reach >= 0):
             raise ValueError(f"precon_reach must be a finite number >= 0, got {precon_reach!r}")
         self.precon_reach = float(precon_reach)
+        if self.precon_reach and precon is None:
+            raise ValueError("precon_reach: anticipated contacts are a preconditioner's; "
+                             "pass precon='block', 'exact' or 'hessian' with it")
         if precon_dtype not in ("float64", "float32"):
             raise ValueError(f"precon_dtype must be 'float64' or 'float32', got {precon_dtype!r}")
         self.precon_dtype = np.dtype(precon_dtype)

@@ -172,6 +172,10 @@ class QuasistaticPath:
                 and np.isfinite(contact_reach) and contact_reach >= 0):
             raise ValueError(f"contact_reach must be a finite number >= 0, got {contact_reach!r}")
         self.contact_reach = float(contact_reach)
+        if self.contact_reach and self.strategy == "lbfgs":
+            raise ValueError("contact_reach: the 'lbfgs' strategy has no preconditioner to "
+                             "anticipate contacts in (systems without bending terms relax "
+                             "by plain L-BFGS); use strategy='preconditioned' with it")
         # The strain of the state as given (a sample strained before, e.g. by
         # RigidBodyFilter.apply_strain, which records its reference cell).
         self.eps, self.gamma = strain_of_cell(atoms.cell.array, self.reference_cell, self.dim)
