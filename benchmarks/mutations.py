@@ -172,6 +172,17 @@ MUTANTS = [
            "            return db.write(atoms, key_value_pairs=kvp, data=data)",
            (f"{AUDIT}::test_write_is_rechecked_inside_the_lock",),
            "the duplicate check under the write lock removed"),
+    Mutant("reach_stiffness_dropped", "asestiff/calculators/base.py",
+           "        if reach:\n            parts.append(_anticipated_contacts(",
+           "        if False:\n            parts.append(_anticipated_contacts(",
+           ("tests/test_contact_reach.py::test_hessian_with_reach_adds_the_contact_stiffness_of_the_near_pairs_only",
+            "tests/test_contact_reach.py::test_clustered_block_matrix_is_its_definition"),
+           "the Hessian with a reach leaves out the contacts not yet touching"),
+    Mutant("clusters_ignore_contacts", "asestiff/optimize/lbfgs.py",
+           "        add(-knn, dofs_a, dofs_b)\n        add(-knn, dofs_b, dofs_a)\n",
+           "",
+           ("tests/test_contact_reach.py::test_clustered_block_matrix_is_its_definition",),
+           "the cluster blocks without the contacts' coupling (block-Jacobi again)"),
 ]
 
 
