@@ -220,14 +220,19 @@ class CellGeometry:
         return out
 
 
+def contact_blocks(k, d):
+    """(P, dim, dim) k n nᵀ, n = d/|d|: the stiffness of contacts at touch (k (P,), d (P, dim))."""
+    n = d / np.linalg.norm(d, axis=1)[:, None]
+    return k[:, None, None] * n[:, :, None] * n[:, None, :]
+
+
 def _anticipated_contacts(contacts, dim):
     """COO ``(rows, cols, vals)`` of k n nᵀ on (i,i), (j,j) and −k n nᵀ on (i,j), (j,i) for
     the contacts (:meth:`StiffCalculator.contacts`) with a gap ≥ 0: those not touching,
     whose Hessian is zero."""
     out = {key: val[contacts["gap"] >= 0] for key, val in contacts.items()}
-    i, j, k, d = out["i"], out["j"], out["k"], out["d"]
-    n = d / np.linalg.norm(d, axis=1)[:, None]
-    blk = k[:, None, None] * n[:, :, None] * n[:, None, :]          # (P, dim, dim)
+    i, j = out["i"], out["j"]
+    blk = contact_blocks(out["k"], out["d"])                         # (P, dim, dim)
     c = np.arange(dim)
     rows, cols, vals = [], [], []
     for a, b, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):

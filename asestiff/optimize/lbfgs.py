@@ -26,7 +26,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from ase import Atoms
 
-from ..calculators.base import StiffCalculator, integer_at_least
+from ..calculators.base import StiffCalculator, contact_blocks, integer_at_least
 from ..kernels import blocks as _blocks
 from ..kernels import lbfgs as _kl
 from ..kernels import relax as _relax
@@ -671,8 +671,7 @@ class LBFGS:
         # touch), and its coupling of the two groups in every case. A contact's dofs
         # are its groups' first dim dofs (a node's, a body's translation).
         dim = c["d"].shape[1]
-        n = c["d"] / np.linalg.norm(c["d"], axis=1)[:, None]
-        knn = c["k"][:, None, None] * n[:, :, None] * n[:, None, :]
+        knn = contact_blocks(c["k"], c["d"])
         _, first = np.unique(group, return_index=True)  # first dof of each group
         dofs_a = first[a][:, None] + np.arange(dim)
         dofs_b = first[b][:, None] + np.arange(dim)
