@@ -28,7 +28,11 @@ of G and the first H_S/H ≥ ½, means over the curves of those stores) over eac
 
 The second line draws Fig. 4c normalised by these ε_c; ``--from FILE --composites ...``
 compares other composite stores with a written prediction without running the rope again. The uniform-slack column is that of
-the λ_c in ``UNIFORM`` nearest 1 + ``--eps-c-ext``.
+``--uniform FILE`` (written by ``--slack uniform --write FILE``: the paper's λ_c = 1 + ε_c,ext
+on the same samples and protocol), or else the λ_c in ``UNIFORM`` nearest 1 + ``--eps-c-ext``.
+
+    python benchmarks/rope_gap_slack.py --seeds 0 5 --slack uniform \
+        --write data/collapse/rope_uniform_eps_c.json
 """
 
 import argparse
@@ -47,16 +51,23 @@ from asestiff.protocols.compression import UniaxialCompression
 UNIFORM = {1.19: dict(zip((0.1, 0.2, 0.3, 0.4, 0.5), (-0.791, -0.587, -0.404, -0.261, -0.138))),
            1.3: dict(zip((0.1, 0.2, 0.3, 0.4, 0.5), (-0.818, -0.645, -0.477, -0.319, -0.174)))}
 
+#: The slacks ``--slack`` measures: one per rope from the gap, or the paper's uniform λ_c.
+SLACKS = ("gap", "uniform")
 
-def gap_slack_sample(phi0, seed, eps_c_ext, n=1000):
+
+def gap_slack_sample(phi0, seed, eps_c_ext, n=1000, slack="gap"):
     """A 3D rope sample whose rope i–j turns taut at ℓ0 + ε_c,ext (ℓ0 − r_i − r_j);
-    returns (atoms, g0/ℓ0 per rope, λ_ij per rope)."""
+    returns (atoms, g0/ℓ0 per rope, λ_ij per rope). With ``slack="uniform"`` every rope
+    turns taut at (1 + ε_c,ext) ℓ0 instead (the paper's λ_c), on the same sample and
+    through the same per-rope rest lengths, so that the two readings differ in the slack only."""
+    if slack not in SLACKS:
+        raise ValueError(f"slack must be one of {SLACKS}, got {slack!r}")
     atoms = rope_packing(3, n, phi0, seed, lambda_c=1.0)
     calc = atoms.calc
     l0 = np.asarray(calc.rest_lengths, float)
     i, j = calc.ropes[:, 0], calc.ropes[:, 1]
     gap = np.clip((l0 - calc.radii[i] - calc.radii[j]) / l0, 0.0, None)
-    lam = 1.0 + eps_c_ext * gap
+    lam = 1.0 + eps_c_ext * (gap if slack == "gap" else np.ones_like(gap))
     calc.set_topology(calc.radii, calc.ropes, lam * l0, calc.shifts)
     return atoms, gap, lam
 
@@ -110,11 +121,17 @@ def main(argv=None):
     p.add_argument("--composites", nargs="*", default=[], metavar="DB",
                    help="composite stores whose transitions are compared to the predictions")
     p.add_argument("--write", default=None, metavar="FILE",
-                   help="write the gap-slack eps_c per phi0 as JSON, for "
+                   help="write the measured eps_c per phi0 as JSON, for "
                         "'asestiff plot --eps-c FILE' (the collapse figure)")
     p.add_argument("--from", dest="source", default=None, metavar="FILE",
-                   help="read the gap-slack eps_c from a --write file instead of running "
+                   help="read the predicted eps_c from a --write file instead of running "
                         "the rope samples (with --composites)")
+    p.add_argument("--slack", choices=SLACKS, default="gap",
+                   help="what the rope samples measure: the gap-set slack per rope (default) "
+                        "or the paper's uniform lambda_c = 1 + eps_c,ext, on the same samples")
+    p.add_argument("--uniform", default=None, metavar="FILE",
+                   help="the uniform-slack column from a '--slack uniform --write' file "
+                        "instead of asestiff 0.6's 15-seed values")
     p.add_argument("--z", type=float, default=4.0,
                    help="the composites' z (default 4; 3.5 with --eps-c-ext 0.309)")
     args = p.parse_args(argv)
@@ -123,8 +140,8 @@ def main(argv=None):
         with open(args.source, encoding="utf-8") as f:
             doc = json.load(f)
         args.eps_c_ext = float(doc["eps_c_ext"])      # the file's, for the uniform column
-    lam_u = min(UNIFORM, key=lambda lam: abs(lam - 1.0 - args.eps_c_ext))
-    uniform = UNIFORM[lam_u]
+        args.slack = doc.get("slack", "gap")          # files before --slack were gap-set
+    lam_u, uniform = uniform_column(args.uniform, args.eps_c_ext)
     if doc is not None:
         predicted = {float(k): v["mean"] for k, v in doc["eps_c"].items()}
         print(f"predicted eps_c from {args.source} ({doc['what']}; {doc['command']}): "
@@ -136,20 +153,36 @@ def main(argv=None):
     compare(args, predicted, lam_u, uniform)
 
 
+def uniform_column(source, eps_c_ext):
+    """(λ_c, {φ0: ε_c}) of the uniform slack: from a ``--slack uniform --write`` file, or
+    else asestiff 0.6's 15-seed values at the λ_c in ``UNIFORM`` nearest 1 + ε_c,ext."""
+    if source is None:
+        lam = min(UNIFORM, key=lambda lam: abs(lam - 1.0 - eps_c_ext))
+        return lam, UNIFORM[lam]
+    with open(source, encoding="utf-8") as f:
+        doc = json.load(f)
+    if doc.get("slack") != "uniform":
+        raise ValueError(f"--uniform {source}: not a '--slack uniform' file "
+                         f"(slack {doc.get('slack', 'gap')!r})")
+    return 1.0 + float(doc["eps_c_ext"]), {float(k): v["mean"] for k, v in doc["eps_c"].items()}
+
+
 def measure(args, lam_u, uniform):
     """Run the gap-slack rope samples; print their table; {φ0: mean ε_c}."""
-    print(f"3D rope model, N = {args.n}, slack 1 + {args.eps_c_ext:g} g0/l0 per rope; "
+    what = (f"slack 1 + {args.eps_c_ext:g} g0/l0 per rope" if args.slack == "gap"
+            else f"uniform slack lambda_c = 1 + {args.eps_c_ext:g}")
+    print(f"3D rope model, N = {args.n}, {what}; "
           f"compression d_eps = -0.01 to {args.eps_max or 'eps_j'}, eps_c refined "
           f"{args.refine}x")
     predicted, spreads = {}, {}
-    print("| φ0 | seeds | ⟨g0/ℓ0⟩ | ⟨λ_ij⟩ | ε_c, gap slack (mean ± sd) | per seed | "
+    print(f"| φ0 | seeds | ⟨g0/ℓ0⟩ | ⟨λ_ij⟩ | ε_c, {args.slack} slack (mean ± sd) | per seed | "
           f"ε_c, uniform λ_c = {lam_u:g} | s a sample |")
     print("|---|---|---|---|---|---|---|---|")
     for phi0 in args.phi0:
         found, gaps, lams, t0 = [], [], [], time.perf_counter()
         eps_max = args.eps_max or max(-0.9, phi0 / 0.64 - 1.0)
         for seed in range(*args.seeds):
-            atoms, gap, lam = gap_slack_sample(phi0, seed, args.eps_c_ext, args.n)
+            atoms, gap, lam = gap_slack_sample(phi0, seed, args.eps_c_ext, args.n, args.slack)
             gaps.append(gap.mean())
             lams.append(lam.mean())
             comp = UniaxialCompression(atoms, d_eps=-0.01, eps_max=eps_max, refine=args.refine,
@@ -168,9 +201,9 @@ def measure(args, lam_u, uniform):
             predicted[phi0] = ok.mean()
             spreads[phi0] = (float(ok.std(ddof=1)) if len(ok) > 1 else math.nan, len(ok))
     if args.write:
-        doc = dict(what=f"3D rope model, slack 1 + {args.eps_c_ext:g} g0/l0 per rope, "
+        doc = dict(what=f"3D rope model, {what}, "
                         f"N = {args.n}, {len(range(*args.seeds))} seeds",
-                   d_eps=-0.01, refine=args.refine,
+                   slack=args.slack, d_eps=-0.01, refine=args.refine,
                    eps_c_ext=args.eps_c_ext, version=__version__,
                    command=" ".join(["python", "benchmarks/rope_gap_slack.py"] + sys.argv[1:]),
                    eps_c={f"{phi0:g}": dict(mean=float(m), sd=spreads[phi0][0],
@@ -187,9 +220,9 @@ def compare(args, predicted, lam_u, uniform):
     """Print the composites' transitions over both predictions."""
     found = composite_transitions(args.composites, args.z)
     print(f"\ncomposites (z = {args.z:g}; {', '.join(args.composites)}), compression: transition strains over "
-          f"the predicted eps_c (gap slack; uniform lambda_c = {lam_u:g})")
-    print("| φ0 | min G: ε (curves) | /ε_c gap | /ε_c uniform | H_S/H = ½: ε (curves) | "
-          "/ε_c gap | /ε_c uniform |")
+          f"the predicted eps_c ({args.slack} slack; uniform lambda_c = {lam_u:g})")
+    print(f"| φ0 | min G: ε (curves) | /ε_c {args.slack} | /ε_c uniform | H_S/H = ½: ε (curves) | "
+          f"/ε_c {args.slack} | /ε_c uniform |")
     print("|---|---|---|---|---|---|---|")
     for phi0 in args.phi0:
         if phi0 not in found:

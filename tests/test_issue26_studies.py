@@ -128,3 +128,30 @@ def test_energy_fractions_in_compression_order_and_network_fraction():
     assert s.tolist() == [0.8, 0.5] and r.tolist() == [0.1, 0.5]
     assert network == pytest.approx([0.8 / 0.9, 1.0])
     np.testing.assert_allclose(s + b + r, 1.0)
+
+
+def test_uniform_slack_is_the_papers_lambda_c_on_the_same_sample(gap):
+    atoms, g, lam = gap.gap_slack_sample(0.3, 2, eps_c_ext=0.2, n=64, slack="uniform")
+    ref = rope_packing(3, 64, 0.3, 2, lambda_c=1.2)
+    np.testing.assert_allclose(lam, 1.2)
+    np.testing.assert_allclose(atoms.calc.rest_lengths, 1.2 * ref.calc.rest_lengths)
+    # The per-rope rest lengths at lambda_c = 1 give the paper's energy at lambda_c = 1.2.
+    for a in (atoms, ref):
+        a.set_cell(a.cell * 1.3, scale_atoms=True)
+    assert atoms.get_potential_energy() > 0
+    assert atoms.get_potential_energy() == pytest.approx(ref.get_potential_energy(), rel=1e-10)
+    np.testing.assert_allclose(atoms.get_forces(), ref.get_forces(), rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="slack"):
+        gap.gap_slack_sample(0.3, 2, eps_c_ext=0.2, n=64, slack="centre")
+
+
+def test_uniform_column_reads_only_a_uniform_file(gap, tmp_path):
+    lam, column = gap.uniform_column(None, 0.189)
+    assert lam == 1.19 and column is gap.UNIFORM[1.19]
+    good, bad = tmp_path / "u.json", tmp_path / "g.json"
+    good.write_text(json.dumps(dict(slack="uniform", eps_c_ext=0.3,
+                                    eps_c={"0.4": dict(mean=-0.3, sd=0.01, samples=5)})))
+    bad.write_text(json.dumps(dict(eps_c_ext=0.189, eps_c={})))
+    assert gap.uniform_column(str(good), 0.189) == (1.3, {0.4: -0.3})
+    with pytest.raises(ValueError, match="--uniform"):
+        gap.uniform_column(str(bad), 0.189)
