@@ -109,7 +109,7 @@ def test_inclusions_give_a_minimum_and_nonaffinity_rises_with_stiffening():
     # and where its minimum falls depends on the CPU the kernels are compiled for (the
     # Xeon of asestiff 0.4-0.6: interior; AMD EPYC znver3: at ε = −0.05, the last step;
     # NUMBA_CPU_NAME=generic: at −0.2). It is shown at L = 15 over seeds in
-    # docs/figures (fiber3d_L15_fig4b_HS.png).
+    # docs/figures (fig4_stats/fig4b_HS.png, 15 seeds).
     atoms = fiber_network(z=4.0, phi0=0.3, L=8, seed=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
