@@ -89,3 +89,20 @@ def sigterm(proc, timeout=60):
         if proc.poll() is None:
             proc.kill()
     return err
+
+
+def swallowed_sigterm_task(dim, n, phi0, lambda_c, seed, term_seed=1):
+    """Seed ``term_seed`` sends itself SIGTERM from inside a ctypes callback, where the
+    handler's exception is printed and dropped (as when llvmlite calls back while numba
+    compiles), and then fails the way numba did after it; the others are rope_result."""
+    if seed == term_seed:
+        import ctypes
+
+        @ctypes.CFUNCTYPE(None)
+        def callback():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.5)              # the handler runs here, between bytecodes
+
+        callback()
+        raise RuntimeError("no compiled object yet (the compiler's state after the signal)")
+    return rope_result(dim, n, phi0, lambda_c, seed)

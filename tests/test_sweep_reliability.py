@@ -363,6 +363,22 @@ def test_sigterm_handler_only_in_the_main_thread_and_restored():
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_sigterm_that_a_ctypes_callback_swallows_still_stops_the_sweep(db_path):
+    # asestiff 0.9 recorded such a task as failed and went on with the next one.
+    sweep = PhaseDiagram(2, 4, 0.5, samples=3, db=db_path, task=sweep_tasks.swallowed_sigterm_task,
+                         workers=1, progress=False)
+    with pytest.raises(SweepTerminated) as caught:
+        sweep.run()
+    # The task got past the signal to its own failure: the handler's raise was swallowed.
+    assert isinstance(caught.value.__cause__, RuntimeError)
+    assert len(store.read_rows(db_path)) == 1                      # seed 0; seed 2 never ran
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    again = PhaseDiagram(2, 4, 0.5, samples=3, db=db_path, task=sweep_tasks.rope_result,
+                         workers=1, progress=False).run()
+    assert (again.n_done, again.n_skipped, again.n_failed) == (2, 1, 0)
+
+
 def test_a_worker_killed_in_a_process_pool_fails_its_tasks_not_the_sweep(tmp_path, db_path,
                                                                           capsys):
     protocol = {"marker_dir": str(tmp_path), "kill_seed": 1, "delay": 0.0}

@@ -61,7 +61,10 @@ Interruptions: Ctrl-C (``KeyboardInterrupt``) and, while :meth:`SweepRunner.run`
 runs in the main thread with SIGTERM's default action, SIGTERM
 (:class:`SweepTerminated`, a ``KeyboardInterrupt``) stop the sweep: queued tasks
 are dropped, the workers are terminated, the rows written so far stay, and the
-next run resumes.
+next run resumes. A SIGTERM whose exception is swallowed (raised inside a ctypes
+callback, as while numba compiles a kernel in a serial sweep) stops the sweep all the
+same once the task returns or fails; that task is then neither stored nor counted as
+failed.
 
 Checkpoints: a task function with a ``checkpoint`` parameter (such as
 :func:`asestiff.protocols.rheology.run_rheology`) gets

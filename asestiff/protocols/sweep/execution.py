@@ -98,12 +98,28 @@ class SweepTerminated(KeyboardInterrupt):
     exit_code = 128 + signal.SIGTERM
 
 
+# Set by the SIGTERM handler. Its exception can be lost: raised inside a ctypes callback
+# (llvmlite calls one while numba compiles or loads a cached kernel) it is printed and
+# dropped, and the task then fails with whatever state the compiler was left in. So the
+# runner reads this flag after every task, and a task that fails once SIGTERM came stops
+# the sweep instead of being recorded as a failure (asestiff 0.9: one did, and the sweep
+# went on).
+_TERMINATED = threading.Event()
+
+
+def sigterm_arrived():
+    """True once SIGTERM reached the current :func:`sigterm_as_interrupt` block."""
+    return _TERMINATED.is_set()
+
+
 @contextmanager
 def sigterm_as_interrupt():
     """Within the block, SIGTERM raises :class:`SweepTerminated` in the main thread.
 
     Does nothing outside the main thread, or where SIGTERM already has a
-    handler other than the default (someone else decided what it does).
+    handler other than the default (someone else decided what it does). The
+    handler also sets :func:`sigterm_arrived`, for the places where the raise
+    itself can be swallowed (a ctypes callback).
     """
     if (threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL):
@@ -111,13 +127,22 @@ def sigterm_as_interrupt():
         return
 
     def handler(signum, frame):
+        _TERMINATED.set()
         raise SweepTerminated("terminated by SIGTERM")
 
+    _TERMINATED.clear()
     previous = signal.signal(signal.SIGTERM, handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        _TERMINATED.clear()
+
+
+def raise_if_terminated(cause=None):
+    """Raise :class:`SweepTerminated` (from ``cause``) if SIGTERM arrived and was lost."""
+    if _TERMINATED.is_set():
+        raise SweepTerminated("terminated by SIGTERM") from cause
 
 
 def _parent_alive(pid):

@@ -18,7 +18,8 @@ from concurrent.futures.process import BrokenProcessPool
 from ... import store
 from .checks import _check_picklable, _named_parameters, check_db, check_executor
 from .execution import (_cpu_count, _format_seconds, _import_dask, _Progress,
-                        _terminate_pool, _worker_init, sigterm_as_interrupt)
+                        _terminate_pool, _worker_init, raise_if_terminated,
+                        sigterm_as_interrupt)
 
 #: Errors of a database that cannot be read or written now (as opposed to a result
 #: that cannot be stored, a ValueError): the store's one normalised error type.
@@ -391,11 +392,14 @@ class SweepRunner(_SweepResults):
             try:
                 result = self.task(**self._kwargs(key, params))
             # A failing sample must not stop the sweep: record it and go on (the
-            # next run retries it). KeyboardInterrupt and SystemExit still stop it.
+            # next run retries it). KeyboardInterrupt and SystemExit still stop it,
+            # and so does a SIGTERM whose exception a ctypes callback swallowed.
             except Exception as exc:  # noqa: BLE001
+                raise_if_terminated(exc)
                 self._finished(db, key, params, None, exc, results, progress)
             else:
                 self._finished(db, key, params, result, None, results, progress)
+                raise_if_terminated()
 
     def _pool_size(self, n_tasks):
         return max(1, min(self.workers or _cpu_count(), n_tasks))
@@ -452,6 +456,7 @@ class SweepRunner(_SweepResults):
                                 "while this task was in flight")
                         result = None if exc is not None else future.result()
                         self._finished(db, key, params, result, exc, results, progress)
+                    raise_if_terminated()
                 if broken and client is None and not pending and queue:
                     executor.shutdown(wait=True)
                     rebuilds += 1
