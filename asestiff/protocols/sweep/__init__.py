@@ -63,8 +63,8 @@ runs in the main thread with SIGTERM's default action, SIGTERM
 are dropped, the workers are terminated, the rows written so far stay, and the
 next run resumes. A SIGTERM whose exception is swallowed (raised inside a ctypes
 callback, as while numba compiles a kernel in a serial sweep) stops the sweep all the
-same once the task returns or fails; that task is then neither stored nor counted as
-failed.
+same once the task returns (its row is stored) or fails (it is not counted as failed,
+and the next run retries it).
 
 Checkpoints: a task function with a ``checkpoint`` parameter (such as
 :func:`asestiff.protocols.rheology.run_rheology`) gets
