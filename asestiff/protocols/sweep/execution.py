@@ -107,19 +107,14 @@ class SweepTerminated(KeyboardInterrupt):
 _TERMINATED = threading.Event()
 
 
-def sigterm_arrived():
-    """True once SIGTERM reached the current :func:`sigterm_as_interrupt` block."""
-    return _TERMINATED.is_set()
-
-
 @contextmanager
 def sigterm_as_interrupt():
     """Within the block, SIGTERM raises :class:`SweepTerminated` in the main thread.
 
     Does nothing outside the main thread, or where SIGTERM already has a
     handler other than the default (someone else decided what it does). The
-    handler also sets :func:`sigterm_arrived`, for the places where the raise
-    itself can be swallowed (a ctypes callback).
+    handler also sets a flag that :func:`raise_if_terminated` reads, for the places
+    where the raise itself can be swallowed (a ctypes callback).
     """
     if (threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL):
