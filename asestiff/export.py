@@ -70,8 +70,8 @@ from . import _version as _package
 from .cell import system_dimension
 from .calculators.rope import rope_tensions
 
-__all__ = ["GSDWriter", "POINT_DIAMETER", "frame_chunks", "hoomd_box", "per_atom_arrays", "read_gsd",
-           "write_gsd"]
+__all__ = ["GSDWriter", "POINT_DIAMETER", "frame_chunks", "frame_state", "hoomd_box",
+           "per_atom_arrays", "read_gsd", "write_gsd"]
 
 #: Display diameter of the point-like atoms of a fiber network (nodes, anchors),
 #: in length units: small against the mean bond length (≈ 1.09).
@@ -283,6 +283,8 @@ def frame_chunks(atoms, info=None, step=0):
     number = (bool, np.bool_, int, float, np.integer, np.floating)
     # The sample's own scalars (phi0, seed, ...), then the energies, then the caller's.
     scalars = {k: v for k, v in atoms.info.items() if isinstance(v, number) and "/" not in k}
+    if model == "rope":
+        scalars["lambda_c"] = float(calc.lambda_c)  # the one in force (what a picture needs)
     scalars["energy"] = calc.get_potential_energy(atoms)
     for name in getattr(calc, "implemented_properties", ()):
         if name.startswith("energy_"):
@@ -300,6 +302,69 @@ def frame_chunks(atoms, info=None, step=0):
         if len(name.encode()) >= 64:
             raise ValueError(f"info: chunk name {name!r} is too long (GSD: < 64 bytes)")
     return out
+
+
+def frame_state(frame):
+    """One frame of :func:`read_gsd` back in asestiff's conventions (the inverse of
+    :func:`frame_chunks`, for drawing a committed state without its calculator).
+
+    The cell is the box's lattice in HOOMD's frame, which is asestiff's for its
+    Lees-Edwards cells (module docstring); positions are those of the file
+    (wrapped into the cell, single precision) moved back from HOOMD's centred box
+    to the cell spanned from the origin, and each bond's ``shifts`` is its
+    ``Periodic Image``, so that bond i → j is ``x_j − x_i + shifts @ cell`` as for
+    the calculators.
+
+    Parameters
+    ----------
+    frame : dict
+        One frame of :func:`read_gsd` (a file :class:`GSDWriter` wrote).
+
+    Returns
+    -------
+    dict
+        ``model`` ('rope' or 'fiber'), ``dim``, ``cell`` (3, 3), ``pbc`` (3,),
+        ``positions`` (N, 3), ``radius`` (N,) (0 for point-like atoms), ``kind``
+        (N,) int (fiber; None for the rope model), ``bonds`` (M, 2) int,
+        ``shifts`` (M, 3) int, ``tension`` (M,) (> 0 stretched), ``stretch`` (M,)
+        ℓ/ℓ0, and ``info``: the frame's scalars (``log/<key>``: phi0, seed,
+        energy, eps, ...; for the rope model ``lambda_c``) as floats.
+    """
+    missing = [name for name in ("configuration/box", "particles/position", "bonds/group",
+                                 "bonds/types", "log/bonds/Periodic Image", "log/bonds/tension",
+                                 "log/bonds/stretch", "log/particles/radius") if name not in frame]
+    if missing:
+        raise ValueError(f"frame: not a frame asestiff wrote (no {', '.join(missing)})")
+    kind = {"rope": "rope", "fiber": "fiber"}.get(frame["bonds/types"][0])
+    if kind is None:
+        raise ValueError(f"frame: bond type {frame['bonds/types'][0]!r} is neither 'rope' "
+                         "nor 'fiber'")
+    dim = int(frame.get("configuration/dimensions", [3])[0])
+    lx, ly, lz, xy, xz, yz = (float(v) for v in frame["configuration/box"])
+    cell = np.array([[lx, 0.0, 0.0], [xy * ly, ly, 0.0], [xz * lz, yz * lz, lz]])
+    centre = 0.5 * cell[:dim].sum(axis=0)
+    positions = np.asarray(frame["particles/position"], dtype=float) + centre
+    n = len(positions)
+    info = {key[len("log/"):]: float(np.asarray(value).reshape(-1)[0])
+            for key, value in frame.items()
+            if key.startswith("log/") and key.count("/") == 1 and np.size(value) == 1}
+    if kind == "rope" and "lambda_c" not in info:
+        raise ValueError("frame: a rope-model frame without log/lambda_c")
+    kinds = frame.get("log/particles/kind")
+    return {
+        "model": kind,
+        "dim": dim,
+        "cell": cell,
+        "pbc": np.array([True, True, dim == 3]),
+        "positions": positions,
+        "radius": np.asarray(frame["log/particles/radius"], dtype=float).reshape(n),
+        "kind": None if kinds is None else np.asarray(kinds, dtype=np.int64).reshape(n),
+        "bonds": np.asarray(frame["bonds/group"], dtype=np.int64).reshape(-1, 2),
+        "shifts": np.asarray(frame["log/bonds/Periodic Image"], dtype=np.int64).reshape(-1, 3),
+        "tension": np.asarray(frame["log/bonds/tension"], dtype=float).reshape(-1),
+        "stretch": np.asarray(frame["log/bonds/stretch"], dtype=float).reshape(-1),
+        "info": info,
+    }
 
 
 # -- the GSD file layer ------------------------------------------------------------------

@@ -22,6 +22,7 @@ import numpy as np
 
 import asestiff
 from asestiff import UniaxialCompression, rope_packing
+from asestiff.export import write_gsd
 from asestiff.protocols import PhaseDiagram
 
 # The sweeps of the paper: φ0 grids for 3D (Fig. 2b) and 2D (Fig. S1).
@@ -72,11 +73,14 @@ def main(argv=None):
                                    trajectory=traj).run()
         h = comp.steps["energy_density"][-1]
         print(f"  at eps = {eps_max}: H/V = {h:.2e} ({'stressed' if h > 1e-11 else 'floppy'}), "
-              f"eps_c = {comp.eps_c}, {comp.seconds:.1f} s; view: ase gui {traj}")
-        ax = plot.snapshot_atoms(atoms)
-        ax.set_title(f"{dim}D, $\\phi_0$ = {phi0}, $\\varepsilon$ = {eps_max}, "
-                     f"H/V = {h:.1e}")
-        plot.save_figure(ax, os.path.join(outdir, f"snapshot_{dim}d_phi{phi0}.png"), close=True)
+              f"eps_c = {'none' if comp.eps_c is None else f'{comp.eps_c:.4g}'}, "
+              f"{comp.seconds:.1f} s; view: ase gui {traj}")
+        # The state with its ropes as a GSD file (OVITO opens it too); the picture is
+        # drawn from that file, so the committed one (data/pictures/) draws it again.
+        state = os.path.join(outdir, f"snapshot_{dim}d_phi{phi0}.gsd")
+        write_gsd(state, atoms, info={"eps": eps_max})
+        for path in plot.state_pictures(state, outdir, source=os.path.basename(state)):
+            print(f"  wrote {path} (from {state})")
 
     if args.snapshots_only:
         return 0

@@ -121,21 +121,25 @@ def write_frame(atoms, path, step):
 
 
 def pictures(atoms, traj_path, args, stem):
-    """Fig. 3-style pictures of the first and the last frame: whole cell and a middle slab."""
+    """Fig. 3-style pictures of the first and the last frame: whole cell and a middle slab.
+
+    The two states go to a GSD file with their bonds and tensions first
+    (``{stem}_fig3.gsd`` beside the record; OVITO opens it too), and the pictures are
+    drawn from that file, so that the committed copy (``data/pictures/``) draws them
+    again: ``asestiff plot --db data/pictures/{stem}_fig3.gsd --outdir docs/figures``."""
     from asestiff import plot
+    from asestiff.export import write_gsd
 
     frames = read_trajectory(traj_path)
     chosen = []
     for frame in (frames[0], frames[-1]):
         frame.calc = atoms.calc  # the topology, shared (the frames hold positions and cell)
         chosen.append(frame)
-    labels = [float(f.info["eps"]) for f in chosen]
-    written = [plot.network_snapshots(chosen, labels, os.path.join(args.figures, stem + "_fig3.png")),
-               plot.network_snapshots(chosen, labels,
-                                      os.path.join(args.figures, stem + "_fig3_slab.png"),
-                                      slab=(0.35, 0.65))]
+    state = os.path.join(args.outdir, stem + "_fig3.gsd")
+    write_gsd(state, chosen, info=[{"eps": float(f.info["eps"])} for f in chosen])
+    written = plot.state_pictures(state, args.figures, source=os.path.basename(state))
     for path in written:
-        print(f"wrote {path}")
+        print(f"wrote {path} (from {state})")
     return written
 
 

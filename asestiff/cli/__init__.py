@@ -239,7 +239,10 @@ def build_parser():
     pl = command("plot", _plot, "figures from a results database")
     pl.add_argument("--db", required=True, metavar="FILE", nargs="+",
                     help="results database(s) to read; the rows of several are drawn "
-                         "together (e.g. the SI series with Fig. 4's reference curves)")
+                         "together (e.g. the SI series with Fig. 4's reference curves). "
+                         "A FILE ending in .gsd is a state file of asestiff.export: its "
+                         "frames are drawn as pictures (Fig. 2a, Fig. 3), FILE's stem "
+                         "naming the PNG")
     pl.add_argument("--outdir", default="figures", metavar="DIR",
                     help="folder for the PNGs (created)")
     pl.add_argument("--modulus", default="G", choices=("G", "G_fd", "G_hessian"),

@@ -288,6 +288,15 @@ def _plot(args):
     """Figures from a results database: rope-model phase diagrams, lambda_c diagrams and
     eps_c families; the composite's G(eps) figures."""
     dbs = [args.db] if isinstance(args.db, (str, os.PathLike)) else list(args.db)
+    # A GSD file holds states (with their topology), not rows: its pictures.
+    states = [db for db in dbs if os.fspath(db).lower().endswith(".gsd")]
+    dbs = [db for db in dbs if db not in states]
+    for path in states:
+        if not os.path.isfile(path):
+            raise _UsageError(f"argument --db: no GSD file {os.fspath(path)!r}")
+    if states and not dbs:
+        _check_outdir(args.outdir)
+        return _state_pictures(states, args)
     for db in dbs:
         _check_db(db, write=False)
     if args.rope_db is not None:
@@ -315,7 +324,28 @@ def _plot(args):
                               "a figure")
         raise _UsageError(f"argument --db: {' + '.join(store.display_url(db) for db in dbs)!r} holds no "
                           "asestiff rope-model or composite rows that make a figure")
+    if states:
+        return max(_state_pictures(states, args), 0 if paths and not keep else 1)
     return 0 if paths and not keep else 1
+
+
+def _state_pictures(paths, args):
+    """The pictures of GSD files' states (:func:`asestiff.plot.state_pictures`); 0 when
+    every one was written, 1 when some were kept."""
+    from .. import plot
+
+    keep = None if args.overwrite else []
+    for path in paths:
+        try:
+            written = plot.state_pictures(path, args.outdir, source=os.path.basename(path),
+                                          keep=keep)
+        except ValueError as exc:
+            raise _UsageError(f"argument --db: {os.fspath(path)!r}: {exc}") from None
+        for out in written:
+            print(f"wrote {out}")
+    for out, source in keep or ():
+        print(f"kept {out}: drawn from {source} (--overwrite replaces it)")
+    return 1 if keep else 0
 
 
 # -- the summary of a database ---------------------------------------------------------------

@@ -8,6 +8,8 @@ One module per figure family; every public name is importable from here
   :func:`figure_source`, :data:`PHI_J`, :data:`PHI_P`);
 - :mod:`asestiff.plot.rope`: the rope model (Fig. 2, S1-S3);
 - :mod:`asestiff.plot.network`: fiber networks and inclusions (Fig. 3);
+- :mod:`asestiff.plot.states`: the pictures of the states a GSD file holds (Fig. 2a, 3),
+  each model by its own picture;
 - :mod:`asestiff.plot.rheology`: the composite's G(ε), H_S/H, Γ curves;
 - :mod:`asestiff.plot.fig4`: the composite's figure files (Fig. 4, S6-S8, S12);
 - :mod:`asestiff.plot.stiffening`: shear stiffening (K against σ and γ).
@@ -57,6 +59,7 @@ from .network import (_COMPRESSED_COLOR, _STRETCHED_COLOR, network_picture,  # n
 from .rheology import rheology_curve_plot
 from .rope import (compression_curves, compression_plot, eps_c_family, group_stats,
                    lambda_diagram, paper_figures, phase_diagram, snapshot, snapshot_atoms)
+from .states import state_pictures
 from .stiffening import (modulus_strain_plot, modulus_stress_plot, save_stiffening_figure,
                          stiffening_curves, stiffening_figure)
 
@@ -78,6 +81,7 @@ __all__ = [
     "save_figure",
     "figure_source",
     "snapshot",
+    "state_pictures",
     "snapshot_atoms",
     "stiffening_curves",
     "modulus_stress_plot",

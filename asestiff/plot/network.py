@@ -2,6 +2,8 @@
 :func:`network_picture`, a row of them (:func:`network_snapshots`), and the projected,
 periodically completed bond segments they draw (:func:`network_segments`)."""
 
+from collections.abc import Mapping
+
 import numpy as np
 from matplotlib import pyplot as plt
 from matplotlib.collections import EllipseCollection, LineCollection
@@ -10,6 +12,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
 from ..cell import system_dimension
+from ..export import FIBER_TYPES, frame_state
 from .common import _as_array, _new_ax, save_figure
 
 __all__ = ["network_picture", "network_segments", "network_snapshots"]
@@ -162,6 +165,38 @@ def _bond_widths(tension, thresholds, mean_force, linewidth):
     return ratio, linewidth * np.clip(ratio, lo, hi), ratio < lo
 
 
+def _network_state(atoms):
+    """What :func:`network_picture` draws, from an ``ase.Atoms`` with its calculator or
+    from a GSD frame: dim, positions, cell, bonds, shifts, the default tensions (a
+    callable, evaluated only when the caller gives none), inclusion centres and radii."""
+    if isinstance(atoms, Mapping):
+        state = frame_state(atoms)
+        if state["model"] != "fiber":
+            raise ValueError(f"atoms: a {state['model']}-model GSD frame, not a fiber "
+                             "network (draw it with snapshot_atoms)")
+        centres = np.nonzero(state["kind"] == FIBER_TYPES.index("centre"))[0] \
+            if state["kind"] is not None else np.zeros(0, np.int64)
+        tension = state["tension"]
+        return dict(dim=state["dim"], positions=state["positions"], cell=state["cell"],
+                    bonds=state["bonds"], shifts=state["shifts"], tension=lambda: tension,
+                    centres=centres, radii=state["radius"][centres])
+    calc = getattr(atoms, "calc", None)
+    missing = [a for a in ("bonds", "shifts", "bond_tensions") if not hasattr(calc, a)]
+    if missing:
+        raise ValueError(f"atoms: its calculator has no fiber-network topology "
+                         f"({', '.join(missing)}); attach a FiberCalculator")
+    inc = getattr(calc, "inclusions", None) or {}
+    return dict(
+        dim=system_dimension(atoms.cell.array, atoms.pbc), positions=atoms.positions,
+        cell=atoms.cell.array, bonds=calc.bonds,
+        # The shifts for the images the positions hold now (a FiberCalculator follows
+        # wrapped atoms by continuity); the stored ones otherwise.
+        shifts=calc.bond_shifts(atoms) if hasattr(calc, "bond_shifts") else calc.shifts,
+        tension=lambda: calc.bond_tensions(atoms)[1],
+        centres=np.asarray(inc.get("centres", ()), dtype=np.int64).reshape(-1),
+        radii=np.asarray(inc.get("radii", ()), dtype=float).reshape(-1))
+
+
 def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=None,
                     mean_force=None, linewidth=0.45, faint_alpha=0.35, depth_alpha=0.2,
                     depth_layers=16, slab=None, inclusion_alpha=1.0, clip=True, legend=True,
@@ -189,11 +224,14 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
 
     Parameters
     ----------
-    atoms : ase.Atoms
+    atoms : ase.Atoms or dict
         A fiber network (e.g. :func:`asestiff.fiber_network`) with its
         :class:`~asestiff.FiberCalculator` attached: the topology (``bonds``,
         ``bond_shifts(atoms)`` or ``shifts``, ``inclusions``) and
-        ``bond_tensions`` are read from it.
+        ``bond_tensions`` are read from it. Or a frame of a GSD file that
+        :mod:`asestiff.export` wrote (one dict of :func:`asestiff.export.read_gsd`):
+        the same state, with the topology and tensions it carries
+        (:func:`asestiff.export.frame_state`; positions in single precision).
     ax : matplotlib.axes.Axes, optional
         Axes to draw on; a new figure if None.
     view : {'xy'} in 2D, {'xz', 'yz'} in 3D, optional
@@ -253,12 +291,9 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
         gid ``'inclusion_images'`` (the periodic copies at the box edges); the
         box is the :class:`~matplotlib.patches.Polygon` with gid ``'cell'``.
     """
-    calc = getattr(atoms, "calc", None)
-    missing = [a for a in ("bonds", "shifts", "bond_tensions") if not hasattr(calc, a)]
-    if missing:
-        raise ValueError(f"atoms: its calculator has no fiber-network topology "
-                         f"({', '.join(missing)}); attach a FiberCalculator")
-    dim = system_dimension(atoms.cell.array, atoms.pbc)
+    state = _network_state(atoms)
+    dim, positions, cell, bonds, shifts = (state[k] for k in ("dim", "positions", "cell",
+                                                              "bonds", "shifts"))
     view, ph, pv, depth_axis = _network_view(dim, view)
     if int(depth_layers) < 1:
         raise ValueError(f"depth_layers must be >= 1, got {depth_layers!r}")
@@ -275,17 +310,12 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
             raise ValueError(f"slab must be (lo, hi) with 0 <= lo < hi <= 1, got {slab!r}")
     else:
         lo_d, hi_d = 0.0, 1.0
-    bonds = calc.bonds
-    # The shifts for the images the positions hold now (a FiberCalculator follows
-    # wrapped atoms by continuity); the stored ones otherwise.
-    shifts = calc.bond_shifts(atoms) if hasattr(calc, "bond_shifts") else calc.shifts
     if tensions is None:
-        tensions = calc.bond_tensions(atoms)[1]
+        tensions = state["tension"]()
     tensions = _as_array(tensions, "tensions", float, [(len(bonds),)])
-    h = atoms.cell.array[:dim, :dim]
-    x = atoms.positions[:, :dim]
-    segments, bond_s, near_s = network_segments(atoms.positions, atoms.cell.array, bonds,
-                                                shifts, dim, view)
+    h = cell[:dim, :dim]
+    x = positions[:, :dim]
+    segments, bond_s, near_s = network_segments(positions, cell, bonds, shifts, dim, view)
     ratio, widths, faint = _bond_widths(tensions, thresholds, mean_force, linewidth)
     keep = (near_s >= lo_d) & (near_s < hi_d) if slab is not None else slice(None)
     segments, bond_s, near_s = segments[keep], bond_s[keep], near_s[keep]
@@ -312,9 +342,7 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     layer_s = np.minimum((depth_s * layers).astype(int), layers - 1)
 
     # Inclusions: centres wrapped into the cell, copies where a disk crosses a face.
-    inc = getattr(calc, "inclusions", None) or {}
-    centres = np.asarray(inc.get("centres", ()), dtype=np.int64).reshape(-1)
-    radii = np.asarray(inc.get("radii", ()), dtype=float).reshape(-1)
+    centres, radii = state["centres"], state["radii"]
     h_inv = np.linalg.inv(h)
     c_frac = x[centres] @ h_inv
     c_frac -= np.floor(c_frac)
@@ -408,14 +436,16 @@ def network_picture(atoms, ax=None, view=None, thresholds=(1, 8), *, tensions=No
     return ax
 
 
-def network_snapshots(frames, labels, path, *, dpi=200, panel_size=4.0, **kwargs):
+def network_snapshots(frames, labels, path, *, dpi=200, panel_size=4.0, source=None, keep=None,
+                      **kwargs):
     """A row of :func:`network_picture` panels (e.g. ε = −0.01 and −0.35), saved to a file.
 
     Parameters
     ----------
-    frames : sequence of ase.Atoms
+    frames : sequence of ase.Atoms or dict
         Configurations, each with its ``FiberCalculator`` attached (a copy
-        ``frame = atoms.copy(); frame.calc = atoms.calc`` shares the topology).
+        ``frame = atoms.copy(); frame.calc = atoms.calc`` shares the topology),
+        or frames of a GSD file (:func:`network_picture`).
     labels : sequence of (str or float)
         Panel titles, one per frame; a number is taken as the strain ε.
     path : str or path-like
@@ -424,14 +454,17 @@ def network_snapshots(frames, labels, path, *, dpi=200, panel_size=4.0, **kwargs
         Resolution of raster formats.
     panel_size : float
         Width of one panel in inches.
+    source, keep : optional
+        As :func:`~asestiff.plot.save_figure`: record what the figure is drawn from,
+        and keep (do not replace) a file drawn from another source.
     **kwargs
         Passed to :func:`network_picture` (``view``, ``thresholds``, ...).
         The colour key is drawn once, under the row.
 
     Returns
     -------
-    pathlib.Path
-        The file written.
+    pathlib.Path or None
+        The file written (None when ``keep`` kept it).
     """
     frames, labels = list(frames), list(labels)
     if not frames:
@@ -458,7 +491,7 @@ def network_snapshots(frames, labels, path, *, dpi=200, panel_size=4.0, **kwargs
         fig.legend(handles, texts, loc="lower center", ncol=len(handles), frameon=False,
                    fontsize="small")
     fig.tight_layout(rect=(0, 0.06 if legend else 0, 1, 1))
-    return save_figure(fig, path, dpi=dpi, close=True)
+    return save_figure(fig, path, dpi=dpi, close=True, source=source, keep=keep)
 
 
 def _network_key(thresholds, linewidth, inclusions=True):

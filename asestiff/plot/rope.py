@@ -4,6 +4,7 @@ snapshots of particles and ropes (Fig. 2a), and :func:`paper_figures`, which wri
 diagrams a set of rows supports. Input rows: the docstring of :mod:`asestiff.plot`."""
 
 from collections import defaultdict
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from matplotlib.colors import ListedColormap, Normalize
 from matplotlib.patches import Patch
 
 from ..calculators.rope import ENERGY_THRESHOLD
+from ..export import frame_state
 from .common import (PHI_J, PHI_P, _EPS_LABEL, _as_array, _check_rows, _dim, _fmt, _get, _key,
                      _latex_number, _new_ax, _present, _select, _values, save_figure)
 
@@ -603,10 +605,13 @@ def snapshot_atoms(atoms, ax=None, axis=0, **kwargs):
 
     Parameters
     ----------
-    atoms : ase.Atoms
+    atoms : ase.Atoms or dict
         Positions and cell; topology (``radii``, ``ropes``, ``shifts``,
         ``rest_lengths``, ``lambda_c``) read from ``atoms.calc``. The dimension
-        is 3 for ``pbc = (T, T, T)``, 2 for ``(T, T, F)``.
+        is 3 for ``pbc = (T, T, T)``, 2 for ``(T, T, F)``. Or a frame of a GSD
+        file that :mod:`asestiff.export` wrote (one dict of
+        :func:`asestiff.export.read_gsd`): positions wrapped into the cell, in
+        single precision, and each rope's ℓ/ℓ0 and λ_c as the file has them.
     ax : matplotlib.axes.Axes, optional
         Axes to draw on; a new figure if None.
     axis : {0, 1}
@@ -618,6 +623,18 @@ def snapshot_atoms(atoms, ax=None, axis=0, **kwargs):
     -------
     matplotlib.axes.Axes
     """
+    if isinstance(atoms, Mapping):
+        state = frame_state(atoms)
+        if state["model"] != "rope":
+            raise ValueError(f"atoms: a {state['model']}-model GSD frame, not a rope-model "
+                             "sample (draw it with network_picture)")
+        x, h, ropes, shifts = (state[k] for k in ("positions", "cell", "bonds", "shifts"))
+        # ℓ0 such that the drawn stretch is the file's ℓ/ℓ0 (double precision), not one
+        # recomputed from its single-precision positions: a rope at the slack length
+        # stays on the side of λ_c it was on.
+        length = np.linalg.norm(x[ropes[:, 1]] - x[ropes[:, 0]] + shifts @ h, axis=1)
+        return snapshot(x, h, state["radius"], ropes, shifts, length / state["stretch"],
+                        state["info"]["lambda_c"], state["dim"], ax=ax, axis=axis, **kwargs)
     calc = atoms.calc
     missing = [a for a in ("radii", "ropes", "shifts", "rest_lengths", "lambda_c")
                if not hasattr(calc, a)]
