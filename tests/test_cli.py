@@ -1158,6 +1158,13 @@ def test_plot_where_draws_one_part_of_a_store(tmp_path, capsys, fake_rheo, fake_
                  "--where", "attached=true", "phi0=0.30"]) == 0
     rows = fake_figures[-1]["rows"]
     assert len(rows) == 2 and {(r["L"], r["phi0"]) for r in rows} == {(6, 0.3)}
+    # KEY=V1,V2: any of the values (each compared as above)
+    assert main(["plot", "--db", db, "--outdir", figs, "--overwrite",
+                 "--where", "L=6.0,7", "attached=true"]) == 0
+    assert len(fake_figures[-1]["rows"]) == 4
+    assert main(["plot", "--db", db, "--outdir", figs, "--overwrite",
+                 "--where", "L=6,8"]) == 0
+    assert {r["L"] for r in fake_figures[-1]["rows"]} == {6}
     capsys.readouterr()
     for where, why in ((["L=8"], "no row has L = 8"), (["colour=red"], "no row has the key"),
                        (["L"], "is not KEY=VALUE"), (["attached=maybe"], "no row has")):

@@ -263,8 +263,9 @@ def build_parser():
                     help="draw only the rope-model rows at these phi0 (default: all)")
     pl.add_argument("--where", nargs="+", default=None, metavar="KEY=VALUE",
                     help="draw only the rows whose every KEY has VALUE (row keys: dim, L, "
-                         "z, kappa, attached, phi0, seed, ...; e.g. --where dim=3 L=10 to "
-                         "draw one size of a store that holds several)")
+                         "z, kappa, attached, phi0, lambda_c, seed, ...; e.g. --where dim=3 "
+                         "L=10 to draw one size of a store that holds several); VALUE may "
+                         "list alternatives, KEY=V1,V2 (e.g. lambda_c=1.15,1.2,1.3)")
     pl.add_argument("--overwrite", action="store_true",
                     help="replace PNGs that another database drew (by default they are kept "
                          "and listed: each PNG records the file name of its database)")

@@ -222,7 +222,10 @@ def _parse_where(items):
 
 def _matches(value, text):
     """Whether a row's ``value`` equals the --where ``text``: booleans as true/false (or 1/0),
-    numbers to 1e-9 relative, anything else as its string."""
+    numbers to 1e-9 relative, anything else as its string; ``V1,V2,...`` matches any of
+    them (e.g. ``lambda_c=1.15,1.2,1.3``)."""
+    if "," in text:
+        return any(_matches(value, part.strip()) for part in text.split(",") if part.strip())
     if isinstance(value, (bool, np.bool_)):
         lowered = text.lower()
         if lowered not in ("true", "false", "1", "0"):
