@@ -9,7 +9,10 @@ fraction φ0 and the slack extension λ_c.
     python tutorials/01_rope_model.py --quick     # ~1 min: small systems, 2 seeds
     python tutorials/01_rope_model.py             # paper sizes, 15 seeds (hours)
 
-The full mode writes its databases to ``results/`` and resumes when rerun:
+Part 1 writes each pictured state (Fig. 2a) as a GSD file with its ropes
+(``snapshot_*.gsd``; OVITO opens it) and draws the PNG from that file, so
+``asestiff plot --db FILE.gsd`` draws it again anywhere. The full mode writes
+its databases to ``results/`` and resumes when rerun:
 finished samples are skipped, so it can be stopped and restarted at will,
 or spread over a dask cluster (``--scheduler tcp://host:8786``).
 """
