@@ -183,3 +183,8 @@ def test_cli_plot_draws_a_gsd_file(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     assert cli_main(["plot", "--db", str(tmp_path / "none.gsd"), "--outdir", str(tmp_path)]) == 2
     assert "argument --db: no GSD file" in capsys.readouterr().err
+    for extra in (["--where", "L=10"], ["--phi0", "0.3"], ["--modulus", "G_fd"]):
+        assert cli_main(["plot", "--db", str(tmp_path / "net2d.gsd"), "--outdir",
+                         str(tmp_path / "figs")] + extra) == 2
+        err = capsys.readouterr().err
+        assert f"argument {extra[0]}: applies to the rows" in err and "Traceback" not in err

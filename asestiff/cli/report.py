@@ -298,6 +298,14 @@ def _plot(args):
         if not os.path.isfile(path):
             raise _UsageError(f"argument --db: no GSD file {os.fspath(path)!r}")
     if states and not dbs:
+        # The row selections and the collapse's inputs have nothing to act on in a state file.
+        for flag, given in (("--rope-db", args.rope_db), ("--eps-c", args.eps_c),
+                            ("--eps-c-ext", args.eps_c_ext), ("--phi0", args.phi0),
+                            ("--where", getattr(args, "where", None)),
+                            ("--modulus", args.modulus != "G")):
+            if given:
+                raise _UsageError(f"argument {flag}: applies to the rows of a results "
+                                  "database, and --db names only GSD state files")
         _check_outdir(args.outdir)
         return _state_pictures(states, args)
     for db in dbs:
