@@ -30,9 +30,10 @@ COMMANDS = [
     ("", ["--db", "data/rope/rope3d_fig2b.db"]),
     ("", ["--db", "data/rope/rope2d_figS1.db"]),
     ("rope2d_lambda", ["--db", "data/rope/rope2d_lambda.db"]),
-    # ε_c(φ0, λ_c = 1.3): complete in the 3D λ_c store, which is still being computed
-    # (Fig. 2c, S3 and the collapse's λ_c = 1.15, 1.2 follow when their rows are in).
+    # ε_c(φ0, λ_c = 1.3) and Fig. 2c: complete in the 3D λ_c store, which is still being
+    # computed (S3 and the collapse's λ_c = 1.15, 1.2 follow when their rows are in).
     ("rope3d_lambda", ["--db", "data/rope/rope3d_lambda.db", "--where", "lambda_c=1.3"]),
+    ("rope3d_lambda", ["--db", "data/rope/rope3d_lambda.db", "--where", "phi0=0.5"]),  # Fig. 2c
     ("rope3d_collapse", ["--db", "data/rope/rope3d_lambda.db", "--where", "lambda_c=1.3"]),
     ("fig4_stats", ["--db", "data/fig4/fiber3d_L15_fig4.db", "--modulus", "G_hessian",
                     "--eps-c", "data/collapse/rope_gap_eps_c.json"]),
