@@ -65,6 +65,19 @@ ROUNDOFF_RTOL = 1e-9
 
 # -- builders ------------------------------------------------------------------------
 
+def load_script(path, name=None):
+    """A repository script (``benchmarks/…``, ``data/…``) imported as a module, by its path
+    from the repository root; scripts are not a package, so tests load them by file."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / path
+    spec = importlib.util.spec_from_file_location(name or path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def make_atoms(x, h):
     """``ase.Atoms`` from positions ``x`` (N, dim) and in-plane cell ``h`` (dim, dim)."""
     x = np.asarray(x, float)

@@ -1,7 +1,6 @@
 """data/redraw.py: every committed figure is drawn by a command from committed data only,
 and the comparison tells equal, different and missing figures apart."""
 
-import importlib.util
 import subprocess
 from pathlib import Path
 
@@ -9,15 +8,14 @@ import numpy as np
 import pytest
 from matplotlib import pyplot as plt
 
+from conftest import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def redraw():
-    spec = importlib.util.spec_from_file_location("redraw", ROOT / "data" / "redraw.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("data/redraw.py")
 
 
 def tracked(prefix):

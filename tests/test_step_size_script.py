@@ -2,11 +2,12 @@
 committed Fig. 4 store compared with itself (every difference zero: PASS), and with one
 curve's G shifted by more than the sample spread (FAIL)."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from conftest import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 STORE = ROOT / "data" / "fig4" / "fiber3d_L15_fig4.db"
@@ -14,10 +15,7 @@ STORE = ROOT / "data" / "fig4" / "fiber3d_L15_fig4.db"
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("step_size", ROOT / "benchmarks" / "step_size.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/step_size.py")
 
 
 @pytest.fixture(scope="module")
